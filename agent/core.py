@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from agent.estimation import DroneFilter, SubjectFilter
-from agent.mpcc.planner import Neighbour, Plan, Planner, SubjectPrediction
+from agent.mpcc.planner import Neighbour, Plan, Planner, Prepared, SubjectPrediction
 
 
 def select_neighbours(mode: str, order: list[str], me: str, newest: dict[str, Plan], *,
@@ -77,7 +77,15 @@ class DroneBrain:
 
     def plan(self, t: float, neighbours: dict[str, Neighbour]) -> Plan:
         """Plan this tick; the bridge's safety policy lands the drone on large collision slack or repeated failures."""
-        plan = self.planner.plan(t, self.filter.state, self.subject_predictions(), neighbours)
+        return self.finish(self.prepare(t), neighbours)
+
+    def prepare(self, t: float) -> Prepared:
+        """The planning step up to the other drones' plans (after this tick's observations); see :meth:`finish`."""
+        return self.planner.prepare(t, self.filter.state, self.subject_predictions())
+
+    def finish(self, prep: Prepared, neighbours: dict[str, Neighbour]) -> Plan:
+        """Finish a prepared step with the other drones' plans: ``finish(prepare(t), nb)`` is ``plan(t, nb)``."""
+        plan = self.planner.finish(prep, neighbours)
         if plan.status != "landing" and self.safety.update(plan.slack_max, plan.status == "ok") == "land":
             self.planner.land()
         return plan

@@ -222,3 +222,74 @@ def test_repeated_solver_failures_land_the_drone():
     assert statuses[:5] == ["fallback-shift"] * 5
     assert statuses[-1] == "landing" and brain.planner.landing
     assert "solver failures" in brain.safety.reason
+
+
+# --------------------------------------------------------------------------- prepared steps (the agent plans ahead)
+def _crossing_step(shot, planners, t, states, plans):
+    """One tick of both drones of the shot, each against the other's newest plan."""
+    from agent.mpcc.planner import Neighbour
+
+    out = {}
+    for name, pl in planners.items():
+        nb = {o: Neighbour(p, collide=True, visibility=True) for o, p in plans.items() if o != name}
+        out[name] = pl(name, t, states[name], nb)
+    return out
+
+
+def test_prepare_then_finish_is_exactly_plan():
+    """What the agent does (everything but the others' plans while they plan, then the rest) gives plan()'s bits."""
+    from helpers import shipped
+
+    shot = shipped("fig4-crossing")
+    names = [d.name for d in shot.drones]
+    whole = {n: Planner(shot, n) for n in names}
+    split = {n: Planner(shot, n, solver=whole[n].solver) for n in names}
+    states = {d.name: model.hover_state(d.start, d.yaw, d.gimbal_tilt) for d in shot.drones}
+    plans_a, plans_b = {}, {}
+    for k in range(6):
+        t = k * shot.dt
+        subj = predictions(shot, t)
+        plans_a = _crossing_step(shot, {n: (lambda n, t, x, nb: whole[n].plan(t, x, subj, nb)) for n in names},
+                                 t, states, plans_a)
+        plans_b = _crossing_step(shot, {n: (lambda n, t, x, nb: split[n].finish(split[n].prepare(t, x, subj), nb))
+                                        for n in names}, t, states, plans_b)
+        for n in names:
+            assert plans_a[n].status == plans_b[n].status == "ok"
+            assert np.array_equal(plans_a[n].states, plans_b[n].states)
+            assert np.array_equal(plans_a[n].inputs, plans_b[n].inputs)
+            states[n] = plans_a[n].states[1]
+
+
+def test_an_operator_edit_between_prepare_and_finish_is_not_lost():
+    shot = shot_from_toml(HOVER_SHOT)
+    x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
+    a, b = Planner(shot, "cam"), None
+    b = Planner(shot, "cam", solver=a.solver)
+    for p in (a, b):
+        p.plan(0.0, x0, predictions(shot))
+    new_rail = [[-3.0, -5.0, 2.0], [3.0, -5.0, 2.0]]
+    a.set_rail(new_rail)
+    direct = a.plan(0.05, x0, predictions(shot, 0.05))
+    prep = b.prepare(0.05, x0, predictions(shot, 0.05))
+    b.set_rail(new_rail)  # the operator's command lands while the drone waits for its turn
+    late = b.finish(prep, {})
+    assert np.array_equal(direct.states, late.states)
+    assert late.states[-1, model.PY] < -4.05  # heading for the new rail
+
+
+def test_a_plan_a_few_ticks_old_is_moved_on_and_an_older_one_restarts_cold():
+    """A drone skipped for a tick or two in real time keeps its warm start (moved on), not a cold restart."""
+    from agent.mpcc.planner import MAX_WARM_SHIFT
+
+    shot = shot_from_toml(HOVER_SHOT)
+    x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
+    p = Planner(shot, "cam")
+    p.plan(0.0, x0, predictions(shot))
+    assert not p.prepare(0.05, x0, predictions(shot)).first
+    late = p.prepare(MAX_WARM_SHIFT * shot.dt, x0, predictions(shot))
+    assert not late.first
+    np.testing.assert_allclose(p._stage_view(late.w)["x"][1:-MAX_WARM_SHIFT, model.PX],
+                               p.prev.states[MAX_WARM_SHIFT + 1:, model.PX], atol=1e-12)
+    assert p.prepare((MAX_WARM_SHIFT + 1) * shot.dt, x0, predictions(shot)).first
+    plan = p.finish(late, {})
+    assert plan.status == "ok"

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -22,6 +23,8 @@ log = logging.getLogger(__name__)
 KEEP_RIGHT_M = 0.1
 DETOUR_CLEARANCE = 1.15   # rail detours pass this far outside an ellipsoid (times its safety margin)
 WARMUP_ITERATIONS = 8
+MAX_WARM_SHIFT = 3
+"""A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
 
 
 @dataclass
@@ -62,6 +65,32 @@ class Plan:
     @property
     def u0(self) -> np.ndarray:
         return self.inputs[0]
+
+
+class _OwnParams(NamedTuple):
+    """The stage parameters that do not depend on the other drones, and the rail expansion they came from."""
+
+    P: np.ndarray
+    s0: np.ndarray
+    s1: np.ndarray
+    s2: np.ndarray
+    theta_bar: np.ndarray
+    tangent: np.ndarray
+
+
+@dataclass
+class Prepared:
+    """A planning step up to the other drones' plans (:meth:`Planner.prepare`), finished by :meth:`Planner.finish`."""
+
+    t: float
+    x_m: np.ndarray
+    subjects: list
+    edits: int
+    early: str | None = None  # "bad-measurement" or "landing": no solve
+    first: bool = False
+    w: np.ndarray | None = None
+    bounds: tuple | None = None
+    own: _OwnParams | None = None
 
 
 @dataclass
@@ -194,6 +223,7 @@ class Planner:
         self.lbu, self.ubu = model.input_bounds(shot.vehicle)
         self.rail = Rail(self.drone.rail)
         self.rail_version = 0
+        self.edits = 0  # counts the operator's edits (rail, framing, land): a prepared step older than one is redone
         self.framing: dict[str, FramingGoal] = {
             f.subject: FramingGoal(tuple(f.screen), f.distance, f.weight) for f in self.drone.framing
         }
@@ -216,6 +246,7 @@ class Planner:
         rail = Rail(points)
         self.rail = rail
         self.rail_version += 1
+        self.edits += 1
         if self._w is not None:
             W = self._stage_view(self._w)
             p = W["x"][:, model.PX:model.PZ + 1]
@@ -236,9 +267,11 @@ class Planner:
             float(distance_m) if distance_m is not None else cur.distance_m,
             float(weight) if weight is not None else (cur.weight if subject in self.framing else 1.0),
         )
+        self.edits += 1
 
     def land(self) -> None:
         self.landing = True
+        self.edits += 1
 
     # ----- parameters -----------------------------------------------------------------
     def _global_params(self) -> np.ndarray:
@@ -266,6 +299,10 @@ class Planner:
 
     def _stage_params(self, x_guess: np.ndarray, subjects: list[SubjectPrediction],
                       neighbours: dict[str, Neighbour], t: float) -> np.ndarray:
+        return self._with_neighbours(self._own_params(x_guess, subjects), x_guess, neighbours, t)
+
+    def _own_params(self, x_guess: np.ndarray, subjects: list[SubjectPrediction]) -> _OwnParams:
+        """Every stage parameter that does not depend on the other drones' plans."""
         shape, N = self.shape, self.N
         sp = problem.StageParams(shape)
         P = np.zeros((N + 1, sp.size))
@@ -295,6 +332,16 @@ class Planner:
             P[:, oo:oo + 3] = ob.center
             P[:, oo + 3:oo + 6] = ob.radii
             P[:, oo + 6] = 1.0
+        tangent = s1 / np.maximum(np.linalg.norm(s1, axis=1, keepdims=True), 1e-9)
+        return _OwnParams(P, s0, s1, s2, theta_bar, tangent)
+
+    def _with_neighbours(self, own: _OwnParams, x_guess: np.ndarray, neighbours: dict[str, Neighbour],
+                         t: float) -> np.ndarray:
+        """The whole stage parameter matrix: `own` plus the other drones' plans, the passing offsets and detours."""
+        sp = problem.StageParams(self.shape)
+        N = self.N
+        P = own.P.copy()
+        s0 = own.s0
         for j, name in enumerate(self.others):
             no = sp.neighbour + j * NEIGHBOUR_P
             nb = neighbours.get(name)
@@ -316,14 +363,14 @@ class Planner:
                 s0 = s0 + offset
                 P[:, no + 8] = sense
         clearance = (1 + self.shot.weights.margin) * DETOUR_CLEARANCE
-        tangent = s1 / np.maximum(np.linalg.norm(s1, axis=1, keepdims=True), 1e-9)
+        tangent = own.tangent
         for i, name in enumerate(self.subject_names):
             so = sp.subject + i * SUBJECT_P
             if P[0, so + 6] > 0:
                 s0 = detour(s0, tangent, P[:, so:so + 3], P[0, so + 3:so + 6], clearance)
         for ob in self.shot.obstacles:
             s0 = detour(s0, tangent, np.broadcast_to(np.asarray(ob.center, dtype=float), s0.shape), ob.radii, clearance)
-        P[:, 0:3], P[:, 3:6], P[:, 6:9], P[:, 9] = s0, s1, s2, theta_bar
+        P[:, 0:3], P[:, 3:6], P[:, 6:9], P[:, 9] = s0, own.s1, own.s2, own.theta_bar
         return P
 
     # ----- decision-vector layout -----------------------------------------------------
@@ -369,10 +416,11 @@ class Planner:
         u = np.zeros((N, self.shape.nua))
         return self._pack(x, u)
 
-    def _shifted(self, w: np.ndarray) -> np.ndarray:
+    def _shifted(self, w: np.ndarray, k: int = 1) -> np.ndarray:
+        """The plan `w` moved on by `k` ticks, its last stage repeated."""
         W = self._stage_view(w)
-        x = np.vstack([W["x"][1:], W["x"][-1:]])
-        u = np.vstack([W["u"][1:], W["u"][-1:]])
+        x = np.vstack([W["x"][k:], np.repeat(W["x"][-1:], k, axis=0)])
+        u = np.vstack([W["u"][k:], np.repeat(W["u"][-1:], k, axis=0)])
         return self._pack(x, u)
 
     def _measured(self, x_meas: np.ndarray) -> np.ndarray:
@@ -385,30 +433,64 @@ class Planner:
     def plan(self, t: float, x_meas, subjects: list[SubjectPrediction],
              neighbours: dict[str, Neighbour] | None = None) -> Plan:
         """Plan from time t and measured state x_meas; returns a plan whose first input is safe to apply."""
-        neighbours = neighbours or {}
+        return self.finish(self.prepare(t, x_meas, subjects), neighbours)
+
+    def prepare(self, t: float, x_meas, subjects: list[SubjectPrediction]) -> Prepared:
+        """The part of :meth:`plan` that does not need the other drones' plans (done while they plan).
+
+        ``finish(prepare(...), neighbours)`` is exactly ``plan(...)``; a prepared step is stale
+        once the rail, the framing or landing change (``edits``): :meth:`finish` then redoes it.
+        """
         x_m = self._measured(x_meas)
+        prep = Prepared(t=t, x_m=x_m, subjects=subjects, edits=self.edits)
         if not np.all(np.isfinite(x_m)):
-            return self._fallback(t, x_m, "bad-measurement")
+            prep.early = "bad-measurement"
+            return prep
         if self.landing:
-            return self._landing_plan(t, x_m)
-        # a cold start, or a warm start gone stale (solves failed for a while): start from hover
-        first = self._w is None or self.prev is None or t - self.prev.t0 > 1.5 * self.dt
-        w0 = self._initial_guess(np.concatenate([x_m, [0.0]])) if first else self._shifted(self._w)
+            prep.early = "landing"
+            return prep
+        # a cold start, or a warm start gone stale (no plan for a while: failed solves, or turns
+        # skipped in real time): start from hover; a plan a few ticks old is moved on by as many
+        k = 1 if self.prev is None else max(1, int(round((t - self.prev.t0) / self.dt)))
+        first = self._w is None or self.prev is None or k > MAX_WARM_SHIFT
+        w0 = self._initial_guess(np.concatenate([x_m, [0.0]])) if first else self._shifted(self._w, k)
         W0 = self._stage_view(w0)
         if first:
             theta0 = self.rail.project(x_m[model.PX:model.PZ + 1])
             W0["x"][:, THETA] = theta0
         else:
-            theta0 = float(np.clip(self.prev.theta[1], 0, self.rail.length_m))
+            theta0 = float(np.clip(self.prev.theta[min(k, len(self.prev.theta) - 1)], 0, self.rail.length_m))
         x0a = np.concatenate([x_m, [theta0]])
         W0["x"][0] = x0a
         w0 = self._pack(W0["x"], W0["u"])
-        lbw, ubw, lbg, ubg = self._bounds(x0a)
-        w = np.clip(w0, lbw, ubw)
+        prep.bounds = self._bounds(x0a)
+        prep.w = np.clip(w0, prep.bounds[0], prep.bounds[1])
+        prep.first = first
+        prep.own = self._own_params(self._stage_view(prep.w)["x"], subjects)
+        return prep
+
+    def finish(self, prep: Prepared, neighbours: dict[str, Neighbour] | None = None) -> Plan:
+        """The rest of :meth:`plan`: the other drones' plans into the parameters, the solve and its checks."""
+        neighbours = neighbours or {}
+        if prep.edits != self.edits:  # the operator changed the shot since: prepare again
+            prep = self.prepare(prep.t, prep.x_m, prep.subjects)
+        t, x_m = prep.t, prep.x_m
+        if prep.early == "bad-measurement":
+            return self._fallback(t, x_m, "bad-measurement")
+        if prep.early == "landing":
+            return self._landing_plan(t, x_m)
+        lbw, ubw, lbg, ubg = prep.bounds
+        w = prep.w
+        subjects = prep.subjects
+        own = prep.own
         total_s = 0.0
         res = None
-        for _ in range(WARMUP_ITERATIONS if first else 1):
-            P = self._stage_params(self._stage_view(w)["x"], subjects, neighbours, t)
+        for _ in range(WARMUP_ITERATIONS if prep.first else 1):
+            x_guess = self._stage_view(w)["x"]
+            if own is None:
+                own = self._own_params(x_guess, subjects)
+            P = self._with_neighbours(own, x_guess, neighbours, t)
+            own = None  # a further (warm-up) iteration starts from its own guess
             p = np.concatenate([self._globals, P.reshape(-1)])
             self._last_stage0 = P[0]
             res = self.solver.solve(w, p, lbw, ubw, lbg, ubg)
