@@ -3,31 +3,38 @@
 What it does
 ------------
 - declares its liveliness token at ``agents/<drone>`` once it listens (plans of the others,
-  mocap, token, tick, commands) and its link is connected;
-- keeps the newest plan of every other drone (arrival order), and the recent mocap of every subject;
+  mocap, the token traffic, tick, commands) and its link is connected;
+- keeps the newest plan of every other drone (converted to arrays by the turn that needs it),
+  and the recent mocap of every subject;
 - serves ``cmd/<drone>/*``: validates each operator command (:func:`check_command`), applies it
   between two turns and answers a ``CmdReply`` (refusals are counted);
-- on its token (``TokenMsg`` with ``holder == drone``; older tokens queued behind a newer one are
-  dropped): takes this tick's mocap for every subject (waiting briefly if the token overtook
-  it), feeds the brain (``observe_subject`` per subject, ``observe_self`` with the link's
-  measurement), picks its neighbours with :func:`~agent.core.select_neighbours`, plans (the
-  blocking solve in a worker thread), publishes its ``PlanMsg``, sends the first input to its
-  link, hands the token back (``TokenDoneMsg``), then advances a lockstep link to the end of
-  the tick, predicts its filters and publishes ``DroneStateMsg``, ``SolveStatsMsg`` and a
-  ``TraceMsg`` (true state, inputs, setpoints in force: what the report is computed from);
-- watchdog: while flying, if no token or tick arrives for 0.2 s, or the coordinator's
-  liveliness token vanishes, it commands hover through its link (``SolveStatsMsg.status ==
-  "hover"``) until its next token; while idle it republishes its state and stats every 0.2 s.
+- reads the token traffic (``TokenMsg`` and ``TokenDoneMsg`` in one ordered subscription) on
+  Zenoh's thread (:meth:`Agent._on_traffic`): its token is a ``TokenMsg`` naming it, or its
+  predecessor's done when a token's ``chain`` puts it next (the hand-over goes agent to agent,
+  the coordinator only follows). While an earlier drone of the chain plans it *prepares*: this
+  tick's mocap into the filters, its own measurement, every planning step but the others' plans
+  (:meth:`~agent.core.DroneBrain.prepare`). Its turn, on the same thread (the blocking solve off
+  the event loop, with no thread hop in between): the newest plans of the others, picked by
+  :func:`~agent.core.select_neighbours`, finish the step; it publishes its ``PlanMsg``, sends the
+  first input to its link and hands the token on (``TokenDoneMsg``). Once the round is over
+  (the last holder's done) it advances a lockstep link to the end of the tick, predicts its
+  filters and publishes ``DroneStateMsg``, ``SolveStatsMsg`` and a ``TraceMsg`` (true state,
+  inputs, setpoints in force: what the report is computed from), so that this work never takes
+  the CPU from a drone still planning;
+- watchdog (the event loop): while flying, if no token or tick arrives for 0.2 s, or the
+  coordinator's liveliness token vanishes, it commands hover through its link
+  (``SolveStatsMsg.status == "hover"``) until its next token; while idle it republishes its state
+  and stats every 0.2 s.
 
 Ordering: the turn makes sure it holds what the in-process simulator's turn would hold, whatever
 order the subscriptions deliver in (zenoh-python runs each subscription's callback on its own
-thread; in a peer mesh messages take different paths anyway). The token stream is one ordered
-subscription, so at its token the agent knows the newest tick in which each other drone was
-handed the token; a drone that completed that turn had published its plan before handing the
-token back, so the agent waits (bounded: 0.5 s in lockstep, dt/10 in real time) until it holds
-that plan, and likewise for this tick's mocap. A drone whose plan does not come (it was
-skipped) is planned around with its older plan and not waited for until it gets a newer token.
-So ``skyrail demo`` reproduces ``skyrail sim``.
+thread; in a peer mesh messages take different paths anyway). The token traffic is one ordered
+subscription, so at its token the agent knows the newest tick in which each other drone held
+the token (a token to it, or its done); a drone that completed that turn had published its
+plan before handing the token on, so the agent waits (bounded: 0.5 s in lockstep, dt/10 in
+real time) until it holds that plan, and likewise for this tick's mocap. A drone whose plan
+does not come (it was skipped) is planned around with its older plan and not waited for until
+it holds the token again. So ``skyrail demo`` reproduces ``skyrail sim``.
 
 A restarted agent with a simulated link asks ``state/<drone>`` (the scene keeps the newest
 state of every drone) and starts its twin where the drone was last reported.
@@ -42,6 +49,7 @@ import logging
 import math
 import os
 import sys
+import threading
 import time
 import uuid
 from dataclasses import dataclass
@@ -75,6 +83,7 @@ from protocol.messages import (
     TickMsg,
     TokenDoneMsg,
     TokenMsg,
+    TokenTraffic,
     decode,
     encode,
 )
@@ -87,7 +96,8 @@ log = logging.getLogger(__name__)
 WATCHDOG_S = 0.2
 """No token or tick for this long while flying: hover."""
 HEARTBEAT_S = 0.2
-HANDOVER_YIELD_S = 0.0005
+PENDING_MAX_S = 0.1
+"""A turn's remaining work waits for the round's end at most this long (its end may never be seen)."""
 MAX_CATCH_UP_TICKS = 40
 CAUSAL_WAIT_LOCKSTEP_S = 0.5
 """Lockstep: how long a turn waits for a plan or a measurement it knows was sent (only a fault makes it wait)."""
@@ -165,6 +175,7 @@ class _Counters:
     refused: int = 0
     hover_commands: int = 0
     stale_tokens: int = 0
+    duplicate_tokens: int = 0
     mocap_missing: int = 0
     plans_late: int = 0
     foreign_plans: int = 0
@@ -177,6 +188,10 @@ class _Counters:
 class _Newest:
     msg: PlanMsg
     plan: Any = None
+
+    def convert(self) -> Any:
+        self.plan = self.msg.to_plan()
+        return self.plan
 
 
 # --------------------------------------------------------------------------- the agent
@@ -207,12 +222,23 @@ class Agent:
         self.rail_points: list[tuple[float, float, float]] = [tuple(map(float, p)) for p in self.drone.rail]
         self.link = None
         self.landing_commanded = False
-        self.lock = asyncio.Lock()
+        self.turn_lock = threading.RLock()  # a turn, against operator commands and the loop's hover/heartbeat
+        self._cv = threading.Condition()    # newest plans and mocap (filled on Zenoh's threads), waited for by a turn
         self.newest: dict[str, _Newest] = {}
         self.mocap: dict[str, collections.deque[MocapMsg]] = {s: collections.deque(maxlen=32) for s in self.subjects}
         self.mocap_active = False
-        self._token_hold: collections.deque[TokenMsg] = collections.deque()
-        self._arrived = asyncio.Event()
+        self._relays: dict[tuple[str, int, int], TokenMsg] = {}  # (predecessor, tick, its seq) -> this drone's token
+        self._dones_seen: collections.deque[tuple[str, int, int]] = collections.deque(maxlen=64)
+        self._taken: collections.deque[tuple[int, int]] = collections.deque(maxlen=8)  # (tick, seq) of turns taken
+        self.clock_tick = -1  # the coordinator's newest tick
+        self.ready = False    # link connected, solver warm: tokens are served
+        self._position_fix = None
+        self._observed: tuple | None = None  # (tick, mocap seen, link state, true state) of the newest tick observed
+        self._prepared: tuple | None = None  # (tick, Prepared, seconds it took)
+        self._pending: tuple | None = None   # the newest turn's work left for the round's end (see _after_turn)
+        self._pending_since = 0.0
+        self._round_last: tuple[str, int] | None = None  # (the round's last holder, tick): its done ends the round
+        self.token_at = self.done_at = 0.0  # time.monotonic() of this turn's token arrival and hand-back
         self.handed: dict[str, int] = {}   # other drone -> newest tick it was handed the token in
         self.lagging: dict[str, int] = {}  # other drone -> a tick whose plan did not come (not waited for again)
         self.last_coord_s = 0.0
@@ -288,11 +314,7 @@ class Agent:
         kind = {FramingCmd: "framing", RailCmd: "rail", LandCmd: "land"}[type(cmd)]
         reason = check_command(cmd, self.name, self.subjects, verb)
         if reason is None:
-            async with self.lock:  # never in the middle of a turn
-                try:
-                    self._apply(cmd)
-                except (ValueError, KeyError) as exc:
-                    reason = str(exc)
+            reason = await asyncio.to_thread(self._apply_between_turns, cmd)
         if reason is None:
             self.counters.applied += 1
             log.info("%s: applied %s command %s", self.name, kind, cmd.request_id)
@@ -302,12 +324,30 @@ class Agent:
         reply = CmdReply(request_id=cmd.request_id, drone=self.name, applied=reason is None, reason=reason or "")
         return self.keys.cmd(self.name, verb or kind), encode(reply)
 
+    def _close_link(self) -> None:
+        """Close the link once no turn uses it (a turn still running on a Zenoh thread gets 2 s to end)."""
+        locked = self.turn_lock.acquire(timeout=2.0)
+        try:
+            self.link.close()
+        finally:
+            if locked:
+                self.turn_lock.release()
+
     def _land_link(self) -> None:
         try:
             self.link.land()
             log.info("%s: landed", self.name)
         except Exception as exc:  # noqa: BLE001 - reported, the drone's own failsafe still holds
             log.error("%s: landing was not confirmed: %s", self.name, exc)
+
+    def _apply_between_turns(self, cmd: Any) -> str | None:
+        """Apply `cmd` when no turn runs (waits for the turn lock); why it could not be applied, or None."""
+        with self.turn_lock:
+            try:
+                self._apply(cmd)
+            except (ValueError, KeyError) as exc:
+                return str(exc)
+        return None
 
     def _apply(self, cmd: Any) -> None:
         planner = self.brain.planner
@@ -330,32 +370,41 @@ class Agent:
     # that plan. A drone whose plan does not come (it was skipped) is marked lagging and not
     # waited for again until a newer token goes to it. The same for this tick's mocap.
 
-    async def _plans_loop(self, q: asyncio.Queue) -> None:
-        while True:
-            key, msg = await q.get()
-            if msg.drone == self.name:
-                continue
-            if msg.drone not in self.order or not key.endswith("/" + msg.drone):
-                self.counters.foreign_plans += 1
-                continue
-            self.newest[msg.drone] = _Newest(msg)
-            self._arrived.set()
+    def _on_plan(self, item) -> None:
+        """A plan of another drone (on its subscription's Zenoh thread): kept (converted once, by the turn that needs it), the turn told."""
+        key, msg = item.key, item.payload
+        if msg.drone == self.name:
+            return
+        if msg.drone not in self.order or not key.endswith("/" + msg.drone):
+            self.counters.foreign_plans += 1
+            return
+        newest = _Newest(msg)  # converted when a turn needs it: a hand-over is no time to compete for the CPU
+        with self._cv:
+            self.newest[msg.drone] = newest
+            self._cv.notify_all()
 
-    async def _mocap_loop(self, q: asyncio.Queue) -> None:
-        while True:
-            _, msg = await q.get()
-            if msg.name == self.name and self.link is not None:
-                # a motion-capture fix of this drone itself (a studio's mocap system): a Bebop 2
-                # reports no position, so the link dead-reckons between such fixes
-                try:
-                    self.link.set_position_fix(msg.position)
-                except (ValueError, TypeError) as exc:
-                    log.warning("%s: bad position fix ignored: %s", self.name, exc)
-                continue
+    def _on_mocap(self, item) -> None:
+        """A motion-capture measurement (on its subscription's Zenoh thread)."""
+        msg = item.payload
+        if msg.name == self.name:
+            # a motion-capture fix of this drone itself (a studio's mocap system): a Bebop 2
+            # reports no position, so the link dead-reckons between such fixes; applied between turns
+            self._position_fix = msg.position
+            return
+        with self._cv:
             dq = self.mocap.get(msg.name)
             if dq is not None:
                 dq.append(msg)
-                self._arrived.set()
+                self._cv.notify_all()
+
+    def _apply_position_fix(self) -> None:
+        """The newest self-fix to the link (under the turn lock)."""
+        fix, self._position_fix = self._position_fix, None
+        if fix is not None and self.link is not None:
+            try:
+                self.link.set_position_fix(fix)
+            except (ValueError, TypeError) as exc:
+                log.warning("%s: bad position fix ignored: %s", self.name, exc)
 
     def _mocap_at(self, name: str, t: float) -> MocapMsg | None:
         for m in reversed(self.mocap.get(name, ())):
@@ -366,127 +415,226 @@ class Agent:
     def _wait_s(self) -> float:
         return CAUSAL_WAIT_LOCKSTEP_S if self.mode == "lockstep" else CAUSAL_WAIT_DT * self.dt
 
-    async def _gather(self, t: float) -> dict[str, MocapMsg]:
-        """This tick's mocap of every subject and the plan of every drone's newest turn: waits (bounded) for either."""
+    def _gather(self, t: float, *, mocap: bool = True, plans: bool = True) -> dict[str, MocapMsg]:
+        """This tick's mocap of every subject and/or the plan of every drone's newest turn: waits (bounded) for them."""
         end = time.monotonic() + self._wait_s()
-        while True:
-            found = {s: self._mocap_at(s, t) for s in self.subjects}
-            mocap_missing = self.mocap_active and any(m is None for m in found.values())
-            plans_missing = [j for j, k in self.handed.items()
-                             if self.lagging.get(j, -1) < k and (j not in self.newest or self.newest[j].msg.tick < k)]
-            if not (mocap_missing or plans_missing):
-                break
-            self._arrived.clear()
-            try:
-                async with asyncio.timeout(max(0.0, end - time.monotonic())):
-                    await self._arrived.wait()
-            except TimeoutError:
-                for j in plans_missing:
-                    self.lagging[j] = self.handed[j]
-                    self.counters.plans_late += 1
-                    log.warning("%s: no plan of %s for tick %d: planning around its older plan", self.name, j,
-                                self.handed[j])
-                break
+        with self._cv:
+            while True:
+                found = {s: self._mocap_at(s, t) for s in self.subjects} if mocap else {}
+                mocap_missing = mocap and self.mocap_active and any(m is None for m in found.values())
+                plans_missing = [j for j, k in self.handed.items()
+                                 if self.lagging.get(j, -1) < k
+                                 and (j not in self.newest or self.newest[j].msg.tick < k)] if plans else []
+                if not (mocap_missing or plans_missing):
+                    break
+                left = end - time.monotonic()
+                if left <= 0:
+                    for j in plans_missing:
+                        self.lagging[j] = self.handed[j]
+                        self.counters.plans_late += 1
+                        log.warning("%s: no plan of %s for tick %d: planning around its older plan", self.name, j,
+                                    self.handed[j])
+                    break
+                self._cv.wait(left)
+        if not mocap:
+            return {}
         got = {s: m for s, m in found.items() if m is not None}
         if len(got) < len(self.subjects):
             self.counters.mocap_missing += 1
         self.mocap_active = bool(got)
         return got
 
-    def _take_tokens(self, token_q: asyncio.Queue, first: TokenMsg | None = None) -> TokenMsg | None:
-        """Read the token stream up to the newest token for this drone; returns it (older ones for it are stale)."""
-        items = ([first] if first is not None else []) + [self._token_hold.popleft() for _ in range(len(self._token_hold))]
-        while not token_q.empty():
-            items.append(token_q.get_nowait()[1])
-        mine = [i for i, tok in enumerate(items) if tok.holder == self.name and tok.shot == self.keys.shot]
-        if not mine:
-            for tok in items:
-                self._note_token(tok)
+    def _on_traffic(self, item) -> None:
+        """The token traffic, in order, on its subscription's Zenoh thread; a token for this drone is its turn, run here.
+
+        The traffic is the coordinator's ``TokenMsg`` s and every holder's ``TokenDoneMsg`` in
+        one ordered stream. A token is this drone's when it names it as holder, or when this
+        drone is in a token's chain and its predecessor's done (same tick, that seq) arrives:
+        then the token is handed on without the coordinator. The turn runs on this thread, so
+        nothing but Zenoh stands between a hand-over and the solve (the event loop keeps serving
+        commands, heartbeats and the watchdog); traffic that arrives meanwhile waits, in order.
+        A token of a tick older than the coordinator's newest tick is stale (that tick is over).
+        """
+        msg = item.payload
+        tok = self._note_traffic(msg)
+        if not self.ready:
+            return
+        if self._pending is not None and self._round_over(msg):
+            with self.turn_lock:
+                self._after_turn()
+        if tok is None:
+            if isinstance(msg, TokenMsg) and self.name in msg.chain and int(msg.tick) >= self.clock_tick:
+                # this drone plans later in this tick: everything but the others' plans now, while they plan
+                with self.turn_lock:
+                    try:
+                        self._prepare(int(msg.tick), float(msg.t))
+                    except Exception:  # noqa: BLE001 - the turn prepares again and reports it
+                        log.exception("%s: preparing tick %d failed", self.name, msg.tick)
+                        self._prepared = None
+            return
+        if int(tok.tick) < self.clock_tick:
+            self.counters.stale_tokens += 1
+            return
+        if self.hovering:
+            log.warning("%s: the coordinator is back: planning again (tick %d)", self.name, tok.tick)
+        self._turn(tok, item.at)
+        if self.coordinator_seen and not self.coordinator_alive:
+            self._hover("the coordinator is gone")
+
+    def _round_over(self, msg: Any) -> bool:
+        """Whether `msg` ends the round this drone's pending turn belongs to (or shows it is over)."""
+        last = self._round_last
+        if last is None:
+            return True
+        if isinstance(msg, TokenMsg) and int(msg.tick) == last[1]:
+            # the chain was broken and sent again: a new last holder
+            self._round_last = ((msg.chain[-1] if msg.chain else msg.holder), last[1])
+            return False
+        if int(msg.tick) > last[1]:
+            return True
+        return isinstance(msg, TokenDoneMsg) and msg.holder == last[0] and int(msg.tick) == last[1]
+
+    def _note_traffic(self, item: Any) -> TokenMsg | None:
+        """Note one token or done; the token it gives this drone, if any (a duplicate of a tick already planned: None)."""
+        self.last_coord_s = time.monotonic()
+        tok: TokenMsg | None = None
+        if isinstance(item, TokenMsg):
+            if item.shot != self.keys.shot:
+                return None
+            if item.holder == self.name:
+                tok = item
+            elif item.holder in self.order:
+                self.handed[item.holder] = max(self.handed.get(item.holder, -1), int(item.tick))
+            chain = [item.holder, *item.chain]
+            if self.name in chain[1:]:
+                j = chain.index(self.name)
+                trigger = (chain[j - 1], int(item.tick), int(item.seq) + j - 1)
+                relay = TokenMsg(shot=item.shot, tick=item.tick, t=item.t, holder=self.name, seq=item.seq + j,
+                                 deadline_s=item.deadline_s, chain=chain[j + 1:])
+                self._relays[trigger] = relay
+                while len(self._relays) > 64:  # hand-overs that never came (the predecessor was skipped)
+                    del self._relays[next(iter(self._relays))]
+                if trigger in self._dones_seen:  # its done overtook the token (another path in a peer mesh)
+                    tok = relay
+        elif isinstance(item, TokenDoneMsg) and item.holder in self.order:
+            key = (item.holder, int(item.tick), int(item.seq))
+            if item.holder != self.name:
+                self.handed[item.holder] = max(self.handed.get(item.holder, -1), int(item.tick))
+            self._dones_seen.append(key)
+            tok = self._relays.pop(key, None)
+        if tok is None:
             return None
-        last = mine[-1]
-        for tok in items[:last]:
-            self._note_token(tok)
-        self.counters.stale_tokens += len(mine) - 1
-        self._token_hold.extend(items[last + 1:])  # after this drone's token: for the next turn
-        self.last_coord_s = time.monotonic()
-        return items[last]
-
-    def _note_token(self, tok: TokenMsg) -> None:
-        self.last_coord_s = time.monotonic()
-        if tok.shot == self.keys.shot and tok.holder != self.name and tok.holder in self.order:
-            self.handed[tok.holder] = max(self.handed.get(tok.holder, -1), int(tok.tick))
-
-    def _neighbour_plans(self) -> dict[str, Any]:
-        out = {}
-        for name, n in self.newest.items():
-            if n.plan is None:
-                n.plan = n.msg.to_plan()
-            out[name] = n.plan
-        return out
+        for trig in [t for t in self._relays if t[1] < int(tok.tick)]:
+            del self._relays[trig]
+        if (int(tok.tick), int(tok.seq)) in self._taken:  # the same turn twice (a relay and an explicit token)
+            self.counters.duplicate_tokens += 1
+            return None
+        return tok
 
     # ------------------------------------------------------------------ a turn
-    async def _turn(self, tok: TokenMsg, received: float) -> None:
+    def _observe(self, tick: int, t: float) -> None:
+        """This tick's observations into the filters, once per tick (under the turn lock): ``self._observed``."""
+        if self._observed is not None and self._observed[0] == tick:
+            return
+        brain, link = self.brain, self.link
+        seen = self._gather(t, plans=False)
+        if self.filter_tick is not None and tick > self.filter_tick:
+            # ticks went by without a turn (a late round in real time, or this drone was skipped):
+            # keep the filters on the shot clock, as the simulator predicts them every tick
+            for _ in range(min(tick - self.filter_tick, MAX_CATCH_UP_TICKS)):
+                brain.predict()
+            self.filter_tick = tick
+        for s in self.subjects:  # the shot's order, as the simulator
+            m = seen.get(s)
+            if m is not None:
+                brain.observe_subject(s, m.position)
+        self._apply_position_fix()
+        ls = link.state()
+        x_true = link.true_state()
+        brain.observe_self(ls.x)
+        self._observed = (tick, seen, ls, x_true)
+
+    def _prepare(self, tick: int, t: float) -> None:
+        """Observe, then plan up to the other drones' plans (``self._prepared``), once per tick."""
+        self._after_turn()  # the previous turn's twin step and filter prediction come first
+        self._observe(tick, t)
+        if self._prepared is None or self._prepared[0] != tick:
+            t0 = time.monotonic()
+            prep = self.brain.prepare(t)
+            self._prepared = (tick, prep, time.monotonic() - t0)
+
+    def _turn(self, tok: TokenMsg, received: float) -> None:
+        """One turn, on the token traffic's thread: gather, plan, publish the plan, fly u0, hand the token on, then the rest."""
         from agent.core import select_neighbours
 
         brain, link, shot = self.brain, self.link, self.shot
-        async with self.lock:
+        with self.turn_lock:
             tick, t = int(tok.tick), float(tok.t)
-            seen = await self._gather(t)
-            if self.filter_tick is not None and tick > self.filter_tick:
-                # ticks went by without a turn (a late round in real time, or this drone was skipped):
-                # keep the filters on the shot clock, as the simulator predicts them every tick
-                for _ in range(min(tick - self.filter_tick, MAX_CATCH_UP_TICKS)):
-                    brain.predict()
-            for s in self.subjects:  # the shot's order, as the simulator
-                m = seen.get(s)
-                if m is not None:
-                    brain.observe_subject(s, m.position)
-            ls = link.state()
-            x_true = link.true_state()
-            brain.observe_self(ls.x)
-            newest = self._neighbour_plans()
-            used = {n: int(v.msg.tick) for n, v in self.newest.items()}
-            nb = select_neighbours(shot.options.coordination, self.order, self.name, newest,
-                                   mutual_visibility=shot.options.mutual_visibility)
-            t0 = time.perf_counter()
+            self._taken.append((tick, int(tok.seq)))
             try:
-                plan = await asyncio.to_thread(brain.plan, t, nb)
+                self._prepare(tick, t)  # done already if this drone was in the chain
+                _, seen, ls, x_true = self._observed
+                prep, prep_s = self._prepared[1:]
+                self._prepared = None
+                self._gather(t, mocap=False)
+                with self._cv:
+                    held = dict(self.newest)
+                newest = {n: v.plan if v.plan is not None else v.convert() for n, v in held.items()}
+                used = {n: int(v.msg.tick) for n, v in held.items()}
+                nb = select_neighbours(shot.options.coordination, self.order, self.name, newest,
+                                       mutual_visibility=shot.options.mutual_visibility)
+                t0 = time.monotonic()
+                plan = brain.finish(prep, nb)
             except Exception:  # noqa: BLE001 - a planner bug must not take the drone's process down
                 log.exception("%s: planning tick %d failed", self.name, tick)
+                self._prepared = None
                 self._hover("planning failed")
                 self.pub_done.put(encode(TokenDoneMsg(holder=self.name, tick=tick, seq=tok.seq, ok=False)))
                 return
-            plan_ms = (time.perf_counter() - t0) * 1e3
+            plan_ms = (time.monotonic() - t0 + prep_s) * 1e3
             self.pub_plan.put(encode(PlanMsg.from_plan(plan, tick=tick, dt=self.dt)))
             link.send_inputs(plan.u0)
             ok = not plan.status.startswith("fallback")
             if brain.planner.landing and not self.landing_commanded and not self._simulated():
                 # a real drone lands with its own Landing command (the planner only descends);
-                # the link waits for the confirmation, so off the event loop
+                # the link waits for the confirmation, so on a thread of its own
                 self.landing_commanded = True
-                asyncio.get_running_loop().run_in_executor(None, self._land_link)
+                threading.Thread(target=self._land_link, name=f"land-{self.name}", daemon=True).start()
             self.pub_done.put(encode(TokenDoneMsg(holder=self.name, tick=tick, seq=tok.seq, ok=ok)))
-            turn_ms = (time.perf_counter() - received) * 1e3
-            # off the critical path: the next holder already has the token. Yield first, so the hand-over
-            # reaches the router and the coordinator before this work competes with them for the CPU.
-            await asyncio.sleep(HANDOVER_YIELD_S)
+            self.token_at, self.done_at = received, time.monotonic()
+            turn_ms = (self.done_at - received) * 1e3
             self.flying = True
             self.hovering = False
             self.counters.turns += 1
-            cost = float(brain.planner.stage_cost(x_true if x_true is not None else ls.x, plan.u0))
-            x_next = None
-            if not link.realtime:
-                if self.twin_tick is None:
-                    self.twin_tick = tick
-                steps = tick + 1 - self.twin_tick
-                if steps > 0:
-                    link.wait(steps * self.dt)
-                    self.twin_tick = tick + 1
-                x_next = link.true_state()
-            brain.predict()
-            self.filter_tick = tick + 1
-            self.last_tick = tick
-            self._publish_turn(tick, t, ls, x_true, x_next, plan, plan_ms, turn_ms, cost, seen, newest, used)
+            # the rest (advance a lockstep twin, predict the filters, publish state, stats and trace)
+            # waits until the round is over, so that it does not take CPU from the drones still planning
+            self._pending = (tick, t, ls, x_true, plan, plan_ms, turn_ms, seen, newest, used)
+            self._pending_since = time.monotonic()
+            self._round_last = (tok.chain[-1] if tok.chain else self.name, tick)
+            if not tok.chain:
+                self._after_turn()
+
+    def _after_turn(self) -> None:
+        """The work of the newest turn that waited for the round's end (under the turn lock; nothing pending: no-op)."""
+        if self._pending is None:
+            return
+        tick, t, ls, x_true, plan, plan_ms, turn_ms, seen, newest, used = self._pending
+        self._pending = None
+        brain, link = self.brain, self.link
+        cost = float(brain.planner.stage_cost(x_true if x_true is not None else ls.x, plan.u0))
+        x_next = None
+        if not link.realtime:
+            if self.twin_tick is None:
+                self.twin_tick = tick
+            steps = tick + 1 - self.twin_tick
+            if steps > 0:
+                link.wait(steps * self.dt)
+                self.twin_tick = tick + 1
+            x_next = link.true_state()
+        brain.predict()
+        self.filter_tick = tick + 1
+        self.last_tick = tick
+        self._publish_turn(tick, t, ls, x_true, x_next, plan, plan_ms, turn_ms, cost, seen, newest, used)
 
     def _publish_turn(self, tick, t, ls, x_true, x_next, plan, plan_ms, turn_ms, cost, seen, newest, used) -> None:
         from agent.mpcc import camera, model
@@ -526,30 +674,16 @@ class Agent:
             x_next=None if x_next is None else np.asarray(x_next, dtype=float).tolist(),
             x_meas=x.tolist(), u=np.asarray(plan.u0, dtype=float).tolist(), status=plan.status,
             slack_max=float(plan.slack_max), solve_ms=float(plan.solve_ms), plan_ms=plan_ms, turn_ms=turn_ms, cost=cost,
+            token_at=self.token_at, done_at=self.done_at,
             framing=framing, rail_version=int(self.brain.planner.rail_version), rail=self.rail_points,
             neighbour_ticks=used, mocap_seen=sorted(seen))))
 
     # ------------------------------------------------------------------ loops
-    async def _token_loop(self, token_q: asyncio.Queue) -> None:
-        while True:
-            if not self._token_hold:
-                _, first = await token_q.get()
-            else:
-                first = None
-            received = time.perf_counter()
-            tok = self._take_tokens(token_q, first)
-            if tok is None:
-                continue
-            if self.hovering:
-                log.warning("%s: the coordinator is back: planning again (tick %d)", self.name, tok.tick)
-            await self._turn(tok, received)
-            if self.coordinator_seen and not self.coordinator_alive:
-                self._hover("the coordinator is gone")
-
     async def _tick_loop(self, tick_q: asyncio.Queue) -> None:
         while True:
             _, msg = await tick_q.get()
             self.mode = msg.mode
+            self.clock_tick = int(msg.tick)  # the newest, not the largest: a coordinator may restart elsewhere
             self.last_coord_s = time.monotonic()
 
     def _hover(self, why: str) -> None:
@@ -588,11 +722,19 @@ class Agent:
     async def _watchdog_loop(self) -> None:
         while True:
             await asyncio.sleep(0.02)
-            now = time.monotonic()
-            if self.flying and not self.hovering and not self.lock.locked() and now - self.last_coord_s > self.cfg.watchdog_s:
-                self._hover(f"no token or tick for {self.cfg.watchdog_s:.2f} s")
-            if now - self.last_publish_s > HEARTBEAT_S and not self.lock.locked():
-                self._publish_idle()
+            if not self.turn_lock.acquire(blocking=False):
+                continue  # a turn runs: it is not stale, and it publishes
+            try:
+                now = time.monotonic()
+                if self._pending is not None and now - self._pending_since > PENDING_MAX_S:
+                    self._after_turn()
+                self._apply_position_fix()
+                if self.flying and not self.hovering and now - self.last_coord_s > self.cfg.watchdog_s:
+                    self._hover(f"no token or tick for {self.cfg.watchdog_s:.2f} s")
+                if now - self.last_publish_s > HEARTBEAT_S:
+                    self._publish_idle()
+            finally:
+                self.turn_lock.release()
 
     async def _coordinator_loop(self, q: asyncio.Queue) -> None:
         while True:
@@ -601,24 +743,28 @@ class Agent:
             if ev.alive:
                 self.coordinator_seen = True
                 self.last_coord_s = time.monotonic()
-            elif not self.lock.locked():
-                self._hover("the coordinator's liveliness token vanished")
+            elif self.turn_lock.acquire(blocking=False):  # else the turn in progress hovers when it ends
+                try:
+                    self._hover("the coordinator's liveliness token vanished")
+                finally:
+                    self.turn_lock.release()
 
     # ------------------------------------------------------------------ the service
     async def serve(self, stop: asyncio.Event) -> int:
         session, bridge = await open_service_bridge(self.cfg.zenoh)
         try:
             k = self.keys
-            plan_q = bridge.subscribe(k.all_plans, PlanMsg)
-            mocap_q = bridge.subscribe(k.all_mocap, MocapMsg)
-            token_q = bridge.subscribe(k.token, TokenMsg)
+            # the turn's inputs and the turn itself on Zenoh's threads (see _on_traffic)
+            bridge.subscribe_direct(k.all_plans, PlanMsg, self._on_plan)
+            bridge.subscribe_direct(k.all_mocap, MocapMsg, self._on_mocap)
             tick_q = bridge.subscribe(k.tick, TickMsg)
             coord_q = bridge.liveliness(self.ext.coordinator_alive, history=True)
-            self.pub_plan = reliable_publisher(bridge, k.plan(self.name))
+            # its own plan and hand-back would wake this process at the hand-over: not delivered to it
+            self.pub_plan = reliable_publisher(bridge, k.plan(self.name), remote_only=True)
             self.pub_state = bridge.publisher(k.state(self.name), express=False)
             self.pub_stats = bridge.publisher(k.stats(self.name), express=False)
-            self.pub_done = reliable_publisher(bridge, k.token_done)
-            self.pub_trace = reliable_publisher(bridge, self.ext.trace(self.name), express=False)
+            self.pub_done = reliable_publisher(bridge, k.token_done, remote_only=True)
+            self.pub_trace = reliable_publisher(bridge, self.ext.trace(self.name), express=False, record=True)
             x0 = await self._resume_x0(bridge)
             try:
                 self.link = self._open_link(x0)
@@ -628,14 +774,13 @@ class Agent:
                 return 1
             await asyncio.to_thread(self._warm_up)
             try:
+                self.ready = True
+                bridge.subscribe_direct(k.token_traffic, TokenTraffic, self._on_traffic)
                 bridge.queryable(k.cmds(self.name), self.on_command)
                 bridge.declare_token(k.agent(self.name))
                 log.info("%s: ready (link %s)", self.name, self.cfg.link_uri)
                 async with asyncio.TaskGroup() as tg:
-                    tasks = [tg.create_task(self._token_loop(token_q)),
-                             tg.create_task(self._plans_loop(plan_q)),
-                             tg.create_task(self._mocap_loop(mocap_q)),
-                             tg.create_task(self._tick_loop(tick_q)),
+                    tasks = [tg.create_task(self._tick_loop(tick_q)),
                              tg.create_task(self._coordinator_loop(coord_q)),
                              tg.create_task(self._watchdog_loop()),
                              tg.create_task(publish_health(bridge, self.ext, f"agent-{self.name}",
@@ -644,8 +789,9 @@ class Agent:
                     for task in tasks:
                         task.cancel()
             finally:
+                self.ready = False
                 bridge.close()
-                await asyncio.to_thread(self.link.close)
+                await asyncio.to_thread(self._close_link)
             log.info(drops_line(f"agent {self.name}") + f"; commands applied {self.counters.applied}, "
                      f"refused {self.counters.refused}")
             return 0

@@ -21,6 +21,14 @@ Semantics
   appears in exactly one of those.
 - *Real time*: a ``start_tick`` while the previous tick is still running is a late round:
   it is counted (``late_rounds``) and dropped, never queued up; the running tick carries on.
+- *Relay*: every token sent names the holders that follow it this tick (``chain``), each with
+  the next seq. The agents hand the token straight on: the next in the chain takes the token
+  from its predecessor's done (``TokenDoneMsg`` of that holder, tick and seq) without waiting
+  for the coordinator, and the ring records that hand-over as a ``SendToken`` with
+  ``relayed=True`` (nothing to send; the deadline runs from the done). Whenever the chain the
+  agents know is broken (a holder skipped at its deadline or gone, a member gone before its
+  turn) the ring sends an explicit token to the next holder, with a fresh chain. Either way the
+  holder's seq is the same: its predecessor's seq plus one.
 - *Stale* dones (wrong holder, tick or seq, or no tick running) are ignored and counted
   (``stale_dones``); a matching done after the deadline but before ``on_timeout`` is still
   taken (nobody else holds the token yet) and counted in ``late_dones``.
@@ -40,13 +48,19 @@ __all__ = ["Action", "SendToken", "TickComplete", "TickRecord", "TokenRing"]
 
 @dataclass(frozen=True)
 class SendToken:
-    """Give the token to `holder` for `tick`; it must hand it back by `deadline` (``now`` units) quoting `seq`."""
+    """Give the token to `holder` for `tick`; it must hand it back by `deadline` (``now`` units) quoting `seq`.
+
+    `chain`: the holders after it this tick, in order (they take the token from each other's
+    dones). ``relayed``: the holder already has it from its predecessor's done; send nothing.
+    """
 
     tick: int
     holder: str
     seq: int
     deadline: float
     budget_s: float
+    chain: tuple[str, ...] = ()
+    relayed: bool = False
 
 
 @dataclass(frozen=True)
@@ -111,6 +125,8 @@ class TokenRing:
         self._holder: str | None = None
         self._deadline: float | None = None
         self._outcome: dict[str, str] = {}
+        self._successor: dict[str, str] = {}  # holder -> who takes the token from its done (the chain sent)
+        self.relayed = 0
         self.stale_dones = 0
         self.late_dones = 0
         self.holder_timeouts = 0
@@ -161,6 +177,7 @@ class TokenRing:
             "ticks_completed": self.ticks_completed, "missed_deadlines": self.missed_deadlines,
             "holder_timeouts": self.holder_timeouts, "late_rounds": self.late_rounds,
             "stale_dones": self.stale_dones, "late_dones": self.late_dones, "ignored_joins": self.ignored_joins,
+            "relayed": self.relayed,
         }
 
     # ------------------------------------------------------------------ events
@@ -188,7 +205,7 @@ class TokenRing:
         if self._deadline is not None and now > self._deadline:
             self.late_dones += 1
         self._outcome[holder] = _PLANNED if ok else _FAILED
-        return self._advance(now)
+        return self._advance(now, after=holder)
 
     def on_timeout(self, now: float) -> Action:
         """The holder's deadline may have passed: skip it if so (a call before the deadline does nothing)."""
@@ -220,20 +237,31 @@ class TokenRing:
         return None
 
     # ------------------------------------------------------------------ internals
-    def _advance(self, now: float) -> Action:
-        """Token to the next member in the queue, or the tick is complete."""
+    def _advance(self, now: float, after: str | None = None) -> Action:
+        """Token to the next member in the queue, or the tick is complete.
+
+        `after`: the holder whose done this is; if the next member is its successor in the chain
+        the agents were sent, they hand the token on themselves (``relayed``).
+        """
         if self._queue:
             holder = self._queue.pop(0)
             self._seq += 1
             self._holder = holder
             self._deadline = now + self.budget_s
+            chain = tuple(self._queue)
+            relayed = after is not None and self._successor.get(after) == holder
+            if relayed:
+                self.relayed += 1
+            else:
+                self._successor = dict(zip((holder, *chain), chain))
             return SendToken(tick=self._tick, holder=holder, seq=self._seq, deadline=self._deadline,
-                             budget_s=self.budget_s)
+                             budget_s=self.budget_s, chain=chain, relayed=relayed)
         by = {k: tuple(n for n in self.order if self._outcome.get(n) == k) for k in (_PLANNED, _FAILED, _MISSED, _LEFT, _ABSENT)}
         record = TickRecord(tick=self._tick, started=self._started, ended=now, planned=by[_PLANNED],
                             failed=by[_FAILED], missed=by[_MISSED], left=by[_LEFT], absent=by[_ABSENT])
         self._tick = self._holder = self._deadline = None
         self._queue = []
         self._outcome = {}
+        self._successor = {}
         self.ticks_completed += 1
         return TickComplete(record)

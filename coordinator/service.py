@@ -12,9 +12,12 @@ For each tick ``i`` (shot time ``t = i * dt``):
    alive, see the ``alive/scene`` token below);
 3. the ring hands the token round the live agents in the shot's drone order:
    ``TokenMsg(holder, tick, seq, deadline_s=budget)`` on ``token``; the holder plans, publishes
-   its plan, and answers ``TokenDoneMsg(holder, tick, seq, ok)``. A holder that misses its
-   deadline or whose liveliness token vanishes is skipped and recorded; one that (re)appears
-   takes part from the next tick;
+   its plan, and answers ``TokenDoneMsg(holder, tick, seq, ok)``. The token names the holders
+   after it (``chain``): each of those takes the token from its predecessor's done directly, so
+   a hand-over is one message from agent to agent, not two through the coordinator; the
+   coordinator follows along (deadlines run from each done). A holder that misses its deadline
+   or whose liveliness token vanishes is skipped and recorded, and the next holder then gets an
+   explicit token with a fresh chain; one that (re)appears takes part from the next tick;
 4. when every live member has planned or been skipped the tick is complete: the coordinator
    publishes its record, a :class:`RoundMsg` on ``round``.
 
@@ -101,10 +104,13 @@ log = logging.getLogger(__name__)
 LOCKSTEP_BUDGET_S = 5.0
 """A holder's time to plan in lockstep: generous (a first solve warms up), but bounded."""
 REALTIME_SHARE = 0.9
-FIRST_TICK_BUDGET_S = 1.0
-"""In real time the first tick is a cold start (the planner warms up over several SQP iterations):
-each holder gets this long, and the wall clock starts when that tick is complete."""
 """In real time the holders share this fraction of dt (the rest is the scene's and the wires')."""
+FIRST_TICK_BUDGET_S = 1.0
+COLD_START_TICKS = 3
+"""In real time the first ticks are a cold start (the planners warm up over several SQP iterations,
+Zenoh sets up its routes on the first messages of every key: measured, the second plan a drone
+publishes can wait 5-10 ms): each holder gets FIRST_TICK_BUDGET_S, and the wall clock starts
+when these ticks are complete."""
 # =========================================================================== the coordinator
 @dataclass
 class CoordinatorConfig:
@@ -223,8 +229,10 @@ class Coordinator:
     def _act(self, action: Any) -> bool:
         """Carry out a ring action; True when a tick completed."""
         if isinstance(action, SendToken):
-            self.pub_token.put(encode(TokenMsg(shot=self.keys.shot, tick=action.tick, t=action.tick * self.dt,
-                                               holder=action.holder, seq=action.seq, deadline_s=action.budget_s)))
+            if not action.relayed:  # a relayed token the agents hand on themselves
+                self.pub_token.put(encode(TokenMsg(shot=self.keys.shot, tick=action.tick, t=action.tick * self.dt,
+                                                   holder=action.holder, seq=action.seq, deadline_s=action.budget_s,
+                                                   chain=list(action.chain))))
             return False
         if isinstance(action, TickComplete):
             rec = action.record
@@ -237,7 +245,8 @@ class Coordinator:
                 wall_start=self._wall_start, planned=list(rec.planned), failed=list(rec.failed),
                 missed=list(rec.missed), left=list(rec.left), absent=list(rec.absent),
                 missed_deadlines=self.missed_deadlines, late_rounds=r.late_rounds + self.late_in_scene,
-                holder_timeouts=r.holder_timeouts, scene_timeouts=self.scene_timeouts)))
+                holder_timeouts=r.holder_timeouts, scene_timeouts=self.scene_timeouts,
+                started_at=rec.started, ended_at=rec.ended)))
             self._phase = "idle"
             return True
         return False
@@ -253,7 +262,7 @@ class Coordinator:
             states = self._startup_bridge.subscribe(self.keys.all_states, DroneStateMsg)
             self.pub_tick = reliable_publisher(bridge, self.keys.tick)
             self.pub_token = reliable_publisher(bridge, self.keys.token)
-            self.pub_round = reliable_publisher(bridge, self.ext.round, express=False)
+            self.pub_round = reliable_publisher(bridge, self.ext.round, express=False, record=True)
             bridge.declare_token(self.ext.coordinator_alive)
             async with asyncio.TaskGroup() as tg:
                 helpers = [tg.create_task(forward(live, inbox, "live")),
@@ -271,7 +280,8 @@ class Coordinator:
                 planned = {n: sum(n in r.planned for r in self.records) for n in self.order}
                 print(f"skyrail coordinator: shot complete: {self.ring.ticks_completed} tick(s), "
                       f"{self.missed_deadlines} missed deadline(s); planned: "
-                      + ", ".join(f"{n} {k}" for n, k in planned.items()), flush=True)
+                      + ", ".join(f"{n} {k}" for n, k in planned.items())
+                      + f"; {self.ring.relayed} hand-over(s) agent to agent", flush=True)
             return 0
         finally:
             await close_service_bridge(session, bridge)
@@ -324,8 +334,8 @@ class Coordinator:
         completed_before = self.ring.ticks_completed
         while True:
             now = loop.time()
-            if first and self.ring.ticks_completed > completed_before:  # the cold start is over: the clock starts
-                first = False
+            if first and self.ring.ticks_completed >= completed_before + COLD_START_TICKS:
+                first = False  # the cold start is over: the clock starts
                 self.ring.budget_s = self.budget_s
                 next_at = now
             if self._phase == "idle":
@@ -356,8 +366,8 @@ class Coordinator:
                 next_at += self.dt
                 continue
             deadlines = []
-            if self.cfg.realtime and not first and i < self.end_tick:
-                deadlines.append(next_at)
+            if self.cfg.realtime and i < self.end_tick and (not first or self._phase == "idle"):
+                deadlines.append(next_at)  # (during the cold start the next tick waits for this one)
             if self._phase == "scene":
                 deadlines.append(self._scene_deadline)
             elif self._phase == "ring" and self.ring.deadline is not None:

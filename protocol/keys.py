@@ -171,6 +171,11 @@ class ShotKeys:
     def tick(self) -> str:
         return f"{self.prefix}/tick"
 
+    @property
+    def token_traffic(self) -> str:
+        """``token`` and ``token_done`` in one subscription (so their order is kept): ``TokenTraffic``."""
+        return f"{self.prefix}/token$*"
+
     # wildcards
     @property
     def all_agents(self) -> str:

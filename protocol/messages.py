@@ -54,6 +54,7 @@ __all__ = [
     "PlanMsg",
     "RailCmd",
     "SCHEMA_VERSION",
+    "TokenTraffic",
     "STATS",
     "SUPPORTED_VERSIONS",
     "SolveStatsMsg",
@@ -222,6 +223,11 @@ class TokenMsg(_Message, tag="token", kw_only=True):
     ``seq`` in its ``TokenDoneMsg``. ``deadline_s`` is the holder's budget, in seconds from
     receipt (a relative budget, so no clock is shared between machines). ``t`` is the shot
     clock (s) of the tick.
+
+    ``chain`` names the drones that plan after `holder` in this tick, in order: each takes the
+    token straight from its predecessor's ``TokenDoneMsg`` (same tick, seq one more than the
+    predecessor's, the same ``deadline_s``), without another ``TokenMsg``; the coordinator sends
+    a new ``TokenMsg`` only when that chain breaks (a holder skipped or gone).
     """
 
     shot: str
@@ -230,6 +236,7 @@ class TokenMsg(_Message, tag="token", kw_only=True):
     holder: str
     seq: int
     deadline_s: float
+    chain: list[str] = []
 
 
 class TokenDoneMsg(_Message, tag="token_done", kw_only=True):
@@ -289,6 +296,9 @@ class CmdReply(_Message, tag="cmd.reply", kw_only=True):
     reason: str = ""
 
 
+TokenTraffic = TokenMsg | TokenDoneMsg
+"""The token's messages, decoded as one family (one subscription keeps their order)."""
+
 Command = FramingCmd | RailCmd | LandCmd
 """The operator commands, decoded as one family (one queryable serves ``cmd/<drone>/*``)."""
 
@@ -312,7 +322,7 @@ _ENCODER = msgspec.msgpack.Encoder(enc_hook=_enc_hook)
 
 _FAMILIES: tuple[Any, ...] = (
     PlanMsg, DroneStateMsg, SolveStatsMsg, MocapMsg, TokenMsg, TokenDoneMsg, TickMsg,
-    FramingCmd, RailCmd, LandCmd, CmdReply, Command, AnyMessage,
+    FramingCmd, RailCmd, LandCmd, CmdReply, Command, TokenTraffic, AnyMessage,
 )
 _DECODERS: dict[Any, msgspec.msgpack.Decoder] = {kind: msgspec.msgpack.Decoder(kind) for kind in _FAMILIES}
 

@@ -51,7 +51,9 @@ class RoundMsg(_Ext, tag="round", kw_only=True):
     ``round_ms``: from the first token hand-out to the tick's completion; ``wall_start``: Unix
     time (s) at which the ring started; the outcome lists name every drone of the order once;
     ``missed_deadlines`` (= ``holder_timeouts`` + ``late_rounds``), ``scene_timeouts`` (ticks
-    that started without the scene's go): the run's totals so far.
+    that started without the scene's go): the run's totals so far. ``started_at``, ``ended_at``:
+    ``time.monotonic()`` of the first hand-out and of the last hand-back's arrival (comparable
+    with a ``TraceMsg``'s ``token_at``/``done_at`` on one machine only: latency figures).
     """
 
     tick: int
@@ -68,6 +70,8 @@ class RoundMsg(_Ext, tag="round", kw_only=True):
     late_rounds: int = 0
     holder_timeouts: int = 0
     scene_timeouts: int = 0
+    started_at: float = 0.0
+    ended_at: float = 0.0
 
 
 class TraceMsg(_Ext, tag="trace", kw_only=True):
@@ -79,6 +83,8 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
     screen_y, distance_m, weight]``; ``rail``: the rail points in force, ``rail_version`` counting
     replacements; ``plan_ms``: wall time of the whole planning step (parameters and solve);
     ``turn_ms``: from the token's arrival to the hand-back (what the agent adds to the round);
+    ``token_at``, ``done_at``: ``time.monotonic()`` when the token reached the process and when it
+    was handed on (comparable between processes on one machine only: latency figures);
     ``neighbour_ticks``: the tick of each other drone's plan this turn planned against;
     ``mocap_seen``: the subjects measured at this tick's time; ``cost``: the stage cost of the true state and the input (closed-loop cost).
     """
@@ -96,6 +102,8 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
     solve_ms: float
     plan_ms: float
     turn_ms: float = 0.0
+    token_at: float = 0.0
+    done_at: float = 0.0
     cost: float
     framing: list[tuple[str, float, float, float, float]]
     rail_version: int
@@ -238,14 +246,25 @@ def run_service(name: str, serve: Callable[[asyncio.Event], Awaitable[int]]) -> 
         return 130
 
 
-def reliable_publisher(bridge: AsyncBridge, key: str, *, express: bool = True) -> zenoh.Publisher:
+PLANNING_PRIORITY = zenoh.Priority.INTERACTIVE_HIGH
+"""The planning round's messages (tick, mocap, token, token_done, plan): one priority, so their order holds."""
+RECORD_PRIORITY = zenoh.Priority.DATA_LOW
+"""What is kept for the report (trace, round): a burst of it never delays the planning round."""
+
+
+def reliable_publisher(bridge: AsyncBridge, key: str, *, express: bool = True, record: bool = False,
+                       remote_only: bool = False) -> zenoh.Publisher:
     """A publisher whose messages must arrive: ``CongestionControl.BLOCK`` (Zenoh's default, DROP, discards a message
     that waits more than 1 ms for one of the 2 batches of a link's queue, which a loaded 2-core machine hits).
 
-    For the protocol's own messages (tick, token, token_done, plan, mocap, trace, round); monitoring
-    data (state, stats, health) stays on ``bridge.publisher`` (DROP). Undeclared when the bridge closes.
+    For the protocol's own messages: the planning round's (tick, token, token_done, plan, mocap) at
+    :data:`PLANNING_PRIORITY`; with ``record`` the records (trace, round) at :data:`RECORD_PRIORITY`,
+    so that a slow recorder that fills its queue (BLOCK waits) holds up only the records, never
+    a hand-over. Monitoring data (state, stats, health) stays on ``bridge.publisher`` (DROP).
+    ``remote_only``: not delivered back to the publishing process. Undeclared when the bridge closes.
     """
-    return bridge.publisher(key, express=express, block=True)
+    return bridge.publisher(key, express=express, block=True, priority=RECORD_PRIORITY if record else PLANNING_PRIORITY,
+                            remote_only=remote_only)
 
 
 async def open_service_bridge(cfg: zenoh.Config) -> tuple[zenoh.Session, AsyncBridge]:

@@ -57,6 +57,7 @@ __all__ = [
     "Received",
     "Request",
     "SessionError",
+    "Stamped",
     "add_zenoh_arguments",
     "describe",
     "listen_endpoints",
@@ -241,6 +242,14 @@ class Received(NamedTuple):
     payload: Any
 
 
+class Stamped(NamedTuple):
+    """A sample from a ``stamped`` subscription: key, payload and ``at``, ``time.monotonic()`` when Zenoh handed it over."""
+
+    key: str
+    payload: Any
+    at: float
+
+
 class LivelinessEvent(NamedTuple):
     """A liveliness token appeared (``alive``) or vanished, at `key`."""
 
@@ -332,12 +341,13 @@ class AsyncBridge:
             raise RuntimeError("AsyncBridge is closed")
 
     # -- pub/sub
-    def subscribe(self, key: str, kind: Any = None, *, maxsize: int = 0) -> asyncio.Queue[Received]:
+    def subscribe(self, key: str, kind: Any = None, *, maxsize: int = 0, stamped: bool = False) -> asyncio.Queue[Received]:
         """A queue of ``Received(key, payload)`` for every PUT on `key` (wildcards allowed).
 
         Without `kind` the payload is bytes. With a message `kind` (e.g. ``PlanMsg``) it is
         decoded on the Zenoh thread and the payload is the message; undecodable ones are dropped,
         counted in ``self.stats`` and logged once per key. DELETE samples are ignored.
+        ``stamped``: items are :class:`Stamped`, with the arrival time (for latency figures).
         """
         self._check_open()
         queue: asyncio.Queue[Received] = asyncio.Queue(maxsize)
@@ -348,21 +358,50 @@ class AsyncBridge:
             try:
                 if sample.kind != zenoh.SampleKind.PUT:
                     return
+                at = time.monotonic()
                 k = str(sample.key_expr)
                 data = sample.payload.to_bytes()
-                if kind is None:
-                    self._post(put, Received(k, data))
-                else:
-                    msg = messages.decode(data, kind, key=k, stats=stats)
-                    if msg is not None:
-                        self._post(put, Received(k, msg))
+                if kind is not None:
+                    data = messages.decode(data, kind, key=k, stats=stats)
+                    if data is None:
+                        return
+                self._post(put, Stamped(k, data, at) if stamped else Received(k, data))
             except Exception:  # noqa: BLE001 - never let a callback die on Zenoh's thread
                 log.exception("subscriber callback on %s failed", key)
 
         self._keep(self.session.declare_subscriber(key, on_sample))
         return queue
 
-    def publisher(self, key: str, *, express: bool = True, block: bool = False) -> zenoh.Publisher:
+    def subscribe_direct(self, key: str, kind: Any, handler: Callable[[Stamped], None]) -> zenoh.Subscriber:
+        """Call ``handler(Stamped(key, msg, at))`` on Zenoh's thread for every decodable PUT on `key`.
+
+        For a critical path that must not wait for the event loop to wake up (an agent's turn).
+        Each subscription has its own thread: a handler that blocks holds up only its own
+        subscription, whose samples wait in order. Undecodable payloads are dropped and counted
+        as in :meth:`subscribe`; an exception in `handler` is logged, never raised into Zenoh;
+        after :meth:`close` nothing is called.
+        """
+        self._check_open()
+        stats = self.stats
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if self._closed:
+                return
+            try:
+                if sample.kind != zenoh.SampleKind.PUT:
+                    return
+                at = time.monotonic()
+                k = str(sample.key_expr)
+                msg = messages.decode(sample.payload.to_bytes(), kind, key=k, stats=stats)
+                if msg is not None:
+                    handler(Stamped(k, msg, at))
+            except Exception:  # noqa: BLE001 - never let a callback die on Zenoh's thread
+                log.exception("subscriber callback on %s failed", key)
+
+        return self._keep(self.session.declare_subscriber(key, on_sample))
+
+    def publisher(self, key: str, *, express: bool = True, block: bool = False,
+                  priority: zenoh.Priority | None = None, remote_only: bool = False) -> zenoh.Publisher:
         """A declared publisher on `key` (undeclared on close); ``pub.put(messages.encode(msg))``.
 
         ``block=True`` sets congestion control to BLOCK, for messages that must arrive (tick,
@@ -371,12 +410,20 @@ class AsyncBridge:
         (measured: 11 of 300 arrived); a lost token or plan would stall a lockstep shot. Keep the
         default (DROP) for monitoring data, so that a frozen subscriber never holds a publisher up.
 
+        ``priority``: Zenoh keeps a queue per priority on every link, so a burst on a low priority
+        never holds up a higher one (and order is kept only within one priority). ``remote_only``:
+        not delivered to this session's own subscribers (a process that does not need its own
+        messages back is not woken by them).
+
         Note: samples on *different* subscriptions arrive in no guaranteed order relative to each
         other (each subscription's callback runs on its own Zenoh thread).
         """
         self._check_open()
         cc = zenoh.CongestionControl.BLOCK if block else zenoh.CongestionControl.DROP
-        return self._keep(self.session.declare_publisher(key, express=express, congestion_control=cc))
+        extra: dict[str, Any] = {} if priority is None else {"priority": priority}
+        if remote_only:
+            extra["allowed_destination"] = zenoh.Locality.REMOTE
+        return self._keep(self.session.declare_publisher(key, express=express, congestion_control=cc, **extra))
 
     async def wait_matching(self, entity: zenoh.Publisher | zenoh.Querier, timeout: float = 2.0) -> bool:
         """Wait (at most `timeout` s) until a publisher has a matching subscriber, or a querier a queryable.

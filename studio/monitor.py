@@ -32,7 +32,7 @@ from typing import Any
 from protocol.runtime import ExtKeys, HealthMsg, decode_ext
 from protocol import messages
 from protocol.keys import ShotKeys, parse
-from protocol.messages import DroneStateMsg, SolveStatsMsg, TokenMsg
+from protocol.messages import DroneStateMsg, SolveStatsMsg, TokenDoneMsg, TokenMsg, TokenTraffic
 from protocol.zenoh_glue import AsyncBridge, SessionError, open_session
 
 __all__ = ["MonitorView", "add_arguments", "run"]
@@ -56,6 +56,7 @@ class MonitorView:
     states: dict[str, DroneStateMsg] = field(default_factory=dict)
     token: TokenMsg | None = None
     token_at: float = 0.0
+    holder: str | None = None
     health: dict[str, HealthMsg] = field(default_factory=dict)
 
     def feed_live(self, key: str, alive: bool) -> None:
@@ -72,13 +73,22 @@ class MonitorView:
     def feed_state(self, msg: DroneStateMsg) -> None:
         self.states[msg.drone] = msg
 
-    def feed_token(self, msg: TokenMsg, now: float) -> None:
-        self.token, self.token_at = msg, now
+    def feed_token(self, msg: TokenMsg | TokenDoneMsg, now: float) -> None:
+        """A token, or a done (which hands the token along the newest token's chain, or back)."""
+        if isinstance(msg, TokenMsg):
+            self.token, self.token_at, self.holder = msg, now, msg.holder
+            return
+        if self.token is None or msg.tick != self.token.tick or msg.holder != self.holder:
+            return
+        chain = [self.token.holder, *self.token.chain]
+        k = chain.index(msg.holder) if msg.holder in chain else len(chain) - 1
+        self.holder = chain[k + 1] if k + 1 < len(chain) else None
+        self.token_at = now
 
     def token_holder(self, now: float) -> str | None:
         if self.token is None or now - self.token_at > TOKEN_FRESH_S:
             return None
-        return self.token.holder
+        return self.holder
 
     def drone_names(self) -> list[str]:
         names = [n for n, a in self.alive.items() if a] + list(self.stats)
@@ -138,7 +148,7 @@ async def _watch(args: argparse.Namespace, out) -> int:
             live = bridge.liveliness(keys.all_agents, history=True)
             stats = bridge.subscribe(keys.all_stats, SolveStatsMsg)
             states = bridge.subscribe(keys.all_states, DroneStateMsg)
-            token = bridge.subscribe(keys.token, TokenMsg)
+            token = bridge.subscribe(keys.token_traffic, TokenTraffic)
             health = bridge.subscribe(ext.all_health)
 
             def drain() -> None:

@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 
+import msgspec
 import pytest
 
 from studio.metrics import compute_metrics
@@ -57,6 +58,28 @@ def test_demo_gives_the_same_metrics_as_sim(tmp_path):
     for name in ("router", "scene", "coordinator", "agent-cam1", "agent-cam2"):
         assert (out / "logs" / f"{name}.log").exists()
     assert "applied rail command" in (out / "logs" / "agent-cam1.log").read_text()
+
+
+def test_four_drones_hand_the_token_on_themselves_and_still_fly_what_sim_flies(tmp_path):
+    """Fig. 7's four drones: every hand-over but the first goes agent to agent (the coordinator
+    only follows), each drone prepares its step while the others plan, and the result is the
+    simulator's to 1e-9."""
+    from benchmarks.solve_time import bench_shot
+
+    shot = bench_shot(4, 20, 16)
+    shot = msgspec.structs.replace(shot, solver=msgspec.structs.replace(shot.solver, compiled=False))
+    path = write_shot(tmp_path / "shot.toml", shot)
+    out = tmp_path / "demo"
+    r = skyrail("demo", str(path), "--out", str(out))
+    assert r.returncode == 0, r.stdout + r.stderr
+    demo = json.loads((out / "metrics.json").read_text())
+    sim = compute_metrics(shot, run_shot(shot))
+    assert demo["timing"]["missed_deadlines"] == 0
+    demo.pop("timing"), sim.pop("timing")
+    assert_same(json.loads(json.dumps(sim)), demo)
+    coord = (out / "logs" / "coordinator.log").read_text()
+    assert f"planned: cam1 {shot.ticks}, cam2 {shot.ticks}, cam3 {shot.ticks}, cam4 {shot.ticks}" in coord
+    assert f"; {3 * shot.ticks} hand-over(s) agent to agent" in coord, coord[-600:]
 
 
 def test_demo_fails_with_the_failing_childs_name_and_log(tmp_path):

@@ -155,3 +155,67 @@ def test_monitor_view_snapshot_is_the_contract_object():
     assert "cam2" not in snap["drones"] and snap["alive"] == ["cam1"]
     assert v.snapshot(12.0)["token_holder"] is None  # a token older than a second: nobody holds it
     assert "cam1" in v.table(10.5) and "token: cam1" in v.table(10.5)
+
+
+def test_monitor_view_follows_the_token_along_its_chain():
+    v = MonitorView()
+    v.feed_token(m.TokenMsg(shot="s", tick=5, holder="cam1", seq=3, deadline_s=0.1, chain=["cam2", "cam3"]), now=1.0)
+    v.feed_token(m.TokenDoneMsg(holder="cam1", tick=5, seq=3), now=1.01)
+    assert v.token_holder(1.02) == "cam2"
+    v.feed_token(m.TokenDoneMsg(holder="cam1", tick=4, seq=1), now=1.02)  # stale: ignored
+    assert v.token_holder(1.02) == "cam2"
+    v.feed_token(m.TokenDoneMsg(holder="cam2", tick=5, seq=4), now=1.03)
+    v.feed_token(m.TokenDoneMsg(holder="cam3", tick=5, seq=5), now=1.04)
+    assert v.token_holder(1.05) is None  # back with the coordinator
+
+
+# --------------------------------------------------------------------------- the agent's reading of the token traffic
+@pytest.fixture(scope="module")
+def cam3():
+    import zenoh
+
+    from agent.service import Agent, AgentConfig
+    from helpers import shipped
+
+    return Agent(AgentConfig(shot=shipped("fig7-four-drones"), drone="cam3", zenoh=zenoh.Config()))
+
+
+def test_the_agent_takes_the_token_from_its_predecessors_done(cam3):
+    a = cam3
+    shot = a.keys.shot
+    tok = m.TokenMsg(shot=shot, tick=7, t=0.35, holder="cam1", seq=100, deadline_s=0.01, chain=["cam2", "cam3", "cam4"])
+    assert a._note_traffic(tok) is None                                        # not this drone's turn yet
+    assert a._note_traffic(m.TokenDoneMsg(holder="cam1", tick=7, seq=100)) is None  # cam2's
+    assert a._note_traffic(m.TokenDoneMsg(holder="cam2", tick=7, seq=99)) is None   # not the seq the chain gives
+    mine = a._note_traffic(m.TokenDoneMsg(holder="cam2", tick=7, seq=101))
+    assert (mine.holder, mine.tick, mine.t, mine.seq, mine.deadline_s, mine.chain) == ("cam3", 7, 0.35, 102, 0.01, ["cam4"])
+    # the drones before it in this tick planned: their plans are waited for
+    assert a.handed["cam1"] == 7 and a.handed["cam2"] == 7 and "cam4" not in a.handed
+    # the coordinator's explicit token for the same turn (sent when it skipped someone) is not a second turn
+    a._taken.append((7, 102))
+    again = m.TokenMsg(shot=shot, tick=7, t=0.35, holder="cam3", seq=102, deadline_s=0.01, chain=["cam4"])
+    before = a.counters.duplicate_tokens
+    assert a._note_traffic(again) is None and a.counters.duplicate_tokens == before + 1
+    # a token of another shot is nobody's
+    assert a._note_traffic(m.TokenMsg(shot="other", tick=9, holder="cam3", seq=1, deadline_s=0.01)) is None
+
+
+def test_a_done_that_overtook_its_token_still_hands_it_on(cam3):
+    a = cam3
+    assert a._note_traffic(m.TokenDoneMsg(holder="cam2", tick=8, seq=105)) is None
+    tok = m.TokenMsg(shot=a.keys.shot, tick=8, t=0.4, holder="cam1", seq=104, deadline_s=0.01, chain=["cam2", "cam3"])
+    got = a._note_traffic(tok)
+    assert got is not None and got.holder == "cam3" and got.seq == 106 and got.chain == []
+
+
+def test_the_round_ends_at_the_last_holders_done_even_when_the_chain_is_sent_again(cam3):
+    a = cam3
+    a._round_last = ("cam4", 11)  # cam3's turn is done; its remaining work waits for the round's end
+    assert not a._round_over(m.TokenDoneMsg(holder="cam3", tick=11, seq=5))
+    # cam4 left before its turn: the coordinator sends the token on, to the drone after it
+    assert not a._round_over(m.TokenMsg(shot=a.keys.shot, tick=11, holder="cam5", seq=6, deadline_s=0.01))
+    assert a._round_last == ("cam5", 11)
+    assert not a._round_over(m.TokenDoneMsg(holder="cam4", tick=11, seq=6))
+    assert a._round_over(m.TokenDoneMsg(holder="cam5", tick=11, seq=6))
+    # and whatever belongs to a later tick shows the round is over (a last holder skipped at its deadline)
+    assert a._round_over(m.TokenMsg(shot=a.keys.shot, tick=12, holder="cam1", seq=7, deadline_s=0.01))

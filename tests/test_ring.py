@@ -23,10 +23,13 @@ def done(r: TokenRing, now: float, ok: bool = True):
 def test_a_tick_passes_the_token_in_order_and_completes():
     r = ring()
     a = r.start_tick(0, now=10.0)
-    assert a == SendToken(tick=0, holder="cam1", seq=1, deadline=10.0 + B, budget_s=B)
+    assert a == SendToken(tick=0, holder="cam1", seq=1, deadline=10.0 + B, budget_s=B, chain=("cam2", "cam3"))
     assert r.busy and r.holder == "cam1" and r.deadline == pytest.approx(10.1)
-    assert done(r, 10.01) == SendToken(tick=0, holder="cam2", seq=2, deadline=10.01 + B, budget_s=B)
-    assert done(r, 10.02).holder == "cam3"
+    # the agents hand the token on along the chain: the ring only records it (nothing to send)
+    assert done(r, 10.01) == SendToken(tick=0, holder="cam2", seq=2, deadline=10.01 + B, budget_s=B,
+                                       chain=("cam3",), relayed=True)
+    a = done(r, 10.02)
+    assert a.holder == "cam3" and a.relayed and a.chain == ()
     end = done(r, 10.03)
     assert isinstance(end, TickComplete)
     assert end.record == TickRecord(tick=0, started=10.0, ended=10.03, planned=ORDER)
@@ -34,7 +37,9 @@ def test_a_tick_passes_the_token_in_order_and_completes():
     assert not r.busy and r.holder is None and r.deadline is None and r.tick is None
     assert r.ticks_completed == 1 and r.missed_deadlines == 0
     # the next tick starts from the first again, seq keeps growing
-    assert r.start_tick(1, 11.0) == SendToken(tick=1, holder="cam1", seq=4, deadline=11.0 + B, budget_s=B)
+    assert r.start_tick(1, 11.0) == SendToken(tick=1, holder="cam1", seq=4, deadline=11.0 + B, budget_s=B,
+                                              chain=("cam2", "cam3"))
+    assert r.counters()["relayed"] == 2
 
 
 def test_the_shot_order_decides_not_the_join_order():
@@ -65,7 +70,9 @@ def test_a_missed_deadline_skips_the_holder():
     assert r.on_timeout(0.05) is None  # too early: nothing happens
     assert r.holder == "cam1"
     a = r.on_timeout(0.1)
+    # the chain is broken: an explicit token with a fresh chain, and the seq cam2 expected anyway
     assert a.holder == "cam2" and a.deadline == pytest.approx(0.2)
+    assert not a.relayed and a.chain == ("cam3",) and a.seq == 2
     assert r.holder_timeouts == 1 and r.missed_deadlines == 1
     # the late holder's done is now stale
     assert r.on_done("cam1", 0, 1, 0.11) is None and r.stale_dones == 1
@@ -106,7 +113,8 @@ def test_a_member_leaving_before_its_turn_is_skipped_and_one_that_planned_stays_
     r = ring()
     r.start_tick(0, 0.0)
     assert r.on_leave("cam3", 0.001) is None
-    done(r, 0.01)
+    a = done(r, 0.01)
+    assert a.holder == "cam2" and a.relayed and a.chain == ()  # cam2 still follows cam1
     assert r.on_leave("cam1", 0.011) is None  # already planned this tick
     rec = done(r, 0.02).record
     assert rec.planned == ("cam1", "cam2") and rec.left == ("cam3",)
@@ -117,6 +125,27 @@ def test_the_last_holder_leaving_completes_the_tick():
     r.start_tick(0, 0.0)
     end = r.on_leave("cam1", 0.01)
     assert isinstance(end, TickComplete) and end.record.left == ("cam1",)
+
+
+def test_a_member_gone_before_its_turn_breaks_the_chain_so_the_next_gets_an_explicit_token():
+    r = ring()
+    assert r.start_tick(0, 0.0).chain == ("cam2", "cam3")
+    r.on_leave("cam2", 0.001)  # cam3 would wait for cam2's done, which never comes
+    a = done(r, 0.01)
+    assert a.holder == "cam3" and not a.relayed and a.seq == 2 and a.chain == ()
+
+
+def test_relayed_hand_overs_follow_only_the_chain_last_sent():
+    order = ("a", "b", "c", "d")
+    r = TokenRing(order, B, members=order)
+    r.start_tick(0, 0.0)
+    r.on_timeout(0.2)  # a skipped: explicit token to b, chain (c, d)
+    a = done(r, 0.21)
+    assert a.holder == "c" and a.relayed
+    r.on_leave("d", 0.22)
+    end = done(r, 0.23)
+    assert isinstance(end, TickComplete) and end.record.missed == ("a",) and end.record.left == ("d",)
+    assert r.relayed == 1
 
 
 def test_a_rejoining_member_takes_part_from_the_next_tick():
@@ -228,10 +257,20 @@ class Checker:
         self.expected_stale = 0
         self.last_done: tuple[str, int, int] | None = None
         self.completed = 0
+        self.successor: dict[str, str] = {}  # from the newest explicit token's chain
+        self.done_by: str | None = None      # whose matching done produced this action
 
     def apply(self, action) -> None:
         r = self.ring
         if isinstance(action, SendToken):
+            if action.relayed:
+                assert self.done_by is not None and self.successor.get(self.done_by) == action.holder, \
+                    "relayed to a holder the agents do not know as the successor"
+            else:
+                self.successor = dict(zip((action.holder, *action.chain), action.chain))
+            # the chain is the rest of this tick's holders, in order
+            assert all(SHOT_ORDER.index(n) > SHOT_ORDER.index(action.holder) for n in action.chain)
+            assert list(action.chain) == sorted(action.chain, key=SHOT_ORDER.index)
             assert action.seq > self.last_seq
             self.last_seq = action.seq
             assert action.holder in self.live, "token sent to a member that is not live"
@@ -270,7 +309,9 @@ class Checker:
         elif kind == "done":
             if r.busy:
                 self.last_done = (r.holder, r.tick, r.seq)
+                self.done_by = r.holder
                 self.apply(r.on_done(r.holder, r.tick, r.seq, self.now, ok=arg))
+                self.done_by = None
             else:
                 self.expected_stale += 1
                 self.apply(r.on_done("a", 0, r.seq, self.now))
