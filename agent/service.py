@@ -227,7 +227,8 @@ class Agent:
         self.newest: dict[str, _Newest] = {}
         self.mocap: dict[str, collections.deque[MocapMsg]] = {s: collections.deque(maxlen=32) for s in self.subjects}
         self.mocap_active = False
-        self._relays: dict[tuple[str, int, int], TokenMsg] = {}  # (predecessor, tick, its seq) -> this drone's token
+        # (predecessor, tick, its seq) -> (this drone's token, the drones before it in the chain)
+        self._relays: dict[tuple[str, int, int], tuple[TokenMsg, list[str]]] = {}
         self._dones_seen: collections.deque[tuple[str, int, int]] = collections.deque(maxlen=64)
         self._taken: collections.deque[tuple[int, int]] = collections.deque(maxlen=8)  # (tick, seq) of turns taken
         self.clock_tick = -1  # the coordinator's newest tick
@@ -324,6 +325,16 @@ class Agent:
         reply = CmdReply(request_id=cmd.request_id, drone=self.name, applied=reason is None, reason=reason or "")
         return self.keys.cmd(self.name, verb or kind), encode(reply)
 
+    def _last_turn_out(self) -> None:
+        """At shutdown: wait (2 s at most) for a running turn, then publish what the newest turn left for its round's end."""
+        if self.turn_lock.acquire(timeout=2.0):
+            try:
+                self._after_turn()
+            except Exception as exc:  # noqa: BLE001 - the link or Zenoh may be going away too
+                log.warning("%s: the last turn's report was not published: %s", self.name, exc)
+            finally:
+                self.turn_lock.release()
+
     def _close_link(self) -> None:
         """Close the link once no turn uses it (a turn still running on a Zenoh thread gets 2 s to end)."""
         locked = self.turn_lock.acquire(timeout=2.0)
@@ -415,13 +426,14 @@ class Agent:
     def _wait_s(self) -> float:
         return CAUSAL_WAIT_LOCKSTEP_S if self.mode == "lockstep" else CAUSAL_WAIT_DT * self.dt
 
-    def _gather(self, t: float, *, mocap: bool = True, plans: bool = True) -> dict[str, MocapMsg]:
+    def _gather(self, t: float, *, mocap: bool = True, plans: bool = True, scene: bool = False) -> dict[str, MocapMsg]:
         """This tick's mocap of every subject and/or the plan of every drone's newest turn: waits (bounded) for them."""
         end = time.monotonic() + self._wait_s()
         with self._cv:
             while True:
                 found = {s: self._mocap_at(s, t) for s in self.subjects} if mocap else {}
-                mocap_missing = mocap and self.mocap_active and any(m is None for m in found.values())
+                # the scene published this tick's mocap before the token (the token says so), or it did last tick
+                mocap_missing = mocap and (scene or self.mocap_active) and any(m is None for m in found.values())
                 plans_missing = [j for j, k in self.handed.items()
                                  if self.lagging.get(j, -1) < k
                                  and (j not in self.newest or self.newest[j].msg.tick < k)] if plans else []
@@ -467,7 +479,7 @@ class Agent:
                 # this drone plans later in this tick: everything but the others' plans now, while they plan
                 with self.turn_lock:
                     try:
-                        self._prepare(int(msg.tick), float(msg.t))
+                        self._prepare(int(msg.tick), float(msg.t), bool(msg.scene))
                     except Exception:  # noqa: BLE001 - the turn prepares again and reports it
                         log.exception("%s: preparing tick %d failed", self.name, msg.tick)
                         self._prepared = None
@@ -479,7 +491,8 @@ class Agent:
             log.warning("%s: the coordinator is back: planning again (tick %d)", self.name, tok.tick)
         self._turn(tok, item.at)
         if self.coordinator_seen and not self.coordinator_alive:
-            self._hover("the coordinator is gone")
+            with self.turn_lock:
+                self._hover("the coordinator is gone")
 
     def _round_over(self, msg: Any) -> bool:
         """Whether `msg` ends the round this drone's pending turn belongs to (or shows it is over)."""
@@ -501,27 +514,34 @@ class Agent:
         if isinstance(item, TokenMsg):
             if item.shot != self.keys.shot:
                 return None
+            tick = int(item.tick)
+            self.clock_tick = tick  # the coordinator's newest tick (also after a restart at an earlier one)
             if item.holder == self.name:
                 tok = item
             elif item.holder in self.order:
-                self.handed[item.holder] = max(self.handed.get(item.holder, -1), int(item.tick))
+                self.handed[item.holder] = max(self.handed.get(item.holder, -1), tick)
+            # a token sent again in a tick replaces the chain: hand-overs it does not name are void
+            # (a member it skipped may still be running and hand on a token that is not its own)
+            for trig in [t for t in self._relays if t[1] == tick]:
+                del self._relays[trig]
             chain = [item.holder, *item.chain]
             if self.name in chain[1:]:
                 j = chain.index(self.name)
-                trigger = (chain[j - 1], int(item.tick), int(item.seq) + j - 1)
+                trigger = (chain[j - 1], tick, int(item.seq) + j - 1)
                 relay = TokenMsg(shot=item.shot, tick=item.tick, t=item.t, holder=self.name, seq=item.seq + j,
-                                 deadline_s=item.deadline_s, chain=chain[j + 1:])
-                self._relays[trigger] = relay
+                                 deadline_s=item.deadline_s, chain=chain[j + 1:], scene=item.scene)
+                self._relays[trigger] = (relay, chain[:j])
                 while len(self._relays) > 64:  # hand-overs that never came (the predecessor was skipped)
                     del self._relays[next(iter(self._relays))]
                 if trigger in self._dones_seen:  # its done overtook the token (another path in a peer mesh)
-                    tok = relay
+                    tok = self._take_relay(trigger)
         elif isinstance(item, TokenDoneMsg) and item.holder in self.order:
             key = (item.holder, int(item.tick), int(item.seq))
             if item.holder != self.name:
                 self.handed[item.holder] = max(self.handed.get(item.holder, -1), int(item.tick))
             self._dones_seen.append(key)
-            tok = self._relays.pop(key, None)
+            if key in self._relays:
+                tok = self._take_relay(key)
         if tok is None:
             return None
         for trig in [t for t in self._relays if t[1] < int(tok.tick)]:
@@ -531,13 +551,21 @@ class Agent:
             return None
         return tok
 
+    def _take_relay(self, trigger: tuple[str, int, int]) -> TokenMsg:
+        """This drone's token from its predecessor's done; every drone before it in the chain planned this tick."""
+        relay, before = self._relays.pop(trigger)
+        for name in before:  # (in a peer mesh their dones may come later than the one that hands on)
+            if name != self.name and name in self.order:
+                self.handed[name] = max(self.handed.get(name, -1), int(relay.tick))
+        return relay
+
     # ------------------------------------------------------------------ a turn
-    def _observe(self, tick: int, t: float) -> None:
+    def _observe(self, tick: int, t: float, scene: bool) -> None:
         """This tick's observations into the filters, once per tick (under the turn lock): ``self._observed``."""
         if self._observed is not None and self._observed[0] == tick:
             return
         brain, link = self.brain, self.link
-        seen = self._gather(t, plans=False)
+        seen = self._gather(t, plans=False, scene=scene)
         if self.filter_tick is not None and tick > self.filter_tick:
             # ticks went by without a turn (a late round in real time, or this drone was skipped):
             # keep the filters on the shot clock, as the simulator predicts them every tick
@@ -554,10 +582,10 @@ class Agent:
         brain.observe_self(ls.x)
         self._observed = (tick, seen, ls, x_true)
 
-    def _prepare(self, tick: int, t: float) -> None:
+    def _prepare(self, tick: int, t: float, scene: bool) -> None:
         """Observe, then plan up to the other drones' plans (``self._prepared``), once per tick."""
         self._after_turn()  # the previous turn's twin step and filter prediction come first
-        self._observe(tick, t)
+        self._observe(tick, t, scene)
         if self._prepared is None or self._prepared[0] != tick:
             t0 = time.monotonic()
             prep = self.brain.prepare(t)
@@ -572,7 +600,7 @@ class Agent:
             tick, t = int(tok.tick), float(tok.t)
             self._taken.append((tick, int(tok.seq)))
             try:
-                self._prepare(tick, t)  # done already if this drone was in the chain
+                self._prepare(tick, t, bool(tok.scene))  # done already if this drone was in the chain
                 _, seen, ls, x_true = self._observed
                 prep, prep_s = self._prepared[1:]
                 self._prepared = None
@@ -607,8 +635,13 @@ class Agent:
             self.hovering = False
             self.counters.turns += 1
             # the rest (advance a lockstep twin, predict the filters, publish state, stats and trace)
-            # waits until the round is over, so that it does not take CPU from the drones still planning
-            self._pending = (tick, t, ls, x_true, plan, plan_ms, turn_ms, seen, newest, used)
+            # waits until the round is over, so that it does not take CPU from the drones still planning;
+            # what it reports of the planner is taken now (a command may land before the round ends)
+            planner = brain.planner
+            cost = float(planner.stage_cost(x_true if x_true is not None else ls.x, plan.u0))
+            setpoints = {"framing": dict(planner.framing), "rail_version": int(planner.rail_version),
+                         "rail": list(self.rail_points), "failures": int(planner.failures)}
+            self._pending = (tick, t, ls, x_true, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used)
             self._pending_since = time.monotonic()
             self._round_last = (tok.chain[-1] if tok.chain else self.name, tick)
             if not tok.chain:
@@ -618,10 +651,10 @@ class Agent:
         """The work of the newest turn that waited for the round's end (under the turn lock; nothing pending: no-op)."""
         if self._pending is None:
             return
-        tick, t, ls, x_true, plan, plan_ms, turn_ms, seen, newest, used = self._pending
+        tick, t, ls, x_true, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used = self._pending
         self._pending = None
+        self._observed = None  # the next turn observes afresh (a tick planned again after a restart too)
         brain, link = self.brain, self.link
-        cost = float(brain.planner.stage_cost(x_true if x_true is not None else ls.x, plan.u0))
         x_next = None
         if not link.realtime:
             if self.twin_tick is None:
@@ -634,16 +667,17 @@ class Agent:
         brain.predict()
         self.filter_tick = tick + 1
         self.last_tick = tick
-        self._publish_turn(tick, t, ls, x_true, x_next, plan, plan_ms, turn_ms, cost, seen, newest, used)
+        self._publish_turn(tick, t, ls, x_true, x_next, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used)
 
-    def _publish_turn(self, tick, t, ls, x_true, x_next, plan, plan_ms, turn_ms, cost, seen, newest, used) -> None:
+    def _publish_turn(self, tick, t, ls, x_true, x_next, plan, plan_ms, turn_ms, cost, setpoints, seen, newest,
+                      used) -> None:
         from agent.mpcc import camera, model
 
         x = np.asarray(ls.x, dtype=float)
         p = x[model.PX:model.PZ + 1]
         intr = camera.intrinsics_of(self.shot.camera)
         framing_px = []
-        for subject, goal in self.brain.planner.framing.items():
+        for subject, goal in setpoints["framing"].items():
             m = seen.get(subject)
             if m is not None and goal.weight > 0:
                 framing_px.append(float(camera.pixel_error(x, np.asarray(m.position, dtype=float), goal.screen, intr)))
@@ -658,7 +692,7 @@ class Agent:
             drone=self.name, tick=tick, solve_ms=float(plan.solve_ms), status=plan.status,
             slack_max=float(plan.slack_max), framing_px=max(framing_px) if framing_px else None,
             min_subject_clearance=min(subj) if subj else None, min_obstacle_clearance=min(obst) if obst else None,
-            min_drone_separation_m=min(seps) if seps else None, failures=int(self.brain.planner.failures))
+            min_drone_separation_m=min(seps) if seps else None, failures=setpoints["failures"])
         state = DroneStateMsg(drone=self.name, tick=tick, t=t, x=x.tolist(), flying_state=ls.flying_state,
                               battery=None if ls.battery_percent is None else float(ls.battery_percent),
                               link_ok=bool(ls.link_ok))
@@ -667,7 +701,7 @@ class Agent:
         self.pub_stats.put(encode(stats))
         self.last_publish_s = time.monotonic()
         framing = [(s, float(g.screen[0]), float(g.screen[1]), float(g.distance_m), float(g.weight))
-                   for s, g in self.brain.planner.framing.items()]
+                   for s, g in setpoints["framing"].items()]
         self.pub_trace.put(encode_ext(TraceMsg(
             drone=self.name, tick=tick, t=t, incarnation=self.incarnation,
             x_true=None if x_true is None else np.asarray(x_true, dtype=float).tolist(),
@@ -675,7 +709,7 @@ class Agent:
             x_meas=x.tolist(), u=np.asarray(plan.u0, dtype=float).tolist(), status=plan.status,
             slack_max=float(plan.slack_max), solve_ms=float(plan.solve_ms), plan_ms=plan_ms, turn_ms=turn_ms, cost=cost,
             token_at=self.token_at, done_at=self.done_at,
-            framing=framing, rail_version=int(self.brain.planner.rail_version), rail=self.rail_points,
+            framing=framing, rail_version=setpoints["rail_version"], rail=setpoints["rail"],
             neighbour_ticks=used, mocap_seen=sorted(seen))))
 
     # ------------------------------------------------------------------ loops
@@ -687,8 +721,10 @@ class Agent:
             self.last_coord_s = time.monotonic()
 
     def _hover(self, why: str) -> None:
+        """Command hover (under the turn lock); the last turn's remaining work first, so its tick ends on its own input."""
         if not self.flying or self.hovering:
             return
+        self._after_turn()
         try:
             self.link.hover()
         except Exception as exc:  # noqa: BLE001 - a broken link: say so, keep serving
@@ -789,7 +825,8 @@ class Agent:
                     for task in tasks:
                         task.cancel()
             finally:
-                self.ready = False
+                self.ready = False  # no new turn; the one running (if any) ends, the last one's trace goes out
+                await asyncio.to_thread(self._last_turn_out)
                 bridge.close()
                 await asyncio.to_thread(self._close_link)
             log.info(drops_line(f"agent {self.name}") + f"; commands applied {self.counters.applied}, "

@@ -63,7 +63,7 @@ import zenoh
 from coordinator.ring import SendToken, TickComplete, TickRecord, TokenRing
 from protocol.keys import ShotKeys, name_of
 from protocol.messages import DroneStateMsg, TickMsg, TokenDoneMsg, TokenMsg, encode
-from protocol.zenoh_glue import AsyncBridge, Received
+from protocol.zenoh_glue import AsyncBridge, Received, Stamped
 from protocol.runtime import (  # noqa: F401 - re-exported for the services
     SCENE,
     SCENE_SEQ,
@@ -162,6 +162,7 @@ class Coordinator:
         self.reported_tick = -1
         self.records: list[TickRecord] = []
         self._phase = "idle"  # idle | scene | ring
+        self._scene_ready = False  # this tick's ring started on the scene's go
         self._tick: int | None = None
         self._scene_deadline = 0.0
         self._wall_start = 0.0
@@ -181,7 +182,7 @@ class Coordinator:
 
     def _handle_item(self, item: Received, now: float) -> Any:
         """One inbox item -> a ring action (or None)."""
-        tag, payload = item
+        tag, payload = item[0], item[1]
         if tag == "live":
             try:
                 name = name_of(payload.key, "agents")
@@ -208,12 +209,17 @@ class Coordinator:
             return None
         if msg.holder == SCENE:
             if self._phase == "scene" and msg.tick == self._tick:
-                return self._start_ring(now)
+                return self._start_ring(now, scene=True)
             return None
-        return self.ring.on_done(msg.holder, msg.tick, msg.seq, now, ok=msg.ok)
+        # a hand-back counts from its arrival in this process (as an agent's token does), not from
+        # when the event loop got round to it
+        at = item.at if isinstance(item, Stamped) else now
+        return self.ring.on_done(msg.holder, msg.tick, msg.seq, min(at, now), ok=msg.ok)
 
-    def _start_ring(self, now: float) -> Any:
+    def _start_ring(self, now: float, scene: bool = False) -> Any:
+        """The ring starts the tick; `scene`: the scene said it published this tick's measurements (tokens say so)."""
         self._phase = "ring"
+        self._scene_ready = scene
         self._wall_start = time.time()
         return self.ring.start_tick(self._tick, now)
 
@@ -232,7 +238,7 @@ class Coordinator:
             if not action.relayed:  # a relayed token the agents hand on themselves
                 self.pub_token.put(encode(TokenMsg(shot=self.keys.shot, tick=action.tick, t=action.tick * self.dt,
                                                    holder=action.holder, seq=action.seq, deadline_s=action.budget_s,
-                                                   chain=list(action.chain))))
+                                                   chain=list(action.chain), scene=self._scene_ready)))
             return False
         if isinstance(action, TickComplete):
             rec = action.record
@@ -255,7 +261,7 @@ class Coordinator:
     async def serve(self, stop: asyncio.Event) -> int:
         session, bridge = await open_service_bridge(self.cfg.zenoh)
         try:
-            inbox = bridge.subscribe(self.keys.token_done, TokenDoneMsg)
+            inbox = bridge.subscribe(self.keys.token_done, TokenDoneMsg, stamped=True)
             live = bridge.liveliness(self.keys.all_agents, history=True)
             scene = bridge.liveliness(self.ext.scene_alive, history=True)
             self._startup_bridge = AsyncBridge(session)  # the agents' states: only to resume, closed after start-up

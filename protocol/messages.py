@@ -227,7 +227,8 @@ class TokenMsg(_Message, tag="token", kw_only=True):
     ``chain`` names the drones that plan after `holder` in this tick, in order: each takes the
     token straight from its predecessor's ``TokenDoneMsg`` (same tick, seq one more than the
     predecessor's, the same ``deadline_s``), without another ``TokenMsg``; the coordinator sends
-    a new ``TokenMsg`` only when that chain breaks (a holder skipped or gone).
+    a new ``TokenMsg`` only when that chain breaks (a holder skipped or gone). ``scene``: the
+    scene published this tick's motion capture before this token (so a holder waits for it).
     """
 
     shot: str
@@ -237,6 +238,7 @@ class TokenMsg(_Message, tag="token", kw_only=True):
     seq: int
     deadline_s: float
     chain: list[str] = []
+    scene: bool = False
 
 
 class TokenDoneMsg(_Message, tag="token_done", kw_only=True):

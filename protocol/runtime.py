@@ -259,8 +259,9 @@ def reliable_publisher(bridge: AsyncBridge, key: str, *, express: bool = True, r
 
     For the protocol's own messages: the planning round's (tick, token, token_done, plan, mocap) at
     :data:`PLANNING_PRIORITY`; with ``record`` the records (trace, round) at :data:`RECORD_PRIORITY`,
-    so that a slow recorder that fills its queue (BLOCK waits) holds up only the records, never
-    a hand-over. Monitoring data (state, stats, health) stays on ``bridge.publisher`` (DROP).
+    so that a slow recorder that fills its queue (BLOCK waits) holds up the records, not the
+    round's messages in Zenoh's queues (a record put that waits still holds up its own thread:
+    agents publish theirs after the round). Monitoring data (state, stats, health) stays on ``bridge.publisher`` (DROP).
     ``remote_only``: not delivered back to the publishing process. Undeclared when the bridge closes.
     """
     return bridge.publisher(key, express=express, block=True, priority=RECORD_PRIORITY if record else PLANNING_PRIORITY,

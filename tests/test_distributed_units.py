@@ -219,3 +219,24 @@ def test_the_round_ends_at_the_last_holders_done_even_when_the_chain_is_sent_aga
     assert a._round_over(m.TokenDoneMsg(holder="cam5", tick=11, seq=6))
     # and whatever belongs to a later tick shows the round is over (a last holder skipped at its deadline)
     assert a._round_over(m.TokenMsg(shot=a.keys.shot, tick=12, holder="cam1", seq=7, deadline_s=0.01))
+
+
+def test_a_member_skipped_in_the_chain_cannot_hand_this_drone_a_second_turn(cam3):
+    a = cam3
+    shot = a.keys.shot
+    a._note_traffic(m.TokenMsg(shot=shot, tick=20, t=1.0, holder="cam1", seq=200, deadline_s=0.01,
+                               chain=["cam2", "cam3", "cam4"]))
+    # cam2's liveliness lapsed: after cam1's done the coordinator sends cam3 its token itself
+    assert a._note_traffic(m.TokenDoneMsg(holder="cam1", tick=20, seq=200)) is None
+    mine = a._note_traffic(m.TokenMsg(shot=shot, tick=20, t=1.0, holder="cam3", seq=201, deadline_s=0.01, chain=["cam4"]))
+    assert mine is not None and mine.seq == 201
+    a._taken.append((20, 201))
+    # cam2 was still running and hands on the token it was handed: not a second turn for cam3
+    assert a._note_traffic(m.TokenDoneMsg(holder="cam2", tick=20, seq=201)) is None
+
+
+def test_a_coordinator_restarted_at_an_earlier_tick_is_followed(cam3):
+    a = cam3
+    a.clock_tick = 50
+    tok = m.TokenMsg(shot=a.keys.shot, tick=30, t=1.5, holder="cam3", seq=9, deadline_s=0.01)
+    assert a._note_traffic(tok) is tok and a.clock_tick == 30  # its token says where the shot is now
