@@ -16,11 +16,10 @@ What it does
   (:meth:`~agent.core.DroneBrain.prepare`). Its turn, on the same thread (the blocking solve off
   the event loop, with no thread hop in between): the newest plans of the others, picked by
   :func:`~agent.core.select_neighbours`, finish the step; it publishes its ``PlanMsg``, sends the
-  first input to its link and hands the token on (``TokenDoneMsg``). Once the round is over
-  (the last holder's done) it advances a lockstep link to the end of the tick, predicts its
-  filters and publishes ``DroneStateMsg``, ``SolveStatsMsg`` and a ``TraceMsg`` (true state,
-  inputs, setpoints in force: what the report is computed from), so that this work never takes
-  the CPU from a drone still planning;
+  first input to its link and hands the token on (``TokenDoneMsg``). Half a millisecond later
+  (the next holder has the token and solves on one core) it advances a lockstep link to the end
+  of the tick, predicts its filters and publishes ``DroneStateMsg``, ``SolveStatsMsg`` and a
+  ``TraceMsg`` (true state, inputs, setpoints in force: what the report is computed from);
 - watchdog (the event loop): while flying, if no token or tick arrives for 0.2 s, or the
   coordinator's liveliness token vanishes, it commands hover through its link
   (``SolveStatsMsg.status == "hover"``) until its next token; while idle it republishes its state
@@ -96,8 +95,11 @@ log = logging.getLogger(__name__)
 WATCHDOG_S = 0.2
 """No token or tick for this long while flying: hover."""
 HEARTBEAT_S = 0.2
-PENDING_MAX_S = 0.1
-"""A turn's remaining work waits for the round's end at most this long (its end may never be seen)."""
+PREPARE_DELAY_S = 0.0003
+"""How long a drone further down the chain lets the holder start before preparing its own step: on two
+cores the process the token wakes should not have to wait for work that can wait."""
+HANDOVER_YIELD_S = 0.0005
+"""A turn's remaining work waits this long after the hand-over: the next holder has the token by then."""
 MAX_CATCH_UP_TICKS = 40
 CAUSAL_WAIT_LOCKSTEP_S = 0.5
 """Lockstep: how long a turn waits for a plan or a measurement it knows was sent (only a fault makes it wait)."""
@@ -236,9 +238,7 @@ class Agent:
         self._position_fix = None
         self._observed: tuple | None = None  # (tick, mocap seen, link state, true state) of the newest tick observed
         self._prepared: tuple | None = None  # (tick, Prepared, seconds it took)
-        self._pending: tuple | None = None   # the newest turn's work left for the round's end (see _after_turn)
-        self._pending_since = 0.0
-        self._round_last: tuple[str, int] | None = None  # (the round's last holder, tick): its done ends the round
+        self._pending: tuple | None = None   # the newest turn's work left for after its hand-over (_after_turn)
         self.token_at = self.done_at = 0.0  # time.monotonic() of this turn's token arrival and hand-back
         self.handed: dict[str, int] = {}   # other drone -> newest tick it was handed the token in
         self.lagging: dict[str, int] = {}  # other drone -> a tick whose plan did not come (not waited for again)
@@ -471,12 +471,11 @@ class Agent:
         tok = self._note_traffic(msg)
         if not self.ready:
             return
-        if self._pending is not None and self._round_over(msg):
-            with self.turn_lock:
-                self._after_turn()
         if tok is None:
             if isinstance(msg, TokenMsg) and self.name in msg.chain and int(msg.tick) >= self.clock_tick:
-                # this drone plans later in this tick: everything but the others' plans now, while they plan
+                # this drone plans later in this tick: everything but the others' plans now, while they
+                # plan (once the holder is under way: on two cores it should not wait for this work)
+                time.sleep(PREPARE_DELAY_S)
                 with self.turn_lock:
                     try:
                         self._prepare(int(msg.tick), float(msg.t), bool(msg.scene))
@@ -493,19 +492,6 @@ class Agent:
         if self.coordinator_seen and not self.coordinator_alive:
             with self.turn_lock:
                 self._hover("the coordinator is gone")
-
-    def _round_over(self, msg: Any) -> bool:
-        """Whether `msg` ends the round this drone's pending turn belongs to (or shows it is over)."""
-        last = self._round_last
-        if last is None:
-            return True
-        if isinstance(msg, TokenMsg) and int(msg.tick) == last[1]:
-            # the chain was broken and sent again: a new last holder
-            self._round_last = ((msg.chain[-1] if msg.chain else msg.holder), last[1])
-            return False
-        if int(msg.tick) > last[1]:
-            return True
-        return isinstance(msg, TokenDoneMsg) and msg.holder == last[0] and int(msg.tick) == last[1]
 
     def _note_traffic(self, item: Any) -> TokenMsg | None:
         """Note one token or done; the token it gives this drone, if any (a duplicate of a tick already planned: None)."""
@@ -634,21 +620,19 @@ class Agent:
             self.flying = True
             self.hovering = False
             self.counters.turns += 1
-            # the rest (advance a lockstep twin, predict the filters, publish state, stats and trace)
-            # waits until the round is over, so that it does not take CPU from the drones still planning;
-            # what it reports of the planner is taken now (a command may land before the round ends)
+            # the rest (advance a lockstep twin, predict the filters, publish state, stats and trace) is
+            # off the critical path: it waits until the next holder has the token and is solving (then
+            # it takes the other core); what it reports of the planner is taken now
             planner = brain.planner
             cost = float(planner.stage_cost(x_true if x_true is not None else ls.x, plan.u0))
             setpoints = {"framing": dict(planner.framing), "rail_version": int(planner.rail_version),
                          "rail": list(self.rail_points), "failures": int(planner.failures)}
             self._pending = (tick, t, ls, x_true, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used)
-            self._pending_since = time.monotonic()
-            self._round_last = (tok.chain[-1] if tok.chain else self.name, tick)
-            if not tok.chain:
-                self._after_turn()
+            time.sleep(HANDOVER_YIELD_S)
+            self._after_turn()
 
     def _after_turn(self) -> None:
-        """The work of the newest turn that waited for the round's end (under the turn lock; nothing pending: no-op)."""
+        """The work a turn leaves for after its hand-over (under the turn lock; nothing pending: no-op)."""
         if self._pending is None:
             return
         tick, t, ls, x_true, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used = self._pending
@@ -762,8 +746,6 @@ class Agent:
                 continue  # a turn runs: it is not stale, and it publishes
             try:
                 now = time.monotonic()
-                if self._pending is not None and now - self._pending_since > PENDING_MAX_S:
-                    self._after_turn()
                 self._apply_position_fix()
                 if self.flying and not self.hovering and now - self.last_coord_s > self.cfg.watchdog_s:
                     self._hover(f"no token or tick for {self.cfg.watchdog_s:.2f} s")

@@ -208,19 +208,6 @@ def test_a_done_that_overtook_its_token_still_hands_it_on(cam3):
     assert got is not None and got.holder == "cam3" and got.seq == 106 and got.chain == []
 
 
-def test_the_round_ends_at_the_last_holders_done_even_when_the_chain_is_sent_again(cam3):
-    a = cam3
-    a._round_last = ("cam4", 11)  # cam3's turn is done; its remaining work waits for the round's end
-    assert not a._round_over(m.TokenDoneMsg(holder="cam3", tick=11, seq=5))
-    # cam4 left before its turn: the coordinator sends the token on, to the drone after it
-    assert not a._round_over(m.TokenMsg(shot=a.keys.shot, tick=11, holder="cam5", seq=6, deadline_s=0.01))
-    assert a._round_last == ("cam5", 11)
-    assert not a._round_over(m.TokenDoneMsg(holder="cam4", tick=11, seq=6))
-    assert a._round_over(m.TokenDoneMsg(holder="cam5", tick=11, seq=6))
-    # and whatever belongs to a later tick shows the round is over (a last holder skipped at its deadline)
-    assert a._round_over(m.TokenMsg(shot=a.keys.shot, tick=12, holder="cam1", seq=7, deadline_s=0.01))
-
-
 def test_a_member_skipped_in_the_chain_cannot_hand_this_drone_a_second_turn(cam3):
     a = cam3
     shot = a.keys.shot

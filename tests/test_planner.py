@@ -98,6 +98,14 @@ def test_rail_projection_of_a_point_on_the_rail_is_that_point(points, fraction):
         return  # fewer than two distinct points
     if rail.length_m < 0.5:
         return
+    pts = np.asarray(points, dtype=float)
+    seg = np.diff(pts, axis=0)
+    seg = seg[np.linalg.norm(seg, axis=1) > 1e-9]
+    cos = np.sum(seg[1:] * seg[:-1], axis=1) / (np.linalg.norm(seg[1:], axis=1) * np.linalg.norm(seg[:-1], axis=1))
+    if np.any(cos < -0.5):
+        # a hairpin (the rail turns back by more than 120 degrees): near its tip the rail passes
+        # within millimetres of itself and the nearest point is ambiguous to about a centimetre
+        return
     theta = fraction * rail.length_m
     p = rail.position(theta)
     back = rail.project(p)

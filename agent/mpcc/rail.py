@@ -110,23 +110,49 @@ class Rail:
             sel = np.abs(grid - theta_guess) <= window_m
             if np.count_nonzero(sel) >= 2:
                 grid, pts = grid[sel], pts[sel]
-        i = int(np.argmin(np.sum((pts - p) ** 2, axis=1)))
-        theta = float(grid[i])
-        # refine with a few Newton steps on 0.5 |s(theta) - p|^2
-        for _ in range(5):
-            e = self._spline(theta) - p
+        d2 = np.sum((pts - p) ** 2, axis=1)
+        # start from the grid's best few local minima: where the rail passes close to itself the
+        # nearest grid point can lie on the other branch
+        if len(d2) > 2:
+            interior = np.flatnonzero((d2[1:-1] <= d2[:-2]) & (d2[1:-1] <= d2[2:])) + 1
+            ends = [k for k, ok in ((0, d2[0] <= d2[1]), (len(d2) - 1, d2[-1] <= d2[-2])) if ok]
+            starts = np.concatenate([interior, ends]).astype(int)
+        else:
+            starts = np.arange(len(d2))
+        starts = starts[np.argsort(d2[starts])][:3] if len(starts) else np.array([int(np.argmin(d2))])
+        best, best_err = float(grid[starts[0]]), np.inf
+        for k in starts:
+            theta, err = self._refine(p, float(grid[k]))
+            if err < best_err:
+                best, best_err = theta, err
+        return best
+
+    def _refine(self, p: np.ndarray, theta: float) -> tuple[float, float]:
+        """A few Newton steps on 0.5 |s(theta) - p|^2 from theta, each kept only if it gets closer
+        (near a tight bend a full step can overshoot onto the far side); (theta, squared error)."""
+        e = self._spline(theta) - p
+        err = float(e @ e)
+        for _ in range(8):
             d1 = self._d1(theta)
             d2 = self._d2(theta)
             grad = float(e @ d1)
             hess = float(d1 @ d1 + e @ d2)
             if hess <= 1e-9:
                 break
-            new = float(self.clamp(theta - grad / hess))
-            if abs(new - theta) < 1e-9:
-                theta = new
+            step = grad / hess
+            for _ in range(6):
+                new = float(self.clamp(theta - step))
+                e_new = self._spline(new) - p
+                if float(e_new @ e_new) <= err:
+                    break
+                step *= 0.5
+            else:
                 break
-            theta = new
-        return theta
+            done = abs(new - theta) < 1e-9
+            theta, e, err = new, e_new, float(e_new @ e_new)
+            if done:
+                break
+        return theta, err
 
     def distance(self, p) -> float:
         """The contour error: distance from p to the closest point of the rail."""
