@@ -21,6 +21,9 @@ Semantics
   appears in exactly one of those.
 - *Real time*: a ``start_tick`` while the previous tick is still running is a late round:
   it is counted (``late_rounds``) and dropped, never queued up; the running tick carries on.
+  With ``shared`` deadlines (the coordinator's real-time clock) the holders share the tick: the
+  k-th hand-out of a tick is due ``k * budget_s`` after the tick started, so a holder may use
+  what the ones before it left over, but never less than ``budget_s / 2`` from its hand-out.
 - *Relay*: every token sent names the holders that follow it this tick (``chain``), each with
   the next seq. The agents hand the token straight on: the next in the chain takes the token
   from its predecessor's done (``TokenDoneMsg`` of that holder, tick and seq) without waiting
@@ -107,7 +110,8 @@ class TokenRing:
     so dones meant for its predecessor do not match).
     """
 
-    def __init__(self, order: Sequence[str], budget_s: float, *, members: Iterable[str] = (), seq_start: int = 0) -> None:
+    def __init__(self, order: Sequence[str], budget_s: float, *, members: Iterable[str] = (), seq_start: int = 0,
+                 shared: bool = False) -> None:
         order = tuple(order)
         if len(set(order)) != len(order):
             raise ValueError(f"the planning order has duplicate names: {list(order)}")
@@ -115,6 +119,8 @@ class TokenRing:
             raise ValueError(f"budget_s must be a positive number of seconds, got {budget_s!r}")
         self.order = order
         self.budget_s = float(budget_s)
+        self.shared = bool(shared)
+        self._handed_out = 0                 # hand-outs in the running tick
         self._in_order = frozenset(order)
         self._members: set[str] = set()
         self._seq = seq_start
@@ -193,6 +199,7 @@ class TokenRing:
             raise ValueError(f"tick {tick} does not follow tick {self._last_tick}")
         self._tick = self._last_tick = tick
         self._started = now
+        self._handed_out = 0
         self._queue = [n for n in self.order if n in self._members]
         self._outcome = {n: _ABSENT for n in self.order if n not in self._members}
         return self._advance(now)
@@ -247,7 +254,10 @@ class TokenRing:
             holder = self._queue.pop(0)
             self._seq += 1
             self._holder = holder
+            self._handed_out += 1
             self._deadline = now + self.budget_s
+            if self.shared:
+                self._deadline = max(self._started + self._handed_out * self.budget_s, now + 0.5 * self.budget_s)
             chain = tuple(self._queue)
             relayed = after is not None and self._successor.get(after) == holder
             if relayed:
@@ -255,7 +265,8 @@ class TokenRing:
             else:
                 self._successor = dict(zip((holder, *chain), chain))
             return SendToken(tick=self._tick, holder=holder, seq=self._seq, deadline=self._deadline,
-                             budget_s=self.budget_s, chain=chain, relayed=relayed)
+                             budget_s=self._deadline - now if self.shared else self.budget_s, chain=chain,
+                             relayed=relayed)
         by = {k: tuple(n for n in self.order if self._outcome.get(n) == k) for k in (_PLANNED, _FAILED, _MISSED, _LEFT, _ABSENT)}
         record = TickRecord(tick=self._tick, started=self._started, ended=now, planned=by[_PLANNED],
                             failed=by[_FAILED], missed=by[_MISSED], left=by[_LEFT], absent=by[_ABSENT])

@@ -155,7 +155,7 @@ class Coordinator:
         self.scene_timeout_s = float(cfg.scene_timeout_s if cfg.scene_timeout_s is not None
                                      else (self.dt / 4 if cfg.realtime else 2.0))
         self.end_tick = int(cfg.ticks if cfg.ticks is not None else shot.ticks)
-        self.ring = TokenRing(self.order, self.budget_s, seq_start=time.time_ns() // 1000)
+        self.ring = TokenRing(self.order, self.budget_s, seq_start=time.time_ns() // 1000, shared=cfg.realtime)
         self.scene_alive = False
         self.scene_timeouts = 0   # the scene was not ready in time (the ring started without it)
         self.late_in_scene = 0    # real time: a tick came while the previous one still waited for the scene
@@ -399,7 +399,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shot", required=True, help="shot file or shipped shot name")
     parser.add_argument("--realtime", action="store_true", help="tick every dt of wall time (default: lockstep)")
     parser.add_argument("--budget", type=float, default=None, metavar="S",
-                        help="each holder's time to plan, s (default 5 in lockstep, 0.9 dt / drones in real time)")
+                        help="each holder's time to plan, s (default 5 in lockstep, 0.9 dt / drones in real time, where the k-th holder of a tick is due k budgets after its start)")
     parser.add_argument("--scene-timeout", type=float, default=None, metavar="S",
                         help="how long a tick waits for the scene, s (default 2 in lockstep, dt/4 in real time)")
     parser.add_argument("--wait", type=float, default=10.0, metavar="S",

@@ -148,6 +148,17 @@ def test_relayed_hand_overs_follow_only_the_chain_last_sent():
     assert r.relayed == 1
 
 
+def test_shared_deadlines_let_a_holder_use_what_the_ones_before_it_left():
+    r = TokenRing(ORDER, B, members=ORDER, shared=True)
+    assert r.start_tick(0, 10.0).deadline == pytest.approx(10.0 + B)
+    a = done(r, 10.02)           # cam1 was quick: cam2 may plan until two budgets after the start
+    assert a.deadline == pytest.approx(10.0 + 2 * B) and a.budget_s == pytest.approx(2 * B - 0.02)
+    a = done(r, 10.29)           # cam2 was slow: cam3 still gets half a budget
+    assert a.deadline == pytest.approx(10.29 + B / 2)
+    assert r.on_timeout(10.29 + B / 2 - 1e-6) is None
+    assert isinstance(r.on_timeout(10.29 + B / 2), TickComplete) and r.holder_timeouts == 1
+
+
 def test_a_rejoining_member_takes_part_from_the_next_tick():
     r = ring()
     r.start_tick(0, 0.0)
