@@ -18,10 +18,10 @@ class BadInput(Exception):
 
 
 def resolve_shot(arg: str | None):
-    """A shot from a path, or from the name of a shipped shot (``demo``, ``fig4-crossing``, ...)."""
+    """A shot from a file, or from the name of a shipped shot (``demo``, ``fig4-crossing``, ...; also when a folder of that name is here)."""
     if arg is None:
         return load_shot(builtin_shot("demo"))
-    if not os.path.exists(arg) and not arg.endswith(".toml") and arg in builtin_shot_names():
+    if not os.path.isfile(arg) and not arg.endswith(".toml") and arg in builtin_shot_names():
         return load_shot(builtin_shot(arg))
     return load_shot(arg)
 

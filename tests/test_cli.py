@@ -59,3 +59,11 @@ def test_a_bad_shot_file_is_one_line_and_exit_2(tmp_path, body, key):
 def test_bad_flags_exit_2(args):
     r = skyrail(*args)
     assert r.returncode == 2 and r.stderr.strip()
+
+
+def test_a_shipped_shots_name_wins_over_a_folder_of_that_name(tmp_path, monkeypatch):
+    from studio.cli import resolve_shot
+
+    (tmp_path / "demo").mkdir()  # e.g. an output folder called "demo" where the command runs
+    monkeypatch.chdir(tmp_path)
+    assert resolve_shot("demo").name == resolve_shot(None).name
