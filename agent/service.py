@@ -238,7 +238,6 @@ class Agent:
         self._position_fix = None
         self._observed: tuple | None = None  # (tick, mocap seen, link state, true state) of the newest tick observed
         self._prepared: tuple | None = None  # (tick, Prepared, seconds it took)
-        self._pending: tuple | None = None   # the newest turn's work left for after its hand-over (_after_turn)
         self.token_at = self.done_at = 0.0  # time.monotonic() of this turn's token arrival and hand-back
         self.handed: dict[str, int] = {}   # other drone -> newest tick it was handed the token in
         self.lagging: dict[str, int] = {}  # other drone -> a tick whose plan did not come (not waited for again)
@@ -325,15 +324,10 @@ class Agent:
         reply = CmdReply(request_id=cmd.request_id, drone=self.name, applied=reason is None, reason=reason or "")
         return self.keys.cmd(self.name, verb or kind), encode(reply)
 
-    def _last_turn_out(self) -> None:
-        """At shutdown: wait (2 s at most) for a running turn, then publish what the newest turn left for its round's end."""
+    def _wait_turn_end(self) -> None:
+        """At shutdown: wait (2 s at most) for a turn still running on a Zenoh thread (it publishes as it ends)."""
         if self.turn_lock.acquire(timeout=2.0):
-            try:
-                self._after_turn()
-            except Exception as exc:  # noqa: BLE001 - the link or Zenoh may be going away too
-                log.warning("%s: the last turn's report was not published: %s", self.name, exc)
-            finally:
-                self.turn_lock.release()
+            self.turn_lock.release()
 
     def _close_link(self) -> None:
         """Close the link once no turn uses it (a turn still running on a Zenoh thread gets 2 s to end)."""
@@ -472,7 +466,7 @@ class Agent:
         if not self.ready:
             return
         if tok is None:
-            if isinstance(msg, TokenMsg) and self.name in msg.chain and int(msg.tick) >= self.clock_tick:
+            if isinstance(msg, TokenMsg) and msg.shot == self.keys.shot and self.name in msg.chain:
                 # this drone plans later in this tick: everything but the others' plans now, while they
                 # plan (once the holder is under way: on two cores it should not wait for this work)
                 time.sleep(PREPARE_DELAY_S)
@@ -570,7 +564,6 @@ class Agent:
 
     def _prepare(self, tick: int, t: float, scene: bool) -> None:
         """Observe, then plan up to the other drones' plans (``self._prepared``), once per tick."""
-        self._after_turn()  # the previous turn's twin step and filter prediction come first
         self._observe(tick, t, scene)
         if self._prepared is None or self._prepared[0] != tick:
             t0 = time.monotonic()
@@ -627,16 +620,11 @@ class Agent:
             cost = float(planner.stage_cost(x_true if x_true is not None else ls.x, plan.u0))
             setpoints = {"framing": dict(planner.framing), "rail_version": int(planner.rail_version),
                          "rail": list(self.rail_points), "failures": int(planner.failures)}
-            self._pending = (tick, t, ls, x_true, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used)
             time.sleep(HANDOVER_YIELD_S)
-            self._after_turn()
+            self._after_turn(tick, t, ls, x_true, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used)
 
-    def _after_turn(self) -> None:
-        """The work a turn leaves for after its hand-over (under the turn lock; nothing pending: no-op)."""
-        if self._pending is None:
-            return
-        tick, t, ls, x_true, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used = self._pending
-        self._pending = None
+    def _after_turn(self, tick, t, ls, x_true, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used) -> None:
+        """What a turn does after its hand-over (under the turn lock): the twin's step, the filters, the reports."""
         self._observed = None  # the next turn observes afresh (a tick planned again after a restart too)
         brain, link = self.brain, self.link
         x_next = None
@@ -701,14 +689,12 @@ class Agent:
         while True:
             _, msg = await tick_q.get()
             self.mode = msg.mode
-            self.clock_tick = int(msg.tick)  # the newest, not the largest: a coordinator may restart elsewhere
             self.last_coord_s = time.monotonic()
 
     def _hover(self, why: str) -> None:
-        """Command hover (under the turn lock); the last turn's remaining work first, so its tick ends on its own input."""
+        """Command hover (under the turn lock, so never in the middle of a turn)."""
         if not self.flying or self.hovering:
             return
-        self._after_turn()
         try:
             self.link.hover()
         except Exception as exc:  # noqa: BLE001 - a broken link: say so, keep serving
@@ -807,8 +793,8 @@ class Agent:
                     for task in tasks:
                         task.cancel()
             finally:
-                self.ready = False  # no new turn; the one running (if any) ends, the last one's trace goes out
-                await asyncio.to_thread(self._last_turn_out)
+                self.ready = False  # no new turn; the one running (if any) ends before the publishers go
+                await asyncio.to_thread(self._wait_turn_end)
                 bridge.close()
                 await asyncio.to_thread(self._close_link)
             log.info(drops_line(f"agent {self.name}") + f"; commands applied {self.counters.applied}, "

@@ -352,24 +352,11 @@ class AsyncBridge:
         self._check_open()
         queue: asyncio.Queue[Received] = asyncio.Queue(maxsize)
         put = self._putter(queue)
-        stats = self.stats
 
-        def on_sample(sample: zenoh.Sample) -> None:
-            try:
-                if sample.kind != zenoh.SampleKind.PUT:
-                    return
-                at = time.monotonic()
-                k = str(sample.key_expr)
-                data = sample.payload.to_bytes()
-                if kind is not None:
-                    data = messages.decode(data, kind, key=k, stats=stats)
-                    if data is None:
-                        return
-                self._post(put, Stamped(k, data, at) if stamped else Received(k, data))
-            except Exception:  # noqa: BLE001 - never let a callback die on Zenoh's thread
-                log.exception("subscriber callback on %s failed", key)
+        def deliver(item: Stamped) -> None:
+            self._post(put, item if stamped else Received(item.key, item.payload))
 
-        self._keep(self.session.declare_subscriber(key, on_sample))
+        self._declare_decoding(key, kind, deliver)
         return queue
 
     def subscribe_direct(self, key: str, kind: Any, handler: Callable[[Stamped], None]) -> zenoh.Subscriber:
@@ -382,6 +369,11 @@ class AsyncBridge:
         after :meth:`close` nothing is called.
         """
         self._check_open()
+        return self._declare_decoding(key, kind, handler)
+
+    def _declare_decoding(self, key: str, kind: Any, deliver: Callable[[Stamped], None]) -> zenoh.Subscriber:
+        """A subscriber on `key` calling ``deliver(Stamped)`` on Zenoh's thread for every PUT (decoded to `kind`
+        unless it is None; undecodable ones dropped and counted), never after :meth:`close`, never raising."""
         stats = self.stats
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -392,9 +384,12 @@ class AsyncBridge:
                     return
                 at = time.monotonic()
                 k = str(sample.key_expr)
-                msg = messages.decode(sample.payload.to_bytes(), kind, key=k, stats=stats)
-                if msg is not None:
-                    handler(Stamped(k, msg, at))
+                data = sample.payload.to_bytes()
+                if kind is not None:
+                    data = messages.decode(data, kind, key=k, stats=stats)
+                    if data is None:
+                        return
+                deliver(Stamped(k, data, at))
             except Exception:  # noqa: BLE001 - never let a callback die on Zenoh's thread
                 log.exception("subscriber callback on %s failed", key)
 
