@@ -49,6 +49,7 @@ from bebop_bridge.mapping import (
     world_to_ned_velocity,
 )
 from bebop_bridge.session import ArsdkEndpoint
+from protocol.cliargs import port, positive
 
 __all__ = ["EmulatorCore", "BebopEmulator", "EmulatedBebopLink", "open_emulated_link", "add_arguments", "run"]
 
@@ -658,36 +659,16 @@ def _vec3(text: str) -> tuple[float, float, float]:
     return values  # type: ignore[return-value]
 
 
-def _port(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 0 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"a port is 0..65535 (0: any free port), got {v}")
-    return v
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The flags of ``skyrail bebop-emulator``."""
     parser.add_argument("--host", default="127.0.0.1", help="address to listen on (default 127.0.0.1)")
-    parser.add_argument("--port", type=_port, default=44444, help="TCP discovery port (default 44444; 0: any)")
-    parser.add_argument("--c2d-port", type=_port, default=0,
+    parser.add_argument("--port", type=port, default=44444, help="TCP discovery port (default 44444; 0: any)")
+    parser.add_argument("--c2d-port", type=port, default=0,
                         help="UDP command port announced in the handshake (default 0: any free port; a Bebop uses 54321)")
     parser.add_argument("--start", type=_vec3, default=(0.0, 0.0, 0.0), metavar="X,Y,Z",
                         help="start position in the planner's world, m (above the ground: starts hovering)")
     parser.add_argument("--yaw", type=float, default=0.0, help="start yaw in the planner's world, rad (CCW from +x)")
-    parser.add_argument("--telemetry-hz", type=_positive, default=10.0, help="attitude/speed/altitude rate (default 10)")
+    parser.add_argument("--telemetry-hz", type=positive, default=10.0, help="attitude/speed/altitude rate (default 10)")
     parser.add_argument("--noise", type=float, default=0.0, help="std of the noise on reported speeds, m/s")
     parser.add_argument("--seed", type=int, default=0, help="noise seed")
 

@@ -31,6 +31,7 @@ import zenoh
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
+from protocol.cliargs import positive
 from protocol.zenoh_glue import add_zenoh_arguments, open_session
 from studio.record import run_tool
 
@@ -179,20 +180,10 @@ def _liveliness(session: zenoh.Session, tokens: dict[str, Any], key: str, data: 
 
 
 # --------------------------------------------------------------------------- the command
-def _speed(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """``skyrail replay FILE.mcap [--speed X]`` and the Zenoh flags."""
     parser.add_argument("file", metavar="FILE.mcap", help="a recording of skyrail record (or of skyrail sim)")
-    parser.add_argument("--speed", type=_speed, default=1.0, metavar="X",
+    parser.add_argument("--speed", type=positive, default=1.0, metavar="X",
                         help="play X times as fast as recorded (default 1.0; 0.5 is half speed)")
     add_zenoh_arguments(parser)
     return parser

@@ -23,6 +23,7 @@ import foxglove
 import zenoh
 from foxglove import Context
 
+from protocol.cliargs import port
 from protocol.keys import ROOT
 from protocol.zenoh_glue import add_zenoh_arguments, feed_queue, open_session
 from studio.foxglove_scene import FoxgloveSink, SceneInfo
@@ -151,20 +152,10 @@ def serve(session_or_args: zenoh.Session | argparse.Namespace | zenoh.Config, *,
             session.close()
 
 
-def _port(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 0 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"must be between 0 and 65535, got {v}")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """``skyrail view [--host H] [--port P] [--shot SHOT]`` and the Zenoh flags."""
     parser.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST}: this machine only)")
-    parser.add_argument("--port", type=_port, default=DEFAULT_PORT, help=f"WebSocket port (default {DEFAULT_PORT})")
+    parser.add_argument("--port", type=port, default=DEFAULT_PORT, help=f"WebSocket port (default {DEFAULT_PORT})")
     parser.add_argument("--shot", default=None, help="shot file or shipped shot name: draws its rails and obstacles, "
                                                      "actor sizes and camera frusta")
     add_zenoh_arguments(parser)

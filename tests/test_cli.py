@@ -67,3 +67,15 @@ def test_a_shipped_shots_name_wins_over_a_folder_of_that_name(tmp_path, monkeypa
     (tmp_path / "demo").mkdir()  # e.g. an output folder called "demo" where the command runs
     monkeypatch.chdir(tmp_path)
     assert resolve_shot("demo").name == resolve_shot(None).name
+
+
+@pytest.mark.parametrize("command, args, needle", [
+    ("view", ["--port", "70000"], "must be between 0 and 65535"),
+    ("view", ["--port", "web"], "expected a port number"),
+    ("bebop-emulator", ["--telemetry-hz", "0"], "must be a positive number"),
+    ("bebop-emulator", ["--port", "-1"], "must be between 0 and 65535"),
+    ("replay", ["x.mcap", "--speed", "nan"], "must be a positive number"),
+])
+def test_shared_flag_types_refuse_bad_values_with_one_line(command, args, needle):
+    r = subprocess.run([sys.executable, "-m", "studio.cli", command, *args], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and needle in r.stderr, r.stderr
