@@ -117,6 +117,24 @@ class Child:
     proc: subprocess.Popen
     expected_exit: bool = False
 
+    def ask_to_stop(self) -> None:
+        """SIGTERM it if it runs (after SIGCONT: a stopped child cannot handle SIGTERM); its exit is expected now."""
+        self.expected_exit = True
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.proc.pid, signal.SIGCONT)
+                self.proc.terminate()
+
+    def reap(self, timeout_s: float, grace_s: float) -> int | None:
+        """Wait up to `timeout_s` for it to exit, then SIGKILL it (saying it ignored `grace_s`); its exit code."""
+        try:
+            self.proc.wait(timeout=max(0.0, timeout_s))
+        except subprocess.TimeoutExpired:
+            log.warning("%s did not stop within %.1f s: killing it", self.name, grace_s)
+            self.proc.kill()
+            self.proc.wait(timeout=10)
+        return self.proc.returncode
+
     def tail(self, n: int = TAIL_LINES) -> list[str]:
         try:
             text = self.log_path.read_text(errors="replace")
@@ -185,18 +203,8 @@ class Cluster:
     def stop(self, name: str, grace_s: float = GRACE_S) -> int | None:
         """SIGTERM `name`, SIGKILL after `grace_s`; its exit code."""
         child = self.children[name]
-        child.expected_exit = True
-        if child.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                os.kill(child.proc.pid, signal.SIGCONT)  # a stopped child cannot handle SIGTERM
-            child.proc.terminate()
-            try:
-                child.proc.wait(timeout=grace_s)
-            except subprocess.TimeoutExpired:
-                log.warning("%s did not stop within %.1f s: killing it", name, grace_s)
-                child.proc.kill()
-                child.proc.wait(timeout=10)
-        return child.proc.returncode
+        child.ask_to_stop()
+        return child.reap(grace_s, grace_s)
 
     def stop_all(self, grace_s: float = GRACE_S, order: list[str] | None = None) -> None:
         """Stop every child: SIGTERM all (`order` first), wait up to `grace_s`, SIGKILL the rest; the router last."""
@@ -204,21 +212,10 @@ class Cluster:
         names += [n for n in self.children if n not in names and n != "router"]
         for group in (names, ["router"] if "router" in self.children else []):
             for name in group:
-                child = self.children[name]
-                child.expected_exit = True
-                if child.proc.poll() is None:
-                    with contextlib.suppress(ProcessLookupError):
-                        os.kill(child.proc.pid, signal.SIGCONT)  # a stopped child cannot handle SIGTERM
-                        child.proc.terminate()
+                self.children[name].ask_to_stop()
             end = time.monotonic() + grace_s
             for name in group:
-                proc = self.children[name].proc
-                try:
-                    proc.wait(timeout=max(0.0, end - time.monotonic()))
-                except subprocess.TimeoutExpired:
-                    log.warning("%s did not stop within %.1f s: killing it", name, grace_s)
-                    proc.kill()
-                    proc.wait(timeout=10)
+                self.children[name].reap(end - time.monotonic(), grace_s)
 
     def failed(self) -> Child | None:
         """The first child that exited without being asked to (any exit code), or None."""
