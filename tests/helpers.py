@@ -20,3 +20,10 @@ def shipped(name: str, *, compiled: bool = False, **options):
     if options:
         shot = msgspec.structs.replace(shot, options=msgspec.structs.replace(shot.options, **options))
     return shot
+
+
+def client_args(ep: str):
+    """Parsed common Zenoh flags of a client of the router at `ep` (what ``--connect EP`` gives)."""
+    import argparse
+
+    return argparse.Namespace(mode=None, connect=[ep], listen=None, config=None)

@@ -30,6 +30,7 @@ from typing import Any
 import pytest
 from ruamel.yaml import YAML
 
+from studio.launcher import free_port
 from protocol.shot import load_shot
 from protocol.zenoh_glue import zenoh_config
 
@@ -487,12 +488,6 @@ def test_every_command_line_in_the_deploy_readme_parses_with_the_real_cli():
 
 
 # --------------------------------------------------------------------------- (3) the Zenoh configs
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def loopback_copy(name: str, port: int, folder: Path) -> Path:
     """A copy of deploy/zenoh/NAME with its endpoints moved to 127.0.0.1:PORT (nothing else changed)."""
     text = (ZENOH_DIR / name).read_text()

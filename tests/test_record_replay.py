@@ -10,10 +10,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import socket
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import jsonschema
@@ -31,7 +29,7 @@ from studio.foxglove_scene import TOPIC_ACTORS, TOPIC_DRONES, TOPIC_HORIZONS, TO
 from studio.record import Recorder, record, write_shotlog_mcap
 from studio.replay import read_skyrail, replay
 from studio.sim import run_shot
-from tests.helpers import shot_from_toml
+from tests.helpers import client_args, shot_from_toml
 
 WAIT = 5.0
 SHOT_TOML = """
@@ -72,24 +70,6 @@ radii = [0.5, 0.5, 1.0]
 """
 SHOT = shot_from_toml(SHOT_TOML)
 K = ShotKeys.for_shot(SHOT)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture
-def router_ep() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    session = open_session(zenoh_config(mode="router", listen=[ep]))
-    yield ep
-    session.close()
-
-
-def client_args(ep: str) -> argparse.Namespace:
-    return argparse.Namespace(mode=None, connect=[ep], listen=None, config=None)
 
 
 def state(drone: str, tick: int) -> m.DroneStateMsg:

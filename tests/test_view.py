@@ -19,17 +19,16 @@ import socket
 import struct
 import threading
 import time
-from collections.abc import Iterator
 
 import pytest
 
 from protocol import messages as m
 from protocol.keys import ShotKeys
-from protocol.zenoh_glue import open_bridge, open_session, zenoh_config
+from protocol.zenoh_glue import open_bridge, open_session
 from studio import view as view_mod
 from studio.foxglove_scene import TOPIC_ACTORS, TOPIC_DRONES, TOPIC_RAILS, TOPIC_TF
 from studio.view import LiveView
-from tests.helpers import shot_from_toml
+from tests.helpers import client_args, shot_from_toml
 
 WAIT = 5.0
 _GUID = "258EAFA5-E914-47DA-95CA-C5AB0DC85B11"
@@ -46,24 +45,6 @@ rail = [[-4.0, -2.0, 2.0], [-4.0, 2.0, 2.0]]
 subject = "alice"
 """)
 K = ShotKeys.for_shot(SHOT)
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-@pytest.fixture
-def router_ep() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    session = open_session(zenoh_config(mode="router", listen=[ep]))
-    yield ep
-    session.close()
-
-
-def client_args(ep: str) -> argparse.Namespace:
-    return argparse.Namespace(mode=None, connect=[ep], listen=None, config=None)
 
 
 class FoxgloveClient:

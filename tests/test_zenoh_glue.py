@@ -13,7 +13,6 @@ import json
 import os
 import selectors
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
@@ -26,6 +25,7 @@ import pytest
 import zenoh
 
 from coordinator import router
+from studio.launcher import free_port
 from protocol import messages as m
 from protocol.keys import ShotKeys, name_of
 from protocol.zenoh_glue import (
@@ -45,12 +45,6 @@ from protocol.zenoh_glue import (
 REPO = Path(__file__).resolve().parents[1]
 K = ShotKeys.for_shot("glue test")
 WAIT = 5.0  # s: the bound on any single wait for something that should take milliseconds
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def endpoint() -> str:
@@ -129,15 +123,6 @@ def spawn(children: list[Child], args: list[str]) -> Child:
     c = Child(args)
     children.append(c)
     return c
-
-
-@pytest.fixture
-def router_ep() -> Iterator[str]:
-    """A router session in this process, on a free loopback port."""
-    ep = endpoint()
-    session = open_session(zenoh_config(mode="router", listen=[ep]))
-    yield ep
-    session.close()
 
 
 # --------------------------------------------------------------------------- config
