@@ -28,7 +28,8 @@ def select_neighbours(mode: str, order: list[str], me: str, newest: dict[str, Pl
             continue
         if mode == "priority" and (name not in order or order.index(name) > mine):
             continue
-        out[name] = Neighbour(plan, collide=True, visibility=mutual_visibility)
+        # in priority coordination the drones before me do not plan against me
+        out[name] = Neighbour(plan, collide=True, visibility=mutual_visibility, reciprocal=mode == "consensus")
     return out
 
 

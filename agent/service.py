@@ -358,7 +358,7 @@ class Agent:
         planner = self.brain.planner
         if isinstance(cmd, RailCmd):
             points = [tuple(map(float, p)) for p in cmd.points]
-            planner.set_rail(points)  # builds the rail first: a bad one raises and changes nothing
+            planner.set_rail(points, closed=cmd.closed)  # builds the rail first: a bad one raises and changes nothing
             self.rail_points = points
         elif isinstance(cmd, FramingCmd):
             planner.set_framing(cmd.subject, cmd.screen, cmd.distance, cmd.weight)
@@ -619,7 +619,8 @@ class Agent:
             planner = brain.planner
             cost = float(planner.stage_cost(x_true if x_true is not None else ls.x, plan.u0))
             setpoints = {"framing": dict(planner.framing), "rail_version": int(planner.rail_version),
-                         "rail": list(self.rail_points), "failures": int(planner.failures)}
+                         "rail": list(self.rail_points), "rail_closed": bool(planner.rail.closed),
+                         "failures": int(planner.failures)}
             time.sleep(HANDOVER_YIELD_S)
             self._after_turn(tick, t, ls, x_true, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used)
 
@@ -682,7 +683,9 @@ class Agent:
             slack_max=float(plan.slack_max), solve_ms=float(plan.solve_ms), plan_ms=plan_ms, turn_ms=turn_ms, cost=cost,
             token_at=self.token_at, done_at=self.done_at,
             framing=framing, rail_version=setpoints["rail_version"], rail=setpoints["rail"],
-            neighbour_ticks=used, mocap_seen=sorted(seen))))
+            neighbour_ticks=used, mocap_seen=sorted(seen),
+            u_commanded=None if plan.u0_commanded is None else np.asarray(plan.u0_commanded, dtype=float).tolist(),
+            qp_converged=bool(plan.qp_converged), rail_closed=setpoints["rail_closed"])))
 
     # ------------------------------------------------------------------ loops
     async def _tick_loop(self, tick_q: asyncio.Queue) -> None:

@@ -280,6 +280,7 @@ class RailCmd(_Message, tag="cmd.rail", kw_only=True):
     drone: str
     points: list[Vec3]
     request_id: str
+    closed: bool = False   # the new rail is a loop
 
 
 class LandCmd(_Message, tag="cmd.land", kw_only=True):

@@ -110,6 +110,9 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
     rail: list[tuple[float, float, float]]
     neighbour_ticks: dict[str, int] = {}
     mocap_seen: list[str] = []
+    u_commanded: list[float] | None = None   # the first input before clipping (None: as ``u``)
+    qp_converged: bool = True
+    rail_closed: bool = False
 
 
 class HealthMsg(_Ext, tag="health", kw_only=True):

@@ -155,6 +155,7 @@ class Drone(msgspec.Struct, **_BASE):
     radius: Positive = 0.4
     speed: NonNegative = 0.0
     gimbal_tilt: Finite = 0.0
+    closed: bool = False        # the rail is a loop (an orbit): flown on from its last point to its first
 
 
 class Obstacle(msgspec.Struct, **_BASE):
@@ -170,6 +171,7 @@ class Event(msgspec.Struct, **_BASE):
     at: NonNegative
     drone: Name
     rail: Rail | None = None
+    closed: bool = False        # with `rail`: the new rail is a loop
     framing: Annotated[list[FramingChange], Meta(min_length=1)] | None = None
     land: bool = False
 
@@ -201,20 +203,25 @@ class Vehicle(msgspec.Struct, **_BASE):
 
 
 class Weights(msgspec.Struct, **_BASE):
-    """MPCC cost weights."""
+    """MPCC cost weights (see the README's "How the planner works" for what each one trades)."""
 
     lag: NonNegative = 5.0
-    contour: NonNegative = 5.0
+    contour: NonNegative = 2.0
+    contour_tolerance: NonNegative = 0.8     # m: the rail's band; a contour error beyond it costs contour_outside more
+    contour_outside: NonNegative = 200.0
     image: NonNegative = 40.0
-    distance: NonNegative = 1.0
-    progress: NonNegative = 0.5
+    distance: NonNegative = 4.0              # on the log of the distance ratio (the subject's size on screen)
+    progress: NonNegative = 20.0             # on the relative speed error (theta_dot - speed) / speed, speed > 0
     terminal: NonNegative = 2.0
     input: tuple[NonNegative, NonNegative, NonNegative, NonNegative, NonNegative, NonNegative] = (
         1.0, 5.0, 5.0, 0.5, 0.5, 0.5,
     )
+    input_rate: tuple[NonNegative, NonNegative, NonNegative, NonNegative, NonNegative, NonNegative] = (
+        2.0, 10.0, 10.0, 2.0, 4.0, 4.0,
+    )
     slack_linear: NonNegative = 1000.0
     slack_quadratic: NonNegative = 10000.0
-    visibility: NonNegative = 50.0
+    visibility: NonNegative = 40.0
     margin: NonNegative = 0.05
 
 
@@ -338,10 +345,14 @@ def _names(names: list[str]) -> str:
     return ", ".join(names) if names else "none"
 
 
-def _check_rail(rail: list[tuple[float, float, float]], key: str, source: str) -> None:
+def _check_rail(rail: list[tuple[float, float, float]], key: str, source: str, closed: bool = False) -> None:
     length = sum(math.dist(a, b) for a, b in zip(rail, rail[1:]))
     if not length > 1e-6:
         raise ShotError(source, key, f"rail has zero length (all {len(rail)} points coincide)")
+    if closed:
+        distinct = [p for i, p in enumerate(rail) if all(math.dist(p, q) > 1e-9 for q in rail[:i])]
+        if len(distinct) < 3:
+            raise ShotError(source, key, f"a closed rail needs at least 3 distinct points, got {len(distinct)}")
 
 
 def _check_framing(framing: list, subjects: list[str], key: str, source: str) -> None:
@@ -401,7 +412,7 @@ def validate(shot: Shot, source: str = "<string>") -> Shot:
         if d.name in drones:
             raise ShotError(source, f"drones[{i}].name", f"duplicate drone name {d.name!r}")
         drones.append(d.name)
-        _check_rail(d.rail, f"drones[{i}].rail", source)
+        _check_rail(d.rail, f"drones[{i}].rail", source, d.closed)
         _check_framing(d.framing, subjects, f"drones[{i}].framing", source)
         if not v.gimbal_tilt_min <= d.gimbal_tilt <= v.gimbal_tilt_max:
             raise ShotError(
@@ -419,8 +430,10 @@ def validate(shot: Shot, source: str = "<string>") -> Shot:
             )
         if e.rail is None and e.framing is None and not e.land:
             raise ShotError(source, f"events[{i}]", "event changes nothing: give rail, framing or land = true")
+        if e.closed and e.rail is None:
+            raise ShotError(source, f"events[{i}].closed", "closed = true needs the event's rail")
         if e.rail is not None:
-            _check_rail(e.rail, f"events[{i}].rail", source)
+            _check_rail(e.rail, f"events[{i}].rail", source, e.closed)
         if e.framing is not None:
             _check_framing(e.framing, subjects, f"events[{i}].framing", source)
     return shot

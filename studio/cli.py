@@ -56,6 +56,45 @@ def cmd_sim(args) -> int:
     return 0
 
 
+def _seed_list(text: str) -> list[int]:
+    from studio.evaluate import parse_seeds
+
+    try:
+        return parse_seeds(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{exc} (e.g. 0-39, 1-79/2 for the odd seeds, or 3,5,8)") from None
+
+
+def _family_list(text: str) -> list[str]:
+    from studio.evaluate import parse_families
+
+    try:
+        return parse_families(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _override(text: str):
+    from studio.evaluate import parse_override
+
+    try:
+        return parse_override(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def cmd_eval(args) -> int:
+    from studio.evaluate import main as eval_main
+
+    if args.plant != "ideal":
+        raise BadInput(f"--plant: only 'ideal' flies here so far, got {args.plant!r}")
+    seeds_text = next((a.split("=", 1)[1] if "=" in a else None for a in sys.argv if a.startswith("--seeds")), None)
+    eval_main(families=args.families, seeds=args.seeds, jobs=args.jobs, out=Path(args.out),
+              seeds_text=seeds_text or ",".join(map(str, args.seeds)), plant=args.plant,
+              compiled=not args.uncompiled, overrides=args.set)
+    return 0
+
+
 def shot_arg_for_children(arg: str | None) -> str:
     """How child processes name the shot: a shipped shot's name, or an absolute path."""
     if arg is None:
@@ -151,6 +190,23 @@ def build_parser() -> argparse.ArgumentParser:
                    help="real processes over Zenoh: per-round time, token hand-over per hop and solve time")
     b.add_argument("--realtime", action="store_true", help="with --distributed: tick in wall-clock time")
     b.set_defaults(func=cmd_bench)
+
+    from studio.evaluate import default_jobs
+
+    ev = sub.add_parser("eval", help="the scenario benchmark: seeded families of shots flown in-process and scored")
+    ev.add_argument("--families", type=_family_list, default="all",
+                    help="comma-separated families, or all (default): cross, occlusion, swap, crossing, orbit, "
+                         "obstacles, walk, mixed")
+    ev.add_argument("--seeds", type=_seed_list, default="0-39", help="seeds: 0-39 (default), 1-79/2, 3,5,8, ...")
+    ev.add_argument("--jobs", type=_bounded_int(1, 64), default=default_jobs(),
+                    help=f"parallel processes (default {default_jobs()}: this machine's cores)")
+    ev.add_argument("--plant", default="ideal", help="what flies the simulated drones (default ideal)")
+    ev.add_argument("--out", default="skyrail-eval", help="output folder (default ./skyrail-eval)")
+    ev.add_argument("--set", type=_override, action="append", default=[], metavar="TABLE.KEY=VALUE",
+                    help="a shot-file setting for every case (TOML value), e.g. weights.visibility=0; repeatable")
+    ev.add_argument("--uncompiled", action="store_true",
+                    help="CasADi's own function evaluation instead of compiled C (no gcc, no compile step; slower)")
+    ev.set_defaults(func=cmd_eval)
 
     from agent import service as agent_service
     from coordinator import service as coordinator_service

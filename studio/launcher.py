@@ -296,6 +296,7 @@ class Collector:
             tr = DroneTrace(d.name, d.radius)
             rail0 = [tuple(map(float, p)) for p in d.rail]
             tr.rails.append(rail0)
+            tr.rails_closed.append(bool(d.closed))
             x = np.array(model.hover_state(d.start, d.yaw, d.gimbal_tilt), dtype=float)
             tr.states.append(x)
             framing = [FramingSetpoint(f.subject, tuple(f.screen), f.distance, f.weight) for f in d.framing]
@@ -305,6 +306,8 @@ class Collector:
                 tm = self.traces.get((d.name, i))
                 if tm is None:
                     tr.inputs.append(np.zeros(model.NU))
+                    tr.commanded.append(np.zeros(model.NU))
+                    tr.qp_converged.append(True)
                     tr.slack_max.append(0.0)
                     tr.solve_ms.append(math.nan)
                     tr.status.append("skipped")
@@ -319,11 +322,15 @@ class Collector:
                 if rail_key is None:
                     if tm.rail_version != 0 or points != tr.rails[-1]:
                         tr.rails.append(points)
+                        tr.rails_closed.append(bool(tm.rail_closed))
                 elif key != rail_key and (key[0] == rail_key[0] or points != tr.rails[-1]):
                     tr.rails.append(points)
+                    tr.rails_closed.append(bool(tm.rail_closed))
                 rail_key = key
                 framing = [FramingSetpoint(s, (sx, sy), dist, w) for s, sx, sy, dist, w in tm.framing]
                 tr.inputs.append(np.asarray(tm.u, dtype=float))
+                tr.commanded.append(np.asarray(tm.u if tm.u_commanded is None else tm.u_commanded, dtype=float))
+                tr.qp_converged.append(bool(tm.qp_converged))
                 tr.slack_max.append(float(tm.slack_max))
                 tr.solve_ms.append(float(tm.solve_ms))
                 tr.status.append(tm.status)

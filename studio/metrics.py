@@ -22,8 +22,8 @@ from typing import Any
 
 import numpy as np
 
-from agent.mpcc.camera import intrinsics_of, pixel_error, sphere_in_frustum
-from agent.mpcc.model import PX, PZ, input_bounds
+from agent.mpcc.camera import camera_axes, intrinsics_of, pixel_error, project, sphere_in_frustum
+from agent.mpcc.model import PAN, PITCH, PX, PZ, ROLL, TILT, VX, VY, YAW, input_bounds
 from agent.mpcc.rail import Rail
 from studio.shotlog import DroneTrace, ShotLog
 
@@ -33,6 +33,9 @@ __all__ = [
     "framing_errors",
     "subject_positions",
     "contour_errors",
+    "rail_track",
+    "smoothness",
+    "state_bound_violations",
     "write_metrics",
 ]
 
@@ -120,6 +123,10 @@ def framing_errors(trace: DroneTrace, subjects: dict[str, list[np.ndarray]], int
     return out
 
 
+def _rail(trace: DroneTrace, k: int) -> Rail:
+    return Rail(trace.rails[k], closed=trace.rail_closed(k))
+
+
 def contour_errors(trace: DroneTrace) -> list[float]:
     """Distance to the rail in force, at samples i = 1..T."""
     cache: dict[int, Rail] = {}
@@ -131,28 +138,97 @@ def contour_errors(trace: DroneTrace) -> list[float]:
             continue
         rail = cache.get(k)
         if rail is None:
-            rail = cache[k] = Rail(trace.rails[k])
+            rail = cache[k] = _rail(trace, k)
         p = _position(trace.states[i])
         out.append(rail.distance(p) if np.all(np.isfinite(p)) else math.nan)
     return out
 
 
-def _progress(trace: DroneTrace) -> float | None:
+def rail_track(trace: DroneTrace) -> tuple[Rail, np.ndarray, int] | None:
+    """(rail, theta per sample, first sample) along the last rail in force, followed continuously from where that
+    rail came into force: on a closed rail theta counts on, lap after lap."""
     if not trace.rails or not trace.states:
         return None
     k = trace.rail_index[-1] if trace.rail_index else len(trace.rails) - 1
     if not 0 <= k < len(trace.rails):
         k = len(trace.rails) - 1
-    rail = Rail(trace.rails[k])
-    p = _position(trace.states[-1])
-    if not np.all(np.isfinite(p)) or rail.length_m <= 0:
+    first = 0
+    for i, idx in enumerate(trace.rail_index):
+        if idx != k:
+            first = i + 1
+    rail = _rail(trace, k)
+    positions = [_position(x) for x in trace.states[first:]]
+    if not positions or rail.length_m <= 0:
         return None
-    return rail.project(p) / rail.length_m
+    return rail, rail.track(positions), first
+
+
+def _progress(trace: DroneTrace) -> float | None:
+    """Arc length of the rail point reached at the end / rail length (on a closed rail: laps, unwrapped)."""
+    tracked = rail_track(trace)
+    if tracked is None or not np.all(np.isfinite(_position(trace.states[-1]))):
+        return None
+    rail, theta, _ = tracked
+    if rail.closed:
+        return float((theta[-1] - theta[0]) / rail.length_m)
+    return float(theta[-1] / rail.length_m)
+
+
+def state_bound_violations(trace: DroneTrace, vehicle) -> int:
+    """True-state samples outside the vehicle's limits: horizontal speed over max_speed, a tilt beyond what its
+    attitude can reach, or out of the altitude band."""
+    tilt_max = max(vehicle.gain_roll, vehicle.gain_pitch) * vehicle.max_tilt * 1.05 + 1e-3
+    count = 0
+    for x in trace.states[1:]:
+        x = np.asarray(x, dtype=float)
+        if not np.all(np.isfinite(x)):
+            count += 1
+            continue
+        speed = math.hypot(x[VX], x[VY])
+        if (speed > vehicle.max_speed * (1 + 1e-3) or abs(x[ROLL]) > tilt_max or abs(x[PITCH]) > tilt_max
+                or x[PZ] < vehicle.z_min - 1e-3 or x[PZ] > vehicle.z_max + 1e-3):
+            count += 1
+    return count
+
+
+def smoothness(trace: DroneTrace, subjects: dict[str, list[np.ndarray]], intrinsics, dt_s: float,
+               settle_s: float = 0.0) -> dict[str, float | None]:
+    """How smooth the cut is: the rms angular jerk of the camera axis (rad/s^3, third differences of its direction)
+    and the rms speed (px/s) of the framed subjects in the image, over samples after ``settle_s``."""
+    states = [np.asarray(x, dtype=float) for x in trace.states[1:]]
+    first = int(round(settle_s / dt_s))
+    states = states[first:]
+    jerk_rms = None
+    if len(states) >= 5 and all(np.all(np.isfinite(x)) for x in states):
+        fwd = np.array([np.asarray(camera_axes(x[YAW] + x[PAN], x[TILT])[2], dtype=float).reshape(3) for x in states])
+        omega = np.cross(fwd[:-1], fwd[1:]) / dt_s           # the axis' angular velocity between samples
+        alpha = np.diff(omega, axis=0) / dt_s
+        jerk = np.diff(alpha, axis=0) / dt_s
+        jerk_rms = float(np.sqrt(np.mean(np.sum(jerk ** 2, axis=1))))
+    speeds: list[float] = []
+    n = min(len(trace.framing), len(trace.states) - 1)
+    prev: dict[str, tuple[float, float]] = {}
+    for i in range(1 + first, n + 1):
+        x = np.asarray(trace.states[i], dtype=float)
+        now: dict[str, tuple[float, float]] = {}
+        for sp in trace.framing[i - 1]:
+            path = subjects.get(sp.subject)
+            if not sp.weight > 0 or path is None or i >= len(path) or not np.all(np.isfinite(x)):
+                continue
+            u, v, depth = project(x, np.asarray(path[i], dtype=float), intrinsics)
+            if depth > 0.1:
+                now[sp.subject] = (u, v)
+                if sp.subject in prev:
+                    pu, pv = prev[sp.subject]
+                    speeds.append(math.hypot(u - pu, v - pv) / dt_s)
+        prev = now
+    image_rms = float(np.sqrt(np.mean(np.square(speeds)))) if speeds else None
+    return {"camera_jerk_rms": _num(jerk_rms), "image_speed_rms_px_s": _num(image_rms)}
 
 
 def _count_input_violations(trace: DroneTrace, lb: np.ndarray, ub: np.ndarray) -> int:
     count = 0
-    for u in trace.inputs:
+    for u in (trace.commanded if trace.commanded else trace.inputs):
         u = np.asarray(u, dtype=float).reshape(-1)
         if u.shape != lb.shape or not np.all(np.isfinite(u)):
             count += 1
@@ -203,6 +279,7 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
         "min_drone_separation_m": _num(_min(separation)) if len(drones) > 1 else None,
         "slack_max": _num(max(slacks)) if slacks else 0.0,
         "input_bound_violations": int(sum(_count_input_violations(d, lb, ub) for d in drones)),
+        "state_bound_violations": int(sum(state_bound_violations(d, shot.vehicle) for d in drones)),
     }
 
     # --- framing and rails
@@ -220,6 +297,8 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
             "contour_max_m": _num(np.max(ce)) if ce.size else None,
             "progress": _num(_progress(d)),
         }
+        if d.rail_closed(d.rail_index[-1] if d.rail_index else 0):
+            rails[d.name]["closed"] = True
 
     # --- visibility of the other drones
     if len(drones) < 2:
@@ -244,6 +323,7 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
         "round_ms": _percentiles([float(s) for s in log.round_ms]),
         "missed_deadlines": int(log.missed_deadlines),
         "solver_failures": int(log.solver_failures),
+        "qp_not_converged": int(sum(1 for d in drones for ok in d.qp_converged if not ok)),
     }
 
     return {
@@ -252,6 +332,8 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
         "dt": _num(log.dt_s),
         "drones": [d.name for d in drones],
         "safety": safety,
+        "plant": dict(log.plant),
+        "smoothness": {d.name: smoothness(d, subjects, intr, float(log.dt_s)) for d in drones},
         "framing": framing,
         "rails": rails,
         "visibility": {"other_drone_in_view_fraction": visible_fraction},

@@ -20,7 +20,7 @@ from agent.mpcc.rail import Rail
 from studio.metrics import subject_positions, framing_errors
 from studio.shotlog import ShotLog
 
-__all__ = ["write_pictures"]
+__all__ = ["write_pictures", "write_top_view"]
 
 _DPI = 110
 
@@ -55,7 +55,7 @@ def _view(shot, log: ShotLog, out: pathlib.Path, axes: tuple[int, int], title: s
         pts = np.asarray([np.asarray(x, dtype=float)[PX:PZ + 1] for x in d.states]).reshape(-1, 3)
         for k, rail_pts in enumerate(d.rails):
             try:
-                smooth = Rail(rail_pts).sample(200)
+                smooth = Rail(rail_pts, closed=d.rail_closed(k)).sample(200)
             except ValueError:
                 continue
             ax.plot(smooth[:, a], smooth[:, b], "--", color=color, linewidth=1.0, alpha=0.7,
@@ -141,6 +141,11 @@ def _solve_times(log: ShotLog, out: pathlib.Path) -> pathlib.Path:
     _legend(ax)
     fig.tight_layout()
     return _save(fig, out)
+
+
+def write_top_view(shot, log: ShotLog, path: str | os.PathLike) -> pathlib.Path:
+    """Only the top view (x-y), to ``path``."""
+    return _view(shot, log, pathlib.Path(path), (0, 1), "top view (x-y)")
 
 
 def write_pictures(shot, log: ShotLog, out_dir: str | os.PathLike) -> list[pathlib.Path]:

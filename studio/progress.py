@@ -9,8 +9,9 @@ import time
 class ProgressBar:
     """``[#######.....]  120/400 ticks  85 ticks/s`` on a terminal; a line every quarter otherwise."""
 
-    def __init__(self, label: str, total: int, stream=None, width: int = 30):
+    def __init__(self, label: str, total: int, stream=None, width: int = 30, unit: str = "ticks"):
         self.label = label
+        self.unit = unit
         self.total = max(1, int(total))
         self.stream = stream or sys.stderr
         self.width = width
@@ -33,7 +34,8 @@ class ProgressBar:
             self._last_draw = now
             filled = int(self.width * done / total)
             bar = "#" * filled + "." * (self.width - filled)
-            self.stream.write(f"\r{self.label} [{bar}] {done}/{total} ticks  {rate:5.0f} ticks/s")
+            rate_text = f"{rate:5.0f} {self.unit}/s" if rate >= 1 or rate == 0 else f"{60 * rate:5.1f} {self.unit}/min"
+            self.stream.write(f"\r{self.label} [{bar}] {done}/{total} {self.unit}  {rate_text}")
             if done >= total:
                 self.stream.write("\n")
             self.stream.flush()
@@ -41,7 +43,8 @@ class ProgressBar:
             quarter = int(4 * done / total)
             if quarter != self._last_quarter and (quarter > 0):
                 self._last_quarter = quarter
-                self.stream.write(f"{self.label}: {done}/{total} ticks ({rate:.0f} ticks/s)\n")
+                rate_text = f"{rate:.0f} {self.unit}/s" if rate >= 1 or rate == 0 else f"{60 * rate:.1f} {self.unit}/min"
+                self.stream.write(f"{self.label}: {done}/{total} {self.unit} ({rate_text})\n")
                 self.stream.flush()
 
 

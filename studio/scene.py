@@ -68,7 +68,8 @@ def event_commands(event, request_prefix: str) -> list[tuple[str, Any]]:
         return f"{request_prefix}-{n}"
 
     if event.rail is not None:
-        out.append(("rail", RailCmd(drone=event.drone, points=[tuple(map(float, p)) for p in event.rail], request_id=rid())))
+        out.append(("rail", RailCmd(drone=event.drone, points=[tuple(map(float, p)) for p in event.rail], request_id=rid(),
+                                    closed=event.closed)))
     for f in event.framing or []:
         out.append(("framing", FramingCmd(drone=event.drone, subject=f.subject,
                                           screen=None if f.screen is None else tuple(map(float, f.screen)),

@@ -33,6 +33,13 @@ class DroneTrace:
     rails: list[list[tuple[float, float, float]]] = field(default_factory=list)  # every rail this drone flew, in order
     plans: list[np.ndarray] = field(default_factory=list)         # T planned positions (N+1, 3) of tick i
     cost: list[float] = field(default_factory=list)               # T: stage cost of the true state and applied input
+    commanded: list[np.ndarray] = field(default_factory=list)     # T: the first input as planned, before clipping
+    qp_converged: list[bool] = field(default_factory=list)        # T: the QP solver met its tolerances
+    rails_closed: list[bool] = field(default_factory=list)        # per entry of ``rails``: a loop (default open)
+
+    def rail_closed(self, k: int) -> bool:
+        """Whether rail ``k`` of ``rails`` is a closed loop."""
+        return bool(self.rails_closed[k]) if 0 <= k < len(self.rails_closed) else False
 
 
 @dataclass
@@ -47,6 +54,7 @@ class ShotLog:
     round_ms: list[float] = field(default_factory=list)           # T: wall time of each planning round
     missed_deadlines: int = 0
     solver_failures: int = 0
+    plant: dict = field(default_factory=lambda: {"name": "ideal"})   # what flew the drones (metrics.json "plant")
 
     @property
     def ticks(self) -> int:

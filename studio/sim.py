@@ -23,7 +23,7 @@ from studio.shotlog import DroneTrace, FramingSetpoint, ShotLog
 def apply_event(brain: DroneBrain, event) -> None:
     """An ``[[events]]`` entry (or an operator command of the same shape) applied to a drone's planner."""
     if event.rail is not None:
-        brain.planner.set_rail(event.rail)
+        brain.planner.set_rail(event.rail, closed=event.closed)
     if event.framing is not None:
         for f in event.framing:
             brain.planner.set_framing(f.subject, f.screen, f.distance, f.weight)
@@ -48,6 +48,7 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
     for d in shot.drones:
         tr = DroneTrace(d.name, d.radius)
         tr.rails.append([tuple(p) for p in d.rail])
+        tr.rails_closed.append(bool(d.closed))
         tr.states.append(twins[d.name].state)
         traces[d.name] = tr
         log.drones.append(tr)
@@ -65,6 +66,7 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
             apply_event(brains[ev.drone], ev)
             if ev.rail is not None:
                 traces[ev.drone].rails.append([tuple(p) for p in ev.rail])
+                traces[ev.drone].rails_closed.append(bool(ev.closed))
             next_event += 1
         for s in shot.subjects:
             p = s.position(t)
@@ -80,6 +82,8 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
             newest[name] = plan
             tr = traces[name]
             tr.inputs.append(plan.u0.copy())
+            tr.commanded.append(np.array(plan.u0 if plan.u0_commanded is None else plan.u0_commanded, dtype=float))
+            tr.qp_converged.append(bool(plan.qp_converged))
             tr.slack_max.append(plan.slack_max)
             tr.solve_ms.append(plan.solve_ms)
             tr.status.append(plan.status)

@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-CONTRACT_KEYS = {"shot", "ticks", "dt", "drones", "safety", "framing", "rails", "visibility", "timing"}
+CONTRACT_KEYS = {"shot", "ticks", "dt", "drones", "safety", "plant", "smoothness", "framing", "rails", "visibility",
+                 "timing"}
 
 
 def skyrail(*args, timeout=600):
@@ -23,9 +24,10 @@ def test_sim_writes_the_report_of_the_contract(tmp_path):
     assert set(metrics) == CONTRACT_KEYS
     assert metrics["ticks"] == 320 and metrics["drones"] == ["cam1"]
     assert set(metrics["safety"]) == {"min_subject_clearance", "min_obstacle_clearance", "min_drone_separation_m",
-                                      "slack_max", "input_bound_violations"}
+                                      "slack_max", "input_bound_violations", "state_bound_violations"}
     assert metrics["safety"]["min_subject_clearance"] >= 1.0
-    assert set(metrics["timing"]) == {"solve_ms", "round_ms", "missed_deadlines", "solver_failures"}
+    assert metrics["safety"]["state_bound_violations"] == 0 and metrics["plant"] == {"name": "ideal"}
+    assert set(metrics["timing"]) == {"solve_ms", "round_ms", "missed_deadlines", "solver_failures", "qp_not_converged"}
     for png in ("top.png", "side.png", "framing.png", "solve_times.png"):
         assert (out / png).stat().st_size > 1000
     assert str(out / "metrics.json") in r.stdout
@@ -79,3 +81,40 @@ def test_a_shipped_shots_name_wins_over_a_folder_of_that_name(tmp_path, monkeypa
 def test_shared_flag_types_refuse_bad_values_with_one_line(command, args, needle):
     r = subprocess.run([sys.executable, "-m", "studio.cli", command, *args], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and needle in r.stderr, r.stderr
+
+
+def test_eval_prints_a_table_and_writes_its_report(tmp_path):
+    out = tmp_path / "ev"
+    r = skyrail("eval", "--families", "occlusion", "--seeds", "0-2/2", "--jobs", "2", "--uncompiled", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "occlusion" in r.stdout and "overall" in r.stdout and "safety" in r.stdout
+    report = json.loads((out / "eval.json").read_text())
+    assert report["cases"] == 2 and report["seeds"] == [0, 2] and report["plant"] == "ideal"
+    fam = report["families"]["occlusion"]
+    assert fam["safety"] == {"passed": 2, "of": 2}
+    assert {r["seed"] for r in report["records"]} == {0, 2}
+    for seed in ("000", "002"):
+        case = out / "cases" / "occlusion" / seed
+        for f in ("main.toml", "visibility-off.toml", "main.metrics.json", "contact_sheet.png", "top.png"):
+            assert (case / f).stat().st_size > 100
+        again = skyrail("sim", str(case / "main.toml"), "--out", str(tmp_path / f"sim{seed}"))   # a case opens in sim
+        assert again.returncode == 0, again.stderr
+    page = (out / "index.html").read_text()
+    assert "Worst cases" in page and "cases/occlusion/000/contact_sheet.png" in page
+
+
+def test_eval_refuses_bad_flags_with_one_line():
+    for flags, words in ((["--seeds", "9-3"], "--seeds"), (["--families", "nope"], "unknown family nope"),
+                         (["--jobs", "0"], "--jobs"), (["--set", "weights.image"], "--set"),
+                         (["--plant", "rotorpy"], "--plant")):
+        r = skyrail("eval", *flags, "--out", "/nonexistent/never")
+        assert r.returncode == 2 and words in r.stderr, (flags, r.stderr)
+
+
+def test_eval_settings_apply_to_every_case(tmp_path):
+    from studio.evaluate import apply_overrides, parse_override
+
+    key = parse_override("weights.input_rate=[0, 0, 0, 0, 0, 0]")
+    shot = apply_overrides({"name": "x", "weights": {"image": 3.0}}, [key, parse_override("options.mutual_visibility=false")])
+    assert shot["weights"] == {"image": 3.0, "input_rate": [0, 0, 0, 0, 0, 0]}
+    assert shot["options"] == {"mutual_visibility": False}

@@ -71,13 +71,16 @@ def still(p, n=T + 1):
 def test_contract_keys_and_json_safe(tmp_path):
     shot = make_shot()
     m = compute_metrics(shot, make_log([make_trace("cam1", still((0.0, 0.0, 1.0)))]))
-    assert list(m) == ["shot", "ticks", "dt", "drones", "safety", "framing", "rails", "visibility", "timing"]
+    assert list(m) == ["shot", "ticks", "dt", "drones", "safety", "plant", "smoothness", "framing", "rails",
+                       "visibility", "timing"]
     assert list(m["safety"]) == ["min_subject_clearance", "min_obstacle_clearance", "min_drone_separation_m",
-                                 "slack_max", "input_bound_violations"]
+                                 "slack_max", "input_bound_violations", "state_bound_violations"]
+    assert m["plant"] == {"name": "ideal"}
+    assert list(m["smoothness"]["cam1"]) == ["camera_jerk_rms", "image_speed_rms_px_s"]
     assert m["shot"] == "tiny" and m["ticks"] == T and m["dt"] == DT and m["drones"] == ["cam1"]
     assert list(m["framing"]["cam1"]) == ["rms_px", "p90_px"]
     assert list(m["rails"]["cam1"]) == ["contour_rms_m", "contour_max_m", "progress"]
-    assert list(m["timing"]) == ["solve_ms", "round_ms", "missed_deadlines", "solver_failures"]
+    assert list(m["timing"]) == ["solve_ms", "round_ms", "missed_deadlines", "solver_failures", "qp_not_converged"]
     assert list(m["timing"]["solve_ms"]) == ["median", "p90", "p99", "max"]
     # one drone, no obstacles
     assert m["safety"]["min_obstacle_clearance"] is None
@@ -248,3 +251,90 @@ def test_write_pictures_without_solves(tmp_path):
     trace.solve_ms = []
     paths = write_pictures(make_shot(), make_log([trace]), tmp_path)
     assert all(p.stat().st_size > 0 for p in paths)
+
+
+def test_commanded_inputs_are_counted_before_clipping():
+    # the planner clips its first input before flying it: what it commanded is what counts
+    shot = make_shot()
+    lb, ub = input_bounds(shot.vehicle)
+    trace = make_trace("cam1", still((0.0, 0.0, 1.0)))
+    trace.commanded = [np.zeros(NU) for _ in range(T)]
+    trace.commanded[2] = ub + 0.5          # flown clipped (inputs stay zero), but commanded out of bounds
+    m = compute_metrics(shot, make_log([trace]))
+    assert m["safety"]["input_bound_violations"] == 1
+    trace.commanded[2] = ub.copy()
+    assert compute_metrics(shot, make_log([trace]))["safety"]["input_bound_violations"] == 0
+
+
+def test_state_bound_violations_known_answers():
+    shot = make_shot()
+    v = shot.vehicle
+    trace = make_trace("cam1", still((0.0, 0.0, 1.0)))
+    assert compute_metrics(shot, make_log([trace]))["safety"]["state_bound_violations"] == 0
+    trace.states[1] = trace.states[1].copy()
+    trace.states[1][3:5] = 0.8 * v.max_speed          # each axis inside, the norm (1.13 x) over
+    trace.states[2] = trace.states[2].copy()
+    trace.states[2][2] = v.z_min - 0.1                # below the altitude band
+    trace.states[3] = trace.states[3].copy()
+    trace.states[3][5] = 2 * v.max_tilt * v.gain_roll  # a roll the attitude cannot reach
+    assert compute_metrics(shot, make_log([trace]))["safety"]["state_bound_violations"] == 3
+    trace.states[4] = trace.states[4].copy()
+    trace.states[4][3] = 0.99 * v.max_speed            # fast but inside
+    assert compute_metrics(shot, make_log([trace]))["safety"]["state_bound_violations"] == 3
+
+
+def test_qp_not_converged_is_counted():
+    trace = make_trace("cam1", still((0.0, 0.0, 1.0)))
+    trace.qp_converged = [True, False, True, False]
+    assert compute_metrics(make_shot(), make_log([trace]))["timing"]["qp_not_converged"] == 2
+
+
+def _turning(rates, dt=DT, position=(0.0, 0.0, 1.0)):
+    """Hover states whose yaw turns at rates[k] during tick k."""
+    yaw, states = 0.0, [hover_state(position, yaw=0.0)]
+    for r in rates:
+        yaw += r * dt
+        states.append(hover_state(position, yaw=yaw))
+    return states
+
+
+def test_smoothness_steady_turn_has_no_jerk_and_a_step_has():
+    n = 40
+    shot = make_shot()
+    shot = Shot(name="tiny", drones=shot.drones, dt=DT, duration=n * DT, camera=CAM, subjects=shot.subjects,
+                vehicle=Vehicle())
+
+    def run(rates):
+        trace = make_trace("cam1", still((0.0, 0.0, 1.0), n + 1))
+        trace.states = _turning(rates)
+        return compute_metrics(shot, make_log([trace]))["smoothness"]["cam1"]
+
+    steady = run([0.1] * n)
+    assert steady["camera_jerk_rms"] == pytest.approx(0.0, abs=1e-3)
+    step = run([0.0] * (n // 2) + [0.1] * (n - n // 2))
+    # a rate step of 0.1 rad/s in one tick is a 2 rad/s^2 acceleration for a tick: jerk +-40 rad/s^3 for two
+    assert step["camera_jerk_rms"] == pytest.approx(math.sqrt(2 * 40.0 ** 2 / (n - 3)), rel=0.1)
+    assert step["image_speed_rms_px_s"] > steady["image_speed_rms_px_s"] * 0.4
+    # a still camera on a still subject: nothing moves in the picture
+    still_cam = run([0.0] * n)
+    assert still_cam["camera_jerk_rms"] == pytest.approx(0.0, abs=1e-9)
+    assert still_cam["image_speed_rms_px_s"] == pytest.approx(0.0, abs=1e-9)
+    # a steady turn (0.2 rad in all, near the axis) moves the subject across the image at about fx * rate
+    assert steady["image_speed_rms_px_s"] == pytest.approx(CAM.fx * 0.1, rel=0.05)
+
+
+def test_closed_rail_progress_counts_laps():
+    # a square loop flown once and a half round
+    loop = [(0.0, 0.0, 1.0), (4.0, 0.0, 1.0), (4.0, 4.0, 1.0), (0.0, 4.0, 1.0)]
+    from agent.mpcc.rail import Rail
+
+    rail = Rail(loop, closed=True)
+    theta = np.linspace(0.0, 1.5 * rail.length_m, 61)
+    pts = [tuple(p) for p in rail.position(theta)]
+    shot = make_shot()
+    trace = make_trace("cam1", pts, rail=loop)
+    trace.rails_closed = [True]
+    m = compute_metrics(shot, make_log([trace]))
+    assert m["rails"]["cam1"]["closed"] is True
+    assert m["rails"]["cam1"]["progress"] == pytest.approx(1.5, abs=0.02)
+    assert m["rails"]["cam1"]["contour_max_m"] == pytest.approx(0.0, abs=1e-3)

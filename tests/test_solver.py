@@ -27,7 +27,7 @@ def test_compiled_solver_is_cached_and_solves_like_the_uncompiled_one(tmp_path):
     notices = []
     first = RtiSolver(shape, compiled=True, cache_dir=tmp_path, on_compile=notices.append)
     assert not first.cache_hit and first.compile_s > 0 and notices == [shape]
-    assert len(list(tmp_path.glob("solver-*/nlp.so"))) == 1
+    assert len(list(tmp_path.glob("solver-*/qp_model.so"))) == 1
     t = time.perf_counter()
     second = RtiSolver(shape, compiled=True, cache_dir=tmp_path, on_compile=notices.append)
     load_s = time.perf_counter() - t
@@ -43,3 +43,18 @@ def test_compiled_solver_is_cached_and_solves_like_the_uncompiled_one(tmp_path):
         b = compiled.plan(0.05 * k, x0, predictions(shot, 0.05 * k))
         np.testing.assert_allclose(a.states, b.states, atol=1e-8)
         np.testing.assert_allclose(a.inputs, b.inputs, atol=1e-8)
+
+
+def test_the_qp_solvers_status_is_read_and_a_qp_that_did_not_converge_is_reported():
+    shape = Shape(horizon=20, subjects=1, obstacles=0, neighbours=0)
+    shot = shot_from_toml(HOVER_SHOT.replace("path = [[0.0, 0.0, 0.0, 1.5]]", "path = [[0.0, 3.0, 0.0, 1.2]]"))
+    x0 = model.hover_state((0.0, -4.0, 1.5), yaw=0.0)
+    # one interior-point iteration cannot converge on a cold start far from the answer
+    starved = Planner(shot, "cam", solver=RtiSolver(shape, compiled=False, qp_iter_max=1))
+    plan = starved.plan(0.0, x0, predictions(shot, 0.0))
+    assert starved.qp_not_converged >= 1 and not plan.qp_converged
+    assert plan.status.startswith("fallback")          # and the fallback chain acts on it
+    assert np.all(np.isfinite(plan.inputs))
+    healthy = Planner(shot, "cam", solver=RtiSolver(shape, compiled=False))
+    plan = healthy.plan(0.0, x0, predictions(shot, 0.0))
+    assert healthy.qp_not_converged == 0 and plan.qp_converged and plan.status == "ok"

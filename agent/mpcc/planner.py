@@ -14,13 +14,14 @@ from typing import NamedTuple
 import numpy as np
 
 from agent.mpcc import camera, model, problem
-from agent.mpcc.problem import G, NEIGHBOUR_P, NG, NXA, OBSTACLE_P, SUBJECT_P, FRAMING_P, NU_BASE, THETA, THETA_DOT, Shape
+from agent.mpcc.problem import GLOBAL, NU_BASE, NXA, THETA, THETA_DOT, U_PREV, Shape
 from agent.mpcc.rail import Rail
 from agent.mpcc.solver import get_solver
 
 log = logging.getLogger(__name__)
 
 KEEP_RIGHT_M = 0.1
+FREE_PROGRESS_WEIGHT = 0.5   # the theta_dot penalty of a subject-driven rail (speed 0): theta follows the drone
 DETOUR_CLEARANCE = 1.15   # rail detours pass this far outside an ellipsoid (times its safety margin)
 WARMUP_ITERATIONS = 8
 MAX_WARM_SHIFT = 3
@@ -49,6 +50,8 @@ class Plan:
     status: str = "ok"
     slack_max: float = 0.0
     solve_ms: float = 0.0
+    u0_commanded: np.ndarray | None = None   # the first input as the solver gave it, before clipping
+    qp_converged: bool = True
 
     @property
     def positions(self) -> np.ndarray:
@@ -107,6 +110,7 @@ class Neighbour:
     plan: Plan
     collide: bool = True
     visibility: bool = True
+    reciprocal: bool = True   # it plans against my plans too (consensus): what is in my picture is its to clear
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
@@ -158,6 +162,13 @@ class PassingRule:
     head-on meeting) the sense is counter-clockwise, i.e. each keeps the other on its left
     ("keep right"). Sharing the detour this way is the cooperative avoidance of the paper's
     Fig. 4 B. The sense is held (hysteresis) until the two are moving apart and clear.
+
+    A drone that does not plan against me (priority coordination: it is before me) will not
+    swerve, so I take all the room (``share`` 1) instead of half. Several drones meeting at
+    once (a crossing) each keep right of all the others: together they turn round the crossing
+    like a roundabout, and :meth:`combine` caps the sum of the pairwise offsets at about one
+    pass's room, which is all a roundabout of up to four needs (a bigger sum only throws the
+    drones wide).
     """
 
     enter = 1.3
@@ -169,8 +180,10 @@ class PassingRule:
     def __init__(self):
         self.sense: dict[str, float] = {}
 
-    def offsets(self, name: str, mine: np.ndarray, other: np.ndarray, radius_sum_m: float) -> tuple[np.ndarray, float]:
-        """(rail offsets (N+1, 3), sense): my planned states ``mine`` against the other's ``other``."""
+    def offsets(self, name: str, mine: np.ndarray, other: np.ndarray,
+                radius_sum_m: float, share: float = 0.5) -> tuple[np.ndarray, float, np.ndarray]:
+        """(rail offsets (N+1, 3), sense, how engaged the pass is per stage in [0, 1]): my planned states
+        ``mine`` against the other's ``other``; ``share``: my part of the room the pass needs."""
         pm, po = mine[:, model.PX:model.PZ + 1], other[:, model.PX:model.PZ + 1]
         rel = po - pm
         dist = np.linalg.norm(rel, axis=1)
@@ -187,11 +200,22 @@ class PassingRule:
             sense = -1.0 if momentum < -self.deadband else 1.0
         self.sense[name] = sense
         if not sense:
-            return np.zeros_like(pm), 0.0
+            return np.zeros_like(pm), 0.0, np.zeros(len(pm))
         right = np.stack([rel[:, 1], -rel[:, 0], np.zeros(len(rel))], axis=1)
         right /= np.maximum(np.linalg.norm(right, axis=1, keepdims=True), 1e-6)
         weight = _smoothstep((self.far * R - dist) / ((self.far - self.near) * R))
-        return (sense * weight * (0.5 * R + KEEP_RIGHT_M))[:, None] * right, sense
+        return (sense * weight * (share * R + KEEP_RIGHT_M))[:, None] * right, sense, weight
+
+    @staticmethod
+    def combine(offsets: list[np.ndarray], growth: float = 1.15) -> np.ndarray:
+        """The pairwise offsets (each (N+1, 3)) summed, each stage's sum capped at ``growth`` times its largest one."""
+        if not offsets:
+            return 0.0
+        total = np.sum(offsets, axis=0)
+        largest = np.max([np.linalg.norm(o, axis=1) for o in offsets], axis=0)
+        norm = np.linalg.norm(total, axis=1)
+        scale = np.where(norm > growth * largest, growth * largest / np.maximum(norm, 1e-12), 1.0)
+        return total * scale[:, None]
 
 
 class Planner:
@@ -208,6 +232,7 @@ class Planner:
         self.subject_names = [s.name for s in shot.subjects]
         self.shape = Shape(horizon=shot.horizon, subjects=len(shot.subjects), obstacles=len(shot.obstacles),
                            neighbours=len(self.others))
+        self.layout = problem.stage_layout(self.shape)
         settings = shot.solver
         if solver is None:
             kwargs = {}
@@ -221,7 +246,7 @@ class Planner:
         self.intrinsics = camera.intrinsics_of(shot.camera)
         self.lbx, self.ubx = model.state_bounds(shot.vehicle)
         self.lbu, self.ubu = model.input_bounds(shot.vehicle)
-        self.rail = Rail(self.drone.rail)
+        self.rail = Rail(self.drone.rail, closed=self.drone.closed)
         self.rail_version = 0
         self.edits = 0  # counts the operator's edits (rail, framing, land): a prepared step older than one is redone
         self.framing: dict[str, FramingGoal] = {
@@ -230,7 +255,9 @@ class Planner:
         self.landing = False
         self.failures = 0
         self.solves = 0
+        self.qp_not_converged = 0
         self.prev: Plan | None = None
+        self.u_applied = np.zeros(model.NU)   # the first input of the newest plan: what the drone flies now
         self._w: np.ndarray | None = None
         self._globals = self._global_params()
         self._nw_stage = NXA + self.shape.nua
@@ -241,9 +268,9 @@ class Planner:
         self._last_stage0: np.ndarray | None = None
 
     # ----- operator edits -------------------------------------------------------------
-    def set_rail(self, points) -> None:
+    def set_rail(self, points, closed: bool = False) -> None:
         """Replace the rail while flying; the warm start's progress is re-projected onto the new rail."""
-        rail = Rail(points)
+        rail = Rail(points, closed=closed)
         self.rail = rail
         self.rail_version += 1
         self.edits += 1
@@ -252,7 +279,10 @@ class Planner:
             p = W["x"][:, model.PX:model.PZ + 1]
             guess = None
             for k in range(self.N + 1):
-                guess = rail.project(p[k], guess, None if guess is None else 1.0)
+                if guess is None:
+                    guess = rail.project_start(p[k])
+                else:
+                    guess = rail.unwrap_near(rail.project(p[k], rail.clamp(guess), 1.0), guess)
                 W["x"][k, THETA] = guess
             if self.prev is not None:
                 self.prev.theta = W["x"][:, THETA].copy()
@@ -276,25 +306,40 @@ class Planner:
     # ----- parameters -----------------------------------------------------------------
     def _global_params(self) -> np.ndarray:
         sw, veh = self.shot.weights, self.shot.vehicle
-        g = np.zeros(NG)
-        g[G["w_lag"]] = sw.lag
-        g[G["w_contour"]] = sw.contour
-        g[G["w_image"]] = sw.image
-        g[G["w_distance"]] = sw.distance
-        g[G["w_progress"]] = sw.progress
-        g[G["beta"]] = self.drone.speed
-        g[G["w_terminal"]] = sw.terminal
-        for i in range(model.NU):
-            g[G[f"w_in{i}"]] = sw.input[i]
-        g[G["w_slack_lin"]] = sw.slack_linear
-        g[G["w_slack_quad"]] = sw.slack_quadratic
-        g[G["w_vis"]] = sw.visibility if self.shot.options.mutual_visibility else 0.0
-        g[G["margin"]] = sw.margin
-        g[G["tan_half_fov_x"]], g[G["tan_half_fov_y"]] = camera.half_fov_tans(self.intrinsics)
-        g[G["mp0"]:G["mp0"] + model.NMP] = model.model_params(veh)
-        g[G["dt"]] = self.shot.dt
-        g[G["keep_right_m"]] = KEEP_RIGHT_M
-        g[G["radius_m"]] = self.drone.radius
+        g = np.zeros(GLOBAL.size)
+
+        def put(name, value):
+            g[GLOBAL[name]] = value
+
+        put("w_lag", sw.lag)
+        put("w_contour", sw.contour)
+        put("contour_tol_m", sw.contour_tolerance)
+        put("w_contour_out", sw.contour_outside)
+        put("w_image", sw.image)
+        put("w_distance", sw.distance)
+        speed = self.drone.speed
+        if speed > 0:
+            # the director's speed, held in proportion: stopping costs the same at any speed
+            put("w_theta_dot", sw.progress / (speed * speed))
+        else:
+            put("w_theta_dot", FREE_PROGRESS_WEIGHT)
+        put("theta_dot_ref", speed)
+        put("w_terminal", sw.terminal)
+        put("w_in", sw.input)
+        put("w_du", sw.input_rate)
+        put("w_slack_lin", sw.slack_linear)
+        put("w_slack_quad", sw.slack_quadratic)
+        put("w_vis", sw.visibility if self.shot.options.mutual_visibility else 0.0)
+        put("margin", sw.margin)
+        tx, ty = camera.half_fov_tans(self.intrinsics)
+        put("tan_half_fov_x", tx)
+        put("tan_half_fov_y", ty)
+        put("mp", model.model_params(veh))
+        put("dt", self.shot.dt)
+        put("keep_right_m", KEEP_RIGHT_M)
+        put("radius_m", self.drone.radius)
+        put("max_speed", veh.max_speed)
+        put("max_tilt", veh.max_tilt)
         return g
 
     def _stage_params(self, x_guess: np.ndarray, subjects: list[SubjectPrediction],
@@ -303,74 +348,83 @@ class Planner:
 
     def _own_params(self, x_guess: np.ndarray, subjects: list[SubjectPrediction]) -> _OwnParams:
         """Every stage parameter that does not depend on the other drones' plans."""
-        shape, N = self.shape, self.N
-        sp = problem.StageParams(shape)
-        P = np.zeros((N + 1, sp.size))
+        L, N = self.layout, self.N
+        P = np.zeros((N + 1, L.size))
         theta_bar = x_guess[:, THETA]
         s0, s1, s2 = self.rail.expansion(theta_bar)
+        P[:, L["rail.p_bar"]] = x_guess[:, model.PX:model.PZ + 1]
+        P[:, L["rail.heading_bar"]] = (x_guess[:, model.YAW] + x_guess[:, model.PAN])[:, None]
+        P[:, L["rail.tilt_bar"]] = x_guess[:, model.TILT][:, None]
+        P[:, L["rail.vis_along"]] = 0.0 if self.drone.speed > 0 else 1.0
+        P[1:, L["speed_row"]] = 1.0
         by_name = {s.name: s for s in subjects}
         for i, name in enumerate(self.subject_names):
-            so = sp.subject + i * SUBJECT_P
-            fo = sp.framing + i * FRAMING_P
             pred = by_name.get(name)
             if pred is not None:
-                P[:, so:so + 3] = pred.positions[: N + 1]
-                P[:, so + 3:so + 6] = pred.radii
-                P[:, so + 6] = 1.0
+                P[:, L[f"subject{i}.pos"]] = pred.positions[: N + 1]
+                P[:, L[f"subject{i}.radii"]] = pred.radii
+                P[:, L[f"subject{i}.active"]] = 1.0
             else:  # not seen yet: no constraint, no framing
-                P[:, so:so + 3] = 0.0
-                P[:, so + 3:so + 6] = 1.0
+                P[:, L[f"subject{i}.radii"]] = 1.0
             goal = self.framing.get(name)
             if goal is not None and pred is not None and goal.weight > 0:
-                P[:, fo:fo + 3] = camera.desired_ray(goal.screen, self.intrinsics)
-                P[:, fo + 3] = goal.distance_m
-                P[:, fo + 4] = goal.weight
+                P[:, L[f"framing{i}.ray"]] = camera.desired_ray(goal.screen, self.intrinsics)
+                P[:, L[f"framing{i}.distance"]] = goal.distance_m
+                P[:, L[f"framing{i}.weight"]] = goal.weight
             else:
-                P[:, fo:fo + 3] = (0.0, 0.0, 1.0)
+                P[:, L[f"framing{i}.ray"]] = (0.0, 0.0, 1.0)
+                P[:, L[f"framing{i}.distance"]] = 1.0
         for i, ob in enumerate(self.shot.obstacles):
-            oo = sp.obstacle + i * OBSTACLE_P
-            P[:, oo:oo + 3] = ob.center
-            P[:, oo + 3:oo + 6] = ob.radii
-            P[:, oo + 6] = 1.0
+            P[:, L[f"obstacle{i}.center"]] = ob.center
+            P[:, L[f"obstacle{i}.radii"]] = ob.radii
+            P[:, L[f"obstacle{i}.active"]] = 1.0
         tangent = s1 / np.maximum(np.linalg.norm(s1, axis=1, keepdims=True), 1e-9)
         return _OwnParams(P, s0, s1, s2, theta_bar, tangent)
 
     def _with_neighbours(self, own: _OwnParams, x_guess: np.ndarray, neighbours: dict[str, Neighbour],
                          t: float) -> np.ndarray:
         """The whole stage parameter matrix: `own` plus the other drones' plans, the passing offsets and detours."""
-        sp = problem.StageParams(self.shape)
-        N = self.N
+        L, N = self.layout, self.N
         P = own.P.copy()
         s0 = own.s0
+        passing = []
         for j, name in enumerate(self.others):
-            no = sp.neighbour + j * NEIGHBOUR_P
             nb = neighbours.get(name)
             if nb is None:
-                P[:, no:no + 3] = (1e3 * (j + 1), 1e3, 1e3)
-                P[:, no + 5] = 0.1
+                P[:, L[f"neighbour{j}.pos"]] = (1e3 * (j + 1), 1e3, 1e3)
+                P[:, L[f"neighbour{j}.radius"]] = 0.1
                 continue
             offset = int(round((t - nb.plan.t0) / self.dt))
             idx = np.clip(np.arange(N + 1) + offset, 0, len(nb.plan.states) - 1)
-            P[:, no:no + 3] = nb.plan.positions[idx]
-            P[:, no + 3] = nb.plan.headings[idx]
-            P[:, no + 4] = nb.plan.tilts[idx]
-            P[:, no + 5] = nb.plan.radius_m
-            P[:, no + 6] = 1.0 if nb.collide else 0.0
-            P[:, no + 7] = 1.0 if nb.visibility else 0.0
+            P[:, L[f"neighbour{j}.pos"]] = nb.plan.positions[idx]
+            P[:, L[f"neighbour{j}.heading"]] = nb.plan.headings[idx][:, None]
+            P[:, L[f"neighbour{j}.tilt"]] = nb.plan.tilts[idx][:, None]
+            P[:, L[f"neighbour{j}.radius"]] = nb.plan.radius_m
+            P[:, L[f"neighbour{j}.collide"]] = 1.0 if nb.collide else 0.0
+            engaged = np.zeros(N + 1)
             if nb.collide:
                 radius_sum = (self.drone.radius + nb.plan.radius_m) * (1 + self.shot.weights.margin)
-                offset, sense = self.passing.offsets(name, x_guess, nb.plan.states[idx], radius_sum)
-                s0 = s0 + offset
-                P[:, no + 8] = sense
+                offset, sense, engaged = self.passing.offsets(name, x_guess, nb.plan.states[idx], radius_sum,
+                                                              share=0.5 if nb.reciprocal else 1.0)
+                passing.append(offset)
+                P[:, L[f"neighbour{j}.sense"]] = sense
+            if nb.visibility:
+                # two drones passing each other: getting through comes first, they may see each other meanwhile
+                free = (1.0 - engaged)[:, None]
+                P[:, L[f"neighbour{j}.vis_theirs"]] = free
+                P[:, L[f"neighbour{j}.vis_mine"]] = 0.0 if nb.reciprocal else free
+        s0 = s0 + PassingRule.combine(passing)
         clearance = (1 + self.shot.weights.margin) * DETOUR_CLEARANCE
         tangent = own.tangent
         for i, name in enumerate(self.subject_names):
-            so = sp.subject + i * SUBJECT_P
-            if P[0, so + 6] > 0:
-                s0 = detour(s0, tangent, P[:, so:so + 3], P[0, so + 3:so + 6], clearance)
+            if P[0, L.index(f"subject{i}.active")] > 0:
+                s0 = detour(s0, tangent, P[:, L[f"subject{i}.pos"]], P[0, L[f"subject{i}.radii"]], clearance)
         for ob in self.shot.obstacles:
             s0 = detour(s0, tangent, np.broadcast_to(np.asarray(ob.center, dtype=float), s0.shape), ob.radii, clearance)
-        P[:, 0:3], P[:, 3:6], P[:, 6:9], P[:, 9] = s0, own.s1, own.s2, own.theta_bar
+        P[:, L["rail.s0"]] = s0
+        P[:, L["rail.s1"]] = own.s1
+        P[:, L["rail.s2"]] = own.s2
+        P[:, L["rail.theta_bar"]] = own.theta_bar[:, None]
         return P
 
     # ----- decision-vector layout -----------------------------------------------------
@@ -387,21 +441,25 @@ class Planner:
     def _bounds(self, x0: np.ndarray):
         """(lbw, ubw, lbg, ubg) for this tick: the box and row bounds, with stage 0 fixed to x0.
 
-        Everything but x0 depends only on the limits and the rail's length, so it is built once
-        per rail and copied each tick.
+        Everything but x0 depends only on the limits and the rail (its length, whether it is
+        closed), so it is built once per rail and copied each tick.
         """
         if self._bounds_for != self.rail_version:
             N, nc = self.N, self.shape.n_constraints
-            lx = np.concatenate([self.lbx, [0.0]])
-            ux = np.concatenate([self.ubx, [self.rail.length_m]])
+            if self.rail.closed:
+                theta_lb, theta_ub = -np.inf, np.inf
+            else:
+                theta_lb, theta_ub = 0.0, self.rail.length_m
+            lx = np.concatenate([self.lbx, [theta_lb], self.lbu])
+            ux = np.concatenate([self.ubx, [theta_ub], self.ubu])
             vmax = self.shot.vehicle.max_speed
             lu = np.concatenate([self.lbu, [-vmax], np.zeros(nc)])
             uu = np.concatenate([self.ubu, [vmax], np.full(nc, np.inf)])
             lbw = self._pack(np.tile(lx, (N + 1, 1)), np.tile(lu, (N, 1)))
             ubw = self._pack(np.tile(ux, (N + 1, 1)), np.tile(uu, (N, 1)))
-            # per stage: NXA dynamics rows (= 0), then nc collision rows (>= 0)
-            lbg = np.zeros(N * (NXA + nc))
-            ubg = np.tile(np.concatenate([np.zeros(NXA), np.full(nc, np.inf)]), N)
+            # per stage: NXA dynamics rows (= 0), nc collision rows (>= 0), the speed and tilt rows (<= 0)
+            lbg = np.tile(np.concatenate([np.zeros(NXA), np.zeros(nc), [-np.inf, -np.inf]]), N)
+            ubg = np.tile(np.concatenate([np.zeros(NXA), np.full(nc, np.inf), [0.0, 0.0]]), N)
             self._bounds_template = (lbw, ubw, lbg, ubg)
             self._bounds_for = self.rail_version
         lbw, ubw, lbg, ubg = (a.copy() for a in self._bounds_template)
@@ -453,14 +511,22 @@ class Planner:
         # skipped in real time): start from hover; a plan a few ticks old is moved on by as many
         k = 1 if self.prev is None else max(1, int(round((t - self.prev.t0) / self.dt)))
         first = self._w is None or self.prev is None or k > MAX_WARM_SHIFT
-        w0 = self._initial_guess(np.concatenate([x_m, [0.0]])) if first else self._shifted(self._w, k)
+        u_prev = np.clip(self.u_applied, self.lbu, self.ubu)
+        w0 = self._initial_guess(np.concatenate([x_m, [0.0], u_prev])) if first else self._shifted(self._w, k)
         W0 = self._stage_view(w0)
+        p_m = x_m[model.PX:model.PZ + 1]
         if first:
-            theta0 = self.rail.project(x_m[model.PX:model.PZ + 1])
+            if self.prev is not None:  # back from a gap: take the rail up near where the drone was on it
+                theta0 = self.rail.unwrap_near(self.rail.project(p_m, self.rail.clamp(self.prev.theta[0]), 3.0),
+                                               self.prev.theta[0])
+            else:
+                theta0 = self.rail.project_start(p_m)
             W0["x"][:, THETA] = theta0
         else:
-            theta0 = float(np.clip(self.prev.theta[min(k, len(self.prev.theta) - 1)], 0, self.rail.length_m))
-        x0a = np.concatenate([x_m, [theta0]])
+            theta0 = float(self.prev.theta[min(k, len(self.prev.theta) - 1)])
+            if not self.rail.closed:
+                theta0 = float(np.clip(theta0, 0, self.rail.length_m))
+        x0a = np.concatenate([x_m, [theta0], u_prev])
         W0["x"][0] = x0a
         w0 = self._pack(W0["x"], W0["u"])
         prep.bounds = self._bounds(x0a)
@@ -499,19 +565,28 @@ class Planner:
                 break
             w = res.w
         self.solves += 1
+        if not res.qp_converged:
+            self.qp_not_converged += 1
         W = self._stage_view(res.w)
         u0 = W["u"][0, :model.NU]
         in_bounds = np.all(u0 >= self.lbu - 1e-6) and np.all(u0 <= self.ubu + 1e-6)
-        if not (res.ok and in_bounds and np.all(np.isfinite(res.w))):
-            log.warning("%s: solve failed at t=%.2f (%s); falling back", self.name, t, res.status)
-            return self._fallback(t, x_m, res.status, total_s)
+        if not (res.ok and res.qp_converged and in_bounds and np.all(np.isfinite(res.w))):
+            why = res.status if res.ok else f"{res.status}"
+            if res.ok and res.qp_converged and not in_bounds:
+                why = "input-out-of-bounds"
+            log.warning("%s: solve failed at t=%.2f (%s); falling back", self.name, t, why)
+            plan = self._fallback(t, x_m, why, total_s)
+            plan.qp_converged = bool(res.qp_converged)
+            return plan
         nc = self.shape.n_constraints
         slack = W["u"][:, NU_BASE:NU_BASE + nc]
         plan = Plan(self.name, t, W["x"][:, :model.NX].copy(), W["u"][:, :model.NU].copy(), W["x"][:, THETA].copy(),
-                    self.drone.radius, "ok", float(slack.max()) if nc else 0.0, total_s * 1e3)
+                    self.drone.radius, "ok", float(slack.max()) if nc else 0.0, total_s * 1e3,
+                    u0_commanded=np.array(u0, dtype=float), qp_converged=True)
         plan.inputs[0] = np.clip(plan.inputs[0], self.lbu, self.ubu)
         self._w = res.w
         self.prev = plan
+        self.u_applied = plan.inputs[0].copy()
         return plan
 
     def stage_cost(self, x_true, u_applied) -> float:
@@ -522,7 +597,8 @@ class Planner:
         if self._last_stage0 is None:
             return 0.0
         theta = self.prev.theta[0] if self.prev is not None else 0.0
-        xa = np.concatenate([np.asarray(x_true, dtype=float), [theta]])
+        u_prev = self.prev.inputs[0] if self.prev is not None else np.zeros(model.NU)
+        xa = np.concatenate([np.asarray(x_true, dtype=float), [theta], u_prev])
         ua = np.zeros(self.shape.nua)
         ua[:model.NU] = u_applied
         ua[THETA_DOT] = self.prev.theta[1] - self.prev.theta[0] if self.prev is not None else 0.0
@@ -544,11 +620,14 @@ class Planner:
         else:
             inputs = np.zeros((N, model.NU))
             states = np.tile(np.nan_to_num(x_m), (N + 1, 1))
-            theta = np.full(N + 1, self.rail.project(np.nan_to_num(x_m[model.PX:model.PZ + 1])))
+            theta = np.full(N + 1, self.rail.project_start(np.nan_to_num(x_m[model.PX:model.PZ + 1])))
             status = "fallback-hover"
+        commanded = np.nan_to_num(inputs[0]).copy()
         inputs = np.clip(np.nan_to_num(inputs), self.lbu, self.ubu)
-        return Plan(self.name, t, states, inputs, theta, self.drone.radius, status,
-                    prev.slack_max if prev is not None else 0.0, solve_s * 1e3)
+        plan = Plan(self.name, t, states, inputs, theta, self.drone.radius, status,
+                    prev.slack_max if prev is not None else 0.0, solve_s * 1e3, u0_commanded=commanded)
+        self.u_applied = plan.inputs[0].copy()
+        return plan
 
     def _landing_plan(self, t: float, x_m: np.ndarray) -> Plan:
         N = self.N
@@ -557,4 +636,6 @@ class Planner:
         states = np.tile(x_m, (N + 1, 1))
         theta = np.full(N + 1, self.prev.theta[0] if self.prev is not None else 0.0)
         plan = Plan(self.name, t, states, np.clip(u, self.lbu, self.ubu), theta, self.drone.radius, "landing")
+        plan.u0_commanded = plan.inputs[0].copy()
+        self.u_applied = plan.inputs[0].copy()
         return plan

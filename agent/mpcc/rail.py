@@ -5,6 +5,11 @@ point, does not overshoot at sharp corners and never loops), resampled densely a
 against arc length with a cubic spline, so that ``|s'(theta)| = 1``. The MPCC sees the rail only
 through the per-stage second-order expansion of :meth:`Rail.expansion`, so a rail can be
 replaced while flying without rebuilding the solver.
+
+A **closed** rail (``closed=True``: an orbit) also runs from its last point back to its first,
+smoothly, and its parameter wraps: ``s(theta + length) = s(theta)``. The planner's progress on a
+closed rail is not bounded: it counts on, lap after lap, and every function here takes such an
+unwrapped theta.
 """
 
 from __future__ import annotations
@@ -16,11 +21,21 @@ from scipy.interpolate import CubicSpline
 
 _SAMPLES_PER_METRE = 20
 _MIN_SAMPLES = 64
+START_TOLERANCE_M = 0.3
+"""Where a drone's position is about as close to several stretches of a rail (a near-closed rail's two
+ends), it takes the rail up at the earliest of them: within this much of the nearest distance."""
 
 
-def _catmull_rom(pts: np.ndarray, per_segment: int) -> np.ndarray:
-    """Dense samples of the centripetal Catmull-Rom curve through pts (ends extended by reflection)."""
-    ext = np.vstack([2 * pts[0] - pts[1], pts, 2 * pts[-1] - pts[-2]])
+def _catmull_rom(pts: np.ndarray, per_segment: int, closed: bool = False) -> np.ndarray:
+    """Dense samples of the centripetal Catmull-Rom curve through pts.
+
+    Open: the ends are extended by reflection. Closed: the points wrap around, and the curve
+    returns to its first point (the first sample is repeated last).
+    """
+    if closed:
+        ext = np.vstack([pts[-1:], pts, pts[:2]])
+    else:
+        ext = np.vstack([2 * pts[0] - pts[1], pts, 2 * pts[-1] - pts[-2]])
     out = [pts[:1]]
     for i in range(1, len(ext) - 2):
         p0, p1, p2, p3 = ext[i - 1], ext[i], ext[i + 1], ext[i + 2]
@@ -39,9 +54,9 @@ def _catmull_rom(pts: np.ndarray, per_segment: int) -> np.ndarray:
 
 
 class Rail:
-    """A smooth, arc-length-parametrised 3D path s(theta), 0 <= theta <= length_m."""
+    """A smooth, arc-length-parametrised 3D path s(theta); 0 <= theta <= length_m, or periodic when closed."""
 
-    def __init__(self, points: Sequence[Sequence[float]]):
+    def __init__(self, points: Sequence[Sequence[float]], closed: bool = False):
         pts = np.asarray(points, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise ValueError("a rail is a list of [x, y, z] points")
@@ -49,39 +64,58 @@ class Rail:
             raise ValueError("a rail point is not finite")
         keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-9])
         pts = pts[keep]
+        self.closed = bool(closed)
+        if self.closed:
+            while len(pts) > 1 and np.linalg.norm(pts[-1] - pts[0]) <= 1e-9:  # a loop written back to its start
+                pts = pts[:-1]
+            if len(pts) < 3:
+                raise ValueError("a closed rail needs at least 3 distinct points")
         if len(pts) < 2:
             raise ValueError("a rail needs at least 2 distinct points")
         self.points = pts
-        chord = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+        closing = [np.linalg.norm(pts[0] - pts[-1])] if self.closed else []
+        chord_m = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)) + sum(closing))
         if len(pts) == 2:
-            self.length_m = float(chord[-1])
+            self.length_m = chord_m
             direction = (pts[1] - pts[0]) / self.length_m
             theta = np.array([0.0, self.length_m])
             self._spline = CubicSpline(theta, np.stack([pts[0], pts[1]]), bc_type=((1, direction), (1, direction)))
         else:
-            n = max(_MIN_SAMPLES, int(chord[-1] * _SAMPLES_PER_METRE))
-            dense = _catmull_rom(pts, max(16, 8 * n // (len(pts) - 1)))
+            n = max(_MIN_SAMPLES, int(chord_m * _SAMPLES_PER_METRE))
+            segments = len(pts) if self.closed else len(pts) - 1
+            dense = _catmull_rom(pts, max(16, 8 * n // segments), self.closed)
             arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(dense, axis=0), axis=1))])
             keep = np.concatenate([[True], np.diff(arc) > 1e-12])
             dense, arc = dense[keep], arc[keep]
             self.length_m = float(arc[-1])
             theta = np.linspace(0.0, self.length_m, n + 1)
             samples = np.stack([np.interp(theta, arc, dense[:, i]) for i in range(3)], axis=1)
-            self._spline = CubicSpline(theta, samples, bc_type="natural")
+            if self.closed:
+                samples[-1] = samples[0]
+                self._spline = CubicSpline(theta, samples, bc_type="periodic")
+            else:
+                self._spline = CubicSpline(theta, samples, bc_type="natural")
         self._d1 = self._spline.derivative(1)
         self._d2 = self._spline.derivative(2)
         n_grid = max(_MIN_SAMPLES, int(self.length_m * _SAMPLES_PER_METRE)) + 1
         self._grid = np.linspace(0.0, self.length_m, n_grid)
+        if self.closed:
+            self._grid = self._grid[:-1]  # theta = length is theta = 0
         self._grid_points = self._spline(self._grid)
 
     def clamp(self, theta):
+        """theta inside the rail: clipped to [0, length] (open), wrapped onto [0, length) (closed)."""
+        if self.closed:
+            return np.mod(theta, self.length_m)
         return np.clip(theta, 0.0, self.length_m)
 
     def position(self, theta) -> np.ndarray:
-        """s(theta); beyond the ends the rail continues straight along its end tangent."""
+        """s(theta); beyond an open rail's ends the rail continues straight along its end tangent."""
         theta = np.asarray(theta, dtype=float)
         t = self.clamp(theta)
         p = self._spline(t)
+        if self.closed:
+            return p
         over = (theta - t)[..., None]
         return p + over * self.tangent(t)
 
@@ -93,21 +127,27 @@ class Rail:
     def expansion(self, theta_bar) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(s, s', s'') at each theta_bar (scalar or array): the second-order rail the MPCC uses near theta_bar.
 
-        Beyond the ends the rail is continued as a straight line (no curvature).
+        Beyond an open rail's ends the rail is continued as a straight line (no curvature); a
+        closed rail wraps.
         """
         theta_bar = np.asarray(theta_bar, dtype=float)
         t = self.clamp(theta_bar)
-        inside = (theta_bar == t)[..., None]
         d1 = self._d1(t)
+        if self.closed:
+            return self._spline(t), d1, self._d2(t)
+        inside = (theta_bar == t)[..., None]
         s0 = self._spline(t) + (theta_bar - t)[..., None] * d1 / np.linalg.norm(d1, axis=-1, keepdims=True)
         return s0, d1, np.where(inside, self._d2(t), 0.0)
 
-    def project(self, p, theta_guess: float | None = None, window_m: float | None = None) -> float:
-        """theta* = argmin_theta |s(theta) - p| (paper Eq. 4), optionally searched only near theta_guess."""
-        p = np.asarray(p, dtype=float)
+    def _candidates(self, p: np.ndarray, theta_guess: float | None, window_m: float | None):
+        """(thetas, squared distances) of the best few local minima of |s(theta) - p| on the grid, refined."""
         grid, pts = self._grid, self._grid_points
         if theta_guess is not None and window_m is not None:
-            sel = np.abs(grid - theta_guess) <= window_m
+            if self.closed:
+                gap = np.abs((grid - theta_guess + 0.5 * self.length_m) % self.length_m - 0.5 * self.length_m)
+                sel = gap <= window_m
+            else:
+                sel = np.abs(grid - theta_guess) <= window_m
             if np.count_nonzero(sel) >= 2:
                 grid, pts = grid[sel], pts[sel]
         d2 = np.sum((pts - p) ** 2, axis=1)
@@ -120,12 +160,49 @@ class Rail:
         else:
             starts = np.arange(len(d2))
         starts = starts[np.argsort(d2[starts])][:3] if len(starts) else np.array([int(np.argmin(d2))])
-        best, best_err = float(grid[starts[0]]), np.inf
-        for k in starts:
-            theta, err = self._refine(p, float(grid[k]))
-            if err < best_err:
-                best, best_err = theta, err
-        return best
+        out = [self._refine(p, float(grid[k])) for k in starts]
+        return np.array([o[0] for o in out]), np.array([o[1] for o in out])
+
+    def project(self, p, theta_guess: float | None = None, window_m: float | None = None) -> float:
+        """theta* = argmin_theta |s(theta) - p| (paper Eq. 4), optionally searched only near theta_guess.
+
+        On a closed rail the result lies in [0, length); see :meth:`unwrap_near` for a theta that
+        continues a lap count.
+        """
+        thetas, errs = self._candidates(np.asarray(p, dtype=float), theta_guess, window_m)
+        return float(thetas[int(np.argmin(errs))])
+
+    def project_start(self, p) -> float:
+        """Where a drone at p takes the rail up: the nearest point, or, where several stretches are about as
+        near (the two ends of a rail that almost closes), the earliest of them."""
+        thetas, errs = self._candidates(np.asarray(p, dtype=float), None, None)
+        d = np.sqrt(np.maximum(errs, 0.0))
+        near = d <= d.min() + START_TOLERANCE_M
+        return float(np.min(thetas[near]))
+
+    def unwrap_near(self, theta_wrapped: float, reference: float) -> float:
+        """On a closed rail, the theta equal to theta_wrapped (mod length) nearest to reference (identity when open)."""
+        if not self.closed:
+            return float(theta_wrapped)
+        L = self.length_m
+        return float(reference + ((theta_wrapped - reference + 0.5 * L) % L) - 0.5 * L)
+
+    def track(self, positions, window_m: float = 2.0) -> np.ndarray:
+        """The rail parameter of each of a sequence of positions, followed continuously (unwrapped on a closed
+        rail: it counts laps): each one projected near the previous one, the first with :meth:`project_start`."""
+        out = np.zeros(len(positions))
+        prev = None
+        for i, p in enumerate(positions):
+            p = np.asarray(p, dtype=float)
+            if not np.all(np.isfinite(p)):
+                out[i] = prev if prev is not None else 0.0
+                continue
+            if prev is None:
+                theta = self.project_start(p)
+            else:
+                theta = self.unwrap_near(self.project(p, self.clamp(prev), window_m), prev)
+            out[i] = prev = theta
+        return out
 
     def _refine(self, p: np.ndarray, theta: float) -> tuple[float, float]:
         """A few Newton steps on 0.5 |s(theta) - p|^2 from theta, each kept only if it gets closer
@@ -160,5 +237,5 @@ class Rail:
         return float(np.linalg.norm(self._spline(theta) - np.asarray(p, dtype=float)))
 
     def sample(self, n: int = 200) -> np.ndarray:
-        """n points along the rail, for pictures."""
+        """n points along the rail, for pictures (a closed rail's last sample is its first again)."""
         return self._spline(np.linspace(0.0, self.length_m, n))

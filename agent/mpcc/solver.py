@@ -28,7 +28,7 @@ from agent.mpcc.problem import NXA, Shape
 log = logging.getLogger(__name__)
 
 CFLAGS = ("-O1", "-fPIC", "-shared")
-_SOURCES = ("model.py", "camera.py", "problem.py", "solver.py")
+_SOURCES = ("model.py", "camera.py", "layout.py", "problem.py", "solver.py")
 
 
 def default_cache_dir() -> Path:
@@ -56,12 +56,24 @@ class SolveResult:
     ok: bool
     status: str
     solve_s: float
+    qp_converged: bool = True   # the QP solver met its tolerances (always True for the baseline)
+    qp_iterations: int = 0
+
+
+HPIPM_STATUS = {0: "ok", 1: "max-iterations", 2: "min-step", 3: "nan", 4: "inconsistent-equalities"}
 
 
 class RtiSolver:
-    """One SQP iteration per call (real-time iteration): QP by HPIPM on the Gauss-Newton model."""
+    """One SQP iteration per call (real-time iteration): the Gauss-Newton QP at the guess, solved by HPIPM.
 
-    kind = "rti-hpipm-gn"
+    Each call evaluates the QP's data at the guess ``w0`` (one compiled function: cost, its
+    gradient, the constraints, their Jacobian and the Gauss-Newton Hessian), solves the QP for
+    the step with HPIPM's Riccati-based interior point method and returns ``w0 + step``. The QP
+    solver's own status is read on every call: a QP that did not converge is reported
+    (``qp_converged``) for the planner's fallback to act on.
+    """
+
+    kind = "rti-hpipm-gn-qp"
 
     def __init__(self, shape: Shape, *, compiled: bool = True, cache_dir: Path | None = None,
                  qp_iter_max: int = 50, qp_tol: float = 1e-4, on_compile=None):
@@ -72,56 +84,53 @@ class RtiSolver:
         t0 = time.perf_counter()
         nlp = problem.build(shape)
         self.nlp = nlp
-        gn = problem.gauss_newton_hessian(nlp)
-        N, nc = shape.horizon, shape.n_constraints
-        self.opts = {
-            "qpsol": "hpipm",
-            "qpsol_options": {
-                "error_on_fail": False,
-                "N": N, "nx": [NXA] * (N + 1), "nu": [shape.nua] * N + [0], "ng": [nc] * N + [0],
-                "hpipm": {"mode": "speed", "iter_max": int(qp_iter_max), "warm_start": 0,
-                          "res_g_max": qp_tol, "res_b_max": qp_tol, "res_d_max": qp_tol, "res_m_max": qp_tol},
-            },
-            "max_iter": 1, "max_iter_ls": 0, "tol_pr": 1e-6, "tol_du": 1e-4, "calc_lam_p": False,
-            "print_header": False, "print_iteration": False, "print_status": False, "print_time": 0,
-            "error_on_fail": False,
-        }
-        nlp_dict = {k: nlp[k] for k in ("x", "p", "f", "g")}
+        qp_model = problem.qp_model_function(nlp)
         if compiled:
             key = build_key(shape, self.kind)
             folder = Path(cache_dir or default_cache_dir()) / f"solver-{key}"
-            nlp_so, gn_so = folder / "nlp.so", folder / "gn.so"
-            if not (nlp_so.exists() and gn_so.exists()):
+            so = folder / "qp_model.so"
+            if not so.exists():
                 if on_compile is not None:
                     on_compile(shape)
                 tc = time.perf_counter()
-                plain = ca.nlpsol("S", "sqpmethod", nlp_dict, {**self.opts, "hess_lag": gn})
-                _compile_into(folder, [("nlp", plain.generate_dependencies), ("gn", gn.generate)])
+                _compile_into(folder, [("qp_model", qp_model)])
                 self.compile_s = time.perf_counter() - tc
                 log.info("compiled the solver for %s in %.1f s into %s", shape, self.compile_s, folder)
                 if on_compile is not None and hasattr(on_compile, "done"):
                     on_compile.done(shape, self.compile_s, folder)
             else:
                 self.cache_hit = True
-            self.opts["hess_lag"] = ca.external("nlp_hess_l", str(gn_so))
-            self.solver = ca.nlpsol("S", "sqpmethod", str(nlp_so), self.opts)
+            self.model = ca.external("qp_model", str(so))
         else:
-            self.opts["hess_lag"] = gn
-            self.solver = ca.nlpsol("S", "sqpmethod", nlp_dict, self.opts)
+            self.model = qp_model
+        N, nrows = shape.horizon, shape.n_path_rows
+        self.qp = ca.conic("qp", "hpipm", {"h": qp_model.sparsity_out("hess"), "a": qp_model.sparsity_out("jac_g")}, {
+            "error_on_fail": False,
+            "N": N, "nx": [NXA] * (N + 1), "nu": [shape.nua] * N + [0], "ng": [nrows] * N + [0],
+            # speed_abs: the interior point stops on its complementarity gap alone (no residuals each
+            # iteration): a third faster here, the same closed loop (measured on the shipped shots)
+            "hpipm": {"mode": "speed_abs", "iter_max": int(qp_iter_max), "warm_start": 0,
+                      "res_g_max": qp_tol, "res_b_max": qp_tol, "res_d_max": qp_tol, "res_m_max": qp_tol},
+        })
         self.build_s = time.perf_counter() - t0
 
     def solve(self, w0, p, lbw, ubw, lbg, ubg) -> SolveResult:
         t = time.perf_counter()
+        w0 = np.asarray(w0, dtype=float)
         try:
-            sol = self.solver(x0=w0, p=p, lbx=lbw, ubx=ubw, lbg=lbg, ubg=ubg)
+            _, grad, g, jac, hess = self.model(w0, p)
+            g = np.asarray(g).reshape(-1)
+            sol = self.qp(h=hess, g=grad, a=jac, lba=lbg - g, uba=ubg - g, lbx=lbw - w0, ubx=ubw - w0)
         except RuntimeError as exc:  # CasADi raises on evaluation errors (NaN in a function, ...)
-            return SolveResult(np.asarray(w0, dtype=float), False, f"error: {exc}", time.perf_counter() - t)
+            return SolveResult(w0, False, f"error: {exc}", time.perf_counter() - t, False, 0)
         dt = time.perf_counter() - t
-        w = np.asarray(sol["x"]).reshape(-1)
-        stats = self.solver.stats()
-        status = str(stats.get("return_status", "unknown"))
-        ok = status in ("Maximum_Iterations_Exceeded", "Solve_Succeeded") and bool(np.all(np.isfinite(w)))
-        return SolveResult(w, ok, status, dt)
+        w = w0 + np.asarray(sol["x"]).reshape(-1)
+        stats = self.qp.stats()
+        code = int(stats.get("return_status", -1))
+        status = HPIPM_STATUS.get(code, f"hpipm-{code}")
+        finite = bool(np.all(np.isfinite(w)))
+        return SolveResult(w, finite and code != 3, status if finite else "nan", dt, code == 0,
+                           int(stats.get("iter_count", 0)))
 
 
 class IpoptSolver:
@@ -154,23 +163,19 @@ class IpoptSolver:
         return SolveResult(w, ok, status, dt)
 
 
-def _compile_into(folder: Path, parts) -> None:
-    """Generate C for each (name, generator) and build name.so into folder, atomically."""
+def _compile_into(folder: Path, functions) -> None:
+    """Generate C for each CasADi function and build <name>.so into folder, atomically."""
     folder.parent.mkdir(parents=True, exist_ok=True)
+    cc = shutil.which("gcc") or shutil.which("cc")
+    if cc is None:
+        raise RuntimeError("no C compiler (gcc or cc) found to compile the solver; set [solver] compiled = false")
     tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent))
     try:
-        for name, generate in parts:
-            c_name = f"{name}.c"
-            cwd = os.getcwd()
-            os.chdir(tmp)  # CasADi writes generated code to the working directory
-            try:
-                generate(c_name)
-            finally:
-                os.chdir(cwd)
-            cc = shutil.which("gcc") or shutil.which("cc")
-            if cc is None:
-                raise RuntimeError("no C compiler (gcc or cc) found to compile the solver; set [solver] compiled = false")
-            subprocess.run([cc, *CFLAGS, str(tmp / c_name), "-o", str(tmp / f"{name}.so"), "-lm"], check=True,
+        for name, function in functions:
+            gen = ca.CodeGenerator(f"{name}.c")
+            gen.add(function)
+            c_file = gen.generate(str(tmp) + os.sep)
+            subprocess.run([cc, *CFLAGS, c_file, "-o", str(tmp / f"{name}.so"), "-lm"], check=True,
                            capture_output=True)
         try:
             os.replace(tmp, folder)  # atomic when folder does not exist yet
