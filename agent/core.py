@@ -87,6 +87,6 @@ class DroneBrain:
     def finish(self, prep: Prepared, neighbours: dict[str, Neighbour]) -> Plan:
         """Finish a prepared step with the other drones' plans: ``finish(prepare(t), nb)`` is ``plan(t, nb)``."""
         plan = self.planner.finish(prep, neighbours)
-        if plan.status != "landing" and self.safety.update(plan.slack_max, plan.status == "ok") == "land":
+        if plan.status != "landing" and self.safety.update(plan.slack_near, plan.status == "ok") == "land":
             self.planner.land()
         return plan

@@ -85,17 +85,23 @@ class SafetyPolicy:
     out of an actor, obstacle or other drone (the planner's slack is dimensionless: it relaxes a
     row ``(d / r)^2 - 1 >= 0``, so 0.3 lets the drone reach about 84 % of the keep-out radius);
     ``max_consecutive_failures``: that many solver failures in a row mean the planner cannot
-    produce inputs. A non-finite slack counts as too large.
+    produce inputs. A non-finite slack counts as too large. ``slack_ticks``: the slack must stay
+    above ``slack_land`` that many ticks in a row (a conflict the planner cannot plan its way out
+    of, not one plan's passing squeeze in a crowded crossing: landing there, in the others' way,
+    is the worse choice); the slack the planner reports for this is that of its near stages.
     """
 
     slack_land: float = 0.3
     max_consecutive_failures: int = 5
+    slack_ticks: int = 3
 
     def __post_init__(self) -> None:
         if not self.slack_land > 0:
             raise ValueError("slack_land must be positive")
         if self.max_consecutive_failures < 1:
             raise ValueError("max_consecutive_failures must be >= 1")
+        if self.slack_ticks < 1:
+            raise ValueError("slack_ticks must be >= 1")
 
     def check(self, slack_max: float, consecutive_failures: int) -> Decision:
         """``"land"`` if the slack or the failure streak is beyond the policy, else ``"ok"``."""
@@ -112,13 +118,19 @@ class SafetyMonitor:
     def __init__(self, policy: SafetyPolicy | None = None) -> None:
         self.policy = policy or SafetyPolicy()
         self.consecutive_failures = 0
+        self.slack_streak = 0
         self.decision: Decision = "ok"
         self.reason = ""
 
     def update(self, slack_max: float, solver_ok: bool) -> Decision:
-        """One planning tick's health; returns ``"land"`` from the first bad tick on (until :meth:`reset`)."""
+        """One planning tick's health; returns ``"land"`` from the bad tick on (until :meth:`reset`): a failure
+        streak, a non-finite slack, or a slack above the policy's for ``slack_ticks`` ticks in a row."""
         self.consecutive_failures = 0 if solver_ok else self.consecutive_failures + 1
-        if self.decision == "ok" and self.policy.check(slack_max, self.consecutive_failures) == "land":
+        over = not math.isfinite(slack_max) or slack_max > self.policy.slack_land
+        self.slack_streak = self.slack_streak + 1 if over else 0
+        persistent = not math.isfinite(slack_max) or self.slack_streak >= self.policy.slack_ticks
+        if self.decision == "ok" and self.policy.check(slack_max if persistent else 0.0,
+                                                       self.consecutive_failures) == "land":
             self.decision = "land"
             if not math.isfinite(slack_max) or slack_max > self.policy.slack_land:
                 self.reason = f"collision slack {slack_max:.3g} above {self.policy.slack_land:g}"
@@ -129,5 +141,6 @@ class SafetyMonitor:
 
     def reset(self) -> None:
         self.consecutive_failures = 0
+        self.slack_streak = 0
         self.decision = "ok"
         self.reason = ""

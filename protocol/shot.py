@@ -221,7 +221,7 @@ class Weights(msgspec.Struct, **_BASE):
     )
     slack_linear: NonNegative = 1000.0
     slack_quadratic: NonNegative = 10000.0
-    visibility: NonNegative = 40.0
+    visibility: NonNegative = 100.0
     margin: NonNegative = 0.05
 
 

@@ -377,13 +377,31 @@ def _shapes(families: list[str], seeds: list[int]) -> list:
     return sorted(shapes, key=lambda s: (s.horizon, s.subjects, s.obstacles, s.neighbours))
 
 
-def _compile(shapes, stream) -> None:
+def _compile_one(shape) -> float:
     from agent.mpcc.solver import RtiSolver
-    from studio.progress import compile_notice
 
-    notice = compile_notice(stream)
-    for shape in shapes:
-        RtiSolver(shape, compiled=True, on_compile=notice)
+    return RtiSolver(shape, compiled=True).compile_s
+
+
+def _compile(shapes, stream, jobs: int = 1) -> None:
+    """Build (or find in the cache) the compiled solver of every shape, `jobs` at a time, before the cases run."""
+    import multiprocessing
+
+    from agent.mpcc.solver import RtiSolver, build_key, default_cache_dir
+
+    missing = [s for s in shapes if not (default_cache_dir() / f"solver-{build_key(s, RtiSolver.kind)}").exists()]
+    if not missing:
+        return
+    print(f"compiling the MPCC solver for {len(missing)} problem shape(s), {jobs} at a time (first run only, "
+          f"10-30 s each)...", file=stream, flush=True)
+    t0 = time.perf_counter()
+    if jobs <= 1:
+        for shape in missing:
+            _compile_one(shape)
+    else:
+        with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+            list(pool.map(_compile_one, missing))
+    print(f"compiled in {time.perf_counter() - t0:.0f} s; cached in {default_cache_dir()}", file=stream, flush=True)
 
 
 def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, seeds_text: str = "",
@@ -401,7 +419,7 @@ def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, seeds_t
     print(f"skyrail eval: {len(families)} famil{'y' if len(families) == 1 else 'ies'} x {len(seeds)} seed(s) = "
           f"{len(tasks)} case(s), {runs_total} run(s), {jobs} process(es); output in {out}", file=stream, flush=True)
     if compiled:
-        _compile(_shapes(families, seeds), sys.stderr)
+        _compile(_shapes(families, seeds), sys.stderr, jobs)
     bar = progress or ProgressBar("eval", len(tasks), unit="cases")
     records: list[dict] = []
     t0 = time.perf_counter()

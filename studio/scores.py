@@ -27,8 +27,8 @@ STALL_SPEED = 0.25      # ... "stopped": moving along its rail at less than this
 END_MARGIN_M = 0.3      # at the end of an open rail, stopping is arriving
 BLOCKED_M = 2.0         # another drone this close ahead: the rail is not free
 
-FREE_SLIDE_M = math.inf  # how far along a free rail (speed 0) a drone in the way may slide to clear a picture: all of it
-TIMED_SLIDE_M = 0.5      # ... along a rail with a speed (its timing)
+FREE_SLIDE_M = 5.0      # how far along a free rail (speed 0) a drone in the way may slide to clear a picture
+TIMED_SLIDE_M = 0.5     # ... along a rail with a speed (its timing)
 BAND_M = 0.8            # ... and sideways or in height (the contour tolerance)
 
 BOUNDS = {

@@ -64,7 +64,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--weight", type=float, default=None, metavar="W", help="weight of this goal (0 switches it off)")
     common(f)
     r = sub.add_parser("rail", help="replace the drone's rail")
-    r.add_argument("--points", required=True, help='"x,y,z x,y,z ..." in m (at least 2)')
+    r.add_argument("--points", required=True, help='"x,y,z x,y,z ..." in m (at least 2; 3 for a closed rail)')
+    r.add_argument("--closed", action="store_true", help="the rail is a loop (an orbit), flown lap after lap")
     common(r)
     land = sub.add_parser("land", help="land the drone")
     common(land)
@@ -75,7 +76,8 @@ def build_command(args: argparse.Namespace, request_id: str):
         return FramingCmd(drone=args.drone, subject=args.subject, screen=None if args.screen is None else tuple(args.screen),
                           distance=args.distance, weight=args.weight, request_id=request_id)
     if args.verb == "rail":
-        return RailCmd(drone=args.drone, points=parse_points(args.points), request_id=request_id)
+        return RailCmd(drone=args.drone, points=parse_points(args.points), request_id=request_id,
+                       closed=bool(getattr(args, "closed", False)))
     return LandCmd(drone=args.drone, request_id=request_id)
 
 
@@ -129,6 +131,7 @@ def run(args: argparse.Namespace, out=None, err=None) -> int:
         print(f"{prog}: refused by {args.drone}: {'; '.join(a.reason for a in refused)}", file=err)
         return EXIT_REFUSED
     what = {"framing": f"the framing of {getattr(args, 'subject', '')}", "land": "landing",
-            "rail": f"the new rail ({len(getattr(cmd, 'points', []))} points)"}[args.verb]
+            "rail": f"the new {'closed ' if getattr(cmd, 'closed', False) else ''}rail "
+                    f"({len(getattr(cmd, 'points', []))} points)"}[args.verb]
     print(f"{prog}: applied by {args.drone}: {what}", file=out)
     return 0

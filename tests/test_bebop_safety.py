@@ -73,5 +73,10 @@ def test_safety_monitor_counts_streaks_and_latches() -> None:
     assert m.update(0.0, True) == "land"  # latched
     m.reset()
     assert m.update(0.0, True) == "ok"
-    assert m.update(1.0, True) == "land"
+    # one plan's squeeze is not a reason to land; a slack that stays large is
+    assert [m.update(1.0, True) for _ in range(2)] == ["ok", "ok"]
+    assert m.update(0.0, True) == "ok"
+    assert [m.update(1.0, True) for _ in range(3)] == ["ok", "ok", "land"]
     assert "slack" in m.reason
+    m.reset()
+    assert m.update(math.nan, True) == "land"   # a non-finite slack at once

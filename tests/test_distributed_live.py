@@ -74,6 +74,7 @@ def test_a_live_rail_change_is_followed_within_a_few_ticks_without_a_solver_rebu
     (("framing", "--drone", "cam2", "--subject", "bob", "--distance", "nan"), "distance nan"),
     (("rail", "--drone", "cam2", "--points", "0,0,nan 1,1,1"), "not finite"),
     (("rail", "--drone", "cam2", "--points", "0,0,2"), "at least 2 points"),
+    (("rail", "--drone", "cam2", "--points", "0,0,2 1,1,2", "--closed"), "closed rail needs at least 3"),
 ])
 def test_a_refused_edit_exits_2_and_says_why(live, args, reason):
     r = skyrail("set", *args, "--shot", str(live.shot_path), "--connect", live.endpoint)
@@ -91,3 +92,15 @@ def test_refusals_are_counted_and_an_unknown_drone_is_nobody(live):
     r = skyrail("set", "framing", "--drone", "cam1", "--subject", "nobody", "--connect", live.endpoint)  # any shot
     assert r.returncode == 2 and "unknown subject" in r.stderr
     w.wait_for("the refusal counted", lambda: w.health["agent-cam1"].counters["refused"] > before, 3)
+
+
+def test_a_closed_rail_set_live_is_flown_as_a_loop(live):
+    w = live.watcher
+    loop = [(-8.0, 0.0, 3.0), (-8.0, 3.0, 3.0), (-11.0, 3.0, 3.0), (-11.0, 0.0, 3.0)]
+    t_set = time.time()
+    r = skyrail("set", "rail", "--drone", "cam2", "--closed", "--points", " ".join(",".join(str(v) for v in p) for p in loop),
+                "--shot", str(live.shot_path), "--connect", live.endpoint)
+    assert r.returncode == 0, r.stderr
+    assert "applied by cam2: the new closed rail (4 points)" in r.stdout
+    w.wait_for("cam2 flying the loop", lambda: [tr for t, tr in w.snapshot("traces")
+                                                if tr.drone == "cam2" and t > t_set and tr.rail_closed], 5)

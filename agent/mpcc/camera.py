@@ -107,3 +107,18 @@ def half_fov_tans(intrinsics) -> tuple[float, float]:
     """Tangents of the half fields of view (horizontal, vertical), on the wider side of the principal point."""
     width, height, fx, fy, cx, cy = intrinsics
     return max(cx, width - cx) / fx, max(cy, height - cy) / fy
+
+
+def in_pyramid(cam_pos, heading: float, tilt: float, centers, radius_m: float, tan_x: float, tan_y: float,
+               margin: float = 0.0, margin_m: float = 0.0) -> np.ndarray:
+    """Which spheres reach into a camera's image pyramid (NumPy; cam_pos or centers may be arrays of points).
+
+    The pyramid of half-angle tangents ``tan_x``, ``tan_y`` (see :func:`half_fov_tans`), widened by
+    the fraction ``margin`` and ``margin_m`` metres, as the planner's visibility term sees it.
+    """
+    right, down, forward = (np.asarray(a, dtype=float).reshape(3) for a in camera_axes(heading, tilt))
+    r = np.atleast_2d(np.asarray(centers, dtype=float) - np.asarray(cam_pos, dtype=float))
+    xc, yc, zc = r @ right, r @ down, r @ forward
+    hx = (1 + margin) * tan_x * zc + radius_m * np.sqrt(1 + tan_x * tan_x) + margin_m
+    hy = (1 + margin) * tan_y * zc + radius_m * np.sqrt(1 + tan_y * tan_y) + margin_m
+    return (np.abs(xc) < hx) & (np.abs(yc) < hy) & (zc > -radius_m)

@@ -23,7 +23,11 @@ log = logging.getLogger(__name__)
 KEEP_RIGHT_M = 0.1
 FREE_PROGRESS_WEIGHT = 0.5   # the theta_dot penalty of a subject-driven rail (speed 0): theta follows the drone
 DETOUR_CLEARANCE = 1.15   # rail detours pass this far outside an ellipsoid (times its safety margin)
+CLEAR_REACH_FREE_M = 5.0   # how far along a free rail (speed 0) a camera looks for a place out of another's picture
+CLEAR_REACH_TIMED_M = 0.5  # ... along a rail with a speed (its timing)
+CLEAR_GATE_RATE = 0.25     # how fast the will to clear a picture follows whether it can be cleared (per tick)
 WARMUP_ITERATIONS = 8
+NEAR_STAGES = 5   # the stages (0.25 s at 20 Hz) whose collision slack says a conflict is at hand
 MAX_WARM_SHIFT = 3
 """A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
 
@@ -52,6 +56,7 @@ class Plan:
     solve_ms: float = 0.0
     u0_commanded: np.ndarray | None = None   # the first input as the solver gave it, before clipping
     qp_converged: bool = True
+    slack_near: float = 0.0                  # the largest collision slack of the first NEAR_STAGES stages
 
     @property
     def positions(self) -> np.ndarray:
@@ -263,6 +268,7 @@ class Planner:
         self._nw_stage = NXA + self.shape.nua
         self._stage_cost = problem.stage_cost_function(self.shape)
         self.passing = PassingRule()
+        self._clear_gate: dict[tuple[str, str], float] = {}   # (other drone, "theirs" | "mine") -> [0, 1]
         self._bounds_for: int | None = None   # rail version the cached bounds were built for
         self._bounds_template: tuple = ()
         self._last_stage0: np.ndarray | None = None
@@ -411,8 +417,10 @@ class Planner:
             if nb.visibility:
                 # two drones passing each other: getting through comes first, they may see each other meanwhile
                 free = (1.0 - engaged)[:, None]
-                P[:, L[f"neighbour{j}.vis_theirs"]] = free
-                P[:, L[f"neighbour{j}.vis_mine"]] = 0.0 if nb.reciprocal else free
+                theirs, mine = self._clearability(name, x_guess, nb.plan.states[idx], nb.plan.radius_m,
+                                                  not nb.reciprocal)
+                P[:, L[f"neighbour{j}.vis_theirs"]] = free * theirs
+                P[:, L[f"neighbour{j}.vis_mine"]] = 0.0 if nb.reciprocal else free * mine
         s0 = s0 + PassingRule.combine(passing)
         clearance = (1 + self.shot.weights.margin) * DETOUR_CLEARANCE
         tangent = own.tangent
@@ -426,6 +434,51 @@ class Planner:
         P[:, L["rail.s2"]] = own.s2
         P[:, L["rail.theta_bar"]] = own.theta_bar[:, None]
         return P
+
+    def _clear_candidates(self, theta: float) -> np.ndarray:
+        """Where this drone could be to clear a picture: along its rail within reach of theta, across it within the
+        contour band."""
+        rail = self.rail
+        reach = CLEAR_REACH_TIMED_M if self.drone.speed > 0 else CLEAR_REACH_FREE_M
+        lo, hi = theta - reach, theta + reach
+        if not rail.closed:
+            lo, hi = max(0.0, lo), min(rail.length_m, hi)
+        thetas = np.linspace(lo, hi, max(3, int((hi - lo) / 0.25) + 1))
+        pts = rail.position(thetas)
+        t = rail.tangent(thetas)
+        side = np.stack([-t[:, 1], t[:, 0], np.zeros(len(t))], axis=1)
+        side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
+        up = np.cross(t, side)
+        band = 0.95 * self.shot.weights.contour_tolerance
+        rings = [(0.0, 0.0)] + [(f * band * np.cos(a), f * band * np.sin(a))
+                                for f in (0.5, 1.0) for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)]
+        return np.vstack([pts + a * side + b * up for a, b in rings])
+
+    def _clear_gate_for(self, name: str, which: str, clearable: bool) -> float:
+        """The will to clear another drone's picture (or it out of mine), eased towards whether it can be done."""
+        key = (name, which)
+        gate = self._clear_gate.get(key, 1.0)
+        gate += CLEAR_GATE_RATE * ((1.0 if clearable else 0.0) - gate)
+        self._clear_gate[key] = gate
+        return gate
+
+    def _clearability(self, name: str, x_guess: np.ndarray, other: np.ndarray, other_radius: float,
+                      mine: bool) -> tuple[float, float]:
+        """(gate for "I am in its picture", gate for "it is in mine"): 1 while the picture can be cleared within this
+        drone's reach (a place within reach, at the horizon's end, out of the picture), easing to 0 where it cannot:
+        a camera that cannot get out of a picture keeps to its framing instead of straining against a rail's end."""
+        tx, ty = camera.half_fov_tans(self.intrinsics)
+        cand = self._clear_candidates(float(x_guess[-1, THETA]))
+        pj = other[-1, model.PX:model.PZ + 1]
+        heading_j, tilt_j = other[-1, model.YAW] + other[-1, model.PAN], other[-1, model.TILT]
+        seen = camera.in_pyramid(pj, heading_j, tilt_j, cand, self.drone.radius, tx, ty)
+        theirs = self._clear_gate_for(name, "theirs", not bool(np.all(seen)))
+        gate_mine = 1.0
+        if mine:
+            heading, tilt = x_guess[-1, model.YAW] + x_guess[-1, model.PAN], x_guess[-1, model.TILT]
+            sees = np.array([camera.in_pyramid(c, heading, tilt, pj, other_radius, tx, ty)[0] for c in cand])
+            gate_mine = self._clear_gate_for(name, "mine", not bool(np.all(sees)))
+        return theirs, gate_mine
 
     # ----- decision-vector layout -----------------------------------------------------
     def _stage_view(self, w: np.ndarray) -> dict:
@@ -582,7 +635,8 @@ class Planner:
         slack = W["u"][:, NU_BASE:NU_BASE + nc]
         plan = Plan(self.name, t, W["x"][:, :model.NX].copy(), W["u"][:, :model.NU].copy(), W["x"][:, THETA].copy(),
                     self.drone.radius, "ok", float(slack.max()) if nc else 0.0, total_s * 1e3,
-                    u0_commanded=np.array(u0, dtype=float), qp_converged=True)
+                    u0_commanded=np.array(u0, dtype=float), qp_converged=True,
+                    slack_near=float(slack[:NEAR_STAGES].max()) if nc else 0.0)
         plan.inputs[0] = np.clip(plan.inputs[0], self.lbu, self.ubu)
         self._w = res.w
         self.prev = plan
@@ -625,7 +679,8 @@ class Planner:
         commanded = np.nan_to_num(inputs[0]).copy()
         inputs = np.clip(np.nan_to_num(inputs), self.lbu, self.ubu)
         plan = Plan(self.name, t, states, inputs, theta, self.drone.radius, status,
-                    prev.slack_max if prev is not None else 0.0, solve_s * 1e3, u0_commanded=commanded)
+                    prev.slack_max if prev is not None else 0.0, solve_s * 1e3, u0_commanded=commanded,
+                    slack_near=prev.slack_near if prev is not None else 0.0)
         self.u_applied = plan.inputs[0].copy()
         return plan
 
