@@ -83,34 +83,13 @@ def spheres_in_frustum(x: np.ndarray, centers: np.ndarray, radius_m: float, intr
     return inside
 
 
-def _freedom(shot, trace) -> tuple[Rail, float, np.ndarray] | None:
-    """(rail, how far along it the drone may slide, offsets across it) that a drone in the way may use to clear."""
+def _freedom(shot, trace) -> tuple[Rail, float] | None:
+    """(rail, how far along it the drone may slide) that a drone in the way may use to clear a picture."""
     tracked = rail_track(trace)
     if tracked is None:
         return None
     drone = shot.drone(trace.name)
-    slide = TIMED_SLIDE_M if drone.speed > 0 else FREE_SLIDE_M
-    return tracked[0], slide, np.array([-BAND_M, -BAND_M / 2, 0.0, BAND_M / 2, BAND_M])
-
-
-def _clear_positions(rail: Rail, theta: float, slide: float, offsets: np.ndarray) -> np.ndarray:
-    """Candidate positions of a drone near theta on its rail: along it within slide, across it within the band."""
-    if rail.closed:
-        slide = min(slide, rail.length_m / 2)
-        thetas = theta + np.linspace(-slide, slide, max(3, int(2 * slide / 0.25) + 1))
-    else:
-        lo, hi = max(0.0, theta - slide), min(rail.length_m, theta + slide)
-        thetas = np.linspace(lo, hi, max(3, int((hi - lo) / 0.25) + 1))
-    pts = rail.position(thetas)
-    t = rail.tangent(thetas)
-    side = np.stack([-t[:, 1], t[:, 0], np.zeros(len(t))], axis=1)
-    side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
-    up = np.cross(t, side)
-    out = [pts + a * side + b * up for a in offsets for b in offsets if math.hypot(a, b) <= BAND_M + 1e-9]
-    # and round the band's edge
-    out += [pts + BAND_M * (math.cos(k * math.pi / 4 + math.pi / 8) * side + math.sin(k * math.pi / 4 + math.pi / 8) * up)
-            for k in range(8)]
-    return np.vstack(out)
+    return tracked[0], TIMED_SLIDE_M if drone.speed > 0 else FREE_SLIDE_M
 
 
 def _longest(flags) -> int:
@@ -225,8 +204,8 @@ def score_run(shot, log: ShotLog, *, settle_s: float = SETTLE_S) -> dict:
                     if fr is None or tr is None or i - tr[2] < 0:
                         could = False
                         continue
-                    rail, slide, offsets = fr
-                    cand = _clear_positions(rail, float(tr[1][i - tr[2]]), slide, offsets)
+                    rail, slide = fr
+                    cand = rail.around(float(tr[1][i - tr[2]]), slide, BAND_M)
                     cand = cand[_safe(cand, e, i, log, pos, subjects, shot)]
                     if not len(cand) or np.all(spheres_in_frustum(x, cand, e.radius_m, intr)):
                         could = False

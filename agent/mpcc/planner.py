@@ -438,21 +438,8 @@ class Planner:
     def _clear_candidates(self, theta: float) -> np.ndarray:
         """Where this drone could be to clear a picture: along its rail within reach of theta, across it within the
         contour band."""
-        rail = self.rail
         reach = CLEAR_REACH_TIMED_M if self.drone.speed > 0 else CLEAR_REACH_FREE_M
-        lo, hi = theta - reach, theta + reach
-        if not rail.closed:
-            lo, hi = max(0.0, lo), min(rail.length_m, hi)
-        thetas = np.linspace(lo, hi, max(3, int((hi - lo) / 0.25) + 1))
-        pts = rail.position(thetas)
-        t = rail.tangent(thetas)
-        side = np.stack([-t[:, 1], t[:, 0], np.zeros(len(t))], axis=1)
-        side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
-        up = np.cross(t, side)
-        band = 0.95 * self.shot.weights.contour_tolerance
-        rings = [(0.0, 0.0)] + [(f * band * np.cos(a), f * band * np.sin(a))
-                                for f in (0.5, 1.0) for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)]
-        return np.vstack([pts + a * side + b * up for a, b in rings])
+        return self.rail.around(theta, reach, 0.95 * self.shot.weights.contour_tolerance)
 
     def _clear_gate_for(self, name: str, which: str, clearable: bool) -> float:
         """The will to clear another drone's picture (or it out of mine), eased towards whether it can be done."""

@@ -236,6 +236,24 @@ class Rail:
         theta = self.project(p)
         return float(np.linalg.norm(self._spline(theta) - np.asarray(p, dtype=float)))
 
+    def around(self, theta: float, reach_m: float, band_m: float, step_m: float = 0.25) -> np.ndarray:
+        """Places near s(theta): along the rail within reach_m (every step_m), and across it (sideways and in
+        height) within band_m, on two rings of eight and the rail itself. (K, 3)."""
+        if self.closed:
+            reach_m = min(reach_m, self.length_m / 2)
+            lo, hi = theta - reach_m, theta + reach_m
+        else:
+            lo, hi = max(0.0, theta - reach_m), min(self.length_m, theta + reach_m)
+        thetas = np.linspace(lo, hi, max(3, int((hi - lo) / step_m) + 1))
+        pts = self.position(thetas)
+        t = self.tangent(thetas)
+        side = np.stack([-t[:, 1], t[:, 0], np.zeros(len(t))], axis=1)
+        side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
+        up = np.cross(t, side)
+        rings = [(0.0, 0.0)] + [(f * band_m * np.cos(a), f * band_m * np.sin(a))
+                                for f in (0.5, 1.0) for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)]
+        return np.vstack([pts + a * side + b * up for a, b in rings])
+
     def sample(self, n: int = 200) -> np.ndarray:
         """n points along the rail, for pictures (a closed rail's last sample is its first again)."""
         return self._spline(np.linspace(0.0, self.length_m, n))
