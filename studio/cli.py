@@ -56,11 +56,19 @@ def cmd_sim(args) -> int:
     return 0
 
 
+class _Seeds(list):
+    """Parsed seeds that remember how they were written (for the report)."""
+
+    text = ""
+
+
 def _seed_list(text: str) -> list[int]:
     from studio.evaluate import parse_seeds
 
     try:
-        return parse_seeds(text)
+        seeds = _Seeds(parse_seeds(text))
+        seeds.text = text
+        return seeds
     except ValueError as exc:
         raise argparse.ArgumentTypeError(f"{exc} (e.g. 0-39, 1-79/2 for the odd seeds, or 3,5,8)") from None
 
@@ -88,9 +96,8 @@ def cmd_eval(args) -> int:
 
     if args.plant != "ideal":
         raise BadInput(f"--plant: only 'ideal' flies here so far, got {args.plant!r}")
-    seeds_text = next((a.split("=", 1)[1] if "=" in a else None for a in sys.argv if a.startswith("--seeds")), None)
-    eval_main(families=args.families, seeds=args.seeds, jobs=args.jobs, out=Path(args.out),
-              seeds_text=seeds_text or ",".join(map(str, args.seeds)), plant=args.plant,
+    eval_main(families=args.families, seeds=list(args.seeds), jobs=args.jobs, out=Path(args.out),
+              seeds_text=getattr(args.seeds, "text", "") or ",".join(map(str, args.seeds)), plant=args.plant,
               compiled=not args.uncompiled, overrides=args.set)
     return 0
 

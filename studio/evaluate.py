@@ -322,6 +322,25 @@ def table_rows(summary: dict) -> list[list[str]]:
     return rows
 
 
+def dropped_line(records: list[dict]) -> str:
+    """One line on the draws the generator dropped as unfair, and the commonest reasons."""
+    import collections
+    import re
+
+    reasons = collections.Counter()
+    for r in records:
+        for why in r["dropped"]:
+            for part in why.split("; "):
+                # the reason without the drone's name and its figures
+                text = re.sub(r" to \S+ is", " to its subject is", part.split(": ", 1)[-1])
+                reasons[re.sub(r"[-0-9.]+( %| m)?", "#", text)] += 1
+    total = sum(len(r["dropped"]) for r in records)
+    if not total:
+        return "generator: no draw dropped"
+    top = "; ".join(f"{n}x {why}" for why, n in reasons.most_common(3))
+    return f"generator: {total} unfair draw(s) dropped and drawn again ({top})"
+
+
 def format_table(summary: dict) -> str:
     rows = [list(TABLE_HEADER)] + table_rows(summary)
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
@@ -445,6 +464,7 @@ def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, seeds_t
         "overrides": {".".join(p): v for p, v in overrides or ()}, "compiled": compiled,
     }
     print(format_table(summary), file=stream)
+    print(dropped_line(records), file=stream)
     (out / "eval.json").write_text(json.dumps({**summary, "records": records}, indent=1, allow_nan=False) + "\n",
                                    encoding="utf-8")
     page = write_index(out, summary, records)
