@@ -173,3 +173,47 @@ def test_an_actor_standing_on_the_rail_is_flown_round():
     m = compute_metrics(shot, run_shot(shot))
     assert m["safety"]["min_subject_clearance"] >= 1.0
     assert m["rails"]["a"]["progress"] > 0.9
+
+
+LANDING_IN_TRAFFIC = """
+name = "landing in traffic"
+duration = 12.0
+[options]
+mutual_visibility = false
+coordination = "priority"          # the passer plans first and does not avoid the lander
+[[subjects]]
+name = "alice"
+path = [[0.0, 0.0, 9.0, 1.0]]
+[[drones]]
+name = "passer"
+start = [-5.0, 0.0, 2.0]
+yaw = 1.5707963
+rail = [[-5.0, 0.0, 2.0], [5.0, 0.0, 2.0]]
+speed = 0.8
+[[drones.framing]]
+subject = "alice"
+distance = 9.2
+[[drones]]
+name = "lander"
+start = [0.0, 0.0, 3.2]
+yaw = 1.5707963
+rail = [[-1.0, 0.0, 3.2], [1.0, 0.0, 3.2]]
+[[drones.framing]]
+subject = "alice"
+distance = 9.3
+[[events]]
+at = 4.5
+drone = "lander"
+land = true
+"""
+
+
+def test_a_drone_landing_in_traffic_keeps_clear_of_the_others_on_its_way_down():
+    # the lander starts down just as the passer, 1.2 m below and not avoiding it, flies under it
+    shot = shot_from_toml(LANDING_IN_TRAFFIC)
+    log = run_shot(shot)
+    m = compute_metrics(shot, log)
+    assert m["safety"]["min_drone_separation_m"] >= 0.8
+    lander = log.drone("lander")
+    assert lander.states[-1][2] < 0.2                       # and it did land
+    assert "landing" in lander.status

@@ -23,11 +23,15 @@ log = logging.getLogger(__name__)
 KEEP_RIGHT_M = 0.1
 FREE_PROGRESS_WEIGHT = 0.5   # the theta_dot penalty of a subject-driven rail (speed 0): theta follows the drone
 DETOUR_CLEARANCE = 1.15   # rail detours pass this far outside an ellipsoid (times its safety margin)
+DETOUR_ENGAGED_M = 0.3    # a rail reference moved this far round an obstacle: the drone is rounding it
 CLEAR_REACH_FREE_M = 5.0   # how far along a free rail (speed 0) a camera looks for a place out of another's picture
 CLEAR_REACH_TIMED_M = 0.5  # ... along a rail with a speed (its timing)
 CLEAR_GATE_RATE = 0.25     # how fast the will to clear a picture follows whether it can be cleared (per tick)
 WARMUP_ITERATIONS = 8
 NEAR_STAGES = 5   # the stages (0.25 s at 20 Hz) whose collision slack says a conflict is at hand
+UNYIELDING_MARGIN = 0.3   # a drone that does not plan against me (priority) is kept this much further away (a fraction
+                          # of its radius): it will not swerve, so I swerve earlier
+TOUCHDOWN_M = 0.15  # a landing drone this close above its lowest flying height goes straight down to the ground
 MAX_WARM_SHIFT = 3
 """A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
 
@@ -258,6 +262,7 @@ class Planner:
             f.subject: FramingGoal(tuple(f.screen), f.distance, f.weight) for f in self.drone.framing
         }
         self.landing = False
+        self.descending = False   # landing, and still planning: down a vertical rail, still clear of everything
         self.failures = 0
         self.solves = 0
         self.qp_not_converged = 0
@@ -306,11 +311,14 @@ class Planner:
         self.edits += 1
 
     def land(self) -> None:
+        """Land: from the next step the drone descends a vertical rail, still avoiding actors, obstacles and the
+        other drones (a drone landing in a crowded crossing must not drop through the others), framing nothing;
+        near its lowest flying height it goes straight down."""
         self.landing = True
         self.edits += 1
 
     # ----- parameters -----------------------------------------------------------------
-    def _global_params(self) -> np.ndarray:
+    def _global_params(self, descent: bool = False) -> np.ndarray:
         sw, veh = self.shot.weights, self.shot.vehicle
         g = np.zeros(GLOBAL.size)
 
@@ -321,9 +329,9 @@ class Planner:
         put("w_contour", sw.contour)
         put("contour_tol_m", sw.contour_tolerance)
         put("w_contour_out", sw.contour_outside)
-        put("w_image", sw.image)
-        put("w_distance", sw.distance)
-        speed = self.drone.speed
+        put("w_image", 0.0 if descent else sw.image)
+        put("w_distance", 0.0 if descent else sw.distance)
+        speed = self.descent_mps if descent else self.drone.speed
         if speed > 0:
             # the director's speed, held in proportion: stopping costs the same at any speed
             put("w_theta_dot", sw.progress / (speed * speed))
@@ -335,7 +343,7 @@ class Planner:
         put("w_du", sw.input_rate)
         put("w_slack_lin", sw.slack_linear)
         put("w_slack_quad", sw.slack_quadratic)
-        put("w_vis", sw.visibility if self.shot.options.mutual_visibility else 0.0)
+        put("w_vis", sw.visibility if self.shot.options.mutual_visibility and not descent else 0.0)
         put("margin", sw.margin)
         tx, ty = camera.half_fov_tans(self.intrinsics)
         put("tan_half_fov_x", tx)
@@ -405,11 +413,12 @@ class Planner:
             P[:, L[f"neighbour{j}.pos"]] = nb.plan.positions[idx]
             P[:, L[f"neighbour{j}.heading"]] = nb.plan.headings[idx][:, None]
             P[:, L[f"neighbour{j}.tilt"]] = nb.plan.tilts[idx][:, None]
-            P[:, L[f"neighbour{j}.radius"]] = nb.plan.radius_m
+            radius_j = nb.plan.radius_m * (1.0 if nb.reciprocal else 1.0 + UNYIELDING_MARGIN)
+            P[:, L[f"neighbour{j}.radius"]] = radius_j
             P[:, L[f"neighbour{j}.collide"]] = 1.0 if nb.collide else 0.0
             engaged = np.zeros(N + 1)
             if nb.collide:
-                radius_sum = (self.drone.radius + nb.plan.radius_m) * (1 + self.shot.weights.margin)
+                radius_sum = (self.drone.radius + radius_j) * (1 + self.shot.weights.margin)
                 offset, sense, engaged = self.passing.offsets(name, x_guess, nb.plan.states[idx], radius_sum,
                                                               share=0.5 if nb.reciprocal else 1.0)
                 passing.append(offset)
@@ -424,11 +433,19 @@ class Planner:
         s0 = s0 + PassingRule.combine(passing)
         clearance = (1 + self.shot.weights.margin) * DETOUR_CLEARANCE
         tangent = own.tangent
+        before = s0
         for i, name in enumerate(self.subject_names):
             if P[0, L.index(f"subject{i}.active")] > 0:
                 s0 = detour(s0, tangent, P[:, L[f"subject{i}.pos"]], P[0, L[f"subject{i}.radii"]], clearance)
         for ob in self.shot.obstacles:
             s0 = detour(s0, tangent, np.broadcast_to(np.asarray(ob.center, dtype=float), s0.shape), ob.radii, clearance)
+        # flying round an obstacle or an actor on the rail comes first: the drone may be seen meanwhile (a camera
+        # held back in front of a pillar by another's picture would stop its move)
+        rounding = np.clip(np.linalg.norm(s0 - before, axis=1) / DETOUR_ENGAGED_M, 0.0, 1.0)
+        if rounding.any():
+            for j in range(len(self.others)):
+                for col in (f"neighbour{j}.vis_theirs", f"neighbour{j}.vis_mine"):
+                    P[:, L[col]] *= (1.0 - rounding)[:, None]
         P[:, L["rail.s0"]] = s0
         P[:, L["rail.s1"]] = own.s1
         P[:, L["rail.s2"]] = own.s2
@@ -545,8 +562,15 @@ class Planner:
             prep.early = "bad-measurement"
             return prep
         if self.landing:
-            prep.early = "landing"
-            return prep
+            if x_m[model.PZ] <= self.lbx[model.PZ] + TOUCHDOWN_M:
+                prep.early = "landing"
+                return prep
+            if not self.descending:   # the descent's rail: straight down from here
+                p = x_m[model.PX:model.PZ + 1]
+                self.set_rail([tuple(p), (p[0], p[1], self.lbx[model.PZ])])
+                self.descending = True
+                self._globals = self._global_params(descent=True)
+                prep.edits = self.edits
         # a cold start, or a warm start gone stale (no plan for a while: failed solves, or turns
         # skipped in real time): start from hover; a plan a few ticks old is moved on by as many
         k = 1 if self.prev is None else max(1, int(round((t - self.prev.t0) / self.dt)))
@@ -610,6 +634,9 @@ class Planner:
         W = self._stage_view(res.w)
         u0 = W["u"][0, :model.NU]
         in_bounds = np.all(u0 >= self.lbu - 1e-6) and np.all(u0 <= self.ubu + 1e-6)
+        if not (res.ok and res.qp_converged and in_bounds and np.all(np.isfinite(res.w))) and self.descending:
+            self.failures += 1   # a landing that cannot be planned goes straight down
+            return self._landing_plan(t, x_m)
         if not (res.ok and res.qp_converged and in_bounds and np.all(np.isfinite(res.w))):
             why = res.status if res.ok else f"{res.status}"
             if res.ok and res.qp_converged and not in_bounds:
@@ -621,7 +648,8 @@ class Planner:
         nc = self.shape.n_constraints
         slack = W["u"][:, NU_BASE:NU_BASE + nc]
         plan = Plan(self.name, t, W["x"][:, :model.NX].copy(), W["u"][:, :model.NU].copy(), W["x"][:, THETA].copy(),
-                    self.drone.radius, "ok", float(slack.max()) if nc else 0.0, total_s * 1e3,
+                    self.drone.radius, "landing" if self.descending else "ok", float(slack.max()) if nc else 0.0,
+                    total_s * 1e3,
                     u0_commanded=np.array(u0, dtype=float), qp_converged=True,
                     slack_near=float(slack[:NEAR_STAGES].max()) if nc else 0.0)
         plan.inputs[0] = np.clip(plan.inputs[0], self.lbu, self.ubu)
@@ -671,10 +699,14 @@ class Planner:
         self.u_applied = plan.inputs[0].copy()
         return plan
 
+    @property
+    def descent_mps(self) -> float:
+        return 0.5 * self.shot.vehicle.max_vz
+
     def _landing_plan(self, t: float, x_m: np.ndarray) -> Plan:
         N = self.N
         u = np.zeros((N, model.NU))
-        u[:, model.U_VZ] = -0.5 * self.shot.vehicle.max_vz
+        u[:, model.U_VZ] = -self.descent_mps
         states = np.tile(x_m, (N + 1, 1))
         theta = np.full(N + 1, self.prev.theta[0] if self.prev is not None else 0.0)
         plan = Plan(self.name, t, states, np.clip(u, self.lbu, self.ubu), theta, self.drone.radius, "landing")
