@@ -1,4 +1,8 @@
-"""Pure codec for the Parrot ARSDK3 protocol v1 (Bebop 2): ARNetworkAL frames, sequencing, acks, commands, events and the discovery handshake."""
+"""Pure codec for the Parrot ARSDK3 protocol v1 (Bebop 2): ARNetworkAL frames, commands, events and the discovery handshake.
+
+Sequence numbers, acks, duplicate filtering, retries and ping/pong are the session's
+(:mod:`bebop_bridge.session`); this module only turns values into bytes and back.
+"""
 
 from __future__ import annotations
 
@@ -29,15 +33,6 @@ __all__ = [
     "encode_datagram",
     "decode_datagram",
     "decode_datagram_lenient",
-    # sequencing / acks
-    "SeqCounters",
-    "Deduplicator",
-    "ack_frame_for",
-    "acked_seq",
-    "pong_for",
-    "AckTracker",
-    "ACK_TIMEOUT_S",
-    "MAX_RETRIES",
     # commands
     "Outgoing",
     "Command",
@@ -46,7 +41,6 @@ __all__ = [
     "encode_command",
     "decode_command",
     "decode_command_header",
-    "frame_for",
     "pcmd_timestamp_and_seq",
     "pcmd",
     "takeoff",
@@ -289,192 +283,6 @@ def decode_datagram_lenient(data: bytes) -> tuple[list[Frame], int]:
 
 
 # --------------------------------------------------------------------------------------
-# Sequence numbers, dedup, acks, ping/pong
-# --------------------------------------------------------------------------------------
-
-
-class SeqCounters:
-    """Per-buffer u8 send sequence numbers: the first seq of each buffer is 0, wrapping at 256."""
-
-    def __init__(self) -> None:
-        self._last: dict[int, int] = {}
-
-    def next(self, buffer_id: int) -> int:
-        """Allocate and return the next seq for ``buffer_id``."""
-        if not 0 <= buffer_id <= 0xFF:
-            raise ValueError(f"buffer id must be in 0..255, got {buffer_id}")
-        seq = (self._last.get(buffer_id, 0xFF) + 1) & 0xFF
-        self._last[buffer_id] = seq
-        return seq
-
-    def peek(self, buffer_id: int) -> int:
-        """The seq that :meth:`next` would return, without consuming it."""
-        return (self._last.get(buffer_id, 0xFF) + 1) & 0xFF
-
-    def reset(self, buffer_id: int | None = None) -> None:
-        """Forget one buffer's counter (or all of them), e.g. after a reconnection."""
-        if buffer_id is None:
-            self._last.clear()
-        else:
-            self._last.pop(buffer_id, None)
-
-
-DEDUP_WINDOW = 10
-"""A frame up to this many seqs behind the last accepted one is a duplicate."""
-
-
-class Deduplicator:
-    """Receiver-side duplicate filter per buffer (arsdk-ng rule).
-
-    A frame is accepted when ``(seq - last) mod 256`` is in ``1..245``; the last seq starts
-    at 0xff so seq 0 is accepted first.  Rejected frames are duplicates (typically retries
-    whose ack was lost): the caller must still ack them if they are DATA_WITH_ACK.
-    """
-
-    def __init__(self) -> None:
-        self._last: dict[int, int] = {}
-
-    def accept(self, frame: Frame) -> bool:
-        """Return True (and remember the seq) if the frame is new, False for a duplicate."""
-        last = self._last.get(frame.buffer_id, 0xFF)
-        diff = (frame.seq - last) & 0xFF
-        if 1 <= diff <= 0xFF - DEDUP_WINDOW:
-            self._last[frame.buffer_id] = frame.seq
-            return True
-        return False
-
-    def reset(self, buffer_id: int | None = None) -> None:
-        """Forget one buffer's history (or all of it)."""
-        if buffer_id is None:
-            self._last.clear()
-        else:
-            self._last.pop(buffer_id, None)
-
-
-def ack_frame_for(frame: Frame, counters: SeqCounters) -> Frame:
-    """The ACK for ``frame``: type 1 on buffer id+128, payload = the acked seq (1 byte)."""
-    ack_id = ack_buffer_id(frame.buffer_id)
-    return Frame(FrameType.ACK, ack_id, counters.next(ack_id), bytes((frame.seq,)))
-
-
-def acked_seq(ack: Frame) -> tuple[int, int]:
-    """Return ``(acked buffer id, acked seq)`` of an ACK frame; raise ArsdkDecodeError if it is not one."""
-    if ack.type != FrameType.ACK:
-        raise ArsdkDecodeError(f"not an ACK frame (type {ack.type})")
-    if ack.buffer_id < ACK_BUFFER_OFFSET:
-        raise ArsdkDecodeError(f"ACK frame on non-ack buffer {ack.buffer_id}")
-    if len(ack.payload) < 1:
-        raise ArsdkDecodeError("ACK frame without payload")
-    return ack.buffer_id - ACK_BUFFER_OFFSET, ack.payload[0]
-
-
-def pong_for(ping_frame: Frame, counters: SeqCounters) -> Frame:
-    """The PONG answering a PING: the ping's payload echoed unchanged on buffer 1 (type DATA)."""
-    return Frame(FrameType.DATA, BufferId.PONG, counters.next(BufferId.PONG), ping_frame.payload)
-
-
-ACK_TIMEOUT_S = 0.150
-MAX_RETRIES = 5
-_TIME_EPS_S = 1e-9  # tolerate float rounding in caller-supplied timestamps
-
-
-@dataclass(slots=True)
-class _Pending:
-    frame: Frame
-    last_sent_s: float
-    retries: int
-    forever: bool
-
-
-class AckTracker:
-    """Retry bookkeeping for DATA_WITH_ACK frames sent by us (no clock: time is passed in).
-
-    ``send`` registers a frame just sent; ``on_ack`` clears it; ``due(now)`` returns the frames
-    to resend now (same seq) and counts the retry; after ``max_retries`` resends without ack a
-    frame moves to ``given_up()``.  Frames on the emergency buffer (12) retry forever.
-    """
-
-    def __init__(
-        self,
-        timeout_s: float = ACK_TIMEOUT_S,
-        max_retries: int = MAX_RETRIES,
-        forever_buffers: Iterable[int] = (BufferId.C2D_EMERGENCY,),
-    ) -> None:
-        if timeout_s <= 0:
-            raise ValueError("timeout_s must be positive")
-        if max_retries < 0:
-            raise ValueError("max_retries must be >= 0")
-        self.timeout_s = timeout_s
-        self.max_retries = max_retries
-        self.forever_buffers = frozenset(int(b) for b in forever_buffers)
-        self._pending: dict[tuple[int, int], _Pending] = {}
-        self._given_up: list[Frame] = []
-
-    def send(self, frame: Frame, now_s: float, retry_forever: bool | None = None) -> bool:
-        """Register ``frame`` as sent at ``now_s``; returns False (not tracked) unless it is DATA_WITH_ACK.
-
-        ``retry_forever`` overrides the per-buffer policy (e.g. for XML ``timeout="RETRY"`` commands).
-        """
-        if frame.type != FrameType.DATA_WITH_ACK:
-            return False
-        forever = frame.buffer_id in self.forever_buffers if retry_forever is None else retry_forever
-        self._pending[(frame.buffer_id, frame.seq)] = _Pending(frame, now_s, 0, forever)
-        return True
-
-    def on_ack(self, ack_frame: Frame) -> Frame | None:
-        """Clear the frame acknowledged by ``ack_frame``; return it, or None if nothing matched."""
-        try:
-            key = acked_seq(ack_frame)
-        except ArsdkDecodeError:
-            return None
-        pending = self._pending.pop(key, None)
-        return pending.frame if pending is not None else None
-
-    def due(self, now_s: float) -> list[Frame]:
-        """Frames whose ack timed out and must be resent now (same seq), in send order."""
-        resend: list[Frame] = []
-        for key, p in list(self._pending.items()):
-            if now_s - p.last_sent_s < self.timeout_s - _TIME_EPS_S:
-                continue
-            if not p.forever and p.retries >= self.max_retries:
-                del self._pending[key]
-                self._given_up.append(p.frame)
-                continue
-            p.retries += 1
-            p.last_sent_s = now_s
-            resend.append(p.frame)
-        return resend
-
-    def given_up(self) -> list[Frame]:
-        """Drain and return the frames that exhausted their retries."""
-        out, self._given_up = self._given_up, []
-        return out
-
-    def next_deadline(self) -> float | None:
-        """Earliest time at which :meth:`due` may have work, or None if nothing is pending."""
-        if not self._pending:
-            return None
-        return min(p.last_sent_s for p in self._pending.values()) + self.timeout_s
-
-    def pending(self) -> list[Frame]:
-        """Frames still waiting for an ack."""
-        return [p.frame for p in self._pending.values()]
-
-    def retries_of(self, frame: Frame) -> int | None:
-        """How many times ``frame`` has been resent, or None if it is not pending."""
-        p = self._pending.get((frame.buffer_id, frame.seq))
-        return p.retries if p is not None else None
-
-    def __len__(self) -> int:
-        return len(self._pending)
-
-    def clear(self) -> None:
-        """Drop everything (e.g. on disconnection)."""
-        self._pending.clear()
-        self._given_up.clear()
-
-
-# --------------------------------------------------------------------------------------
 # Command / argument encoding
 # --------------------------------------------------------------------------------------
 
@@ -609,11 +417,6 @@ class Outgoing(NamedTuple):
     buffer_id: int
     frame_type: int
     payload: bytes
-
-
-def frame_for(message: Outgoing, counters: SeqCounters) -> Frame:
-    """Wrap a built message in a frame with the buffer's next seq."""
-    return Frame(message.frame_type, message.buffer_id, counters.next(message.buffer_id), message.payload)
 
 
 def _nonack(payload: bytes) -> Outgoing:

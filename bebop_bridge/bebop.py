@@ -29,8 +29,6 @@ import numpy as np
 from agent.mpcc import model
 from bebop_bridge import arsdk
 from bebop_bridge.arsdk import (
-    ACK_TIMEOUT_S,
-    MAX_RETRIES,
     AlertState,
     ArsdkDecodeError,
     ArsdkHandshakeRefused,
@@ -52,7 +50,7 @@ from bebop_bridge.mapping import (
     unwrap_near,
 )
 from bebop_bridge.safety import STALE_INPUT_S, InputWatchdog, sanitize_inputs
-from bebop_bridge.session import ArsdkEndpoint, ping_time
+from bebop_bridge.session import ACK_TIMEOUT_S, MAX_RETRIES, ArsdkEndpoint, ping_time
 
 __all__ = [
     "LINK_TIMEOUT_S",

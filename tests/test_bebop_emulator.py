@@ -27,16 +27,15 @@ from bebop_bridge.arsdk import (
     FlyingState,
     Frame,
     FrameType,
-    SeqCounters,
     decode_datagram_lenient,
     decode_event,
     encode_datagram,
     encode_frame,
-    frame_for,
 )
 from bebop_bridge.emulator import BebopEmulator, EmulatedBebopLink, EmulatorCore
 from bebop_bridge.link import open_link
 from bebop_bridge.mapping import Setting
+from bebop_bridge.session import SeqCounters, ack_frame_for, frame_for
 from protocol.shot import Vehicle
 
 VEHICLE = Vehicle()
@@ -70,7 +69,7 @@ class Controller:
             new = self.core.tick(self.t)
             self.out += new
             if ack:
-                acks = [arsdk.ack_frame_for(f, self.seq) for f in new if f.type == FrameType.DATA_WITH_ACK]
+                acks = [ack_frame_for(f, self.seq) for f in new if f.type == FrameType.DATA_WITH_ACK]
                 if acks:
                     self.core.receive(encode_datagram(acks), self.t)
 

@@ -21,21 +21,19 @@ from bebop_bridge import arsdk
 from bebop_bridge.arsdk import (
     EVENT_TYPES,
     BufferId,
-    Deduplicator,
     Event,
     FlyingState,
     Frame,
     FrameType,
-    SeqCounters,
     decode_datagram_lenient,
     encode_datagram,
     encode_event,
     encode_frame,
-    frame_for,
 )
 from bebop_bridge.bebop import BebopLink
 from bebop_bridge.emulator import BebopEmulator
 from bebop_bridge.link import LinkError
+from bebop_bridge.session import Deduplicator, SeqCounters, ack_frame_for, frame_for, pong_for
 from protocol.shot import Vehicle
 
 VEHICLE = Vehicle()
@@ -166,11 +164,11 @@ class ScriptedDrone:
             out: list[Frame] = []
             for f in frames:
                 if f.type == FrameType.DATA_WITH_ACK:
-                    out.append(arsdk.ack_frame_for(f, self.seq))
+                    out.append(ack_frame_for(f, self.seq))
                 if not self.dedup.accept(f):
                     continue  # a retry whose ack was late: acked again, answered once
                 if f.buffer_id == BufferId.PING:
-                    out.append(arsdk.pong_for(f, self.seq))
+                    out.append(pong_for(f, self.seq))
                 if self.answer_settings and ids_of(f) == (0, 2, 0):
                     out += [frame_for(encode_event(e), self.seq) for e in self.settings_events]
                 if self.answer_settings and ids_of(f) == (0, 4, 0):

@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from agent.mpcc import model
 from bebop_bridge import arsdk
-from bebop_bridge.arsdk import SeqCounters, encode_frame, frame_for
+from bebop_bridge.arsdk import encode_frame
 from bebop_bridge.bebop import CameraVelocityRepeater, DroneTelemetry
 from bebop_bridge.link import LinkUriError, open_link, parse_link_uri
 from bebop_bridge.mapping import (
@@ -31,6 +31,7 @@ from bebop_bridge.mapping import (
     world_to_ned_attitude,
     world_to_ned_velocity,
 )
+from bebop_bridge.session import SeqCounters, frame_for
 from protocol.shot import Vehicle
 
 VEHICLE = Vehicle()
