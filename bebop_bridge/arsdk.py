@@ -1,5 +1,7 @@
 """Pure codec for the Parrot ARSDK3 protocol v1 (Bebop 2): ARNetworkAL frames, commands, events and the discovery handshake.
 
+Every command and event is one row of :data:`MESSAGES` (name, ids, arguments, buffer, retry);
+the command builders, :func:`decode_command`, the event classes and the emulator all read it.
 Sequence numbers, acks, duplicate filtering, retries and ping/pong are the session's
 (:mod:`bebop_bridge.session`); this module only turns values into bytes and back.
 """
@@ -11,13 +13,16 @@ import math
 import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field, fields
-from enum import IntEnum
-from typing import Any, ClassVar, NamedTuple, TypeAlias
+from enum import Enum, IntEnum
+from functools import partial
+from types import MappingProxyType
+from typing import Any, ClassVar, NamedTuple, TypeAlias, TypeVar
 
 __all__ = [
     # errors
     "ArsdkDecodeError",
     "ArsdkHandshakeRefused",
+    "ArsdkUnknownMessage",
     # constants
     "FrameType",
     "BufferId",
@@ -33,14 +38,24 @@ __all__ = [
     "encode_datagram",
     "decode_datagram",
     "decode_datagram_lenient",
-    # commands
-    "Outgoing",
-    "Command",
+    # arguments
+    "ArgValue",
     "encode_args",
     "decode_args",
     "encode_command",
-    "decode_command",
     "decode_command_header",
+    # the message table
+    "Direction",
+    "Delivery",
+    "Outgoing",
+    "Arg",
+    "MessageSpec",
+    "MESSAGES",
+    "COMMANDS",
+    "spec_for",
+    # commands
+    "Command",
+    "decode_command",
     "pcmd_timestamp_and_seq",
     "pcmd",
     "takeoff",
@@ -95,6 +110,16 @@ __all__ = [
 
 class ArsdkDecodeError(ValueError):
     """Raised for malformed, truncated or otherwise undecodable ARSDK data."""
+
+
+class ArsdkUnknownMessage(ArsdkDecodeError):
+    """A well-formed message whose id is not in the table for its direction (a command the drone does not know)."""
+
+    def __init__(self, ids: tuple[int, int, int], direction: str) -> None:
+        kind = "command" if direction == "c2d" else "event"
+        super().__init__(f"unknown ARSDK3 {kind} {ids[0]}.{ids[1]}.{ids[2]} (project.class.command): not in the table")
+        self.ids = ids
+        self.direction = direction
 
 
 class ArsdkHandshakeRefused(ArsdkDecodeError):
@@ -283,7 +308,7 @@ def decode_datagram_lenient(data: bytes) -> tuple[list[Frame], int]:
 
 
 # --------------------------------------------------------------------------------------
-# Command / argument encoding
+# Argument encoding
 # --------------------------------------------------------------------------------------
 
 # Argument format codes (one character per argument, XML order):
@@ -373,20 +398,6 @@ def encode_command(project: int, cls: int, cmd: int, fmt: str = "", *args: ArgVa
     return header + encode_args(fmt, *args)
 
 
-@dataclass(frozen=True, slots=True)
-class Command:
-    """A decoded ARCommand: ids plus the arguments (``args`` empty if no format was given)."""
-
-    project: int
-    cls: int
-    cmd: int
-    args: tuple[ArgValue, ...] = ()
-
-    @property
-    def ids(self) -> tuple[int, int, int]:
-        return (self.project, self.cls, self.cmd)
-
-
 def decode_command_header(payload: bytes) -> tuple[int, int, int, bytes]:
     """Return ``(project, class, cmd, argument bytes)``; raise ArsdkDecodeError if too short."""
     if len(payload) < CMD_HEADER_SIZE:
@@ -397,56 +408,264 @@ def decode_command_header(payload: bytes) -> tuple[int, int, int, bytes]:
     return project, cls, cmd, bytes(payload[CMD_HEADER_SIZE:])
 
 
-def decode_command(payload: bytes, fmt: str = "", *, strict: bool = False) -> Command:
-    """Decode a command payload with argument format ``fmt``.
+def _to_enum(enum_cls: type[IntEnum], value: int) -> IntEnum | int:
+    try:
+        return enum_cls(value)
+    except ValueError:
+        return value  # unknown value from a newer firmware: keep the raw int
 
-    Trailing bytes after the declared arguments are ignored (newer firmwares append
-    arguments) unless ``strict`` is True.
+
+# --------------------------------------------------------------------------------------
+# The message table: every command and event this codec knows, and how it travels
+# --------------------------------------------------------------------------------------
+
+
+class Direction(Enum):
+    """Who sends a message: commands go controller -> drone, events drone -> controller."""
+
+    C2D = "c2d"
+    D2C = "d2c"
+
+
+class Delivery(Enum):
+    """The arsdk-xml ``buffer`` attribute (no attribute means ACK)."""
+
+    NON_ACK = "NON_ACK"
+    ACK = "ACK"
+    HIGH_PRIO = "HIGH_PRIO"
+
+
+_ROUTES: dict[tuple[Direction, Delivery], tuple[BufferId, FrameType]] = {
+    (Direction.C2D, Delivery.NON_ACK): (BufferId.C2D_NONACK, FrameType.DATA),
+    (Direction.C2D, Delivery.ACK): (BufferId.C2D_ACK, FrameType.DATA_WITH_ACK),
+    (Direction.C2D, Delivery.HIGH_PRIO): (BufferId.C2D_EMERGENCY, FrameType.DATA_WITH_ACK),
+    (Direction.D2C, Delivery.NON_ACK): (BufferId.D2C_NAVDATA, FrameType.DATA),
+    (Direction.D2C, Delivery.ACK): (BufferId.D2C_EVENT, FrameType.DATA_WITH_ACK),
+}
+"""The buffer and frame type of each (direction, delivery) in the Bebop's network configuration."""
+
+
+class Outgoing(NamedTuple):
+    """A message ready to be framed: the buffer, the frame type and the ARCommand payload.
+
+    ``retry_forever`` is the XML ``timeout="RETRY"``: resend until acked, not only 5 times.
+    """
+
+    buffer_id: int
+    frame_type: int
+    payload: bytes
+    retry_forever: bool = False
+
+
+class Arg(NamedTuple):
+    """One argument of a message: its name, its format code and, for an ``e``, its IntEnum."""
+
+    name: str
+    code: str
+    enum: type[IntEnum] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class MessageSpec:
+    """One row of the table: a command or event, its ids, its arguments in XML order and its delivery.
+
+    ``name`` is unique per direction: the emulator counts commands by it, and an event's class
+    bears it. ``xml`` is the message's full name in arsdk-xml (project.class.message).
+    """
+
+    name: str
+    xml: str
+    ids: tuple[int, int, int]
+    args: tuple[Arg, ...]
+    direction: Direction
+    delivery: Delivery = Delivery.ACK
+    retry_forever: bool = False
+
+    @property
+    def fmt(self) -> str:
+        """The argument format string (one code per argument)."""
+        return "".join(a.code for a in self.args)
+
+    @property
+    def arg_names(self) -> tuple[str, ...]:
+        return tuple(a.name for a in self.args)
+
+    def _check_finite(self, name: str, value: ArgValue) -> None:
+        # A command with a NaN or infinite float is refused both ways: never sent, never obeyed.
+        if self.direction is Direction.C2D and isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"{self.xml}: {name} must be finite, got {value!r}")
+
+    def encode(self, *args: ArgValue) -> Outgoing:
+        """This message with ``args`` (XML order), on its buffer; ValueError/TypeError naming the bad argument."""
+        if len(args) != len(self.args):
+            raise ValueError(f"{self.xml} takes {len(self.args)} argument(s) {self.arg_names}, got {len(args)}")
+        payload = bytearray(_CMD_HEADER.pack(*self.ids))
+        for arg, value in zip(self.args, args):
+            try:
+                payload += encode_args(arg.code, value)
+            except (ValueError, TypeError) as exc:
+                raise type(exc)(f"{self.xml}: {arg.name}: {exc}") from None
+            if arg.code in _FLOAT_CODES:
+                self._check_finite(arg.name, float(value))
+        buffer_id, frame_type = _ROUTES[(self.direction, self.delivery)]
+        return Outgoing(buffer_id, frame_type, bytes(payload), self.retry_forever)
+
+    def decode_args(self, payload: bytes, *, strict: bool = False) -> tuple[ArgValue, ...]:
+        """The arguments of ``payload`` (header included), enums as IntEnums where the value is known.
+
+        Trailing bytes (arguments added by newer firmwares) are ignored unless ``strict``;
+        ArsdkDecodeError if truncated, or for a command float that is not finite.
+        """
+        values, end = decode_args(self.fmt, payload, CMD_HEADER_SIZE)
+        if strict and end != len(payload):
+            raise ArsdkDecodeError(f"{self.xml}: {len(payload) - end} unexpected trailing byte(s)")
+        out: list[ArgValue] = []
+        for arg, value in zip(self.args, values):
+            try:
+                self._check_finite(arg.name, value)
+            except ValueError as exc:
+                raise ArsdkDecodeError(str(exc)) from None
+            out.append(_to_enum(arg.enum, int(value)) if arg.enum is not None else value)
+        return tuple(out)
+
+
+def _message(direction: Direction, name: str, xml: str, ids: tuple[int, int, int], signature: str = "",
+             delivery: Delivery = Delivery.ACK, *, retry: bool = False,
+             enums: Mapping[str, type[IntEnum]] | None = None) -> MessageSpec:
+    """A table row; ``signature`` is ``"name:code ..."`` in XML order, e.g. ``"tilt:f pan:f"``."""
+    enums = enums or {}
+    args = tuple(Arg(n, c, enums.get(n)) for n, c in (part.split(":") for part in signature.split()))
+    if not set(enums) <= {a.name for a in args}:
+        raise ValueError(f"{xml}: enums for unknown arguments {sorted(set(enums) - {a.name for a in args})}")
+    for arg in args:
+        _check_fmt(arg.code)
+        if len(arg.code) != 1 or (arg.code == "e") != (arg.enum is not None):
+            raise ValueError(f"{xml}: argument {arg.name!r}: one code per argument, and an enum exactly for 'e'")
+    return MessageSpec(name, xml, ids, args, direction, delivery, retry)
+
+
+_c2d = partial(_message, Direction.C2D)
+_d2c = partial(_message, Direction.D2C)
+
+
+_NON_ACK, _HIGH_PRIO = Delivery.NON_ACK, Delivery.HIGH_PRIO
+
+# Facts from Parrot's arsdk-xml (ardrone3.xml, common.xml). Percents are -100..100; angles in degrees
+# unless the event says radians; speeds NED (z > 0 = down).
+MESSAGES: tuple[MessageSpec, ...] = (
+    # commands, controller -> drone
+    _c2d("FlatTrim", "ardrone3.Piloting.FlatTrim", (1, 0, 0)),
+    _c2d("TakeOff", "ardrone3.Piloting.TakeOff", (1, 0, 1)),
+    _c2d("PCMD", "ardrone3.Piloting.PCMD", (1, 0, 2),
+         "flag:B roll:b pitch:b yaw:b gaz:b timestamp_and_seq:I", _NON_ACK),
+    _c2d("Landing", "ardrone3.Piloting.Landing", (1, 0, 3)),
+    _c2d("Emergency", "ardrone3.Piloting.Emergency", (1, 0, 4), "", _HIGH_PRIO, retry=True),
+    _c2d("CameraOrientation", "ardrone3.Camera.Orientation", (1, 1, 0), "tilt:b pan:b", _NON_ACK),
+    _c2d("CameraOrientationV2", "ardrone3.Camera.OrientationV2", (1, 1, 1), "tilt:f pan:f", _NON_ACK),
+    _c2d("CameraVelocity", "ardrone3.Camera.Velocity", (1, 1, 2), "tilt:f pan:f", _NON_ACK),
+    _c2d("MaxTilt", "ardrone3.PilotingSettings.MaxTilt", (1, 2, 1), "current:f"),
+    _c2d("MaxVerticalSpeed", "ardrone3.SpeedSettings.MaxVerticalSpeed", (1, 11, 0), "current:f"),
+    _c2d("MaxRotationSpeed", "ardrone3.SpeedSettings.MaxRotationSpeed", (1, 11, 1), "current:f"),
+    _c2d("AllSettings", "common.Settings.AllSettings", (0, 2, 0), retry=True),
+    _c2d("AllStates", "common.Common.AllStates", (0, 4, 0), retry=True),
+    _c2d("CurrentDate", "common.Common.CurrentDate", (0, 4, 1), "date:s"),
+    _c2d("CurrentTime", "common.Common.CurrentTime", (0, 4, 2), "time:s"),
+    # events, drone -> controller
+    _d2c("FlyingStateChanged", "ardrone3.PilotingState.FlyingStateChanged", (1, 4, 1), "state:e",
+         enums={"state": FlyingState}),
+    _d2c("AlertStateChanged", "ardrone3.PilotingState.AlertStateChanged", (1, 4, 2), "state:e",
+         enums={"state": AlertState}),
+    _d2c("PositionChanged", "ardrone3.PilotingState.PositionChanged", (1, 4, 4),
+         "latitude:d longitude:d altitude:d", _NON_ACK),
+    _d2c("SpeedChanged", "ardrone3.PilotingState.SpeedChanged", (1, 4, 5), "speed_x:f speed_y:f speed_z:f", _NON_ACK),
+    _d2c("AttitudeChanged", "ardrone3.PilotingState.AttitudeChanged", (1, 4, 6), "roll:f pitch:f yaw:f", _NON_ACK),
+    _d2c("AltitudeChanged", "ardrone3.PilotingState.AltitudeChanged", (1, 4, 8), "altitude:d", _NON_ACK),
+    _d2c("MaxTiltChanged", "ardrone3.PilotingSettingsState.MaxTiltChanged", (1, 6, 1), "current:f min:f max:f"),
+    _d2c("MaxVerticalSpeedChanged", "ardrone3.SpeedSettingsState.MaxVerticalSpeedChanged", (1, 12, 0),
+         "current:f min:f max:f"),
+    _d2c("MaxRotationSpeedChanged", "ardrone3.SpeedSettingsState.MaxRotationSpeedChanged", (1, 12, 1),
+         "current:f min:f max:f"),
+    _d2c("CameraOrientation", "ardrone3.CameraState.Orientation", (1, 25, 0), "tilt:b pan:b", _NON_ACK),
+    _d2c("CameraOrientationV2", "ardrone3.CameraState.OrientationV2", (1, 25, 2), "tilt:f pan:f", _NON_ACK),
+    _d2c("VelocityRange", "ardrone3.CameraState.VelocityRange", (1, 25, 4), "max_tilt:f max_pan:f"),
+    _d2c("Disconnection", "common.NetworkEvent.Disconnection", (0, 1, 0), "cause:e",
+         enums={"cause": DisconnectionCause}),
+    _d2c("AllSettingsChanged", "common.SettingsState.AllSettingsChanged", (0, 3, 0)),
+    _d2c("AllStatesChanged", "common.CommonState.AllStatesChanged", (0, 5, 0)),
+    _d2c("BatteryStateChanged", "common.CommonState.BatteryStateChanged", (0, 5, 1), "percent:B", _NON_ACK),
+    _d2c("WifiSignalChanged", "common.CommonState.WifiSignalChanged", (0, 5, 7), "rssi:h", _NON_ACK),
+)
+
+_BY_IDS: dict[tuple[int, int, int], MessageSpec] = {m.ids: m for m in MESSAGES}
+_BY_NAME: dict[tuple[Direction, str], MessageSpec] = {(m.direction, m.name): m for m in MESSAGES}
+if len(_BY_IDS) != len(MESSAGES) or len(_BY_NAME) != len(MESSAGES):  # pragma: no cover - guards the table
+    raise RuntimeError("duplicate ARSDK message id, or name within a direction")
+
+COMMANDS: Mapping[str, MessageSpec] = MappingProxyType(
+    {m.name: m for m in MESSAGES if m.direction is Direction.C2D}
+)
+"""The commands of the table by name (``COMMANDS["TakeOff"].encode()``)."""
+
+
+def spec_for(ids: tuple[int, int, int], direction: Direction) -> MessageSpec:
+    """The table row of ``ids`` sent in ``direction``; :class:`ArsdkUnknownMessage` if there is none."""
+    spec = _BY_IDS.get(ids)
+    if spec is None or spec.direction is not direction:
+        raise ArsdkUnknownMessage(ids, direction.value)
+    return spec
+
+
+# --------------------------------------------------------------------------------------
+# Commands sent by the controller
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class Command:
+    """A decoded ARCommand: ids, arguments, and the table row when it was decoded from the table."""
+
+    project: int
+    cls: int
+    cmd: int
+    args: tuple[ArgValue, ...] = ()
+    spec: MessageSpec | None = field(default=None, compare=False)
+
+    @property
+    def ids(self) -> tuple[int, int, int]:
+        return (self.project, self.cls, self.cmd)
+
+    @property
+    def name(self) -> str | None:
+        """The table's name of the command (``"PCMD"``), or None if decoded with an explicit format."""
+        return self.spec.name if self.spec is not None else None
+
+    def named(self) -> dict[str, ArgValue]:
+        """The arguments by their table names; ValueError if decoded with an explicit format."""
+        if self.spec is None:
+            raise ValueError(f"command {self.project}.{self.cls}.{self.cmd} was not decoded from the table")
+        return dict(zip(self.spec.arg_names, self.args))
+
+
+def decode_command(payload: bytes, fmt: str | None = None, *, strict: bool = False) -> Command:
+    """Decode a command payload: from the table (``fmt`` None) or with the argument format ``fmt``.
+
+    From the table, an id that is not a known command raises :class:`ArsdkUnknownMessage`, and
+    a float that is not finite ArsdkDecodeError. Trailing bytes after the declared arguments are
+    ignored (newer firmwares append arguments) unless ``strict`` is True.
     """
     payload = bytes(payload)
     project, cls, cmd, _ = decode_command_header(payload)
+    if fmt is None:
+        spec = spec_for((project, cls, cmd), Direction.C2D)
+        return Command(project, cls, cmd, spec.decode_args(payload, strict=strict), spec)
     args, end = decode_args(fmt, payload, CMD_HEADER_SIZE)
     if strict and end != len(payload):
         raise ArsdkDecodeError(f"{len(payload) - end} unexpected trailing byte(s) in command")
     return Command(project, cls, cmd, args)
 
 
-class Outgoing(NamedTuple):
-    """A message ready to be framed: the buffer, the frame type and the ARCommand payload."""
-
-    buffer_id: int
-    frame_type: int
-    payload: bytes
-
-
-def _nonack(payload: bytes) -> Outgoing:
-    return Outgoing(BufferId.C2D_NONACK, FrameType.DATA, payload)
-
-
-def _ack(payload: bytes) -> Outgoing:
-    return Outgoing(BufferId.C2D_ACK, FrameType.DATA_WITH_ACK, payload)
-
-
-def _finite(name: str, value: float) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    return value
-
-
 def _clamp_pct(value: int) -> int:
     return max(-100, min(100, int(value)))
-
-
-# project / class / command ids
-_ARDRONE3 = 1
-_COMMON = 0
-_PILOTING = 0
-_CAMERA = 1
-_PILOTING_SETTINGS = 2
-_SPEED_SETTINGS = 11
-_SETTINGS = 2
-_COMMON_CLASS = 4
 
 
 def pcmd_timestamp_and_seq(timestamp_ms: int, seq: int) -> int:
@@ -454,132 +673,129 @@ def pcmd_timestamp_and_seq(timestamp_ms: int, seq: int) -> int:
     return ((seq & 0xFF) << 24) | (timestamp_ms & 0xFFFFFF)
 
 
+# The builders below are the typed entry points the bridge uses; ids, formats and buffers are the table's.
+
+
 def pcmd(flag: int, roll: int, pitch: int, yaw: int, gaz: int, timestamp_and_seq: int = 0) -> Outgoing:
-    """ardrone3.Piloting.PCMD (1.0.2) on the non-ack buffer; roll/pitch/yaw/gaz clamped to -100..100 %."""
-    if not 0 <= timestamp_and_seq <= 0xFFFFFFFF:
-        raise ValueError("timestamp_and_seq must fit in a u32")
-    payload = encode_command(
-        _ARDRONE3, _PILOTING, 2, "BbbbbI",
-        1 if flag else 0, _clamp_pct(roll), _clamp_pct(pitch), _clamp_pct(yaw), _clamp_pct(gaz),
-        timestamp_and_seq,
-    )  # fmt: skip
-    return _nonack(payload)
+    """PCMD (non-ack, every 25 ms); roll/pitch/yaw/gaz are clamped to -100..100 %."""
+    pct = (_clamp_pct(v) for v in (roll, pitch, yaw, gaz))
+    return COMMANDS["PCMD"].encode(1 if flag else 0, *pct, timestamp_and_seq)
 
 
 def flat_trim() -> Outgoing:
-    """ardrone3.Piloting.FlatTrim (1.0.0)."""
-    return _ack(encode_command(_ARDRONE3, _PILOTING, 0))
+    return COMMANDS["FlatTrim"].encode()
 
 
 def takeoff() -> Outgoing:
-    """ardrone3.Piloting.TakeOff (1.0.1)."""
-    return _ack(encode_command(_ARDRONE3, _PILOTING, 1))
+    return COMMANDS["TakeOff"].encode()
 
 
 def landing() -> Outgoing:
-    """ardrone3.Piloting.Landing (1.0.3)."""
-    return _ack(encode_command(_ARDRONE3, _PILOTING, 3))
+    return COMMANDS["Landing"].encode()
 
 
 def emergency() -> Outgoing:
-    """ardrone3.Piloting.Emergency (1.0.4) on the high-priority buffer 12, DATA_WITH_ACK (retry forever)."""
-    return Outgoing(BufferId.C2D_EMERGENCY, FrameType.DATA_WITH_ACK, encode_command(_ARDRONE3, _PILOTING, 4))
+    """Emergency (cuts the motors) on the high-priority buffer 12, retried until acked."""
+    return COMMANDS["Emergency"].encode()
 
 
 def all_states() -> Outgoing:
-    """common.Common.AllStates (0.4.0)."""
-    return _ack(encode_command(_COMMON, _COMMON_CLASS, 0))
+    """AllStates: the drone sends every state, then AllStatesChanged."""
+    return COMMANDS["AllStates"].encode()
 
 
 def all_settings() -> Outgoing:
-    """common.Settings.AllSettings (0.2.0)."""
-    return _ack(encode_command(_COMMON, _SETTINGS, 0))
+    """AllSettings: the drone sends every setting, then AllSettingsChanged."""
+    return COMMANDS["AllSettings"].encode()
 
 
 def camera_orientation_v2(tilt_deg: float, pan_deg: float = 0.0) -> Outgoing:
-    """ardrone3.Camera.OrientationV2 (1.1.1), non-ack; the drone saturates the angles."""
-    return _nonack(
-        encode_command(_ARDRONE3, _CAMERA, 1, "ff", _finite("tilt_deg", tilt_deg), _finite("pan_deg", pan_deg))
-    )
+    """Camera.OrientationV2 (non-ack); the drone saturates the angles."""
+    return COMMANDS["CameraOrientationV2"].encode(tilt_deg, pan_deg)
 
 
 def camera_velocity(tilt_dps: float, pan_dps: float = 0.0) -> Outgoing:
-    """ardrone3.Camera.Velocity (1.1.2), non-ack; tilt + = up, pan + = right."""
-    return _nonack(
-        encode_command(_ARDRONE3, _CAMERA, 2, "ff", _finite("tilt_dps", tilt_dps), _finite("pan_dps", pan_dps))
-    )
+    """Camera.Velocity (non-ack); tilt + = up, pan + = right."""
+    return COMMANDS["CameraVelocity"].encode(tilt_dps, pan_dps)
 
 
 def set_max_tilt(deg: float) -> Outgoing:
-    """ardrone3.PilotingSettings.MaxTilt (1.2.1)."""
-    return _ack(encode_command(_ARDRONE3, _PILOTING_SETTINGS, 1, "f", _finite("deg", deg)))
+    return COMMANDS["MaxTilt"].encode(deg)
 
 
 def set_max_vertical_speed(mps: float) -> Outgoing:
-    """ardrone3.SpeedSettings.MaxVerticalSpeed (1.11.0)."""
-    return _ack(encode_command(_ARDRONE3, _SPEED_SETTINGS, 0, "f", _finite("mps", mps)))
+    return COMMANDS["MaxVerticalSpeed"].encode(mps)
 
 
 def set_max_rotation_speed(dps: float) -> Outgoing:
-    """ardrone3.SpeedSettings.MaxRotationSpeed (1.11.1)."""
-    return _ack(encode_command(_ARDRONE3, _SPEED_SETTINGS, 1, "f", _finite("dps", dps)))
+    return COMMANDS["MaxRotationSpeed"].encode(dps)
 
 
 def current_date(date_iso: str) -> Outgoing:
-    """common.Common.CurrentDate (0.4.1), ISO-8601 date string."""
-    return _ack(encode_command(_COMMON, _COMMON_CLASS, 1, "s", date_iso))
+    """CurrentDate, an ISO-8601 date string."""
+    return COMMANDS["CurrentDate"].encode(date_iso)
 
 
 def current_time(time_iso: str) -> Outgoing:
-    """common.Common.CurrentTime (0.4.2), ISO-8601 time string."""
-    return _ack(encode_command(_COMMON, _COMMON_CLASS, 2, "s", time_iso))
+    """CurrentTime, an ISO-8601 time string."""
+    return COMMANDS["CurrentTime"].encode(time_iso)
 
 
 # --------------------------------------------------------------------------------------
-# Events sent by the drone
+# Events sent by the drone: one typed class per event row of the table
 # --------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True, slots=True)
 class Event:
-    """Base of the typed drone events; subclasses declare their ids, arg format and buffer."""
+    """Base of the typed drone events; each subclass is bound to the table row of its name."""
 
-    ID: ClassVar[tuple[int, int, int]] = (0, 0, 0)
-    FMT: ClassVar[str] = ""
-    ACK: ClassVar[bool] = True  # True: buffer 126 DATA_WITH_ACK; False: buffer 127 DATA
+    SPEC: ClassVar[MessageSpec]
+    ID: ClassVar[tuple[int, int, int]]
 
     def args(self) -> tuple[ArgValue, ...]:
         """The wire arguments in XML order."""
         return tuple(getattr(self, f.name) for f in fields(self))
 
 
+_EVENT_CLASSES: dict[str, type[Event]] = {}
+_E = TypeVar("_E", bound=Event)
+
+
+def _of_table(cls: type[_E]) -> type[_E]:
+    """Bind an event class to the event row of its name; its fields must be the row's argument names."""
+    spec = _BY_NAME.get((Direction.D2C, cls.__name__))
+    if spec is None:
+        raise TypeError(f"no event {cls.__name__!r} in the ARSDK table")
+    names = tuple(f.name for f in fields(cls))
+    if names != spec.arg_names:
+        raise TypeError(f"{cls.__name__} fields {names} differ from the table's arguments {spec.arg_names}")
+    cls.SPEC, cls.ID = spec, spec.ids
+    _EVENT_CLASSES[spec.name] = cls
+    return cls
+
+
+@_of_table
 @dataclass(frozen=True, slots=True)
 class FlyingStateChanged(Event):
-    """ardrone3.PilotingState.FlyingStateChanged (1.4.1)."""
+    """The flying state (an unknown value from a newer firmware stays an int)."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 4, 1)
-    FMT: ClassVar[str] = "e"
-    ACK: ClassVar[bool] = True
     state: FlyingState | int
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class AlertStateChanged(Event):
-    """ardrone3.PilotingState.AlertStateChanged (1.4.2)."""
+    """The alert state (an unknown value stays an int)."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 4, 2)
-    FMT: ClassVar[str] = "e"
-    ACK: ClassVar[bool] = True
     state: AlertState | int
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class PositionChanged(Event):
-    """ardrone3.PilotingState.PositionChanged (1.4.4): GPS position, 500.0 = not available."""
+    """GPS position, 500.0 = not available."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 4, 4)
-    FMT: ClassVar[str] = "ddd"
-    ACK: ClassVar[bool] = False
     latitude: float
     longitude: float
     altitude: float
@@ -591,222 +807,152 @@ class PositionChanged(Event):
         return self.latitude != self.NOT_AVAILABLE and self.longitude != self.NOT_AVAILABLE
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class SpeedChanged(Event):
-    """ardrone3.PilotingState.SpeedChanged (1.4.5): NED velocity in m/s (z > 0 = down)."""
+    """NED velocity in m/s (z > 0 = down)."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 4, 5)
-    FMT: ClassVar[str] = "fff"
-    ACK: ClassVar[bool] = False
     speed_x: float
     speed_y: float
     speed_z: float
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class AttitudeChanged(Event):
-    """ardrone3.PilotingState.AttitudeChanged (1.4.6): roll, pitch, yaw in rad."""
+    """Roll, pitch, yaw in rad."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 4, 6)
-    FMT: ClassVar[str] = "fff"
-    ACK: ClassVar[bool] = False
     roll: float
     pitch: float
     yaw: float
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class AltitudeChanged(Event):
-    """ardrone3.PilotingState.AltitudeChanged (1.4.8): metres above take-off."""
+    """Metres above take-off."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 4, 8)
-    FMT: ClassVar[str] = "d"
-    ACK: ClassVar[bool] = False
     altitude: float
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class MaxTiltChanged(Event):
-    """ardrone3.PilotingSettingsState.MaxTiltChanged (1.6.1), degrees."""
+    """Degrees."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 6, 1)
-    FMT: ClassVar[str] = "fff"
-    ACK: ClassVar[bool] = True
     current: float
     min: float
     max: float
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class MaxVerticalSpeedChanged(Event):
-    """ardrone3.SpeedSettingsState.MaxVerticalSpeedChanged (1.12.0), m/s."""
+    """m/s."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 12, 0)
-    FMT: ClassVar[str] = "fff"
-    ACK: ClassVar[bool] = True
     current: float
     min: float
     max: float
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class MaxRotationSpeedChanged(Event):
-    """ardrone3.SpeedSettingsState.MaxRotationSpeedChanged (1.12.1), deg/s."""
+    """deg/s."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 12, 1)
-    FMT: ClassVar[str] = "fff"
-    ACK: ClassVar[bool] = True
     current: float
     min: float
     max: float
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class CameraOrientation(Event):
-    """ardrone3.CameraState.Orientation (1.25.0): tilt, pan as i8 degrees."""
+    """Tilt, pan as i8 degrees."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 25, 0)
-    FMT: ClassVar[str] = "bb"
-    ACK: ClassVar[bool] = False
     tilt: int
     pan: int
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class CameraOrientationV2(Event):
-    """ardrone3.CameraState.OrientationV2 (1.25.2): tilt, pan in degrees."""
+    """Tilt, pan in degrees."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 25, 2)
-    FMT: ClassVar[str] = "ff"
-    ACK: ClassVar[bool] = False
     tilt: float
     pan: float
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class VelocityRange(Event):
-    """ardrone3.CameraState.VelocityRange (1.25.4): max tilt / pan speeds in deg/s."""
+    """Max tilt / pan speeds in deg/s."""
 
-    ID: ClassVar[tuple[int, int, int]] = (1, 25, 4)
-    FMT: ClassVar[str] = "ff"
-    ACK: ClassVar[bool] = True
     max_tilt: float
     max_pan: float
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class Disconnection(Event):
-    """common.NetworkEvent.Disconnection (0.1.0)."""
+    """The drone is about to close the link, and why."""
 
-    ID: ClassVar[tuple[int, int, int]] = (0, 1, 0)
-    FMT: ClassVar[str] = "e"
-    ACK: ClassVar[bool] = True
     cause: DisconnectionCause | int
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class AllSettingsChanged(Event):
-    """common.SettingsState.AllSettingsChanged (0.3.0): end of the AllSettings dump."""
-
-    ID: ClassVar[tuple[int, int, int]] = (0, 3, 0)
-    FMT: ClassVar[str] = ""
-    ACK: ClassVar[bool] = True
+    """End of the AllSettings dump."""
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class AllStatesChanged(Event):
-    """common.CommonState.AllStatesChanged (0.5.0): end of the AllStates dump."""
-
-    ID: ClassVar[tuple[int, int, int]] = (0, 5, 0)
-    FMT: ClassVar[str] = ""
-    ACK: ClassVar[bool] = True
+    """End of the AllStates dump."""
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class BatteryStateChanged(Event):
-    """common.CommonState.BatteryStateChanged (0.5.1): percent 0..100."""
+    """Percent 0..100."""
 
-    ID: ClassVar[tuple[int, int, int]] = (0, 5, 1)
-    FMT: ClassVar[str] = "B"
-    ACK: ClassVar[bool] = False
     percent: int
 
 
+@_of_table
 @dataclass(frozen=True, slots=True)
 class WifiSignalChanged(Event):
-    """common.CommonState.WifiSignalChanged (0.5.7): RSSI in dBm."""
+    """RSSI in dBm."""
 
-    ID: ClassVar[tuple[int, int, int]] = (0, 5, 7)
-    FMT: ClassVar[str] = "h"
-    ACK: ClassVar[bool] = False
     rssi: int
 
 
-EVENT_TYPES: tuple[type[Event], ...] = (
-    FlyingStateChanged,
-    AlertStateChanged,
-    PositionChanged,
-    SpeedChanged,
-    AttitudeChanged,
-    AltitudeChanged,
-    MaxTiltChanged,
-    MaxVerticalSpeedChanged,
-    MaxRotationSpeedChanged,
-    CameraOrientation,
-    CameraOrientationV2,
-    VelocityRange,
-    Disconnection,
-    AllSettingsChanged,
-    AllStatesChanged,
-    BatteryStateChanged,
-    WifiSignalChanged,
+EVENT_TYPES: tuple[type[Event], ...] = tuple(
+    _EVENT_CLASSES[m.name] for m in MESSAGES if m.direction is Direction.D2C and m.name in _EVENT_CLASSES
 )
-
-_EVENTS_BY_ID: dict[tuple[int, int, int], type[Event]] = {cls.ID: cls for cls in EVENT_TYPES}
-if len(_EVENTS_BY_ID) != len(EVENT_TYPES):  # pragma: no cover - guards the table above
-    raise RuntimeError("duplicate ARSDK event id")
-
-_ENUM_FIELDS: dict[type[Event], type[IntEnum]] = {
-    FlyingStateChanged: FlyingState,
-    AlertStateChanged: AlertState,
-    Disconnection: DisconnectionCause,
-}
-
-
-def _to_enum(enum_cls: type[IntEnum], value: int) -> IntEnum | int:
-    try:
-        return enum_cls(value)
-    except ValueError:
-        return value  # unknown value from a newer firmware: keep the raw int
+if len(EVENT_TYPES) != sum(m.direction is Direction.D2C for m in MESSAGES):  # pragma: no cover - guards the table
+    raise RuntimeError("an event row of the ARSDK table has no class")
 
 
 def decode_event(payload: bytes) -> Event | None:
-    """Decode a drone event payload; None for an unknown id, ArsdkDecodeError if malformed."""
+    """Decode a drone event payload; None for an id that is not an event of the table, ArsdkDecodeError if malformed."""
     payload = bytes(payload)
     project, cls, cmd, _ = decode_command_header(payload)
-    event_cls = _EVENTS_BY_ID.get((project, cls, cmd))
-    if event_cls is None:
+    try:
+        spec = spec_for((project, cls, cmd), Direction.D2C)
+    except ArsdkUnknownMessage:
         return None
-    args, _end = decode_args(event_cls.FMT, payload, CMD_HEADER_SIZE)
-    enum_cls = _ENUM_FIELDS.get(event_cls)
-    if enum_cls is not None:
-        args = (_to_enum(enum_cls, int(args[0])),) + args[1:]
-    return event_cls(*args)
+    return _EVENT_CLASSES[spec.name](*spec.decode_args(payload))
 
 
 def encode_event(event: Event) -> Outgoing:
     """Encode an event as the drone would send it (ACK events: 126/DATA_WITH_ACK; others: 127/DATA)."""
     event_cls = type(event)
-    if _EVENTS_BY_ID.get(event_cls.ID) is not event_cls:
+    spec: MessageSpec | None = getattr(event_cls, "SPEC", None)
+    if spec is None or _EVENT_CLASSES.get(spec.name) is not event_cls:
         raise TypeError(f"not an encodable event: {event_cls.__name__}")
-    payload = encode_command(*event_cls.ID, event_cls.FMT, *(_plain(a) for a in event.args()))
-    if event_cls.ACK:
-        return Outgoing(BufferId.D2C_EVENT, FrameType.DATA_WITH_ACK, payload)
-    return Outgoing(BufferId.D2C_NAVDATA, FrameType.DATA, payload)
-
-
-def _plain(value: ArgValue) -> ArgValue:
-    return int(value) if isinstance(value, IntEnum) else value
+    return spec.encode(*event.args())
 
 
 # --------------------------------------------------------------------------------------

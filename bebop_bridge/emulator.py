@@ -31,7 +31,7 @@ import numpy as np
 
 from agent.mpcc import model
 from bebop_bridge import arsdk
-from bebop_bridge.arsdk import AlertState, ArsdkDecodeError, Event, FlyingState, Frame
+from bebop_bridge.arsdk import AlertState, ArsdkDecodeError, ArsdkUnknownMessage, Event, FlyingState, Frame
 from bebop_bridge.bebop import BebopLink
 from bebop_bridge.flight import FlightSim
 from bebop_bridge.mapping import (
@@ -60,26 +60,6 @@ PCMD_HOLD_S = 0.3
 CONTROLLER_TIMEOUT_S = 5.0
 BATTERY_DRAIN_PER_S = 1.0 / 15.0
 _LOW_BATTERY, _CRITICAL_BATTERY = 20, 5
-
-# command ids -> (name, argument format)
-_COMMANDS: dict[tuple[int, int, int], tuple[str, str]] = {
-    (1, 0, 0): ("FlatTrim", ""),
-    (1, 0, 1): ("TakeOff", ""),
-    (1, 0, 2): ("PCMD", "BbbbbI"),
-    (1, 0, 3): ("Landing", ""),
-    (1, 0, 4): ("Emergency", ""),
-    (1, 1, 0): ("CameraOrientation", "bb"),
-    (1, 1, 1): ("CameraOrientationV2", "ff"),
-    (1, 1, 2): ("CameraVelocity", "ff"),
-    (1, 2, 1): ("MaxTilt", "f"),
-    (1, 11, 0): ("MaxVerticalSpeed", "f"),
-    (1, 11, 1): ("MaxRotationSpeed", "f"),
-    (0, 2, 0): ("AllSettings", ""),
-    (0, 4, 0): ("AllStates", ""),
-    (0, 4, 1): ("CurrentDate", "s"),
-    (0, 4, 2): ("CurrentTime", "s"),
-}
-
 
 def _clamp(v: float, lo: float, hi: float) -> float:
     return min(max(v, lo), hi)
@@ -218,29 +198,21 @@ class EmulatorCore:
         return out
 
     def _command(self, frame: Frame, now_s: float) -> list[Frame]:
+        """Obey one command, decoded from the codec's table (every command of the table is handled)."""
         try:
-            ids = arsdk.decode_command_header(frame.payload)[:3]
-        except ArsdkDecodeError:
-            self.bad_commands += 1
-            return []
-        spec = _COMMANDS.get(ids)
-        if spec is None:
+            cmd = arsdk.decode_command(frame.payload)
+        except ArsdkUnknownMessage:
             self.unknown_commands += 1
             return []
-        name, fmt = spec
-        try:
-            args = arsdk.decode_command(frame.payload, fmt).args
-        except ArsdkDecodeError:
+        except ArsdkDecodeError:  # too short, truncated arguments, a float that is not finite
             self.bad_commands += 1
             return []
-        if any(isinstance(a, float) and not math.isfinite(a) for a in args):
-            self.bad_commands += 1
-            return []
+        name, args = cmd.name or "", cmd.named()
         self.commands[name] += 1
         fl = self.flight
         match name:
             case "PCMD":
-                self.pcmd = Pcmd(*(int(a) for a in args[:5]))
+                self.pcmd = Pcmd(*(int(args[k]) for k in Pcmd._fields))  # flag, roll, pitch, yaw, gaz
                 self._pcmd_t = now_s
             case "TakeOff":
                 if fl.takeoff():
@@ -252,14 +224,14 @@ class EmulatorCore:
                 if fl.emergency():
                     log.warning("bebop emulator: emergency, motors cut")
             case "CameraVelocity":
-                self._cam_rates_dps = (float(args[0]), float(args[1]))
+                self._cam_rates_dps = (float(args["tilt"]), float(args["pan"]))
                 self._cam_t = now_s
                 self._cam_target_deg = None
             case "CameraOrientationV2" | "CameraOrientation":
-                self._cam_target_deg = (_clamp(float(args[0]), *CAMERA_TILT_RANGE_DEG),
-                                        _clamp(float(args[1]), *CAMERA_PAN_RANGE_DEG))
+                self._cam_target_deg = (_clamp(float(args["tilt"]), *CAMERA_TILT_RANGE_DEG),
+                                        _clamp(float(args["pan"]), *CAMERA_PAN_RANGE_DEG))
             case "MaxTilt" | "MaxVerticalSpeed" | "MaxRotationSpeed":
-                return [self._change_setting(name, float(args[0]), now_s)]
+                return [self._change_setting(name, float(args["current"]), now_s)]
             case "AllSettings":
                 return [self._event(e, now_s) for e in (*self._settings_events(), arsdk.AllSettingsChanged())]
             case "AllStates":

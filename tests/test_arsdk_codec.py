@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import json
+import math
 import struct
+from dataclasses import dataclass
 from typing import Any
 
 import pytest
@@ -12,6 +14,12 @@ from hypothesis import strategies as st
 
 from bebop_bridge import arsdk
 from bebop_bridge.arsdk import (
+    COMMANDS,
+    MESSAGES,
+    ArsdkUnknownMessage,
+    Delivery,
+    Direction,
+    MessageSpec,
     AlertState,
     AlertStateChanged,
     AllSettingsChanged,
@@ -51,6 +59,7 @@ from bebop_bridge.arsdk import (
     handshake_request,
     parse_handshake_reply,
     parse_handshake_request,
+    spec_for,
 )
 from bebop_bridge.session import SeqCounters, frame_for
 
@@ -181,12 +190,111 @@ def test_hand_computed_golden(message: Outgoing, seq: int, expected: str) -> Non
 
 
 def test_builders_reject_bad_values() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"Camera\.OrientationV2: tilt must be finite"):
         arsdk.camera_orientation_v2(float("nan"), 0.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="current must be finite"):
         arsdk.set_max_tilt(float("inf"))
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="date: string arguments cannot contain NUL"):
         arsdk.current_date("2024\x0005")
+    with pytest.raises(ValueError, match="timestamp_and_seq"):
+        arsdk.pcmd(1, 0, 0, 0, 0, timestamp_and_seq=2**32)
+    with pytest.raises(ValueError, match=r"takes 2 argument\(s\) \('tilt', 'pan'\), got 1"):
+        COMMANDS["CameraVelocity"].encode(1.0)
+
+
+# --------------------------------------------------------------------------------------
+# The message table
+# --------------------------------------------------------------------------------------
+
+# What each (direction, XML buffer) must travel on, written out here rather than read from the codec.
+EXPECTED_ROUTE = {
+    (Direction.C2D, Delivery.NON_ACK): (10, FrameType.DATA),
+    (Direction.C2D, Delivery.ACK): (11, FrameType.DATA_WITH_ACK),
+    (Direction.C2D, Delivery.HIGH_PRIO): (12, FrameType.DATA_WITH_ACK),
+    (Direction.D2C, Delivery.NON_ACK): (127, FrameType.DATA),
+    (Direction.D2C, Delivery.ACK): (126, FrameType.DATA_WITH_ACK),
+}
+SAMPLE_BY_CODE: dict[str, Any] = {"B": 200, "b": -5, "h": -60, "I": 0x01020304, "f": 1.5, "d": -2.25, "s": "T10:11"}
+
+
+def sample_args(spec: MessageSpec) -> tuple[Any, ...]:
+    """Distinct valid values per argument (an enum gets its second member)."""
+    return tuple(list(a.enum)[1] if a.enum is not None else SAMPLE_BY_CODE[a.code] for a in spec.args)
+
+
+@pytest.mark.parametrize("spec", MESSAGES, ids=lambda m: f"{m.direction.value}-{m.name}")
+def test_every_table_message_round_trips(spec: MessageSpec) -> None:
+    args = sample_args(spec)
+    msg = spec.encode(*args)
+    assert (msg.buffer_id, msg.frame_type) == EXPECTED_ROUTE[(spec.direction, spec.delivery)]
+    assert msg.payload[:4] == struct.pack("<BBH", *spec.ids)
+    assert len(spec.fmt) == len(spec.arg_names) == len(args)
+    if spec.direction is Direction.C2D:
+        cmd = decode_command(msg.payload, strict=True)
+        assert cmd.spec is spec and cmd.name == spec.name and cmd.ids == spec.ids
+        assert cmd.named() == dict(zip(spec.arg_names, args))
+        assert decode_event(msg.payload) is None  # a command is never mistaken for an event
+    else:
+        event = decode_event(msg.payload)
+        assert type(event).SPEC is spec and event.args() == args
+        assert encode_event(event) == msg
+        with pytest.raises(ArsdkUnknownMessage):
+            decode_command(msg.payload)  # nor an event for a command
+
+
+def test_table_is_the_events_and_commands() -> None:
+    assert [cls.SPEC for cls in arsdk.EVENT_TYPES] == [m for m in MESSAGES if m.direction is Direction.D2C]
+    assert all(cls.ID == cls.SPEC.ids and cls.__name__ == cls.SPEC.name for cls in arsdk.EVENT_TYPES)
+    assert set(COMMANDS) == {m.name for m in MESSAGES if m.direction is Direction.C2D}
+    assert len({m.ids for m in MESSAGES}) == len(MESSAGES)
+    # XML timeout="RETRY" (notes): these are resent until acked, the others only 5 times
+    assert {m.name for m in MESSAGES if m.retry_forever} == {"Emergency", "AllSettings", "AllStates"}
+    assert arsdk.all_states().retry_forever and not arsdk.takeoff().retry_forever
+    assert spec_for((1, 0, 2), Direction.C2D) is COMMANDS["PCMD"]
+
+
+def test_unknown_ids_decode_to_a_clear_error() -> None:
+    with pytest.raises(ArsdkUnknownMessage, match=r"unknown ARSDK3 command 7\.7\.7 ") as info:
+        decode_command(h("07 07 07 00 01 02"))
+    assert info.value.ids == (7, 7, 7) and isinstance(info.value, ArsdkDecodeError)
+    with pytest.raises(ArsdkUnknownMessage, match=r"command 1\.4\.1"):  # FlyingStateChanged is an event
+        decode_command(encode_event(FlyingStateChanged(FlyingState.LANDED)).payload)
+    with pytest.raises(ArsdkUnknownMessage, match=r"event 1\.0\.1"):
+        spec_for((1, 0, 1), Direction.D2C)
+    # an explicit format still decodes any id, without a table row
+    raw = decode_command(h("07 07 07 00 01"), "B")
+    assert raw.args == (1,) and raw.spec is None and raw.name is None
+    with pytest.raises(ValueError):
+        raw.named()
+
+
+def test_table_command_decoding_refuses_what_the_encoder_refuses() -> None:
+    nan_tilt = encode_command(1, 1, 1, "ff", math.nan, 0.0)  # Camera.OrientationV2
+    with pytest.raises(ArsdkDecodeError, match="tilt must be finite") as info:
+        decode_command(nan_tilt)
+    assert not isinstance(info.value, ArsdkUnknownMessage)
+    with pytest.raises(ArsdkDecodeError, match="truncated"):
+        decode_command(arsdk.set_max_tilt(10.0).payload[:-1])
+    longer = arsdk.set_max_tilt(10.0).payload + b"\x00"
+    assert decode_command(longer).named() == {"current": 10.0}
+    with pytest.raises(ArsdkDecodeError, match="trailing"):
+        decode_command(longer, strict=True)
+    assert decode_command(arsdk.pcmd(1, -300, 20, 5, 0).payload).named() == {
+        "flag": 1, "roll": -100, "pitch": 20, "yaw": 5, "gaz": 0, "timestamp_and_seq": 0}
+
+
+def test_event_classes_must_match_their_row() -> None:
+    with pytest.raises(TypeError, match="differ from the table"):
+        @arsdk._of_table
+        @dataclass(frozen=True)
+        class SpeedChanged(Event):  # the row says speed_x, speed_y, speed_z
+            north: float
+
+    with pytest.raises(TypeError, match="no event"):
+        @arsdk._of_table
+        @dataclass(frozen=True)
+        class TakeOff(Event):  # a command, not an event
+            pass
 
 
 # --------------------------------------------------------------------------------------

@@ -213,6 +213,23 @@ def test_garbage_is_counted_not_fatal() -> None:
     assert core.settings.max_tilt_deg.current == pytest.approx(12.0, abs=0.01)
 
 
+def test_emulator_obeys_the_codecs_table() -> None:
+    """Every command of the codec's table is known to the emulator (it has no ids of its own); nothing else is."""
+    core = EmulatorCore(VEHICLE)
+    c = Controller(core)
+    values = {"B": 0, "b": -10, "I": 0, "f": 10.0, "s": "2024-05-01"}
+    for spec in arsdk.COMMANDS.values():
+        c.send(spec.encode(*(values[a.code] for a in spec.args)))
+    assert core.commands == Counter(list(arsdk.COMMANDS))  # each name once
+    assert (core.unknown_commands, core.bad_commands) == (0, 0)
+    assert core.settings.max_tilt_deg.current == pytest.approx(10.0)  # MaxTilt, by the table's argument name
+    assert core._cam_rates_dps == (10.0, 10.0)  # CameraVelocity (the last camera command), tilt and pan by name
+    for spec in arsdk.MESSAGES:
+        if spec.direction is arsdk.Direction.D2C:  # an event's id is not a command
+            c.send(arsdk.Outgoing(11, FrameType.DATA_WITH_ACK, struct.pack("<BBH", *spec.ids) + bytes(24)))
+    assert core.unknown_commands == len(arsdk.EVENT_TYPES) and core.commands == Counter(list(arsdk.COMMANDS))
+
+
 # ----------------------------------------------------------------------------- fuzz
 
 
