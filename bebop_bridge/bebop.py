@@ -438,8 +438,8 @@ class BebopLink(DroneLink):
             t.start()
 
     def _read_settings(self, deadline: float, timeout_s: float) -> None:
-        self._send_command(arsdk.all_settings(), retry_forever=True)
-        self._send_command(arsdk.all_states(), retry_forever=True)
+        self._send_command(arsdk.all_settings())  # both retried until acked (the table's RETRY)
+        self._send_command(arsdk.all_states())
         tel = self._telemetry
         with self._cond:
             while not (tel.all_settings_done and tel.all_states_done):
@@ -616,9 +616,9 @@ class BebopLink(DroneLink):
         if not self._connected:
             raise LinkError(f"{self.uri}: cannot {what}: link {'closed' if self._closed else 'not connected'}")
 
-    def _send_command(self, message: arsdk.Outgoing, retry_forever: bool | None = None) -> Frame:
+    def _send_command(self, message: arsdk.Outgoing) -> Frame:
         with self._cond:
-            frame = self._endpoint.outgoing(message, time.monotonic(), retry_forever=retry_forever)
+            frame = self._endpoint.outgoing(message, time.monotonic())
             self._given_up.discard((frame.buffer_id, frame.seq))
             self._send([frame])
             return frame

@@ -293,7 +293,8 @@ class ArsdkEndpoint:
 
     Every DATA_WITH_ACK frame is acked (by frame type, whatever its buffer), duplicates
     included; duplicates are then dropped. Pings are answered with pongs. Frames we send with
-    DATA_WITH_ACK are tracked by an :class:`AckTracker` (150 ms, 5 retries; buffer 12 forever).
+    DATA_WITH_ACK are tracked by an :class:`AckTracker` (150 ms, 5 retries; forever on buffer 12
+    and for the table's RETRY commands).
     ``drop`` (tests) removes chosen incoming frames before anything else sees them.
     """
 
@@ -359,8 +360,14 @@ class ArsdkEndpoint:
         return out
 
     def outgoing(self, message: Outgoing, now_s: float, *, retry_forever: bool | None = None) -> Frame:
-        """Frame ``message`` with its buffer's next seq, tracking it for retries if it needs an ack."""
+        """Frame ``message`` with its buffer's next seq, tracking it for retries if it needs an ack.
+
+        The message retries forever if the table says so (XML ``timeout="RETRY"``) or its buffer
+        does (12); ``retry_forever`` overrides both.
+        """
         frame = frame_for(message, self.seq)
+        if retry_forever is None and message.retry_forever:
+            retry_forever = True
         self.acks.send(frame, now_s, retry_forever=retry_forever)
         return frame
 

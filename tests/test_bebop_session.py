@@ -10,7 +10,16 @@ from hypothesis import strategies as st
 
 from bebop_bridge import arsdk
 from bebop_bridge.arsdk import Frame, FrameType, decode_datagram, encode_frame
-from bebop_bridge.session import AckTracker, Deduplicator, SeqCounters, ack_frame_for, acked_seq, frame_for, pong_for
+from bebop_bridge.session import (
+    AckTracker,
+    ArsdkEndpoint,
+    Deduplicator,
+    SeqCounters,
+    ack_frame_for,
+    acked_seq,
+    frame_for,
+    pong_for,
+)
 
 FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
@@ -167,3 +176,32 @@ def test_ack_tracker_ignores_non_ack_frames_and_keys_by_buffer() -> None:
     assert t.send(Frame(FrameType.DATA_WITH_ACK, 11, 1, b""), 0.0, retry_forever=True)
 
 
+
+
+# --------------------------------------------------------------------------------------
+# ArsdkEndpoint
+# --------------------------------------------------------------------------------------
+
+
+def resends(endpoint: ArsdkEndpoint, frame: Frame, periods: int) -> int:
+    return sum(endpoint.due(i * 0.15).count(frame) for i in range(1, periods + 1))
+
+
+def test_endpoint_retries_as_the_table_says() -> None:
+    ep = ArsdkEndpoint()
+    settings_req = ep.outgoing(arsdk.all_settings(), 0.0)  # XML timeout="RETRY"
+    takeoff = ep.outgoing(arsdk.takeoff(), 0.0)  # 5 retries
+    forced = ep.outgoing(arsdk.all_states(), 0.0, retry_forever=False)  # the caller overrides the table
+    assert settings_req.seq == 0 and takeoff.seq == 1 and forced.seq == 2  # one counter for buffer 11
+    assert resends(ep, settings_req, 30) == 30
+    assert ep.given_up() == [takeoff, forced]
+
+
+def test_endpoint_acks_duplicates_once_delivered() -> None:
+    ep = ArsdkEndpoint()
+    event = Frame(FrameType.DATA_WITH_ACK, 126, 0, arsdk.encode_event(arsdk.AllStatesChanged()).payload)
+    first = ep.receive(encode_frame(event))
+    again = ep.receive(encode_frame(event))  # a retry whose ack was lost
+    assert first.data == [event] and again.data == []
+    assert [acked_seq(r) for r in first.replies + again.replies] == [(126, 0), (126, 0)]
+    assert (ep.stats.duplicates, ep.stats.acks_sent) == (1, 2)
