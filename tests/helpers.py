@@ -1,6 +1,9 @@
-"""Building shots for tests: TOML snippets around the shot-file contract, with the solver uncompiled unless asked."""
+"""Helpers for tests: shots from TOML snippets (solver uncompiled unless asked), client flags, and bounded waits on events."""
 
 from __future__ import annotations
+
+import asyncio
+import time
 
 import msgspec
 
@@ -27,3 +30,23 @@ def client_args(ep: str):
     import argparse
 
     return argparse.Namespace(mode=None, connect=[ep], listen=None, config=None)
+
+
+def wait_until(predicate, timeout: float, what: str, *, poll_s: float = 0.01):
+    """Poll `predicate` until it returns something truthy (returned) or `timeout` s pass (fails naming `what`)."""
+    end = time.monotonic() + timeout
+    while not (got := predicate()):
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out after {timeout:.1f} s waiting for {what}")
+        time.sleep(poll_s)
+    return got
+
+
+async def await_until(predicate, timeout: float, what: str, *, poll_s: float = 0.01):
+    """:func:`wait_until` for a coroutine: polls with ``asyncio.sleep`` so the event loop keeps running."""
+    end = time.monotonic() + timeout
+    while not (got := predicate()):
+        if time.monotonic() > end:
+            raise AssertionError(f"timed out after {timeout:.1f} s waiting for {what}")
+        await asyncio.sleep(poll_s)
+    return got

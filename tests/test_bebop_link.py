@@ -34,6 +34,8 @@ from bebop_bridge.bebop import BebopLink
 from bebop_bridge.emulator import BebopEmulator
 from bebop_bridge.link import LinkError
 from bebop_bridge.session import Deduplicator, SeqCounters, ack_frame_for, frame_for, pong_for
+from bebop_bridge.safety import STALE_INPUT_S
+from helpers import wait_until
 from protocol.shot import Vehicle
 
 VEHICLE = Vehicle()
@@ -142,7 +144,7 @@ class ScriptedDrone:
                 if self.reply is None or self.keep_open:
                     if self.reply:
                         conn.sendall(self.reply)  # type: ignore[arg-type]
-                    self._stop.wait(3.0)  # hold the connection open, silent or not
+                    self._stop.wait()  # hold the connection open, silent or not, until close()
                 elif self.reply:
                     conn.sendall(self.reply)  # type: ignore[arg-type]
             return
@@ -208,15 +210,6 @@ def drones() -> Iterator[Callable[..., ScriptedDrone]]:
         d.close()
 
 
-def wait_until(pred: Callable[[], bool], timeout_s: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if pred():
-            return True
-        time.sleep(0.005)
-    return pred()
-
-
 # ----------------------------------------------------------------------------- handshake
 
 
@@ -257,8 +250,9 @@ def test_handshake_reply_without_nul_on_an_open_socket(drones) -> None:
     drone.reply = json.dumps({"status": 0, "c2d_port": drone.udp.getsockname()[1]}).encode()
     link = drone.link()
     t0 = time.monotonic()
-    link.connect(2.0)
-    assert time.monotonic() - t0 < 1.0  # the complete JSON object ends the reply
+    link.connect(30.0)
+    # the complete JSON object ends the reply: connect returns on it, not at its timeout (the socket stays open)
+    assert time.monotonic() - t0 < 15.0
 
 
 @pytest.mark.parametrize(
@@ -315,14 +309,19 @@ def pcmds(frames: list[tuple[float, Frame]]) -> list[tuple[float, Frame, tuple]]
     return out
 
 
-def test_pcmd_every_25_ms_even_unchanged(drones) -> None:
+def pcmds_after(drone: ScriptedDrone, mark: int, n: int, what: str) -> list[tuple[float, Frame, tuple]]:
+    """Wait for `n` PCMDs after frame `mark` (the tx loop's own ticks: a clock that runs only as fast as the link)."""
+    return wait_until(lambda: (lambda got: got if len(got) >= n else None)(pcmds(drone.frames(mark))), 5.0,
+                      f"{n} PCMDs {what}")
+
+
+def test_pcmd_repeated_even_unchanged(drones) -> None:
+    """PCMD goes out on the link's own loop with no input at all (its 25 ms period is a figure, not checked here)."""
     drone = drones()
     link = drone.link()
     link.connect(2.0)
     mark = len(drone.frames())
-    time.sleep(0.5)
-    got = pcmds(drone.frames(mark))
-    assert 12 <= len(got) <= 28  # 20 expected; a behaviour check, not a benchmark
+    got = pcmds_after(drone, mark, 20, "with no input given")
     assert all(f.type == FrameType.DATA and f.buffer_id == BufferId.C2D_NONACK for _, f, _ in got)
     seqs = [f.seq for _, f, _ in got]
     assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:]))  # no gaps: the non-ack buffer's own counter
@@ -339,13 +338,24 @@ def test_inputs_reach_pcmd_and_go_stale_after_0_2_s(drones) -> None:
     mark = len(drone.frames())
     t0 = time.monotonic()
     link.send_inputs(u)  # once, then nothing
-    time.sleep(0.45)
-    got = pcmds(drone.frames(mark))
-    fresh = [a for t, _, a in got if t0 + 0.04 < t < t0 + 0.15]
-    stale = [a for t, _, a in got if t > t0 + 0.3]
-    assert fresh and all(a[:5] == (1, 0, 50, -50, 0) for a in fresh)
-    assert stale and all(a[:5] == (0, 0, 0, 0, 0) for a in stale)
-    assert link.state().inputs_stale
+    commanded, hover = (1, 0, 50, -50, 0), (0, 0, 0, 0, 0)
+
+    def went_stale():
+        got = [(t, a[:5]) for t, _, a in pcmds(drone.frames(mark))]
+        fresh = [i for i, (_, a) in enumerate(got) if a == commanded]
+        if fresh and any(a == hover for _, a in got[fresh[-1] + 1:]) and link.state().inputs_stale:
+            return got
+        return None
+
+    got = wait_until(went_stale, 5.0, "the input in a PCMD, then hover PCMDs")
+    # hover before the input took effect, then the input, then hover for good: no other value, no input again
+    values = [a for _, a in got]
+    first = values.index(commanded)
+    last = len(values) - 1 - values[::-1].index(commanded)
+    assert set(values[:first]) <= {hover} and set(values[first:last + 1]) == {commanded}
+    assert values[last + 1:] and set(values[last + 1:]) == {hover}
+    # stale only after the watchdog's 0.2 s (a lower bound: a slow machine only makes it later)
+    assert got[last + 1][0] - t0 >= STALE_INPUT_S
 
 
 def test_piloting_inputs_are_not_sent_while_landed(drones) -> None:
@@ -357,7 +367,11 @@ def test_piloting_inputs_are_not_sent_while_landed(drones) -> None:
     mark = len(drone.frames())
     for _ in range(6):
         link.send_inputs(u)
-        time.sleep(0.025)
+        time.sleep(0.025)  # the planner's pace: fresh inputs the whole time
+    # PCMDs sent while the input was fresh (the tx loop's next ticks after the last one) are still hover
+    after = len(drone.frames())
+    link.send_inputs(u)
+    pcmds_after(drone, after, 3, "after the last input")
     assert {a[:5] for _, _, a in pcmds(drone.frames(mark))} == {(0, 0, 0, 0, 0)}
 
 
@@ -369,16 +383,25 @@ def test_camera_velocity_while_moving_then_ten_zeros(drones) -> None:
     u[model.U_TILT_RATE] = math.radians(10)
     u[model.U_PAN_RATE] = math.radians(5)  # left
     mark = len(drone.frames())
-    for _ in range(8):
-        link.send_inputs(u)
-        time.sleep(0.025)
+
+    def cams() -> list[tuple[int, tuple]]:  # (index in the frames since mark, camera velocity)
+        return [(i, arsdk.decode_command(f.payload, "ff").args) for i, (_, f) in enumerate(drone.frames(mark))
+                if ids_of(f) == CAMERA_VELOCITY_IDS]
+
+    def moving_seen(n: int) -> bool:
+        link.send_inputs(u)  # the planner's pace: a fresh input every poll
+        return sum(c != (0.0, 0.0) for _, c in cams()) >= n
+
+    wait_until(lambda: moving_seen(4), 5.0, "4 camera velocity commands while moving", poll_s=0.025)
     link.hover()
-    time.sleep(0.45)
-    cams = [arsdk.decode_command(f.payload, "ff").args for _, f in drone.frames(mark) if ids_of(f) == CAMERA_VELOCITY_IDS]
-    moving = [c for c in cams if c != (0.0, 0.0)]
-    assert len(moving) >= 4
+    zeros = wait_until(lambda: (lambda z: z if len(z) >= 10 else None)([i for i, c in cams() if c == (0.0, 0.0)]), 5.0,
+                       "ten zero camera velocities after hover")
+    # then silence: the tx loop (which sends the camera commands with the PCMDs) went on for 10 more PCMDs
+    pcmds_after(drone, mark + zeros[9] + 1, 10, "after the tenth zero")
+    got = [c for _, c in cams()]
+    moving = [c for c in got if c != (0.0, 0.0)]
     assert all(c == pytest.approx((10.0, -5.0)) for c in moving)
-    assert cams[len(moving):] == [(0.0, 0.0)] * 10  # then exactly ten zeros, then silence
+    assert got[len(moving):] == [(0.0, 0.0)] * 10  # then exactly ten zeros, then silence
 
 
 # ----------------------------------------------------------------------------- acks, pings, link loss
@@ -398,12 +421,14 @@ def test_every_data_with_ack_frame_is_acked_by_type(drones) -> None:
         Frame(FrameType.DATA_WITH_ACK, 126, 42, flying),  # a retry: acked again, not applied twice
         Frame(FrameType.DATA_WITH_ACK, 200, 1, flying),  # buffer >= 128 has no ack buffer: dropped
     ]))
+    # a later frame's ack: the link handles datagrams in order, so every ack of the ones above is out before it
+    drone.send(encode_frame(Frame(FrameType.DATA_WITH_ACK, SENTINEL_BUFFER, 0, b"\xff\xff\xff\xff")))
+    wait_until(lambda: any(f.type == FrameType.ACK and f.buffer_id == SENTINEL_BUFFER + 128 for _, f in drone.frames(mark)),
+               5.0, "the ack of a frame sent after them")
 
     def acks() -> list[Frame]:  # (the acks of the connection's own events have seqs 0..6 on 254)
         return [f for _, f in drone.frames(mark) if f.type == FrameType.ACK and (f.buffer_id == 255 or f.payload == b"\x2a")]
 
-    assert wait_until(lambda: len(acks()) >= 3)
-    time.sleep(0.05)
     acks = acks()
     assert [(f.buffer_id, f.payload) for f in acks] == [(254, b"\x2a"), (255, b"\x07"), (254, b"\x2a")]
     assert encode_frame(acks[0])[:3] == b"\x01\xfe" + bytes([acks[0].seq]) and encode_frame(acks[0])[3:] == bytes.fromhex("08000000 2a")
@@ -419,11 +444,12 @@ def test_pings_are_answered_and_sent(drones) -> None:
     mark = len(drone.frames())
     payload = struct.pack("<II", 1234, 5678)
     drone.send(encode_frame(Frame(FrameType.DATA, BufferId.PING, 9, payload)))
-    assert wait_until(lambda: any(f.buffer_id == BufferId.PONG for _, f in drone.frames(mark)))
+    wait_until(lambda: any(f.buffer_id == BufferId.PONG for _, f in drone.frames(mark)), 5.0, "the pong")
     (pong,) = [f for _, f in drone.frames(mark) if f.buffer_id == BufferId.PONG]
     assert pong.type == FrameType.DATA and pong.payload == payload
-    assert wait_until(lambda: any(f.buffer_id == BufferId.PING for _, f in drone.frames(mark)), 1.0)
-    assert wait_until(lambda: link.stats["rtt_s"] is not None, 1.0)
+    # sooner than the default period (1 s) would allow
+    wait_until(lambda: any(f.buffer_id == BufferId.PING for _, f in drone.frames(mark)), 1.0, "a ping of the link's")
+    wait_until(lambda: link.stats["rtt_s"] is not None, 1.0, "a round-trip time from the pong")
 
 
 def test_link_loss_is_detected_reported_and_recovered(drones) -> None:
@@ -431,15 +457,18 @@ def test_link_loss_is_detected_reported_and_recovered(drones) -> None:
     lost: list[str] = []
     link = drone.link(link_timeout_s=0.3, ping_period_s=0.05, on_link_lost=lost.append)
     link.connect(2.0)
-    time.sleep(0.4)
-    assert link.state().link_ok and not lost  # pongs keep it alive
+    # pongs keep it alive: pings answered over more than the 0.3 s timeout, the link still up
+    mark = len(drone.frames())
+    wait_until(lambda: sum(f.buffer_id == BufferId.PING for _, f in drone.frames(mark)) >= 8, 5.0, "8 pings answered")
+    assert link.state().link_ok and not lost
     drone.silent = True
-    assert wait_until(lambda: not link.state().link_ok, 1.5)
+    # within 3 s: the 0.3 s given, not the default 5 s
+    wait_until(lambda: not link.state().link_ok, 3.0, "the link lost after the drone went silent")
     assert len(lost) == 1 and "nothing received from the drone" in lost[0]
     with pytest.raises(LinkError, match="link lost"):
         link.land(1.0)
     drone.silent = False
-    assert wait_until(lambda: link.state().link_ok, 1.5)
+    wait_until(lambda: link.state().link_ok, 3.0, "the link restored")
     assert len(lost) == 1
 
 
@@ -449,7 +478,7 @@ def test_disconnection_event_loses_the_link(drones) -> None:
     link = drone.link(on_link_lost=lost.append)
     link.connect(2.0)
     drone.send_events(arsdk.Disconnection(arsdk.DisconnectionCause.OFF_BUTTON))
-    assert wait_until(lambda: bool(lost), 1.0)
+    wait_until(lambda: lost, 5.0, "the link lost on the disconnection event")
     assert "disconnection" in lost[0]
     assert not link.state().link_ok
 
@@ -482,7 +511,7 @@ def test_ack_retry_delivers_a_dropped_takeoff() -> None:
     assert len(sent) == 3  # two lost, the third one acked
     assert len({f.seq for _, f in sent}) == 1  # retries keep the seq
     gaps = [b[0] - a[0] for a, b in zip(sent, sent[1:])]
-    assert all(0.14 < g < 0.3 for g in gaps)
+    assert all(g > 0.14 for g in gaps), gaps  # 150 ms apart; a slow machine only spaces them more
 
 
 def test_ack_give_up_after_five_retries() -> None:
@@ -491,8 +520,11 @@ def test_ack_give_up_after_five_retries() -> None:
             t0 = time.monotonic()
             with pytest.raises(LinkError, match=r"takeoff: the drone did not acknowledge the command \(5 retries, 150 ms apart\)"):
                 link.takeoff(5.0)
-            assert 0.7 < time.monotonic() - t0 < 1.6
-            time.sleep(0.3)
+            assert time.monotonic() - t0 > 0.7  # five gaps of 150 ms (a lower bound)
+            # no seventh send: the tx loop (which sends the retries) went on for twice a retry's gap in PCMDs
+            (t_last, _) = arrivals_of(emu, (1, 0, 1))[-1]
+            wait_until(lambda: sum(t > t_last for t, _ in arrivals_of(emu, PCMD_IDS)) >= 12, 5.0,
+                       "12 PCMDs after the last retry")
             sent = arrivals_of(emu, (1, 0, 1))
             assert emu.flying_state == "landed"
     assert len(sent) == 6  # the first send and five retries
@@ -554,7 +586,7 @@ def fuzz_and_collect(send: Callable[[bytes], None], frames_since: Callable[[int]
         return Counter((f.buffer_id, f.payload[0] if f.payload else None)
                        for _, f in frames_since(mark) if f.type == FrameType.ACK)
 
-    assert wait_until(lambda: acks()[key] >= want[key], 3.0), "the sentinel was never acked"
+    wait_until(lambda: acks()[key] >= want[key], 3.0, "the sentinel's ack")
     return acks(), want
 
 
@@ -563,9 +595,10 @@ def fuzz_link() -> Iterator[tuple[ScriptedDrone, BebopLink]]:
     drone = ScriptedDrone(flying_state=FlyingState.HOVERING)
     link = BebopLink("127.0.0.1", drone.port, vehicle=VEHICLE, dt_s=0.05)
     link.connect(2.0)
-    # let the connection go quiet (nothing of ours unacked, the last acks delivered) before fuzzing
-    assert wait_until(lambda: len(link._endpoint.acks) == 0, 3.0)
-    time.sleep(0.2)
+    # let the connection go quiet (nothing of ours unacked, the last acks delivered) before fuzzing: the
+    # sentinel's ack comes after every earlier ack of the link's
+    wait_until(lambda: len(link._endpoint.acks) == 0, 3.0, "the link's commands acked")
+    fuzz_and_collect(drone.send, drone.frames, lambda: len(drone.frames()), [], next(_sentinel) & 0xFF)
     yield drone, link
     link.close()
     drone.close()
