@@ -1,13 +1,26 @@
-"""Fixtures shared by the test modules."""
+"""Fixtures shared by the test modules, and the hypothesis profiles.
+
+The "ci" profile is loaded unless ``HYPOTHESIS_PROFILE`` names another: the same examples on
+every run (derandomised, no example database), a fixed budget, no per-example deadline (a
+busy machine is not a failure) and the failing example's blob printed for ``@reproduce_failure``.
+``HYPOTHESIS_PROFILE=dev`` searches randomly instead, with the example database, to find new
+counterexamples. A test's own ``@settings(max_examples=...)`` still sets its budget.
+"""
 
 from __future__ import annotations
 
+import os
 from collections.abc import Iterator
 
 import pytest
+from hypothesis import settings
 
 from protocol.zenoh_glue import open_session, zenoh_config
 from studio.launcher import free_port
+
+settings.register_profile("ci", derandomize=True, database=None, max_examples=100, deadline=None, print_blob=True)
+settings.register_profile("dev", derandomize=False, deadline=None, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.fixture
