@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
 import pytest
 
 from agent.mpcc import model
 from bebop_bridge.emulator import BebopEmulator
+from helpers import wait_until
 from test_distributed_support import System, short_shot
 
 
@@ -27,16 +27,9 @@ def test_set_land_lands_a_bebop_with_its_landing_command(tmp_path):
                             "--shot", str(system.shot_path), "--connect", system.endpoint],
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 0 and "applied" in r.stdout, r.stdout + r.stderr
-        end = time.monotonic() + 20.0
-        while emulator.flying_state != "landed" and time.monotonic() < end:
-            system.check()
-            time.sleep(0.1)
-        assert emulator.flying_state == "landed"
+        wait_until(lambda: system.check() or emulator.flying_state == "landed", 20.0, "the emulated drone landed")
         assert emulator.true_state[model.PZ] < 0.05
-        end = time.monotonic() + 5.0
-        while "landed" not in system.log_text("agent-cam1") and time.monotonic() < end:
-            time.sleep(0.1)
-        assert "cam1: landed" in system.log_text("agent-cam1")
+        wait_until(lambda: "cam1: landed" in system.log_text("agent-cam1"), 5.0, "cam1's agent saying it landed")
         assert system.running("agent-cam2")  # the other drone flies on
     finally:
         if system is not None:

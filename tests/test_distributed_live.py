@@ -62,9 +62,12 @@ def test_a_live_rail_change_is_followed_within_a_few_ticks_without_a_solver_rebu
     solves = [tr.solve_ms for _, tr in w.snapshot("traces") if tr.drone == "cam1" and k0 <= tr.tick <= k0 + 10]
     assert solves and max(solves) < 200.0
     assert "compiling" not in live.log_text("agent-cam1")
-    time.sleep(2.0)
-    zs = [tr.x_meas[2] for _, tr in w.snapshot("traces") if tr.drone == "cam1" and tr.tick > k0 + 30]
-    assert zs and np.mean(zs[-5:]) > 2.5  # the drone itself follows
+
+    def drone_up():  # the drone itself follows: its measured height, 30 ticks on
+        zs = [tr.x_meas[2] for _, tr in w.snapshot("traces") if tr.drone == "cam1" and tr.tick > k0 + 30]
+        return len(zs) >= 5 and np.mean(zs[-5:]) > 2.5
+
+    w.wait_for("cam1's measured height above 2.5 m", drone_up, 20)
 
 
 @pytest.mark.parametrize("args, reason", [

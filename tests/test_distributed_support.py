@@ -24,6 +24,7 @@ from protocol.keys import ShotKeys
 from protocol.shot import Event, FramingChange, builtin_shot, load_shot
 from protocol.zenoh_glue import zenoh_config
 from studio.launcher import Cluster, shot_to_toml
+from helpers import wait_until
 
 WAIT_ALIVE_S = 60.0
 
@@ -100,14 +101,7 @@ class Watcher:
             return list(getattr(self, name))
 
     def wait_for(self, what: str, predicate: Callable[[], Any], timeout: float) -> Any:
-        end = time.monotonic() + timeout
-        while True:
-            got = predicate()
-            if got:
-                return got
-            if time.monotonic() > end:
-                raise AssertionError(f"timed out after {timeout:.1f} s waiting for {what}")
-            time.sleep(0.02)
+        return wait_until(predicate, timeout, what, poll_s=0.02)
 
     def rounds_after(self, wall: float) -> list[RoundMsg]:
         return [r for _, r in self.snapshot("rounds") if r.wall_start > wall]
