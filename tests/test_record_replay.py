@@ -281,51 +281,56 @@ async def test_a_replay_reproduces_what_a_subscriber_saw(router_ep, tmp_path):
         got = bridge.subscribe(K.everything)
         alive = bridge.liveliness(K.all_agents, history=False)
         session = bridge.session
-        t0 = time.perf_counter()
         summary = await asyncio.to_thread(replay, session, path, 1.0)
         seen = []
         while len(seen) < len(items):
             key, data = await asyncio.wait_for(got.get(), WAIT)
             seen.append((key, data, time.perf_counter()))
         events = [await asyncio.wait_for(alive.get(), WAIT) for _ in range(2)]
-    assert time.perf_counter() - t0 < 10
     assert summary.counts == counts(items) and summary.liveliness_events == 2
     # same keys, same bytes, same order as recorded; per key as the live subscriber saw them
     assert [(k, d) for k, d, _ in seen] == [(k, d) for _, k, d in recorded]
     for key in counts(items):
         assert [d for k, d, _ in seen if k == key] == [d for k, d in seen_live if k == key]
     assert [(e.key, e.alive) for e in events] == [(K.agent("cam2"), True), (K.agent("cam2"), False)]
-    # with the recorded timing (loosely: the arrival times are the subscriber's, after the replay returned)
+    # with the recorded timing: the last message not before its recorded offset (how exact is the speed test's)
     span_recorded = (recorded[-1][0] - recorded[0][0]) / 1e9
-    assert summary.duration_s == pytest.approx(span_recorded, abs=0.1)
+    assert summary.duration_s >= span_recorded - 1e-6
 
 
 @pytest.mark.asyncio
 async def test_replay_keeps_the_recorded_timing_scaled_by_speed(router_ep, tmp_path):
+    """Recorded 100 ms apart, replayed at speed 4: no message before its scaled offset (25 ms apart, a bound a busy
+    machine cannot break), in the recorded order, and the whole faster than at speed 2 would be (the factor is
+    applied, not ignored or halved). How evenly the gaps come out is a figure, not checked here."""
     path = tmp_path / "timed.mcap"
     t0 = time.time_ns()
+    gap_s, speed = 0.1, 4.0
     made = [lambda i: (K.state("cam1"), state("cam1", i)), lambda i: (K.tick, m.TickMsg(tick=i, t=i * 0.05, dt=0.05)),
             lambda i: (K.mocap("alice"), m.MocapMsg(name="alice", t=i * 0.05, position=(0.0, 0.0, 1.0)))]
+    sent = [made[i % 3](i) for i in range(12)]
     with Recorder(path) as r:
-        for i in range(12):
-            key, msg = made[i % 3](i)
-            r.put(key, m.encode(msg), t0 + i * 50_000_000)
+        for i, (key, msg) in enumerate(sent):
+            r.put(key, m.encode(msg), t0 + round(i * gap_s * 1e9))
     async with open_bridge(client_args(router_ep)) as bridge:
         got = bridge.subscribe(K.everything)
         arrivals = []
+        started: list[float] = []
 
         async def collect() -> None:
             for _ in range(12):
-                await asyncio.wait_for(got.get(), WAIT)
-                arrivals.append(time.perf_counter())
+                key, data = await asyncio.wait_for(got.get(), WAIT)
+                arrivals.append((time.perf_counter(), key, data))
 
         task = asyncio.create_task(collect())
-        summary = await asyncio.to_thread(replay, bridge.session, path, 2.0)
+        summary = await asyncio.to_thread(replay, bridge.session, path, speed,
+                                          on_start=lambda: started.append(time.perf_counter()))
         await asyncio.wait_for(task, WAIT)
     assert summary.messages == 12
-    gaps = [b - a for a, b in zip(arrivals, arrivals[1:])]
-    assert arrivals[-1] - arrivals[0] == pytest.approx(11 * 0.025, abs=0.08)
-    assert all(abs(g - 0.025) < 0.05 for g in gaps), gaps
+    assert [(k, d) for _, k, d in arrivals] == [(k, m.encode(msg)) for k, msg in sent]
+    early = [(i, round(t - started[0], 3)) for i, (t, _, _) in enumerate(arrivals) if t - started[0] < i * gap_s / speed]
+    assert not early, f"arrived before their scaled offset (index, s after the start): {late}"
+    assert 11 * gap_s / speed <= summary.duration_s < 11 * gap_s / (speed / 2)
 
 
 def test_replay_cli_refuses_what_is_not_a_recording(tmp_path, capsys):

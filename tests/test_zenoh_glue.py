@@ -25,6 +25,7 @@ import pytest
 import zenoh
 
 from coordinator import router
+from helpers import await_until
 from studio.launcher import free_port
 from protocol import messages as m
 from protocol.keys import ShotKeys, name_of
@@ -279,9 +280,7 @@ async def test_a_bounded_queue_keeps_the_newest(router_ep):
             assert await bridge.wait_matching(pub, WAIT)
             for i in range(10):
                 pub.put(m.encode(plan_msg(i)))
-            end = time.monotonic() + WAIT
-            while bridge.overflows < 8 and time.monotonic() < end:
-                await asyncio.sleep(0.01)
+            await await_until(lambda: bridge.overflows >= 8, WAIT, "8 overflows of a queue of 2")
             assert bridge.overflows == 8
             assert [(await q.get()).payload.tick for _ in range(2)] == [8, 9]
     finally:
@@ -317,10 +316,7 @@ async def test_plan_across_processes_through_a_router_subprocess(children):
         got = await asyncio.wait_for(q.get(), WAIT)
         assert got.key == K.plan("cam9") and got.payload.tick == 42 and got.payload.states_array().shape == (3, 10)
         assert got.payload.states == [1.5] * 30
-        end = time.monotonic() + WAIT
-        while stats.dropped(K.plan("cam9")) == 0 and time.monotonic() < end:
-            await asyncio.sleep(0.01)
-        assert stats.dropped(K.plan("cam9")) >= 1
+        await await_until(lambda: stats.dropped(K.plan("cam9")), WAIT, "a garbage payload counted as dropped")
         assert p.stop(signal.SIGTERM) in (0, -signal.SIGTERM)
     assert r.stop(signal.SIGTERM) == 0
     assert r.proc.returncode == 0
@@ -350,7 +346,8 @@ async def test_liveliness_put_then_delete_when_the_holder_is_killed(router_ep, c
             t = time.monotonic()
             c.proc.send_signal(signal.SIGKILL)
             assert await asyncio.wait_for(events.get(), WAIT) == LivelinessEvent(K.agent("cam1"), False)
-            assert time.monotonic() - t < 2.0  # the socket closes: seen in milliseconds, not at the lease
+            # the socket closes: seen at once, not at the lease (10 s here: a DELETE would come after 7.5-10 s)
+            assert time.monotonic() - t < WAIT
             assert c.stop() == -signal.SIGKILL
             early.stop(signal.SIGKILL)
             assert await asyncio.wait_for(events.get(), WAIT) == LivelinessEvent(K.agent("cam0"), False)
@@ -368,14 +365,16 @@ async def test_close_undeclares_tokens_and_subscriptions(router_ep):
             agent = AsyncBridge(a)
             agent.declare_token(K.agent("cam3"))
             plans = agent.subscribe(K.all_plans)
+            pub = b.declare_publisher(K.plan("cam1"))
+            assert await watcher.wait_matching(pub, WAIT)  # the agent's subscription is the only match
             assert await asyncio.wait_for(events.get(), WAIT) == LivelinessEvent(K.agent("cam3"), True)
             agent.close()
             assert agent.closed
             assert await asyncio.wait_for(events.get(), WAIT) == LivelinessEvent(K.agent("cam3"), False)
-            pub = b.declare_publisher(K.plan("cam1"))
+            # the subscription's undeclaration reaches the publisher: it matches nobody any more
+            await await_until(lambda: not pub.matching_status.matching, WAIT, "the publisher to match no subscriber")
             pub.put(m.encode(plan_msg()))
-            await asyncio.sleep(0.2)
-            assert plans.empty() and not pub.matching_status.matching
+            assert plans.empty()
             with pytest.raises(RuntimeError, match="closed"):
                 agent.subscribe(K.all_plans)
             agent.close()  # twice is fine
