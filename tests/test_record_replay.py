@@ -329,7 +329,7 @@ async def test_replay_keeps_the_recorded_timing_scaled_by_speed(router_ep, tmp_p
     assert summary.messages == 12
     assert [(k, d) for _, k, d in arrivals] == [(k, m.encode(msg)) for k, msg in sent]
     early = [(i, round(t - started[0], 3)) for i, (t, _, _) in enumerate(arrivals) if t - started[0] < i * gap_s / speed]
-    assert not early, f"arrived before their scaled offset (index, s after the start): {late}"
+    assert not early, f"arrived before their scaled offset (index, s after the start): {early}"
     assert 11 * gap_s / speed <= summary.duration_s < 11 * gap_s / (speed / 2)
 
 
