@@ -36,6 +36,7 @@ from bebop_bridge.emulator import BebopEmulator, EmulatedBebopLink, EmulatorCore
 from bebop_bridge.link import open_link
 from bebop_bridge.mapping import Setting
 from bebop_bridge.session import SeqCounters, ack_frame_for, frame_for
+from helpers import wait_until
 from protocol.shot import Vehicle
 
 VEHICLE = Vehicle()
@@ -339,10 +340,7 @@ def test_handshake_variants_and_garbage_on_the_wire() -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as junk:
             for data in (b"", b"\x00" * 3, bytes(range(200, 250)), b"\x04\x0b\x00\x07\x00\x00\x00"):
                 junk.sendto(data, ("127.0.0.1", emu.c2d_port))
-        deadline = time.monotonic() + 2.0
-        while emu.garbage_datagrams < 3 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert emu.garbage_datagrams >= 3
+        wait_until(lambda: emu.garbage_datagrams >= 3, 5.0, "the emulator counting 3 garbage datagrams")
         with open_link(emu.uri, VEHICLE, dt_s=0.05) as link:  # still serving
             assert link.state().flying_state == "landed"
 
@@ -368,15 +366,17 @@ def test_round_trip_forward_pitch_moves_the_emulator_plus_x(north_yaw: float) ->
             x_start = emu.true_state
             u = np.zeros(model.NU)
             u[model.U_PITCH] = 0.5 * VEHICLE.max_tilt
-            for _ in range(12):
-                link.send_inputs(u)
-                time.sleep(0.05)
+
+            def moved_forward() -> bool:
+                link.send_inputs(u)  # the planner's pace: a fresh input every poll
+                return emu.true_state[model.PX] - x_start[model.PX] > 0.03 and link.state().x[model.VX] > 0.1
+
+            wait_until(moved_forward, 5.0, "the emulated drone moving +x, and the telemetry saying so", poll_s=0.05)
             assert emu.call(lambda core: core.pcmd) == (1, 0, 50, 0, 0)
             x_end = emu.true_state
-            assert x_end[model.PX] - x_start[model.PX] > 0.03
             assert abs(x_end[model.PY] - x_start[model.PY]) < 0.01
             s = link.state()
-            assert s.x[model.VX] > 0.1 and abs(s.x[model.VY]) < 0.02  # and the telemetry says so
+            assert abs(s.x[model.VY]) < 0.02  # and the telemetry says so (its +x speed: waited for above)
             assert s.x[model.YAW] == pytest.approx(0.0, abs=1e-3)
 
 

@@ -103,11 +103,12 @@ def test_flying_state_sequence() -> None:
 
 
 def test_lockstep_takeoff_advances_simulated_time() -> None:
-    with open_link("fake://", VEHICLE, dt_s=DT) as link:
+    with open_link("fake://?takeoff_height=5", VEHICLE, dt_s=DT) as link:
         t_wall = time.monotonic()
         link.takeoff(10.0)
-        assert link.state().t == pytest.approx(1.0, abs=DT)  # 1 m at 1 m/s
-        assert time.monotonic() - t_wall < 1.0  # simulated, not waited
+        assert link.state().t == pytest.approx(5.0, abs=DT)  # 5 m at 1 m/s
+        # simulated, not waited: well under the 5 s it would take in real time, even on a busy machine
+        assert time.monotonic() - t_wall < 2.5
         with pytest.raises(LinkError, match="not confirmed"):
             link.land(0.5)
         assert link.state().flying_state == "landing"
@@ -128,10 +129,12 @@ def test_realtime_mode() -> None:
             link.advance(0.1)  # type: ignore[attr-defined]
         t0 = time.monotonic()
         link.takeoff(5.0)
-        assert 0.2 < time.monotonic() - t0 < 2.0
-        t1 = link.state().t
+        assert time.monotonic() - t0 > 0.2  # 0.3 m at 1 m/s, in real time: a slow machine only makes it longer
+        t1, w1 = link.state().t, time.monotonic()
         link.wait(0.2)
-        assert link.state().t - t1 == pytest.approx(0.2, abs=0.1)
+        advanced, waited = link.state().t - t1, time.monotonic() - w1
+        # simulated time follows the clock: it moves, and never ahead of the wall time that passed
+        assert 0.0 < advanced <= waited + 0.02, (advanced, waited)
         link.land(5.0)
         assert link.state().flying_state == "landed"
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 from helpers import shot_from_toml
 from test_planner import HOVER_SHOT, predictions
@@ -28,11 +26,10 @@ def test_compiled_solver_is_cached_and_solves_like_the_uncompiled_one(tmp_path):
     first = RtiSolver(shape, compiled=True, cache_dir=tmp_path, on_compile=notices.append)
     assert not first.cache_hit and first.compile_s > 0 and notices == [shape]
     assert len(list(tmp_path.glob("solver-*/qp_model.so"))) == 1
-    t = time.perf_counter()
     second = RtiSolver(shape, compiled=True, cache_dir=tmp_path, on_compile=notices.append)
-    load_s = time.perf_counter() - t
-    assert second.cache_hit and notices == [shape]
-    assert load_s < first.compile_s   # a second start loads the library instead of compiling
+    # a second start loads the library instead of compiling: no compile notice, no second build
+    assert second.cache_hit and second.compile_s == 0.0 and notices == [shape]
+    assert len(list(tmp_path.glob("solver-*/qp_model.so"))) == 1
 
     shot = shot_from_toml(HOVER_SHOT.replace("path = [[0.0, 0.0, 0.0, 1.5]]", "path = [[0.0, 1.0, 0.0, 1.2]]"))
     x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
