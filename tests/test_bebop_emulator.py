@@ -340,7 +340,11 @@ def test_handshake_variants_and_garbage_on_the_wire() -> None:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as junk:
             for data in (b"", b"\x00" * 3, bytes(range(200, 250)), b"\x04\x0b\x00\x07\x00\x00\x00"):
                 junk.sendto(data, ("127.0.0.1", emu.c2d_port))
-        wait_until(lambda: emu.garbage_datagrams >= 3, 5.0, "the emulator counting 3 garbage datagrams")
+        # the last datagram is a well-formed empty frame on buffer 11, seq 0: until it is handled, a session started
+        # now could see the link's first command there (seq 0) as its duplicate, so wait for it, not only the count
+        wait_until(lambda: emu.garbage_datagrams >= 3 and any(
+            f.buffer_id == 11 and f.seq == 0 and f.payload == b"" for _, f in emu.arrivals()), 5.0,
+            "the emulator handling all four datagrams (3 counted as garbage)")
         with open_link(emu.uri, VEHICLE, dt_s=0.05) as link:  # still serving
             assert link.state().flying_state == "landed"
 
