@@ -10,6 +10,16 @@ import numpy as np
 
 from agent.estimation import DroneFilter, SubjectFilter
 from agent.mpcc.planner import Neighbour, Plan, Planner, Prepared, SubjectPrediction
+from protocol.messages import PlanMsg
+
+
+def plan_from_msg(msg: PlanMsg) -> Plan:
+    """The planner's :class:`Plan` carried by a plan message (another drone's, off the wire)."""
+    return Plan(
+        drone=msg.drone, t0=msg.t0, states=msg.states_array(), inputs=msg.inputs_array(),
+        theta=np.asarray(msg.theta, dtype=float), radius_m=msg.radius_m, status=msg.status,
+        slack_max=msg.slack_max, solve_ms=msg.solve_ms,
+    )
 
 
 def select_neighbours(mode: str, order: list[str], me: str, newest: dict[str, Plan], *,
@@ -39,7 +49,10 @@ class DroneBrain:
     def __init__(self, shot, name: str, *, solver_kind: str = "rti", on_compile=None):
         self.shot = shot
         self.name = name
-        self.planner = Planner(shot, name, solver_kind=solver_kind, on_compile=on_compile)
+        from agent.codegen import SolverCache
+
+        self.planner = Planner.for_shot(shot, name, solver_kind=solver_kind,
+                                        compiler=SolverCache(shot.solver.cache_dir, on_compile))
         d = self.planner.drone
         from agent.mpcc import model
 

@@ -45,7 +45,6 @@ import argparse
 import asyncio
 import collections
 import logging
-import math
 import os
 import sys
 import threading
@@ -55,8 +54,28 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import zenoh
 
+from agent import reporting
+from agent.core import DroneBrain
+from agent.edits import check_command, command_kind, finite
+from agent.records import TurnRecord
+from agent.relay import Prepare, TokenRelay, Turn
+from agent.step import DroneLoop, Observation, Setpoints
+from protocol.keys import COMMAND_VERBS, ShotKeys
+from protocol.messages import (
+    CmdReply,
+    Command,
+    DroneStateMsg,
+    MocapMsg,
+    PlanMsg,
+    SolveStatsMsg,
+    TickMsg,
+    TokenDoneMsg,
+    TokenMsg,
+    TokenTraffic,
+    decode,
+    encode,
+)
 from protocol.runtime import (
     ExtKeys,
     TraceMsg,
@@ -68,25 +87,7 @@ from protocol.runtime import (
     reliable_publisher,
     run_service,
 )
-from protocol.keys import COMMAND_VERBS, ShotKeys
-from protocol.messages import (
-    CmdReply,
-    Command,
-    DroneStateMsg,
-    FramingCmd,
-    LandCmd,
-    MocapMsg,
-    PlanMsg,
-    RailCmd,
-    SolveStatsMsg,
-    TickMsg,
-    TokenDoneMsg,
-    TokenMsg,
-    TokenTraffic,
-    decode,
-    encode,
-)
-from protocol.zenoh_glue import AsyncBridge, Request
+from protocol.zenoh_glue import AsyncBridge, Request, ZenohConfig
 
 __all__ = ["AgentConfig", "Agent", "check_command", "main", "WATCHDOG_S"]
 
@@ -100,7 +101,6 @@ PREPARE_DELAY_S = 0.0003
 cores the process the token wakes should not have to wait for work that can wait."""
 HANDOVER_YIELD_S = 0.0005
 """A turn's remaining work waits this long after the hand-over: the next holder has the token by then."""
-MAX_CATCH_UP_TICKS = 40
 CAUSAL_WAIT_LOCKSTEP_S = 0.5
 """Lockstep: how long a turn waits for a plan or a measurement it knows was sent (only a fault makes it wait)."""
 CAUSAL_WAIT_DT = 0.1
@@ -109,49 +109,6 @@ SIMULATED_SCHEMES = ("fake", "bebop-emulator")
 
 
 # --------------------------------------------------------------------------- commands
-def _finite(values) -> bool:
-    try:
-        return all(math.isfinite(float(v)) for v in values)
-    except (TypeError, ValueError):
-        return False
-
-
-def check_command(cmd: Any, drone: str, subjects: list[str], verb: str | None = None) -> str | None:
-    """Why `cmd` cannot be applied to `drone` (a shot with `subjects`), or None if it can.
-
-    Refused: a command for another drone, or on another verb's key; a framing of an unknown
-    subject, a non-finite or off-image screen position (outside [0, 1]), a non-finite or
-    non-positive distance, a non-finite or negative weight; a rail with fewer than 2 points or a
-    non-finite coordinate.
-    """
-    kind = {FramingCmd: "framing", RailCmd: "rail", LandCmd: "land"}.get(type(cmd))
-    if kind is None:
-        return f"not an operator command ({type(cmd).__name__})"
-    if cmd.drone != drone:
-        return f"the command is for drone {cmd.drone!r}, this is {drone!r}"
-    if verb is not None and verb != kind:
-        return f"a {kind} command sent to the {verb} key"
-    if isinstance(cmd, FramingCmd):
-        if cmd.subject not in subjects:
-            return f"unknown subject {cmd.subject!r} (the shot has {', '.join(subjects) or 'no subjects'})"
-        if cmd.screen is not None:
-            if not _finite(cmd.screen):
-                return f"screen position {list(cmd.screen)} is not finite"
-            if not all(0.0 <= float(s) <= 1.0 for s in cmd.screen):
-                return f"screen position {list(cmd.screen)} is outside the image ([0, 1] of width and height)"
-        if cmd.distance is not None and not (_finite([cmd.distance]) and cmd.distance > 0):
-            return f"distance {cmd.distance} must be a positive number of metres"
-        if cmd.weight is not None and not (_finite([cmd.weight]) and cmd.weight >= 0):
-            return f"weight {cmd.weight} must be a finite number >= 0"
-    elif isinstance(cmd, RailCmd):
-        if len(cmd.points) < 2:
-            return f"a rail needs at least 2 points, got {len(cmd.points)}"
-        for k, p in enumerate(cmd.points):
-            if not _finite(p):
-                return f"rail point {k} {list(p)} is not finite"
-    return None
-
-
 def _verb_of(key: str) -> str | None:
     last = key.rsplit("/", 1)[-1]
     return last if last in COMMAND_VERBS else None
@@ -164,7 +121,7 @@ class AgentConfig:
 
     shot: Any
     drone: str
-    zenoh: zenoh.Config
+    zenoh: ZenohConfig
     link_uri: str = "fake://"
     watchdog_s: float = WATCHDOG_S
     resume: bool = True
@@ -192,7 +149,9 @@ class _Newest:
     plan: Any = None
 
     def convert(self) -> Any:
-        self.plan = self.msg.to_plan()
+        from agent.core import plan_from_msg
+
+        self.plan = plan_from_msg(self.msg)
         return self.plan
 
 
@@ -201,9 +160,8 @@ class Agent:
     """One drone's agent process (see the module docstring)."""
 
     def __init__(self, cfg: AgentConfig) -> None:
-        from agent.core import DroneBrain
         from agent.mpcc import model
-        from studio.progress import compile_notice
+        from protocol.progress import compile_notice
 
         shot = cfg.shot
         self.cfg = cfg
@@ -217,11 +175,12 @@ class Agent:
         self.keys = ShotKeys.for_shot(shot)
         self.ext = ExtKeys(self.keys)
         self.dt = float(shot.dt)
-        self.brain = DroneBrain(shot, self.name, on_compile=compile_notice())
+        self.relay = TokenRelay(self.keys.shot, self.order, self.name)
+        self.loop: DroneLoop | None = None   # the closed-loop step, once the link is open
+        self._brain = DroneBrain(shot, self.name, on_compile=compile_notice())
         self.x0 = model.hover_state(self.drone.start, self.drone.yaw, self.drone.gimbal_tilt)
         self.incarnation = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
         self.counters = _Counters()
-        self.rail_points: list[tuple[float, float, float]] = [tuple(map(float, p)) for p in self.drone.rail]
         self.link = None
         self.landing_commanded = False
         self.turn_lock = threading.RLock()  # a turn, against operator commands and the loop's hover/heartbeat
@@ -229,17 +188,11 @@ class Agent:
         self.newest: dict[str, _Newest] = {}
         self.mocap: dict[str, collections.deque[MocapMsg]] = {s: collections.deque(maxlen=32) for s in self.subjects}
         self.mocap_active = False
-        # (predecessor, tick, its seq) -> (this drone's token, the drones before it in the chain)
-        self._relays: dict[tuple[str, int, int], tuple[TokenMsg, list[str]]] = {}
-        self._dones_seen: collections.deque[tuple[str, int, int]] = collections.deque(maxlen=64)
-        self._taken: collections.deque[tuple[int, int]] = collections.deque(maxlen=8)  # (tick, seq) of turns taken
-        self.clock_tick = -1  # the coordinator's newest tick
         self.ready = False    # link connected, solver warm: tokens are served
         self._position_fix = None
-        self._observed: tuple | None = None  # (tick, mocap seen, link state, true state) of the newest tick observed
+        self._observed: Observation | None = None        # the newest tick observed
         self._prepared: tuple | None = None  # (tick, Prepared, seconds it took)
         self.token_at = self.done_at = 0.0  # time.monotonic() of this turn's token arrival and hand-back
-        self.handed: dict[str, int] = {}   # other drone -> newest tick it was handed the token in
         self.lagging: dict[str, int] = {}  # other drone -> a tick whose plan did not come (not waited for again)
         self.last_coord_s = 0.0
         self.coordinator_seen = False
@@ -247,12 +200,19 @@ class Agent:
         self.flying = False
         self.hovering = False
         self.last_tick = -1
-        self.twin_tick: int | None = None
-        self.filter_tick: int | None = None  # the tick the filters are predicted to
         self.mode = "lockstep"
         self.last_state: DroneStateMsg | None = None
         self.last_stats: SolveStatsMsg | None = None
         self.last_publish_s = 0.0
+
+    @property
+    def brain(self) -> DroneBrain:
+        return self._brain
+
+    @property
+    def handed(self) -> dict[str, int]:
+        """Other drone -> the newest tick it was handed the token in (the relay's reading of the traffic)."""
+        return self.relay.handed
 
     # ------------------------------------------------------------------ link
     def _open_link(self, x0) -> Any:
@@ -277,7 +237,7 @@ class Agent:
                 continue
             msg = decode(r.payload, DroneStateMsg, key=self.keys.state(self.name))
             if msg is not None and msg.drone == self.name and msg.tick >= 0 and len(msg.x) == len(self.x0) \
-                    and _finite(msg.x):
+                    and finite(msg.x):
                 log.warning("%s: resuming the simulated drone where it was last reported (tick %d)", self.name, msg.tick)
                 self.last_tick = int(msg.tick)
                 return np.asarray(msg.x, dtype=float)
@@ -293,7 +253,7 @@ class Agent:
 
         t0 = time.perf_counter()
         try:
-            spare = Planner(self.shot, self.name, solver=self.brain.planner.solver)
+            spare = Planner.for_shot(self.shot, self.name, solver=self.brain.planner.solver)
             spare.plan(0.0, self.x0, [], {})
         except Exception as exc:  # noqa: BLE001 - only an optimisation
             log.warning("%s: solver warm-up failed: %s", self.name, exc)
@@ -311,10 +271,10 @@ class Agent:
             log.warning("%s: refused an undecodable command on %s", self.name, req.key)
             return self.keys.cmd(self.name, reply_verb), encode(CmdReply(request_id="", drone=self.name,
                                                                           applied=False, reason=reason))
-        kind = {FramingCmd: "framing", RailCmd: "rail", LandCmd: "land"}[type(cmd)]
+        kind = command_kind(cmd)
         reason = check_command(cmd, self.name, self.subjects, verb)
         if reason is None:
-            reason = await asyncio.to_thread(self._apply_between_turns, cmd)
+            reason = await asyncio.to_thread(self._apply_between_turns, cmd, verb)
         if reason is None:
             self.counters.applied += 1
             log.info("%s: applied %s command %s", self.name, kind, cmd.request_id)
@@ -345,25 +305,12 @@ class Agent:
         except Exception as exc:  # noqa: BLE001 - reported, the drone's own failsafe still holds
             log.error("%s: landing was not confirmed: %s", self.name, exc)
 
-    def _apply_between_turns(self, cmd: Any) -> str | None:
+    def _apply_between_turns(self, cmd: Any, verb: str | None = None) -> str | None:
         """Apply `cmd` when no turn runs (waits for the turn lock); why it could not be applied, or None."""
         with self.turn_lock:
-            try:
-                self._apply(cmd)
-            except (ValueError, KeyError) as exc:
-                return str(exc)
-        return None
-
-    def _apply(self, cmd: Any) -> None:
-        planner = self.brain.planner
-        if isinstance(cmd, RailCmd):
-            points = [tuple(map(float, p)) for p in cmd.points]
-            planner.set_rail(points, closed=cmd.closed)  # builds the rail first: a bad one raises and changes nothing
-            self.rail_points = points
-        elif isinstance(cmd, FramingCmd):
-            planner.set_framing(cmd.subject, cmd.screen, cmd.distance, cmd.weight)
-        elif isinstance(cmd, LandCmd):
-            planner.land()
+            if self.loop is None:
+                return "the agent is not ready yet (its link is not open)"
+            return self.loop.apply(cmd, verb)
 
     # ------------------------------------------------------------------ inputs of a turn
     # zenoh-python runs each subscriber's callback on its own thread, so messages on different
@@ -461,126 +408,57 @@ class Agent:
         commands, heartbeats and the watchdog); traffic that arrives meanwhile waits, in order.
         A token of a tick older than the coordinator's newest tick is stale (that tick is over).
         """
-        msg = item.payload
-        tok = self._note_traffic(msg)
-        if not self.ready:
+        self.last_coord_s = time.monotonic()
+        decision = self.relay.on_traffic(item.payload, ready=self.ready)
+        self.counters.duplicate_tokens, self.counters.stale_tokens = self.relay.duplicates, self.relay.stale
+        if isinstance(decision, Prepare):
+            # this drone plans later in this tick: everything but the others' plans now, while they
+            # plan (once the holder is under way: on two cores it should not wait for this work)
+            time.sleep(PREPARE_DELAY_S)
+            with self.turn_lock:
+                try:
+                    self._prepare(decision.tick, decision.t, decision.scene)
+                except Exception:  # noqa: BLE001 - the turn prepares again and reports it
+                    log.exception("%s: preparing tick %d failed", self.name, decision.tick)
+                    self._prepared = None
             return
-        if tok is None:
-            if isinstance(msg, TokenMsg) and msg.shot == self.keys.shot and self.name in msg.chain:
-                # this drone plans later in this tick: everything but the others' plans now, while they
-                # plan (once the holder is under way: on two cores it should not wait for this work)
-                time.sleep(PREPARE_DELAY_S)
-                with self.turn_lock:
-                    try:
-                        self._prepare(int(msg.tick), float(msg.t), bool(msg.scene))
-                    except Exception:  # noqa: BLE001 - the turn prepares again and reports it
-                        log.exception("%s: preparing tick %d failed", self.name, msg.tick)
-                        self._prepared = None
-            return
-        if int(tok.tick) < self.clock_tick:
-            self.counters.stale_tokens += 1
+        if not isinstance(decision, Turn):
             return
         if self.hovering:
-            log.warning("%s: the coordinator is back: planning again (tick %d)", self.name, tok.tick)
-        self._turn(tok, item.at)
+            log.warning("%s: the coordinator is back: planning again (tick %d)", self.name, decision.token.tick)
+        self._turn(decision.token, item.at)
         if self.coordinator_seen and not self.coordinator_alive:
             with self.turn_lock:
                 self._hover("the coordinator is gone")
 
-    def _note_traffic(self, item: Any) -> TokenMsg | None:
-        """Note one token or done; the token it gives this drone, if any (a duplicate of a tick already planned: None)."""
-        self.last_coord_s = time.monotonic()
-        tok: TokenMsg | None = None
-        if isinstance(item, TokenMsg):
-            if item.shot != self.keys.shot:
-                return None
-            tick = int(item.tick)
-            self.clock_tick = tick  # the coordinator's newest tick (also after a restart at an earlier one)
-            if item.holder == self.name:
-                tok = item
-            elif item.holder in self.order:
-                self.handed[item.holder] = max(self.handed.get(item.holder, -1), tick)
-            # a token sent again in a tick replaces the chain: hand-overs it does not name are void
-            # (a member it skipped may still be running and hand on a token that is not its own)
-            for trig in [t for t in self._relays if t[1] == tick]:
-                del self._relays[trig]
-            chain = [item.holder, *item.chain]
-            if self.name in chain[1:]:
-                j = chain.index(self.name)
-                trigger = (chain[j - 1], tick, int(item.seq) + j - 1)
-                relay = TokenMsg(shot=item.shot, tick=item.tick, t=item.t, holder=self.name, seq=item.seq + j,
-                                 deadline_s=item.deadline_s, chain=chain[j + 1:], scene=item.scene)
-                self._relays[trigger] = (relay, chain[:j])
-                while len(self._relays) > 64:  # hand-overs that never came (the predecessor was skipped)
-                    del self._relays[next(iter(self._relays))]
-                if trigger in self._dones_seen:  # its done overtook the token (another path in a peer mesh)
-                    tok = self._take_relay(trigger)
-        elif isinstance(item, TokenDoneMsg) and item.holder in self.order:
-            key = (item.holder, int(item.tick), int(item.seq))
-            if item.holder != self.name:
-                self.handed[item.holder] = max(self.handed.get(item.holder, -1), int(item.tick))
-            self._dones_seen.append(key)
-            if key in self._relays:
-                tok = self._take_relay(key)
-        if tok is None:
-            return None
-        for trig in [t for t in self._relays if t[1] < int(tok.tick)]:
-            del self._relays[trig]
-        if (int(tok.tick), int(tok.seq)) in self._taken:  # the same turn twice (a relay and an explicit token)
-            self.counters.duplicate_tokens += 1
-            return None
-        return tok
-
-    def _take_relay(self, trigger: tuple[str, int, int]) -> TokenMsg:
-        """This drone's token from its predecessor's done; every drone before it in the chain planned this tick."""
-        relay, before = self._relays.pop(trigger)
-        for name in before:  # (in a peer mesh their dones may come later than the one that hands on)
-            if name != self.name and name in self.order:
-                self.handed[name] = max(self.handed.get(name, -1), int(relay.tick))
-        return relay
-
     # ------------------------------------------------------------------ a turn
-    def _observe(self, tick: int, t: float, scene: bool) -> None:
-        """This tick's observations into the filters, once per tick (under the turn lock): ``self._observed``."""
-        if self._observed is not None and self._observed[0] == tick:
-            return
-        brain, link = self.brain, self.link
+    def _observe(self, tick: int, t: float, scene: bool) -> Observation:
+        """This tick's observations into the filters, once per tick (under the turn lock)."""
+        if self._observed is not None and self._observed.tick == tick:
+            return self._observed
         seen = self._gather(t, plans=False, scene=scene)
-        if self.filter_tick is not None and tick > self.filter_tick:
-            # ticks went by without a turn (a late round in real time, or this drone was skipped):
-            # keep the filters on the shot clock, as the simulator predicts them every tick
-            for _ in range(min(tick - self.filter_tick, MAX_CATCH_UP_TICKS)):
-                brain.predict()
-            self.filter_tick = tick
-        for s in self.subjects:  # the shot's order, as the simulator
-            m = seen.get(s)
-            if m is not None:
-                brain.observe_subject(s, m.position)
         self._apply_position_fix()
-        ls = link.state()
-        x_true = link.true_state()
-        brain.observe_self(ls.x)
-        self._observed = (tick, seen, ls, x_true)
+        self._observed = self.loop.observe(tick, {s: m.position for s, m in seen.items()})
+        return self._observed
 
     def _prepare(self, tick: int, t: float, scene: bool) -> None:
         """Observe, then plan up to the other drones' plans (``self._prepared``), once per tick."""
         self._observe(tick, t, scene)
         if self._prepared is None or self._prepared[0] != tick:
             t0 = time.monotonic()
-            prep = self.brain.prepare(t)
+            prep = self.loop.prepare(t)
             self._prepared = (tick, prep, time.monotonic() - t0)
 
     def _turn(self, tok: TokenMsg, received: float) -> None:
         """One turn, on the token traffic's thread: gather, plan, publish the plan, fly u0, hand the token on, then the rest."""
         from agent.core import select_neighbours
 
-        brain, link, shot = self.brain, self.link, self.shot
+        loop, shot = self.loop, self.shot
         with self.turn_lock:
             tick, t = int(tok.tick), float(tok.t)
-            self._taken.append((tick, int(tok.seq)))
             try:
                 self._prepare(tick, t, bool(tok.scene))  # done already if this drone was in the chain
-                _, seen, ls, x_true = self._observed
+                obs = self._observed
                 prep, prep_s = self._prepared[1:]
                 self._prepared = None
                 self._gather(t, mocap=False)
@@ -591,7 +469,7 @@ class Agent:
                 nb = select_neighbours(shot.options.coordination, self.order, self.name, newest,
                                        mutual_visibility=shot.options.mutual_visibility)
                 t0 = time.monotonic()
-                plan = brain.finish(prep, nb)
+                plan = loop.finish(prep, nb)
             except Exception:  # noqa: BLE001 - a planner bug must not take the drone's process down
                 log.exception("%s: planning tick %d failed", self.name, tick)
                 self._prepared = None
@@ -600,9 +478,9 @@ class Agent:
                 return
             plan_ms = (time.monotonic() - t0 + prep_s) * 1e3
             self.pub_plan.put(encode(PlanMsg.from_plan(plan, tick=tick, dt=self.dt)))
-            link.send_inputs(plan.u0)
+            loop.fly(plan)
             ok = not plan.status.startswith("fallback")
-            if brain.planner.landing and not self.landing_commanded and not self._simulated():
+            if loop.planner.landing and not self.landing_commanded and not self._simulated():
                 # a real drone lands with its own Landing command (the planner only descends);
                 # the link waits for the confirmation, so on a thread of its own
                 self.landing_commanded = True
@@ -616,76 +494,26 @@ class Agent:
             # the rest (advance a lockstep twin, predict the filters, publish state, stats and trace) is
             # off the critical path: it waits until the next holder has the token and is solving (then
             # it takes the other core); what it reports of the planner is taken now
-            planner = brain.planner
-            cost = float(planner.stage_cost(x_true if x_true is not None else ls.x, plan.u0))
-            setpoints = {"framing": dict(planner.framing), "rail_version": int(planner.rail_version),
-                         "rail": list(self.rail_points), "rail_closed": bool(planner.rail.closed),
-                         "failures": int(planner.failures)}
+            setpoints = loop.setpoints()
+            cost = loop.cost(obs, plan)
             time.sleep(HANDOVER_YIELD_S)
-            self._after_turn(tick, t, ls, x_true, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used)
+            self._observed = None  # the next turn observes afresh (a tick planned again after a restart too)
+            x_next = loop.advance(tick)
+            loop.predict(tick)
+            self.last_tick = tick
+            rec = loop.record(obs, t, plan, setpoints, x_next=x_next, plan_ms=plan_ms, cost=cost, turn_ms=turn_ms,
+                              neighbour_ticks=used, token_at=self.token_at, done_at=self.done_at)
+            self._publish_turn(rec, obs, setpoints, newest)
 
-    def _after_turn(self, tick, t, ls, x_true, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used) -> None:
-        """What a turn does after its hand-over (under the turn lock): the twin's step, the filters, the reports."""
-        self._observed = None  # the next turn observes afresh (a tick planned again after a restart too)
-        brain, link = self.brain, self.link
-        x_next = None
-        if not link.realtime:
-            if self.twin_tick is None:
-                self.twin_tick = tick
-            steps = tick + 1 - self.twin_tick
-            if steps > 0:
-                link.wait(steps * self.dt)
-                self.twin_tick = tick + 1
-            x_next = link.true_state()
-        brain.predict()
-        self.filter_tick = tick + 1
-        self.last_tick = tick
-        self._publish_turn(tick, t, ls, x_true, x_next, plan, plan_ms, turn_ms, cost, setpoints, seen, newest, used)
-
-    def _publish_turn(self, tick, t, ls, x_true, x_next, plan, plan_ms, turn_ms, cost, setpoints, seen, newest,
-                      used) -> None:
-        from agent.mpcc import camera, model
-
-        x = np.asarray(ls.x, dtype=float)
-        p = x[model.PX:model.PZ + 1]
-        intr = camera.intrinsics_of(self.shot.camera)
-        framing_px = []
-        for subject, goal in setpoints["framing"].items():
-            m = seen.get(subject)
-            if m is not None and goal.weight > 0:
-                framing_px.append(float(camera.pixel_error(x, np.asarray(m.position, dtype=float), goal.screen, intr)))
-        radii = {s.name: np.asarray(s.radii, dtype=float) for s in self.shot.subjects}
-        subj = [float(np.sqrt(np.sum(((p - np.asarray(m.position)) / radii[s]) ** 2))) for s, m in seen.items()]
-        obst = [float(np.sqrt(np.sum(((p - np.asarray(o.center)) / np.asarray(o.radii)) ** 2))) for o in self.shot.obstacles]
-        seps = []
-        for other in newest.values():
-            k = int(np.clip(round((t - other.t0) / self.dt), 0, len(other.states) - 1))
-            seps.append(float(np.linalg.norm(other.positions[k] - p)))
-        stats = SolveStatsMsg(
-            drone=self.name, tick=tick, solve_ms=float(plan.solve_ms), status=plan.status,
-            slack_max=float(plan.slack_max), framing_px=max(framing_px) if framing_px else None,
-            min_subject_clearance=min(subj) if subj else None, min_obstacle_clearance=min(obst) if obst else None,
-            min_drone_separation_m=min(seps) if seps else None, failures=setpoints["failures"])
-        state = DroneStateMsg(drone=self.name, tick=tick, t=t, x=x.tolist(), flying_state=ls.flying_state,
-                              battery=None if ls.battery_percent is None else float(ls.battery_percent),
-                              link_ok=bool(ls.link_ok))
+    def _publish_turn(self, rec: TurnRecord, obs: Observation, setpoints: Setpoints, newest: dict[str, Any]) -> None:
+        """The turn's state, stats and trace (what the monitor and the report read)."""
+        state = reporting.state_msg(self.name, rec.tick, rec.t, obs.link_state)
+        stats = reporting.stats_msg(self.shot, rec, obs, setpoints, newest)
         self.last_state, self.last_stats = state, stats
         self.pub_state.put(encode(state))
         self.pub_stats.put(encode(stats))
         self.last_publish_s = time.monotonic()
-        framing = [(s, float(g.screen[0]), float(g.screen[1]), float(g.distance_m), float(g.weight))
-                   for s, g in setpoints["framing"].items()]
-        self.pub_trace.put(encode_ext(TraceMsg(
-            drone=self.name, tick=tick, t=t, incarnation=self.incarnation,
-            x_true=None if x_true is None else np.asarray(x_true, dtype=float).tolist(),
-            x_next=None if x_next is None else np.asarray(x_next, dtype=float).tolist(),
-            x_meas=x.tolist(), u=np.asarray(plan.u0, dtype=float).tolist(), status=plan.status,
-            slack_max=float(plan.slack_max), solve_ms=float(plan.solve_ms), plan_ms=plan_ms, turn_ms=turn_ms, cost=cost,
-            token_at=self.token_at, done_at=self.done_at,
-            framing=framing, rail_version=setpoints["rail_version"], rail=setpoints["rail"],
-            neighbour_ticks=used, mocap_seen=sorted(seen),
-            u_commanded=None if plan.u0_commanded is None else np.asarray(plan.u0_commanded, dtype=float).tolist(),
-            qp_converged=bool(plan.qp_converged), rail_closed=setpoints["rail_closed"])))
+        self.pub_trace.put(encode_ext(TraceMsg.from_record(rec, self.incarnation)))
 
     # ------------------------------------------------------------------ loops
     async def _tick_loop(self, tick_q: asyncio.Queue) -> None:
@@ -710,20 +538,10 @@ class Agent:
 
     def _publish_idle(self) -> None:
         """Heartbeat: the newest state and stats again (status ``hover`` while hovering, ``idle`` before the first turn)."""
-        ls = self.link.state()
-        state = DroneStateMsg(drone=self.name, tick=self.last_tick, t=self.last_state.t if self.last_state else 0.0,
-                              x=np.asarray(ls.x, dtype=float).tolist(), flying_state=ls.flying_state,
-                              battery=None if ls.battery_percent is None else float(ls.battery_percent),
-                              link_ok=bool(ls.link_ok))
-        prev = self.last_stats
-        status = "hover" if self.hovering else ("idle" if prev is None else prev.status)
-        stats = SolveStatsMsg(drone=self.name, tick=self.last_tick, solve_ms=prev.solve_ms if prev else 0.0,
-                              status=status, slack_max=prev.slack_max if prev else 0.0,
-                              framing_px=prev.framing_px if prev else None,
-                              min_subject_clearance=prev.min_subject_clearance if prev else None,
-                              min_obstacle_clearance=prev.min_obstacle_clearance if prev else None,
-                              min_drone_separation_m=prev.min_drone_separation_m if prev else None,
-                              failures=int(self.brain.planner.failures))
+        state = reporting.state_msg(self.name, self.last_tick, self.last_state.t if self.last_state else 0.0,
+                                    self.link.state())
+        stats = reporting.heartbeat(self.name, self.last_tick, self.last_stats, hovering=self.hovering,
+                                    failures=int(self.brain.planner.failures))
         self.pub_state.put(encode(state))
         self.pub_stats.put(encode(stats))
         self.last_publish_s = time.monotonic()
@@ -776,6 +594,7 @@ class Agent:
             try:
                 self.link = self._open_link(x0)
                 await asyncio.to_thread(self.link.connect)
+                self.loop = DroneLoop(self.shot, self.name, self.link, brain=self._brain)
             except Exception as exc:  # noqa: BLE001 - LinkError, a bad URI option, an emulator that cannot bind
                 print(f"skyrail agent {self.name}: link {self.cfg.link_uri}: {exc}", file=sys.stderr, flush=True)
                 return 1

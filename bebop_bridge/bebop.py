@@ -1,4 +1,6 @@
-"""The ``bebop://`` link: a Parrot Bebop 2 over ARSDK3 (TCP discovery handshake, then UDP both ways), with the drone's telemetry turned into the planner's state.
+"""The ``bebop://`` link: a Parrot Bebop 2 over ARSDK3, its telemetry turned into the planner's state.
+
+TCP discovery handshake, then UDP both ways.
 
 The pure parts are :class:`DroneTelemetry` (events -> state estimate) and
 :class:`CameraVelocityRepeater`; :class:`BebopLink` is the socket shell around them and
@@ -37,7 +39,17 @@ from bebop_bridge.arsdk import (
     Frame,
     HandshakeReply,
 )
-from bebop_bridge.link import DEFAULT_BEBOP_PORT, AIRBORNE_STATES, DroneLink, LinkError, LinkState
+from bebop_bridge.link import (
+    AIRBORNE_STATES,
+    DEFAULT_BEBOP_PORT,
+    DroneLink,
+    LinkDriver,
+    LinkError,
+    LinkState,
+    opt_float,
+    opt_int,
+    register_driver,
+)
 from bebop_bridge.mapping import (
     HOVER_PCMD,
     DroneSettings,
@@ -276,7 +288,7 @@ def tcp_handshake(sock: socket.socket, d2c_port: int, deadline_s: float, control
         sock.settimeout(left)
         try:
             chunk = sock.recv(4096)
-        except socket.timeout:
+        except TimeoutError:
             raise TimeoutError("no handshake reply") from None
         if not chunk:
             break  # the drone closed the socket: parse what came
@@ -389,7 +401,7 @@ class BebopLink(DroneLink):
         except ConnectionRefusedError:
             raise LinkError(f"{self.uri}: cannot connect: nothing listens on TCP {where} "
                             "(is the drone on, and this machine on its Wi-Fi?)") from None
-        except (socket.timeout, TimeoutError):
+        except TimeoutError:
             raise LinkError(f"{self.uri}: cannot connect: no answer from TCP {where} within {timeout_s:g} s") from None
         except OSError as exc:
             raise LinkError(f"{self.uri}: cannot connect to TCP {where}: {exc.strerror or exc}") from None
@@ -503,7 +515,7 @@ class BebopLink(DroneLink):
         while not self._stop.is_set():
             try:
                 data, addr = udp.recvfrom(65535)
-            except (socket.timeout, TimeoutError):
+            except TimeoutError:
                 continue
             except OSError:
                 if self._stop.is_set():
@@ -719,3 +731,21 @@ class BebopLink(DroneLink):
         with self._cond:
             return self._telemetry.camera_deg
 
+
+def _open(vehicle, *, dt_s: float, x0=None, uri: str, host: str, port: int, **options) -> BebopLink:
+    return BebopLink(host, port, vehicle=vehicle, dt_s=dt_s, x0=x0, uri=uri, **options)
+
+
+register_driver(LinkDriver(
+    scheme="bebop",
+    options={
+        "d2c_port": ("d2c_port", opt_int(0, 65535)),
+        "link_timeout": ("link_timeout_s", opt_float(positive=True)),
+        "north_yaw_deg": ("north_yaw_rad", opt_float(then=math.radians)),
+        "name": ("controller_name", lambda k, v: v),
+    },
+    open=_open,
+    host=True,
+    default_port=DEFAULT_BEBOP_PORT,
+    summary="a Parrot Bebop 2 over ARSDK3 (UDP)",
+))

@@ -1,4 +1,6 @@
-"""A simulated Bebop 2 that speaks ARSDK3 for real on TCP (discovery) and UDP (commands, events), flying the planner's model from the PCMD it receives.
+"""A simulated Bebop 2 that speaks ARSDK3 for real, flying the planner's model from the PCMD it receives.
+
+TCP for the discovery handshake, UDP for commands and events.
 
 :class:`EmulatorCore` is the drone without I/O (time passed in): it answers commands,
 integrates :class:`bebop_bridge.flight.FlightSim` from PCMD percents mapped back through
@@ -17,7 +19,6 @@ import dataclasses
 import logging
 import math
 import select
-import signal
 import socket
 import sys
 import threading
@@ -33,7 +34,7 @@ from agent.mpcc import model
 from bebop_bridge import arsdk
 from bebop_bridge.arsdk import AlertState, ArsdkDecodeError, ArsdkUnknownMessage, Event, FlyingState, Frame
 from bebop_bridge.bebop import BebopLink
-from bebop_bridge.flight import FlightSim
+from bebop_bridge.link import LinkDriver, opt_float, opt_int, register_driver
 from bebop_bridge.mapping import (
     CAMERA_PAN_RANGE_DEG,
     CAMERA_TILT_RANGE_DEG,
@@ -50,6 +51,7 @@ from bebop_bridge.mapping import (
 )
 from bebop_bridge.session import ArsdkEndpoint
 from protocol.cliargs import port, positive
+from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
 
 __all__ = ["EmulatorCore", "BebopEmulator", "EmulatedBebopLink", "open_emulated_link", "add_arguments", "run"]
 
@@ -113,6 +115,8 @@ class EmulatorCore:
         self.settings = settings or settings_from_vehicle(vehicle)
         if x0 is None:
             x0 = model.hover_state((0.0, 0.0, ground_z))
+        from bebop_bridge.flight import FlightSim  # the twin's dynamics (CasADi): not needed to read a URI
+
         self.flight = FlightSim(x0, _vehicle_for(vehicle, self.settings), noise_std=noise_std, seed=seed,
                                 ground_z=ground_z, takeoff_height_m=takeoff_height_m)
         self.ground_z = float(ground_z)
@@ -498,7 +502,7 @@ class BebopEmulator:
         while not self._stop.is_set():
             try:
                 conn, addr = tcp.accept()
-            except (socket.timeout, TimeoutError):
+            except TimeoutError:
                 continue
             except OSError:
                 break
@@ -518,7 +522,7 @@ class BebopEmulator:
             conn.settimeout(0.1)
             try:
                 chunk = conn.recv(4096)
-            except (socket.timeout, TimeoutError):
+            except TimeoutError:
                 continue
             if not chunk:
                 break
@@ -618,6 +622,23 @@ def open_emulated_link(vehicle, *, dt_s: float, x0=None, uri: str = "bebop-emula
     return EmulatedBebopLink(vehicle, dt_s=dt_s, x0=x0, uri=uri, emulator_options=emu, **options)
 
 
+def _open(vehicle, *, dt_s: float, x0=None, uri: str, host=None, port=None, **options) -> EmulatedBebopLink:
+    return open_emulated_link(vehicle, dt_s=dt_s, x0=x0, uri=uri, **options)
+
+
+register_driver(LinkDriver(
+    scheme="bebop-emulator",
+    options={
+        "telemetry_hz": ("telemetry_hz", opt_float(positive=True)),
+        "seed": ("seed", opt_int(0, 2**32 - 1)),
+        "noise": ("noise_std", opt_float(minimum=0.0)),
+        "takeoff_height": ("takeoff_height_m", opt_float(positive=True)),
+    },
+    open=_open,
+    summary="a BebopLink to its own ARSDK3 emulator on loopback (the real bytes, a simulated drone)",
+))
+
+
 # ------------------------------------------------------------------------------ CLI
 
 
@@ -649,7 +670,7 @@ def run(args: argparse.Namespace) -> int:
     """``skyrail bebop-emulator``: serve until SIGINT/SIGTERM; 0 on a clean stop, 1 if it cannot listen."""
     if not math.isfinite(args.yaw) or not (math.isfinite(args.noise) and args.noise >= 0):
         print("skyrail bebop-emulator: --yaw must be finite and --noise >= 0", file=sys.stderr)
-        return 2
+        return EXIT_BAD_INPUT
     x0 = model.hover_state(args.start, args.yaw)
     emu = BebopEmulator(None, x0, host=args.host, port=args.port, c2d_port=args.c2d_port,
                         telemetry_hz=args.telemetry_hz, noise_std=args.noise, seed=args.seed)
@@ -658,26 +679,15 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"skyrail bebop-emulator: cannot listen on {args.host} (TCP {args.port}, UDP {args.c2d_port}): "
               f"{exc.strerror or exc}", file=sys.stderr)
-        return 1
+        return EXIT_FAILED
     stop = threading.Event()
-    previous: dict[int, Any] = {}
-
-    def on_signal(signum: int, _frame: object) -> None:
-        stop.set()
-
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            previous[sig] = signal.signal(sig, on_signal)
-        except ValueError:  # not the main thread: only stop() ends it
-            pass
     try:
-        print(f"skyrail bebop-emulator: listening on {emu.host} TCP {emu.port} (discovery), UDP {emu.c2d_port} "
-              f"(commands); link: {emu.uri}; {emu.flying_state} at {tuple(args.start)}; Ctrl-C to stop", flush=True)
-        while not stop.wait(0.2):
-            pass
+        with stop_on_signals(stop):
+            print(f"skyrail bebop-emulator: listening on {emu.host} TCP {emu.port} (discovery), UDP {emu.c2d_port} "
+                  f"(commands); link: {emu.uri}; {emu.flying_state} at {tuple(args.start)}; Ctrl-C to stop", flush=True)
+            while not stop.wait(0.2):
+                pass
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
         emu.stop()
     print("skyrail bebop-emulator: stopped", flush=True)
     return 0

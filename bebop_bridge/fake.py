@@ -23,8 +23,7 @@ import numpy as np
 
 from agent.mpcc import model
 from bebop_bridge.arsdk import FlyingState
-from bebop_bridge.flight import FlightSim
-from bebop_bridge.link import DroneLink, LinkError, LinkState
+from bebop_bridge.link import DroneLink, LinkDriver, LinkError, LinkState, opt_bool, opt_float, opt_int, register_driver
 from bebop_bridge.mapping import settings_from_vehicle
 from bebop_bridge.safety import STALE_INPUT_S, InputWatchdog, sanitize_inputs
 
@@ -71,6 +70,8 @@ class FakeLink(DroneLink):
         self.latency_s = float(latency_s)
         if x0 is None:
             x0 = model.hover_state((0.0, 0.0, ground_z))
+        from bebop_bridge.flight import FlightSim  # the twin's dynamics (CasADi): not needed to read a URI
+
         self.flight = FlightSim(x0, vehicle, noise_std=noise_std, seed=seed, ground_z=ground_z,
                                 takeoff_height_m=takeoff_height_m)
         self.settings = settings_from_vehicle(vehicle)
@@ -253,3 +254,21 @@ class FakeLink(DroneLink):
             self._require_connected("emergency")
             self.flight.emergency()
             self._wait_for("emergency", lambda fs: fs in ("emergency", "landed"), timeout_s)
+
+
+def _open(vehicle, *, dt_s: float, x0=None, uri: str, host=None, port=None, **options) -> FakeLink:
+    return FakeLink(vehicle, dt_s=dt_s, x0=x0, uri=uri, **options)
+
+
+register_driver(LinkDriver(
+    scheme="fake",
+    options={
+        "noise": ("noise_std", opt_float(minimum=0.0)),
+        "latency_ms": ("latency_s", opt_float(minimum=0.0, then=lambda ms: ms / 1000.0)),
+        "seed": ("seed", opt_int(0, 2**32 - 1)),
+        "realtime": ("realtime", opt_bool),
+        "takeoff_height": ("takeoff_height_m", opt_float(positive=True)),
+    },
+    open=_open,
+    summary="a simulated twin (the planner's own model), lockstep or ?realtime=1",
+))

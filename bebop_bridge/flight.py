@@ -13,6 +13,7 @@ import numpy as np
 
 from agent.mpcc import model
 from bebop_bridge.arsdk import FlyingState
+from bebop_bridge.safety import sanitize_inputs
 from bebop_bridge.twin import SimulatedDrone
 
 __all__ = ["FlightSim", "AIRBORNE", "GROUND_EPS_M"]
@@ -93,9 +94,7 @@ class FlightSim:
     # ------------------------------------------------------------------ dynamics
     def step(self, u, dt_s: float) -> np.ndarray:
         """Fly ``dt_s`` seconds; ``u`` is used as given while airborne, only its gimbal rates otherwise."""
-        u = np.asarray(u, dtype=float).reshape(model.NU)
-        if not np.all(np.isfinite(u)):
-            u = np.zeros(model.NU)
+        u = sanitize_inputs(u)
         z0 = float(self.twin.x[model.PZ])
         fs = self.flying_state
         gimbal_only = np.zeros(model.NU)

@@ -18,6 +18,7 @@ real-time link moves with the wall clock and :meth:`DroneLink.wait` sleeps.
 from __future__ import annotations
 
 import abc
+import importlib
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -207,25 +208,64 @@ def _opt_bool(key: str, text: str) -> bool:
 
 # query key -> (constructor keyword, parser)
 _Parser = Callable[[str, str], Any]
-_FAKE_OPTIONS: dict[str, tuple[str, _Parser]] = {
-    "noise": ("noise_std", lambda k, v: _opt_float(k, v, minimum=0.0)),
-    "latency_ms": ("latency_s", lambda k, v: _opt_float(k, v, minimum=0.0) / 1000.0),
-    "seed": ("seed", lambda k, v: _opt_int(k, v, 0, 2**32 - 1)),
-    "realtime": ("realtime", _opt_bool),
-    "takeoff_height": ("takeoff_height_m", lambda k, v: _opt_float(k, v, positive=True)),
-}
-_BEBOP_OPTIONS: dict[str, tuple[str, _Parser]] = {
-    "d2c_port": ("d2c_port", lambda k, v: _opt_int(k, v, 0, 65535)),
-    "link_timeout": ("link_timeout_s", lambda k, v: _opt_float(k, v, positive=True)),
-    "north_yaw_deg": ("north_yaw_rad", lambda k, v: math.radians(_opt_float(k, v))),
-    "name": ("controller_name", lambda k, v: v),
-}
-_EMULATOR_OPTIONS: dict[str, tuple[str, _Parser]] = {
-    "telemetry_hz": ("telemetry_hz", lambda k, v: _opt_float(k, v, positive=True)),
-    "seed": ("seed", lambda k, v: _opt_int(k, v, 0, 2**32 - 1)),
-    "noise": ("noise_std", lambda k, v: _opt_float(k, v, minimum=0.0)),
-    "takeoff_height": ("takeoff_height_m", lambda k, v: _opt_float(k, v, positive=True)),
-}
+OptionTable = Mapping[str, tuple[str, _Parser]]
+
+
+def opt_float(*, minimum: float | None = None, positive: bool = False,
+              then: Callable[[float], float] | None = None) -> _Parser:
+    """A ?option parser for a finite number (optionally >= minimum or > 0), converted by `then` (units)."""
+    def parse(key: str, text: str) -> float:
+        value = _opt_float(key, text, minimum=minimum, positive=positive)
+        return value if then is None else then(value)
+
+    return parse
+
+
+def opt_int(lo: int, hi: int) -> _Parser:
+    """A ?option parser for an integer in [lo, hi]."""
+    return lambda k, v: _opt_int(k, v, lo, hi)
+
+
+opt_bool: _Parser = _opt_bool
+
+
+@dataclass(frozen=True)
+class LinkDriver:
+    """One kind of link, as its module registers it (:func:`register_driver`).
+
+    ``options``: its ``?key=value`` options (query key -> (constructor keyword, parser));
+    ``host``: whether its URIs name a host (``bebop://HOST[:PORT]``; else they take none);
+    ``open(vehicle, dt_s=, x0=, uri=, host=, port=, **options)``: a link, not yet connected.
+    """
+
+    scheme: str
+    options: OptionTable
+    open: Callable[..., DroneLink]
+    host: bool = False
+    default_port: int | None = None
+    summary: str = ""
+
+
+DRIVER_MODULES = ("bebop_bridge.fake", "bebop_bridge.bebop", "bebop_bridge.emulator")
+"""The modules that register the link drivers, imported on first use (none of them pulls in the solver)."""
+
+_DRIVERS: dict[str, LinkDriver] = {}
+
+
+def register_driver(driver: LinkDriver) -> None:
+    """Make `driver` open the URIs of its scheme (each driver module calls this as it is imported)."""
+    _DRIVERS[driver.scheme.lower()] = driver
+
+
+def drivers() -> dict[str, LinkDriver]:
+    """Every registered driver by scheme (the known driver modules are imported first)."""
+    for name in DRIVER_MODULES:
+        importlib.import_module(name)
+    return dict(_DRIVERS)
+
+
+def _schemes() -> str:
+    return ", ".join(f"{d.scheme}://{'HOST[:PORT]' if d.host else ''}" for d in drivers().values())
 
 
 def _query_options(query: str, table: Mapping[str, tuple[str, _Parser]], uri: str) -> dict[str, Any]:
@@ -249,7 +289,7 @@ def _query_options(query: str, table: Mapping[str, tuple[str, _Parser]], uri: st
 def parse_link_uri(uri: str) -> tuple[str, str | None, int | None, dict[str, Any]]:
     """``(scheme, host, port, constructor options)`` of a link URI; LinkUriError if unusable."""
     if not isinstance(uri, str) or "://" not in uri:
-        raise LinkUriError(f"{uri!r} is not a link URI (expected fake://, bebop://HOST[:PORT] or bebop-emulator://)")
+        raise LinkUriError(f"{uri!r} is not a link URI (expected {_schemes()})")
     try:
         parts = urlsplit(uri)
         port = parts.port
@@ -258,23 +298,24 @@ def parse_link_uri(uri: str) -> tuple[str, str | None, int | None, dict[str, Any
     scheme = parts.scheme.lower()
     if parts.fragment:
         raise LinkUriError(f"{uri!r}: a link URI has no #fragment")
-    if scheme in ("fake", "bebop-emulator"):
+    driver = drivers().get(scheme)
+    if driver is None:
+        known = ", ".join(drivers())
+        raise LinkUriError(f"{uri!r}: unknown link scheme {parts.scheme!r} (expected one of {known})")
+    if not driver.host:
         if parts.netloc or parts.path not in ("", "/"):
             raise LinkUriError(f"{uri!r}: {scheme}:// takes no host or path, only ?options")
-        table = _FAKE_OPTIONS if scheme == "fake" else _EMULATOR_OPTIONS
-        return scheme, None, None, _query_options(parts.query, table, uri)
-    if scheme == "bebop":
-        host = parts.hostname
-        if not host:
-            raise LinkUriError(f"{uri!r}: bebop:// needs a host, e.g. bebop://192.168.42.1")
-        if parts.path not in ("", "/"):
-            raise LinkUriError(f"{uri!r}: bebop:// takes no path")
-        if parts.username or parts.password:
-            raise LinkUriError(f"{uri!r}: bebop:// takes no user or password")
-        if port == 0:
-            raise LinkUriError(f"{uri!r}: port must be 1..65535")
-        return scheme, host, port or DEFAULT_BEBOP_PORT, _query_options(parts.query, _BEBOP_OPTIONS, uri)
-    raise LinkUriError(f"{uri!r}: unknown link scheme {parts.scheme!r} (expected fake, bebop or bebop-emulator)")
+        return scheme, None, None, _query_options(parts.query, driver.options, uri)
+    host = parts.hostname
+    if not host:
+        raise LinkUriError(f"{uri!r}: {scheme}:// needs a host, e.g. {scheme}://192.168.42.1")
+    if parts.path not in ("", "/"):
+        raise LinkUriError(f"{uri!r}: {scheme}:// takes no path")
+    if parts.username or parts.password:
+        raise LinkUriError(f"{uri!r}: {scheme}:// takes no user or password")
+    if port == 0:
+        raise LinkUriError(f"{uri!r}: port must be 1..65535")
+    return scheme, host, port or driver.default_port, _query_options(parts.query, driver.options, uri)
 
 
 def open_link(uri: str, vehicle, *, dt_s: float, x0=None, **options: Any) -> DroneLink:
@@ -287,16 +328,4 @@ def open_link(uri: str, vehicle, *, dt_s: float, x0=None, **options: Any) -> Dro
     if not (isinstance(dt_s, (int, float)) and math.isfinite(dt_s) and dt_s > 0):
         raise LinkUriError(f"dt_s must be a positive number of seconds, got {dt_s!r}")
     scheme, host, port, from_uri = parse_link_uri(uri)
-    kwargs = {**from_uri, **options}
-    if scheme == "fake":
-        from bebop_bridge.fake import FakeLink
-
-        return FakeLink(vehicle, dt_s=dt_s, x0=x0, uri=uri, **kwargs)
-    if scheme == "bebop":
-        from bebop_bridge.bebop import BebopLink
-
-        assert host is not None and port is not None
-        return BebopLink(host, port, vehicle=vehicle, dt_s=dt_s, x0=x0, uri=uri, **kwargs)
-    from bebop_bridge.emulator import open_emulated_link
-
-    return open_emulated_link(vehicle, dt_s=dt_s, x0=x0, uri=uri, **kwargs)
+    return drivers()[scheme].open(vehicle, dt_s=dt_s, x0=x0, uri=uri, host=host, port=port, **{**from_uri, **options})

@@ -2,7 +2,7 @@
 
 This is the fake drone behind ``fake://`` links and the in-process simulator. It knows nothing
 of the planner: it takes inputs, clips them to the vehicle's limits as the real drone does,
-integrates :data:`agent.mpcc.model.F_RK4`, stops at the ground, and reports its state
+integrates :data:`agent.mpcc.dynamics.F_RK4`, stops at the ground, and reports its state
 (optionally with measurement noise).
 """
 
@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.mpcc import model
+from agent.mpcc import dynamics, model
+from bebop_bridge.safety import sanitize_inputs
 
 
 class SimulatedDrone:
@@ -32,11 +33,8 @@ class SimulatedDrone:
 
     def apply(self, u, dt_s: float) -> np.ndarray:
         """Fly input u for dt_s seconds; non-finite inputs are treated as hover. Returns the new true state."""
-        u = np.asarray(u, dtype=float).reshape(model.NU)
-        if not np.all(np.isfinite(u)):
-            u = np.zeros(model.NU)
-        u = np.clip(u, self.lbu, self.ubu)
-        x = model.step(self.x, u, self.mp, dt_s)
+        u = np.clip(sanitize_inputs(u), self.lbu, self.ubu)
+        x = dynamics.step(self.x, u, self.mp, dt_s)
         if x[model.PZ] < self.ground_z:  # on the ground: no sinking, no sliding
             x[model.PZ] = self.ground_z
             x[model.VX:model.VY + 1] = 0.0

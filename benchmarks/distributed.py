@@ -1,4 +1,6 @@
-"""``skyrail bench --distributed``: the paper's Fig. 7 shot flown by real processes over Zenoh (router, coordinator, scene, one agent per drone).
+"""``skyrail bench --distributed``: the paper's Fig. 7 shot flown by real processes over Zenoh.
+
+Router, coordinator, scene and one agent per drone.
 
 For each drone count the shipped ``fig7-four-drones`` shot (cut as in :mod:`benchmarks.solve_time`)
 runs through :func:`studio.launcher.run_distributed` (lockstep unless ``realtime``), and from the
@@ -29,12 +31,12 @@ hop above), ``turn_overhead_ms``, ``nonsolve_per_holder_ms``, ``closed_loop_cost
 
 from __future__ import annotations
 
-import asyncio
-import io
 import json
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import msgspec
 
@@ -75,20 +77,18 @@ def round_figures(collector, ticks: int) -> dict:
             "missed_deadlines": int(missed), "rounds": len(rounds)}
 
 
-def run_one(shot, realtime: bool, workdir: Path) -> dict:
-    from studio.launcher import DemoConfig, run_distributed, shot_to_toml
-
-    path = workdir / "shot.toml"
-    path.write_text(shot_to_toml(shot))
-    cfg = DemoConfig(shot=shot, shot_arg=str(path), out=workdir, realtime=realtime, report=False, progress=False,
-                     label="bench")
-    result = asyncio.run(run_distributed(cfg, stream=io.StringIO()))
-    return round_figures(result.collector, shot.ticks)
+Fly = Callable[[Any, bool, Path], Any]
+"""``fly(shot, realtime, workdir)``: the shot flown by real processes, returning what collected their traffic
+(``studio.launcher.fly_for_bench``, handed in by the CLI: the benchmark does not depend on the operator's side)."""
 
 
-def main(drones=(1, 2, 3, 4), horizon: int = 20, json_path: str | None = None, ticks: int = 200,
+def run_one(fly: Fly, shot, realtime: bool, workdir: Path) -> dict:
+    return round_figures(fly(shot, realtime, workdir), shot.ticks)
+
+
+def main(fly: Fly, drones=(1, 2, 3, 4), horizon: int = 20, json_path: str | None = None, ticks: int = 200,
          realtime: bool = False, stream=None, compiled: bool | None = None) -> int:
-    """Run the distributed benchmark and print its table; `compiled` overrides the shot's solver setting (tests)."""
+    """Run the distributed benchmark with `fly` and print its table; `compiled` overrides the shot's solver setting (tests)."""
     stream = stream or sys.stdout
     clock = "real time (a tick every dt)" if realtime else "lockstep (rounds back to back)"
     print(f"skyrail bench --distributed: Fig. 7 shot, horizon N={horizon}, {ticks} ticks per run, {clock}; "
@@ -102,7 +102,7 @@ def main(drones=(1, 2, 3, 4), horizon: int = 20, json_path: str | None = None, t
         if compiled is not None:
             shot = msgspec.structs.replace(shot, solver=msgspec.structs.replace(shot.solver, compiled=compiled))
         with tempfile.TemporaryDirectory(prefix="skyrail-bench-") as tmp:
-            fig = run_one(shot, realtime, Path(tmp))
+            fig = run_one(fly, shot, realtime, Path(tmp))
         base = run_in_process(shot, "rti")
         fig["inprocess_round_ms"], fig["inprocess_solve_ms"] = base["round_ms"], base["solve_ms"]
         run = {"drones": m, "solver": "skyrail-distributed", "mode": "realtime" if realtime else "lockstep", **fig}

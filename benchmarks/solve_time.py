@@ -17,9 +17,9 @@ import sys
 import msgspec
 import numpy as np
 
+from agent.simulate import run_shot
+from protocol.progress import compile_notice
 from protocol.shot import builtin_shot, load_shot
-from studio.progress import compile_notice
-from studio.sim import run_shot
 
 SOLVERS = (("skyrail", "rti"), ("baseline-ipopt", "ipopt"))
 
@@ -54,7 +54,8 @@ def main(drones=(1, 2, 3, 4), horizon: int = 20, json_path: str | None = None, t
     runs = []
     print(f"skyrail bench: Fig. 7 shot, horizon N={horizon}, {ticks} closed-loop ticks per run, "
           "per-drone solve and per-round times in ms (first tick excluded)", file=stream)
-    header = f"{'drones':>6} {'solver':<15} {'solve med':>9} {'p90':>6} {'p99':>6} {'max':>6}  {'round med':>9} {'p99':>6}  {'cl cost':>9} {'fails':>5}"
+    header = (f"{'drones':>6} {'solver':<15} {'solve med':>9} {'p90':>6} {'p99':>6} {'max':>6}  "
+              f"{'round med':>9} {'p99':>6}  {'cl cost':>9} {'fails':>5}")
     print(header, file=stream)
     for m in drones:
         shot = bench_shot(m, horizon, ticks)

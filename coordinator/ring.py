@@ -250,6 +250,7 @@ class TokenRing:
         `after`: the holder whose done this is; if the next member is its successor in the chain
         the agents were sent, they hand the token on themselves (``relayed``).
         """
+        assert self._tick is not None, "no tick in progress"
         if self._queue:
             holder = self._queue.pop(0)
             self._seq += 1

@@ -9,18 +9,15 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
 import threading
 
+from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
 from protocol.zenoh_glue import SessionError, add_zenoh_arguments, listen_endpoints, open_session, zenoh_config
 
 __all__ = ["add_arguments", "main", "run"]
 
 log = logging.getLogger(__name__)
-
-EXIT_BAD_INPUT = 2
-EXIT_FAILED = 1
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -38,13 +35,7 @@ def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int
         print(f"skyrail router: {exc}", file=sys.stderr, flush=True)
         return EXIT_BAD_INPUT
 
-    previous: dict[int, object] = {}
-    if threading.current_thread() is threading.main_thread():
-        def on_signal(signum: int, _frame: object) -> None:
-            stop.set()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, on_signal)
-    try:
+    with stop_on_signals(stop):
         try:
             session = open_session(cfg)
         except SessionError as exc:
@@ -59,9 +50,6 @@ def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int
             session.close()
         log.info("router stopped")
         return 0
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 
 
 def main(argv: list[str] | None = None) -> int:

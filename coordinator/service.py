@@ -58,31 +58,29 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import zenoh
-
 from coordinator.ring import SendToken, TickComplete, TickRecord, TokenRing
 from protocol.keys import ShotKeys, name_of
 from protocol.messages import DroneStateMsg, TickMsg, TokenDoneMsg, TokenMsg, encode
-from protocol.zenoh_glue import AsyncBridge, Received, Stamped
 from protocol.runtime import (  # noqa: F401 - re-exported for the services
+    EXT_VERSION,
     SCENE,
     SCENE_SEQ,
-    EXT_VERSION,
     ExtKeys,
     HealthMsg,
     RoundMsg,
     TraceMsg,
-    decode_ext,
-    encode_ext,
-    health_message,
-    drops_line,
-    run_service,
-    reliable_publisher,
-    open_service_bridge,
     close_service_bridge,
+    decode_ext,
+    drops_line,
+    encode_ext,
     forward,
+    health_message,
+    open_service_bridge,
     publish_health,
+    reliable_publisher,
+    run_service,
 )
+from protocol.zenoh_glue import AsyncBridge, Received, Stamped, ZenohConfig
 
 __all__ = [
     "CoordinatorConfig",
@@ -124,7 +122,7 @@ class CoordinatorConfig:
     """
 
     shot: Any
-    zenoh: zenoh.Config
+    zenoh: ZenohConfig
     realtime: bool = False
     budget_s: float | None = None
     scene_timeout_s: float | None = None
@@ -399,7 +397,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shot", required=True, help="shot file or shipped shot name")
     parser.add_argument("--realtime", action="store_true", help="tick every dt of wall time (default: lockstep)")
     parser.add_argument("--budget", type=float, default=None, metavar="S",
-                        help="each holder's time to plan, s (default 5 in lockstep, 0.9 dt / drones in real time, where the k-th holder of a tick is due k budgets after its start)")
+                        help="each holder's time to plan, s (default 5 in lockstep, 0.9 dt / drones in real time, "
+                             "where the k-th holder of a tick is due k budgets after its start)")
     parser.add_argument("--scene-timeout", type=float, default=None, metavar="S",
                         help="how long a tick waits for the scene, s (default 2 in lockstep, dt/4 in real time)")
     parser.add_argument("--wait", type=float, default=10.0, metavar="S",

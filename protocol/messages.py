@@ -35,12 +35,9 @@ from __future__ import annotations
 
 import logging
 import threading
-from typing import TYPE_CHECKING, Any, Literal
+from typing import Any, Literal, Protocol
 
 import msgspec
-
-if TYPE_CHECKING:  # the planner pulls in CasADi: import it only where a Plan is built
-    from agent.mpcc.planner import Plan
 
 __all__ = [
     "AnyMessage",
@@ -51,6 +48,7 @@ __all__ = [
     "FramingCmd",
     "LandCmd",
     "MocapMsg",
+    "PlanLike",
     "PlanMsg",
     "RailCmd",
     "SCHEMA_VERSION",
@@ -63,6 +61,7 @@ __all__ = [
     "TokenMsg",
     "decode",
     "encode",
+    "event_commands",
 ]
 
 log = logging.getLogger(__name__)
@@ -85,6 +84,20 @@ class _Message(msgspec.Struct, **_WIRE):
 
 
 # --------------------------------------------------------------------------- agent → everyone
+class PlanLike(Protocol):
+    """What :meth:`PlanMsg.from_plan` reads of a plan (the planner's ``Plan``), so that this module needs no planner."""
+
+    drone: str
+    t0: float
+    states: Any
+    inputs: Any
+    theta: Any
+    radius_m: float
+    status: str
+    slack_max: float
+    solve_ms: float
+
+
 class PlanMsg(_Message, tag="plan", kw_only=True):
     """A drone's horizon plan for one tick, on ``.../plan/<drone>``.
 
@@ -121,8 +134,8 @@ class PlanMsg(_Message, tag="plan", kw_only=True):
                 raise ValueError(f"plan {name} has {got} values, expected {want} for n={self.n} nx={self.nx} nu={self.nu}")
 
     @classmethod
-    def from_plan(cls, plan: Plan, *, tick: int, dt: float) -> PlanMsg:
-        """The message for a planner ``Plan`` (numpy arrays) at `tick`, with step `dt` (s)."""
+    def from_plan(cls, plan: PlanLike, *, tick: int, dt: float) -> PlanMsg:
+        """The message for a planner's ``Plan`` (numpy arrays) at `tick`, with step `dt` (s)."""
         import numpy as np
 
         states = np.asarray(plan.states, dtype=float)
@@ -149,18 +162,6 @@ class PlanMsg(_Message, tag="plan", kw_only=True):
         import numpy as np
 
         return np.asarray(self.inputs, dtype=float).reshape(self.n, self.nu)
-
-    def to_plan(self) -> Plan:
-        """The planner's ``Plan`` dataclass (imports the planner, hence CasADi, on first use)."""
-        import numpy as np
-
-        from agent.mpcc.planner import Plan
-
-        return Plan(
-            drone=self.drone, t0=self.t0, states=self.states_array(), inputs=self.inputs_array(),
-            theta=np.asarray(self.theta, dtype=float), radius_m=self.radius_m, status=self.status,
-            slack_max=self.slack_max, solve_ms=self.solve_ms,
-        )
 
 
 class DroneStateMsg(_Message, tag="state", kw_only=True):
@@ -288,6 +289,35 @@ class LandCmd(_Message, tag="cmd.land", kw_only=True):
 
     drone: str
     request_id: str
+
+
+def _vec3(p: Any) -> Vec3:
+    return (float(p[0]), float(p[1]), float(p[2]))
+
+
+def event_commands(event: Any, request_prefix: str) -> list[tuple[str, Any]]:
+    """The operator commands ``(verb, message)`` of one shot ``[[events]]`` entry, in the order they are applied (rail, framing, land).
+
+    The in-process simulator applies them to its drones as the scene service sends them to the agents.
+    """
+    out: list[tuple[str, Any]] = []
+    n = 0
+
+    def rid() -> str:
+        nonlocal n
+        n += 1
+        return f"{request_prefix}-{n}"
+
+    if event.rail is not None:
+        out.append(("rail", RailCmd(drone=event.drone, points=[_vec3(p) for p in event.rail], request_id=rid(),
+                                    closed=event.closed)))
+    for f in event.framing or []:
+        out.append(("framing", FramingCmd(drone=event.drone, subject=f.subject,
+                                          screen=None if f.screen is None else (float(f.screen[0]), float(f.screen[1])),
+                                          distance=f.distance, weight=f.weight, request_id=rid())))
+    if event.land:
+        out.append(("land", LandCmd(drone=event.drone, request_id=rid())))
+    return out
 
 
 class CmdReply(_Message, tag="cmd.reply", kw_only=True):

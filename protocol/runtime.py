@@ -18,7 +18,6 @@ from __future__ import annotations
 import asyncio
 import logging
 import os
-import signal
 import sys
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ import zenoh
 
 from protocol import messages
 from protocol.keys import ShotKeys, check_name
+from protocol.shell import STOP_SIGNALS
 from protocol.zenoh_glue import AsyncBridge, Received, SessionError, open_session
 
 log = logging.getLogger(__name__)
@@ -113,6 +113,24 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
     u_commanded: list[float] | None = None   # the first input before clipping (None: as ``u``)
     qp_converged: bool = True
     rail_closed: bool = False
+
+    @classmethod
+    def from_record(cls, rec: Any, incarnation: str) -> TraceMsg:
+        """The message of a drone's turn record (``agent.records.TurnRecord``: read by attribute, no agent import)."""
+
+        def vec(x) -> list[float] | None:
+            return None if x is None else [float(v) for v in x]
+
+        return cls(
+            drone=rec.drone, tick=int(rec.tick), t=float(rec.t), incarnation=incarnation,
+            x_true=vec(rec.x_true), x_next=vec(rec.x_next), x_meas=vec(rec.x_meas), u=vec(rec.u),
+            status=rec.status, slack_max=float(rec.slack_max), solve_ms=float(rec.solve_ms), plan_ms=float(rec.plan_ms),
+            turn_ms=float(rec.turn_ms), token_at=float(rec.token_at), done_at=float(rec.done_at), cost=float(rec.cost),
+            framing=[(f.subject, float(f.screen[0]), float(f.screen[1]), float(f.distance_m), float(f.weight))
+                     for f in rec.framing],
+            rail_version=int(rec.rail_version), rail=[tuple(map(float, p)) for p in rec.rail],
+            neighbour_ticks=dict(rec.neighbour_ticks), mocap_seen=list(rec.mocap_seen),
+            u_commanded=vec(rec.u_commanded), qp_converged=bool(rec.qp_converged), rail_closed=bool(rec.rail_closed))
 
 
 class HealthMsg(_Ext, tag="health", kw_only=True):
@@ -221,7 +239,7 @@ def run_service(name: str, serve: Callable[[asyncio.Event], Awaitable[int]]) -> 
     async def runner() -> int:
         loop = asyncio.get_running_loop()
         stop = asyncio.Event()
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in STOP_SIGNALS:
             loop.add_signal_handler(sig, stop.set)
         watcher = None
         if os.environ.get("SKYRAIL_EXIT_WITH_PARENT") == "1":

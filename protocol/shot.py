@@ -10,7 +10,7 @@ import os
 import pathlib
 import re
 import tomllib
-from typing import Any, Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import msgspec
 from msgspec import Meta
@@ -486,3 +486,15 @@ def builtin_shot(name: str = "demo") -> pathlib.Path:
     if name not in names:
         raise ShotError("<builtin>", "", f"no built-in shot {name!r} (available: {_names(names)})")
     return pathlib.Path(str(importlib.resources.files("shots") / f"{name}.toml"))
+
+
+def resolve_shot(arg: str | None) -> Shot:
+    """A shot from a file, or from the name of a shipped shot (``demo``, ``fig4-crossing``, ...).
+
+    A shipped name wins also when a folder of that name is here; ``None`` is the demo.
+    """
+    if arg is None:
+        return load_shot(builtin_shot("demo"))
+    if not os.path.isfile(arg) and not arg.endswith(".toml") and arg in builtin_shot_names():
+        return load_shot(builtin_shot(arg))
+    return load_shot(arg)

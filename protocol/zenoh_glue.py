@@ -50,6 +50,11 @@ from protocol import messages
 
 __all__ = [
     "AsyncBridge",
+    "LivelinessToken",
+    "Publisher",
+    "ZenohConfig",
+    "ZenohSession",
+    "blocking_publisher",
     "DEFAULT_ENDPOINT",
     "LivelinessEvent",
     "MODES",
@@ -68,6 +73,12 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+# Zenoh's own types, for the roles' annotations: nothing outside ``protocol`` imports zenoh
+ZenohConfig = zenoh.Config
+ZenohSession = zenoh.Session
+Publisher = zenoh.Publisher
+LivelinessToken = zenoh.LivelinessToken
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the router listens and where clients and peers connect, unless told otherwise."""
@@ -611,3 +622,7 @@ def feed_queue(session: zenoh.Session, key_expr: str, inbox: Any, what: str) -> 
     return [session.declare_subscriber(key_expr, on_sample),
             session.liveliness().declare_subscriber(key_expr, on_token, history=True)]
 
+
+def blocking_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
+    """Express (no batching delay) and blocking: a publisher that never drops a sample of a burst (Zenoh's default drops)."""
+    return session.declare_publisher(key, express=True, congestion_control=zenoh.CongestionControl.BLOCK)

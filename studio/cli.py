@@ -8,22 +8,12 @@ import os
 import sys
 from pathlib import Path
 
-from protocol.shot import ShotError, builtin_shot, builtin_shot_names, load_shot
-
-EXIT_BAD_INPUT = 2
+from protocol.shell import EXIT_BAD_INPUT
+from protocol.shot import ShotError, builtin_shot_names, resolve_shot
 
 
 class BadInput(Exception):
     """A bad flag or argument: printed as one line, exit code 2."""
-
-
-def resolve_shot(arg: str | None):
-    """A shot from a file, or from the name of a shipped shot (``demo``, ``fig4-crossing``, ...; also when a folder of that name is here)."""
-    if arg is None:
-        return load_shot(builtin_shot("demo"))
-    if not os.path.isfile(arg) and not arg.endswith(".toml") and arg in builtin_shot_names():
-        return load_shot(builtin_shot(arg))
-    return load_shot(arg)
 
 
 def _positive_int_list(text: str) -> list[int]:
@@ -112,7 +102,8 @@ def shot_arg_for_children(arg: str | None) -> str:
 
 
 def cmd_demo(args) -> int:
-    from studio.launcher import DemoConfig, check_bebop_emulators, main as demo_main
+    from studio.launcher import DemoConfig, check_bebop_emulators
+    from studio.launcher import main as demo_main
 
     shot = resolve_shot(args.shot)
     link, realtime = "fake://", args.realtime
@@ -132,8 +123,9 @@ def cmd_demo(args) -> int:
 def cmd_bench(args) -> int:
     if args.distributed:
         from benchmarks.distributed import main as dist_main
+        from studio.launcher import fly_for_bench
 
-        return dist_main(drones=args.drones, horizon=args.horizon, json_path=args.json, ticks=args.ticks,
+        return dist_main(fly_for_bench, drones=args.drones, horizon=args.horizon, json_path=args.json, ticks=args.ticks,
                          realtime=args.realtime)
     if args.realtime:
         raise BadInput("--realtime: only with --distributed")

@@ -154,10 +154,10 @@ def run_case(family: str, seed: int, out_dir: str | None, *, compiled: bool = Tr
              overrides=(), only: tuple[str, ...] | None = None) -> dict:
     """Fly every variant of (family, seed) (or `only` those named), write its files under ``out_dir`` (if given),
     return the case's record with its verdict."""
+    from agent.simulate import run_shot
     from studio.metrics import compute_metrics, write_metrics
     from studio.scenarios import generate, variants_of
     from studio.scores import score_run
-    from studio.sim import run_shot
 
     case = generate(family, seed)
     folder = Path(out_dir) / "cases" / family / f"{seed:03d}" if out_dir else None
@@ -382,9 +382,7 @@ def write_index(out: Path, summary: dict, records: list[dict], worst: int = 8) -
 def _shapes(families: list[str], seeds: list[int]) -> list:
     """The problem shapes the cases need (one compiled solver each)."""
     from agent.mpcc.problem import Shape
-    from studio.scenarios import generate
-
-    from studio.scenarios import shipped_names
+    from studio.scenarios import generate, shipped_names
 
     shapes = set()
     for fam in families:
@@ -397,18 +395,21 @@ def _shapes(families: list[str], seeds: list[int]) -> list:
 
 
 def _compile_one(shape) -> float:
+    from agent.codegen import SolverCache
     from agent.mpcc.solver import RtiSolver
 
-    return RtiSolver(shape, compiled=True).compile_s
+    return RtiSolver(shape, compiler=SolverCache()).compile_s
 
 
 def _compile(shapes, stream, jobs: int = 1) -> None:
     """Build (or find in the cache) the compiled solver of every shape, `jobs` at a time, before the cases run."""
     import multiprocessing
 
-    from agent.mpcc.solver import RtiSolver, build_key, default_cache_dir
+    from agent.codegen import SolverCache, default_cache_dir
+    from agent.mpcc.solver import RtiSolver
 
-    missing = [s for s in shapes if not (default_cache_dir() / f"solver-{build_key(s, RtiSolver.kind)}").exists()]
+    cache = SolverCache()
+    missing = [s for s in shapes if not cache.has(s, RtiSolver.kind, "qp_model")]
     if not missing:
         return
     print(f"compiling the MPCC solver for {len(missing)} problem shape(s), {jobs} at a time (first run only, "
@@ -427,7 +428,7 @@ def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, seeds_t
          plant: str = "ideal", stream=None, progress: Callable[[int, int], None] | None = None,
          compiled: bool = True, overrides=()) -> dict:
     """Run the benchmark; print the table; write eval.json and index.html into `out`. Returns the summary."""
-    from studio.progress import ProgressBar
+    from protocol.progress import ProgressBar
     from studio.scenarios import generate, shipped_names, variants_of
 
     stream = stream or sys.stdout

@@ -4,7 +4,7 @@
 ``skyrail agent`` per drone (real OS processes, ``python -m studio.cli ...``, each one's output
 in ``DIR/logs/NAME.log``), waits until all are alive (their liveliness tokens), then starts the
 coordinator; a :class:`Collector` in this process subscribes to the run's messages and builds
-the :class:`~studio.shotlog.ShotLog` the report is computed from (true states, inputs, slack,
+the :class:`~agent.records.ShotLog` the report is computed from (true states, inputs, slack,
 solve times, statuses, framing setpoints and rails in force, plans; round times and missed
 deadlines from the coordinator's records). Every child is stopped at the end (SIGTERM, then
 SIGKILL after a grace period), also on Ctrl-C; a child that fails makes the run fail with its
@@ -35,9 +35,9 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from protocol.runtime import ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext
 from protocol.keys import ShotKeys
 from protocol.messages import PlanMsg
+from protocol.runtime import ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext
 from protocol.zenoh_glue import AsyncBridge, SessionError, open_session, zenoh_config
 
 __all__ = ["ChildFailed", "Cluster", "Collector", "DemoConfig", "RunResult", "free_port", "run_distributed",
@@ -284,7 +284,7 @@ class Collector:
     def build_log(self, ticks: int):
         """The ShotLog of ticks ``0..ticks-1`` (a drone that did not plan in a tick holds its state, flies hover there)."""
         from agent.mpcc import model
-        from studio.shotlog import DroneTrace, FramingSetpoint, ShotLog
+        from agent.records import DroneTrace, FramingSetpoint, ShotLog
 
         shot, dt = self.shot, float(self.shot.dt)
         lg = ShotLog(shot.name, dt)
@@ -294,62 +294,65 @@ class Collector:
         failures = 0
         for d in shot.drones:
             tr = DroneTrace(d.name, d.radius)
-            rail0 = [tuple(map(float, p)) for p in d.rail]
-            tr.rails.append(rail0)
-            tr.rails_closed.append(bool(d.closed))
-            x = np.array(model.hover_state(d.start, d.yaw, d.gimbal_tilt), dtype=float)
-            tr.states.append(x)
-            framing = [FramingSetpoint(f.subject, tuple(f.screen), f.distance, f.weight) for f in d.framing]
+            tr.start(model.hover_state(d.start, d.yaw, d.gimbal_tilt), d.rail, d.closed)
+            framing = tuple(FramingSetpoint(f.subject, tuple(f.screen), f.distance, f.weight) for f in d.framing)
             rail_key: tuple[str, int] | None = None
-            plan = np.tile(x[:3], (shot.horizon + 1, 1))
+            plan = np.tile(tr.states[0][:3], (shot.horizon + 1, 1))
             for i in range(ticks):
                 tm = self.traces.get((d.name, i))
-                if tm is None:
-                    tr.inputs.append(np.zeros(model.NU))
-                    tr.commanded.append(np.zeros(model.NU))
-                    tr.qp_converged.append(True)
-                    tr.slack_max.append(0.0)
-                    tr.solve_ms.append(math.nan)
-                    tr.status.append("skipped")
-                    tr.framing.append(list(framing))
-                    tr.rail_index.append(len(tr.rails) - 1)
-                    tr.plans.append(plan)
-                    tr.cost.append(0.0)
-                    tr.states.append(tr.states[-1])
+                if tm is None:   # the drone did not plan in this tick: it holds its state, flies hover
+                    tr.add(_skipped(d.name, i, tr, framing), rail_changed=False, x_next=tr.states[-1], plan=plan)
                     continue
+                rec = _record_of(tm)
                 key = (tm.incarnation, tm.rail_version)
-                points = [tuple(map(float, p)) for p in tm.rail]
                 if rail_key is None:
-                    if tm.rail_version != 0 or points != tr.rails[-1]:
-                        tr.rails.append(points)
-                        tr.rails_closed.append(bool(tm.rail_closed))
-                elif key != rail_key and (key[0] == rail_key[0] or points != tr.rails[-1]):
-                    tr.rails.append(points)
-                    tr.rails_closed.append(bool(tm.rail_closed))
+                    changed = tm.rail_version != 0 or list(rec.rail) != tr.rails[-1]
+                else:
+                    changed = key != rail_key and (key[0] == rail_key[0] or list(rec.rail) != tr.rails[-1])
                 rail_key = key
-                framing = [FramingSetpoint(s, (sx, sy), dist, w) for s, sx, sy, dist, w in tm.framing]
-                tr.inputs.append(np.asarray(tm.u, dtype=float))
-                tr.commanded.append(np.asarray(tm.u if tm.u_commanded is None else tm.u_commanded, dtype=float))
-                tr.qp_converged.append(bool(tm.qp_converged))
-                tr.slack_max.append(float(tm.slack_max))
-                tr.solve_ms.append(float(tm.solve_ms))
-                tr.status.append(tm.status)
+                framing = rec.framing
                 failures += tm.status.startswith("fallback")
-                tr.framing.append(framing)
-                tr.rail_index.append(len(tr.rails) - 1)
                 plan = self.plans.get((d.name, i), plan)
-                tr.plans.append(plan)
-                tr.cost.append(float(tm.cost))
                 nxt = self.traces.get((d.name, i + 1))
                 x_next = tm.x_next
                 if x_next is None:
                     x_next = nxt.x_true if nxt is not None and nxt.x_true is not None else (tm.x_true or tm.x_meas)
-                tr.states.append(np.asarray(x_next, dtype=float))
+                tr.add(rec, rail_changed=changed, x_next=x_next, plan=plan)
             lg.drones.append(tr)
         lg.round_ms = [float(self.rounds[i].round_ms) if i in self.rounds else math.nan for i in range(ticks)]
         lg.missed_deadlines = max((r.missed_deadlines for r in self.rounds.values()), default=0)
         lg.solver_failures = int(failures)
         return lg
+
+
+def _record_of(tm):
+    """A drone's turn record from its trace message."""
+    from agent.records import FramingSetpoint, TurnRecord
+
+    def arr(v):
+        return None if v is None else np.asarray(v, dtype=float)
+
+    return TurnRecord(
+        drone=tm.drone, tick=tm.tick, t=tm.t, x_meas=arr(tm.x_meas), x_true=arr(tm.x_true), x_next=arr(tm.x_next),
+        u=arr(tm.u), u_commanded=arr(tm.u if tm.u_commanded is None else tm.u_commanded), status=tm.status,
+        slack_max=tm.slack_max, solve_ms=tm.solve_ms, plan_ms=tm.plan_ms, cost=tm.cost,
+        framing=tuple(FramingSetpoint(s, (sx, sy), dist, w) for s, sx, sy, dist, w in tm.framing),
+        rail_version=tm.rail_version, rail=tuple(tuple(map(float, p)) for p in tm.rail), rail_closed=tm.rail_closed,
+        qp_converged=tm.qp_converged, turn_ms=tm.turn_ms, neighbour_ticks=dict(tm.neighbour_ticks),
+        mocap_seen=tuple(tm.mocap_seen), token_at=tm.token_at, done_at=tm.done_at)
+
+
+def _skipped(drone: str, tick: int, trace, framing):
+    """The record of a tick a drone did not plan in: no input, the setpoints and the rail it had."""
+    from agent.mpcc import model
+    from agent.records import TurnRecord
+
+    zero = np.zeros(model.NU)
+    x = np.asarray(trace.states[-1], dtype=float)
+    return TurnRecord(drone=drone, tick=tick, t=0.0, x_meas=x, x_true=x, x_next=x, u=zero, u_commanded=zero,
+                      status="skipped", slack_max=0.0, solve_ms=math.nan, plan_ms=math.nan, cost=0.0,
+                      framing=tuple(framing), rail_version=-1, rail=tuple(map(tuple, trace.rails[-1])),
+                      rail_closed=trace.rail_closed(len(trace.rails) - 1))
 
 
 # --------------------------------------------------------------------------- the run
@@ -381,10 +384,11 @@ def prebuild_solver(shot, stream=None) -> None:
     """Build (or load) the compiled solver of the shot's problem shape once, before the agents start."""
     if not shot.solver.compiled:
         return
+    from agent.codegen import SolverCache
     from agent.mpcc.planner import Planner
-    from studio.progress import compile_notice
+    from protocol.progress import compile_notice
 
-    Planner(shot, shot.drones[0].name, on_compile=compile_notice(stream))
+    Planner.for_shot(shot, shot.drones[0].name, compiler=SolverCache(shot.solver.cache_dir, compile_notice(stream)))
 
 
 async def _wait_router(endpoint: str, deadline: float, cluster: Cluster):
@@ -403,7 +407,7 @@ async def _wait_router(endpoint: str, deadline: float, cluster: Cluster):
 
 async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
     """Run the shot with real processes over Zenoh and return its log (and the report's metrics if written)."""
-    from studio.progress import ProgressBar
+    from protocol.progress import ProgressBar
 
     stream = stream or sys.stdout
     shot = cfg.shot
@@ -541,3 +545,14 @@ def main(cfg: DemoConfig, stream=None) -> int:
             return 1
 
     return asyncio.run(runner())
+
+
+def fly_for_bench(shot, realtime: bool, workdir) -> Collector:
+    """``skyrail bench --distributed``'s run: the shot by real processes, no report; what collected their traffic."""
+    import io
+
+    path = Path(workdir) / "shot.toml"
+    path.write_text(shot_to_toml(shot))
+    cfg = DemoConfig(shot=shot, shot_arg=str(path), out=Path(workdir), realtime=realtime, report=False, progress=False,
+                     label="bench")
+    return asyncio.run(run_distributed(cfg, stream=io.StringIO())).collector

@@ -1,4 +1,4 @@
-"""The report's numbers: metrics.json measured on the true states of a :class:`~studio.shotlog.ShotLog`.
+"""The report's numbers: metrics.json measured on the true states of a :class:`~agent.records.ShotLog`.
 
 Every figure is computed from the simulated (or recorded) true states, never from the planner's
 predictions, and through the same geometry the planner uses (:mod:`agent.mpcc.camera`,
@@ -25,7 +25,7 @@ import numpy as np
 from agent.mpcc.camera import camera_axes, intrinsics_of, pixel_error, project, sphere_in_frustum
 from agent.mpcc.model import PAN, PITCH, PX, PZ, ROLL, TILT, VX, VY, YAW, input_bounds
 from agent.mpcc.rail import Rail
-from studio.shotlog import DroneTrace, ShotLog
+from agent.records import DroneTrace, ShotLog
 
 __all__ = [
     "compute_metrics",

@@ -29,10 +29,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from protocol.runtime import ExtKeys, HealthMsg, decode_ext
 from protocol import messages
 from protocol.keys import ShotKeys, parse
 from protocol.messages import DroneStateMsg, SolveStatsMsg, TokenDoneMsg, TokenMsg, TokenTraffic
+from protocol.runtime import ExtKeys, HealthMsg, decode_ext
 from protocol.zenoh_glue import AsyncBridge, SessionError, open_session
 
 __all__ = ["MonitorView", "add_arguments", "run"]
@@ -219,11 +219,9 @@ def run(args: argparse.Namespace, out=None) -> int:
             print(f"skyrail monitor: {flag}: must be a positive number of seconds, got {v}", file=sys.stderr)
             return 2
     if args.shot is not None:
-        from protocol.shot import ShotError
+        from protocol.shot import ShotError, resolve_shot
 
         try:
-            from studio.cli import resolve_shot
-
             args.shot = resolve_shot(args.shot).name
         except ShotError:
             pass  # a shot's name rather than its file

@@ -1,7 +1,7 @@
 """The report's pictures: top and side views of the flight, framing error over time, solve-time histogram.
 
 Drawn with matplotlib's object-oriented API on the Agg canvas (no pyplot, no windows, no global
-figure state), from the true states of a :class:`~studio.shotlog.ShotLog`.
+figure state), from the true states of a :class:`~agent.records.ShotLog`.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from matplotlib.patches import Ellipse
 from agent.mpcc.camera import intrinsics_of
 from agent.mpcc.model import PX, PZ
 from agent.mpcc.rail import Rail
-from studio.metrics import subject_positions, framing_errors
-from studio.shotlog import ShotLog
+from agent.records import ShotLog
+from studio.metrics import framing_errors, subject_positions
 
 __all__ = ["write_pictures", "write_top_view"]
 

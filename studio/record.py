@@ -37,7 +37,6 @@ import logging
 import os
 import pathlib
 import queue
-import signal
 import sys
 import threading
 import time
@@ -45,20 +44,18 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import zenoh
 from foxglove import Context, open_mcap
 
 from protocol import messages as m
 from protocol.keys import ROOT, ShotKeys
-from protocol.zenoh_glue import SessionError, add_zenoh_arguments, feed_queue, open_session
+from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
+from protocol.zenoh_glue import SessionError, ZenohConfig, ZenohSession, add_zenoh_arguments, feed_queue, open_session
 from studio.foxglove_scene import FoxgloveSink, SceneInfo
 
 __all__ = ["RecordSummary", "Recorder", "add_arguments", "record", "run", "write_shotlog_mcap"]
 
 log = logging.getLogger(__name__)
 
-EXIT_BAD_INPUT = 2
-EXIT_FAILED = 1
 EVERYTHING = f"{ROOT}/**"
 _POLL_S = 0.05
 
@@ -136,14 +133,14 @@ def _is_set(stop_event: Any) -> bool:
     return stop_event is not None and bool(stop_event.is_set())
 
 
-def record(session_or_args: zenoh.Session | argparse.Namespace | zenoh.Config, path: str | os.PathLike,
+def record(session_or_args: ZenohSession | argparse.Namespace | ZenohConfig, path: str | os.PathLike,
            duration_s: float | None = None, stop_event: threading.Event | None = None, *, shot: Any = None,
            key_expr: str = EVERYTHING, overwrite: bool = False,
            on_ready: Callable[[Recorder], None] | None = None) -> RecordSummary:
     """Record every sample and liveliness change on `key_expr` into `path` until `duration_s` passes or `stop_event` is set.
 
     `session_or_args` is an open Zenoh session (left open), or parsed Zenoh flags / a
-    ``zenoh.Config`` (a session is opened and closed here). Blocking: from asyncio, run it with
+    ``ZenohConfig`` (a session is opened and closed here). Blocking: from asyncio, run it with
     ``await asyncio.to_thread(record, session, path, stop_event=ev)`` and ``ev.set()`` to stop
     (`stop_event` is anything with ``is_set()``). Samples are time-stamped on Zenoh's thread and
     written from this one, in arrival order. `on_ready(recorder)` is called once the
@@ -151,7 +148,7 @@ def record(session_or_args: zenoh.Session | argparse.Namespace | zenoh.Config, p
     Raises SessionError if a session cannot be opened, FileExistsError if `path` exists and
     not `overwrite`.
     """
-    own = not isinstance(session_or_args, zenoh.Session)
+    own = not isinstance(session_or_args, ZenohSession)
     path = pathlib.Path(path)
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: already exists (use --force to overwrite)")
@@ -273,32 +270,18 @@ def resolve_shot_arg(arg: str | None) -> Any:
     """The shot named by a `--shot` flag (a file or a shipped shot), or None; raises ShotError for a bad one."""
     if arg is None:
         return None
-    from studio.cli import resolve_shot  # raises ShotError (a bad file: exit 2 in the CLI)
+    from protocol.shot import resolve_shot  # raises ShotError (a bad file: exit 2 in the CLI)
 
     return resolve_shot(arg)
 
 
-def stop_on_signals(stop: threading.Event) -> Callable[[], None]:
-    """Set `stop` on SIGINT/SIGTERM (main thread only); returns the function that restores the old handlers."""
-    previous: dict[int, Any] = {}
-    if threading.current_thread() is threading.main_thread():
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            previous[sig] = signal.signal(sig, lambda _s, _f: stop.set())
-
-    def restore() -> None:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-    return restore
-
-
 def run_tool(name: str, args: argparse.Namespace, stop: threading.Event | None,
-             body: Callable[[zenoh.Session, threading.Event], int]) -> int:
+             body: Callable[[ZenohSession, threading.Event], int]) -> int:
     """The shell shared by ``record``, ``replay`` and ``view``: SIGINT/SIGTERM set `stop`, the Zenoh
     session is opened from the common flags (one line and exit 2 for a bad config, 1 when Zenoh
     cannot be reached), ``body(session, stop)`` gives the exit code, and the session is closed."""
     stop = stop if stop is not None else threading.Event()
-    restore = stop_on_signals(stop)
-    try:
+    with stop_on_signals(stop):
         try:
             session = open_session(args)
         except (SessionError, ValueError) as exc:
@@ -308,8 +291,6 @@ def run_tool(name: str, args: argparse.Namespace, stop: threading.Event | None,
             return body(session, stop)
         finally:
             session.close()
-    finally:
-        restore()
 
 
 def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int:
@@ -326,7 +307,7 @@ def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int
         return EXIT_BAD_INPUT
     shot = resolve_shot_arg(args.shot)
 
-    def body(session: zenoh.Session, stop: threading.Event) -> int:
+    def body(session: ZenohSession, stop: threading.Event) -> int:
         until = f"for {args.duration:g} s" if args.duration else "until ctrl-C"
         summary = record(session, path, args.duration, stop, shot=shot, overwrite=args.force,
                          on_ready=lambda _rec: print(f"skyrail record: recording {EVERYTHING} to {path} {until}", flush=True))

@@ -27,20 +27,18 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
-import zenoh
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 
 from protocol.cliargs import positive
-from protocol.zenoh_glue import add_zenoh_arguments, open_session
+from protocol.shell import EXIT_BAD_INPUT
+from protocol.zenoh_glue import LivelinessToken, Publisher, ZenohConfig, ZenohSession, add_zenoh_arguments, blocking_publisher, open_session
 from studio.record import run_tool
 
 __all__ = ["ReplaySummary", "add_arguments", "read_skyrail", "replay", "run", "skyrail_channels"]
 
 log = logging.getLogger(__name__)
 
-EXIT_BAD_INPUT = 2
-EXIT_FAILED = 1
 _SLEEP_MAX_S = 0.05
 
 
@@ -95,7 +93,7 @@ def read_skyrail(path: str | os.PathLike) -> Iterator[tuple[int, str, str, bytes
             yield message.log_time, kind, (channel.metadata or {}).get("zenoh_key", channel.topic), message.data
 
 
-def replay(session_or_args: zenoh.Session | argparse.Namespace | zenoh.Config, path: str | os.PathLike,
+def replay(session_or_args: ZenohSession | argparse.Namespace | ZenohConfig, path: str | os.PathLike,
            speed: float = 1.0, stop_event: threading.Event | None = None, *, wait_s: float = 1.0,
            on_start: Callable[[], None] | None = None) -> ReplaySummary:
     """Publish the skyrail messages of `path` on Zenoh with their recorded timing divided by `speed` (blocking).
@@ -108,15 +106,15 @@ def replay(session_or_args: zenoh.Session | argparse.Namespace | zenoh.Config, p
         raise ValueError(f"speed must be a positive number, got {speed!r}")
     path = pathlib.Path(path)
     channels = skyrail_channels(path)
-    own = not isinstance(session_or_args, zenoh.Session)
+    own = not isinstance(session_or_args, ZenohSession)
     session = open_session(session_or_args) if own else session_or_args
-    publishers: dict[str, zenoh.Publisher] = {}
-    tokens: dict[str, zenoh.LivelinessToken] = {}
+    publishers: dict[str, Publisher] = {}
+    tokens: dict[str, LivelinessToken] = {}
     summary = ReplaySummary(path)
     try:
         for kind, key in channels.values():
             if kind == "put" and key not in publishers:
-                publishers[key] = _publisher(session, key)
+                publishers[key] = blocking_publisher(session, key)
         end_wait = time.monotonic() + wait_s
         while publishers and time.monotonic() < end_wait and not _stopped(stop_event):
             if all(p.matching_status.matching for p in publishers.values()):
@@ -140,7 +138,7 @@ def replay(session_or_args: zenoh.Session | argparse.Namespace | zenoh.Config, p
             if kind == "put":
                 pub = publishers.get(key)
                 if pub is None:
-                    pub = publishers[key] = _publisher(session, key)
+                    pub = publishers[key] = blocking_publisher(session, key)
                 pub.put(data)
                 summary.counts[key] = summary.counts.get(key, 0) + 1
             else:
@@ -158,16 +156,11 @@ def replay(session_or_args: zenoh.Session | argparse.Namespace | zenoh.Config, p
             session.close()
 
 
-def _publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:
-    """Express (no batching delay) and blocking: a replay never drops a sample of a burst (Zenoh's default drops)."""
-    return session.declare_publisher(key, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
-
-
 def _stopped(stop_event: Any) -> bool:
     return stop_event is not None and bool(stop_event.is_set())
 
 
-def _liveliness(session: zenoh.Session, tokens: dict[str, Any], key: str, data: bytes) -> None:
+def _liveliness(session: ZenohSession, tokens: dict[str, Any], key: str, data: bytes) -> None:
     try:
         alive = bool(json.loads(data).get("alive"))
     except (ValueError, AttributeError):
@@ -201,7 +194,7 @@ def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int
         print(f"skyrail replay: {path}: no skyrail channels in this file", file=sys.stderr)
         return EXIT_BAD_INPUT
 
-    def body(session: zenoh.Session, stop: threading.Event) -> int:
+    def body(session: ZenohSession, stop: threading.Event) -> int:
         summary = replay(session, path, args.speed, stop, on_start=lambda: print(
             f"skyrail replay: publishing {len(channels)} channel(s) of {path} at {args.speed:g}x", flush=True))
         print(f"skyrail replay: {summary.line()}", flush=True)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from agent.simulate import run_shot
+from protocol.progress import ProgressBar, compile_notice
 from studio.metrics import compute_metrics, write_metrics
 from studio.plots import write_pictures
-from studio.progress import ProgressBar, compile_notice
-from studio.sim import run_shot
 
 
 def summary_lines(metrics: dict) -> list[str]:

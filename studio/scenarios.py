@@ -582,7 +582,7 @@ def _mixed(rng):
     duration = float(rng.uniform(16.0, 20.0))
     z = rng.uniform(0.95, 1.1)
     subjects = []
-    for i, name in enumerate(("kim", "lou")):
+    for name in ("kim", "lou"):
         p0 = np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), z])
         p1 = p0 + rng.uniform(0.0, 1.0) * duration * _unit(rng.uniform(-math.pi, math.pi)) * 0.4
         p1[:2] = np.clip(p1[:2], -5, 5)

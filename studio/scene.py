@@ -24,8 +24,17 @@ import logging
 from dataclasses import dataclass
 from typing import Any
 
-import zenoh
-
+from protocol.keys import ShotKeys, name_of
+from protocol.messages import (
+    CmdReply,
+    DroneStateMsg,
+    MocapMsg,
+    TickMsg,
+    TokenDoneMsg,
+    decode,
+    encode,
+    event_commands,
+)
 from protocol.runtime import (
     SCENE,
     SCENE_SEQ,
@@ -37,52 +46,17 @@ from protocol.runtime import (
     reliable_publisher,
     run_service,
 )
-from protocol.keys import ShotKeys, name_of
-from protocol.messages import (
-    CmdReply,
-    DroneStateMsg,
-    FramingCmd,
-    LandCmd,
-    MocapMsg,
-    RailCmd,
-    TickMsg,
-    TokenDoneMsg,
-    decode,
-    encode,
-)
-from protocol.zenoh_glue import AsyncBridge, Request
+from protocol.zenoh_glue import AsyncBridge, Request, ZenohConfig
 
-__all__ = ["SceneConfig", "Scene", "event_commands", "main"]
+__all__ = ["SceneConfig", "Scene", "main"]
 
 log = logging.getLogger(__name__)
-
-
-def event_commands(event, request_prefix: str) -> list[tuple[str, Any]]:
-    """The operator commands ``(verb, message)`` of one ``[[events]]`` entry, in the order the simulator applies them."""
-    out: list[tuple[str, Any]] = []
-    n = 0
-
-    def rid() -> str:
-        nonlocal n
-        n += 1
-        return f"{request_prefix}-{n}"
-
-    if event.rail is not None:
-        out.append(("rail", RailCmd(drone=event.drone, points=[tuple(map(float, p)) for p in event.rail], request_id=rid(),
-                                    closed=event.closed)))
-    for f in event.framing or []:
-        out.append(("framing", FramingCmd(drone=event.drone, subject=f.subject,
-                                          screen=None if f.screen is None else tuple(map(float, f.screen)),
-                                          distance=f.distance, weight=f.weight, request_id=rid())))
-    if event.land:
-        out.append(("land", LandCmd(drone=event.drone, request_id=rid())))
-    return out
 
 
 @dataclass
 class SceneConfig:
     shot: Any
-    zenoh: zenoh.Config
+    zenoh: ZenohConfig
     cmd_timeout_s: float = 2.0
 
 

@@ -1,6 +1,6 @@
 """The scenario benchmark's scores of one flown shot, all measured on the simulated true states.
 
-:func:`score_run` reads a :class:`~studio.shotlog.ShotLog` (and the shot) and returns, per
+:func:`score_run` reads a :class:`~agent.records.ShotLog` (and the shot) and returns, per
 camera and for the run: safety violations (samples inside an actor's or an obstacle's
 ellipsoid, or two drones closer than their radii), framing rms and p90 after a settle,
 contour error, the move along the rail (progress against what the rail and the director's
@@ -18,8 +18,8 @@ import numpy as np
 from agent.mpcc.camera import camera_axes, intrinsics_of, pixel_error, sphere_in_frustum
 from agent.mpcc.model import PAN, PX, PZ, TILT, YAW
 from agent.mpcc.rail import Rail
+from agent.records import ShotLog
 from studio.metrics import contour_errors, ellipsoid_clearance, rail_track, smoothness, subject_positions
-from studio.shotlog import ShotLog
 
 SETTLE_S = 2.0          # framing, visibility and smoothness are judged after this (a camera may start facing away)
 STALL_S = 2.0           # a camera on a rail with a speed stopped longer than this has stalled

@@ -84,11 +84,9 @@ def build_command(args: argparse.Namespace, request_id: str):
 def _shot_chunk(arg: str | None) -> ShotKeys:
     if arg is None:
         return ShotKeys.any()
-    from protocol.shot import ShotError
+    from protocol.shot import ShotError, resolve_shot
 
     try:
-        from studio.cli import resolve_shot
-
         return ShotKeys.for_shot(resolve_shot(arg))
     except ShotError:
         return ShotKeys.for_shot(arg)  # a shot's name rather than its file

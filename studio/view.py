@@ -20,12 +20,12 @@ from collections.abc import Callable
 from typing import Any
 
 import foxglove
-import zenoh
 from foxglove import Context
 
 from protocol.cliargs import port
 from protocol.keys import ROOT
-from protocol.zenoh_glue import add_zenoh_arguments, feed_queue, open_session
+from protocol.shell import EXIT_FAILED
+from protocol.zenoh_glue import ZenohConfig, ZenohSession, add_zenoh_arguments, feed_queue, open_session
 from studio.foxglove_scene import FoxgloveSink, SceneInfo
 
 __all__ = ["DEFAULT_PORT", "LiveView", "add_arguments", "run", "serve"]
@@ -34,8 +34,6 @@ log = logging.getLogger(__name__)
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8765
-EXIT_BAD_INPUT = 2
-EXIT_FAILED = 1
 EVERYTHING = f"{ROOT}/**"
 
 
@@ -46,7 +44,7 @@ class LiveView:
     so a slow client never stalls Zenoh (the SDK drops the oldest data for a client that lags).
     """
 
-    def __init__(self, session: zenoh.Session, *, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
+    def __init__(self, session: ZenohSession, *, host: str = DEFAULT_HOST, port: int = DEFAULT_PORT,
                  shot: Any = None, key_expr: str = EVERYTHING, name: str = "skyrail") -> None:
         self.session = session
         self.host = host
@@ -134,11 +132,11 @@ class LiveView:
         self.stop()
 
 
-def serve(session_or_args: zenoh.Session | argparse.Namespace | zenoh.Config, *, host: str = DEFAULT_HOST,
+def serve(session_or_args: ZenohSession | argparse.Namespace | ZenohConfig, *, host: str = DEFAULT_HOST,
           port: int = DEFAULT_PORT, shot: Any = None, stop_event: threading.Event | None = None,
           on_ready: Callable[[LiveView], None] | None = None) -> None:
     """Serve the live view until `stop_event` is set (blocking; run it in a thread from asyncio)."""
-    own = not isinstance(session_or_args, zenoh.Session)
+    own = not isinstance(session_or_args, ZenohSession)
     session = open_session(session_or_args) if own else session_or_args
     stop_event = stop_event if stop_event is not None else threading.Event()
     try:
@@ -168,7 +166,7 @@ def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int
 
     shot = resolve_shot_arg(args.shot)
 
-    def body(session: zenoh.Session, stop: threading.Event) -> int:
+    def body(session: ZenohSession, stop: threading.Event) -> int:
         try:
             serve(session, host=args.host, port=args.port, shot=shot, stop_event=stop, on_ready=lambda v: print(
                 f"skyrail view: Foxglove WebSocket server on {v.url} (open it in Foxglove: "

@@ -30,9 +30,9 @@ from PIL import Image, ImageDraw, ImageFont
 
 from agent.mpcc.camera import camera_axes, camera_pose, intrinsics_of, pixel_error, project
 from agent.mpcc.model import PX, PZ
+from agent.records import ShotLog
 from studio.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR
 from studio.metrics import subject_positions
-from studio.shotlog import ShotLog
 
 __all__ = [
     "CameraRenderer",
@@ -232,7 +232,7 @@ class CameraRenderer:
             px = self.to_small(u, v, depth)
             if px is not None:
                 draw.text((px[0] + 6, px[1] - 14), text, fill=color, font=self.font)
-        for name, (u, v) in view.targets.items():   # crosshairs, with a gap so that the subject's dot stays visible
+        for u, v in view.targets.values():   # crosshairs, with a gap so that the subject's dot stays visible
             px = self.to_small(u, v)
             if px is None:
                 continue
@@ -240,7 +240,7 @@ class CameraRenderer:
             for sgn in (-1, 1):
                 draw.line([(j + sgn * _CROSS_GAP, i), (j + sgn * _CROSS_ARM, i)], fill=TARGET_COLOR, width=1)
                 draw.line([(j, i + sgn * _CROSS_GAP), (j, i + sgn * _CROSS_ARM)], fill=TARGET_COLOR, width=1)
-        for name, (u, v, depth) in view.subjects.items():   # last: nothing covers where the subject is
+        for u, v, depth in view.subjects.values():   # last: nothing covers where the subject is
             px = self.to_small(u, v, depth)
             if px is not None:
                 j, i = px

@@ -311,7 +311,7 @@ def test_fuzzed_datagrams_into_the_running_emulator(wire, datagrams: list[bytes]
     while acks[(227, seq)] < want[(227, seq)] and time.monotonic() < deadline:
         try:
             data = udp.recv(65535)
-        except (socket.timeout, TimeoutError):
+        except TimeoutError:
             continue
         for f in decode_datagram_lenient(data)[0]:
             if f.type == FrameType.ACK:

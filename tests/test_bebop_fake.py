@@ -1,4 +1,4 @@
-"""FakeLink beyond the contract: lockstep determinism, equivalence with the simulated twin, latency, noise, flying states, real-time mode."""
+"""FakeLink beyond the contract: lockstep determinism, equivalence with the twin, latency, noise, flying states, real time."""
 
 from __future__ import annotations
 

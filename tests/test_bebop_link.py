@@ -1,4 +1,7 @@
-"""BebopLink on real loopback sockets: the handshake against a scripted peer, PCMD cadence, camera repeats, watchdog, acks, retries, pings, link loss and fuzzed datagrams."""
+"""BebopLink on real loopback sockets against a scripted peer.
+
+The handshake, PCMD cadence, camera repeats, watchdog, acks, retries, pings, link loss and fuzzed datagrams.
+"""
 
 from __future__ import annotations
 
@@ -33,8 +36,8 @@ from bebop_bridge.arsdk import (
 from bebop_bridge.bebop import BebopLink
 from bebop_bridge.emulator import BebopEmulator
 from bebop_bridge.link import LinkError
-from bebop_bridge.session import Deduplicator, SeqCounters, ack_frame_for, frame_for, pong_for
 from bebop_bridge.safety import STALE_INPUT_S
+from bebop_bridge.session import Deduplicator, SeqCounters, ack_frame_for, frame_for, pong_for
 from helpers import wait_until
 from protocol.shot import Vehicle
 
@@ -124,7 +127,7 @@ class ScriptedDrone:
         while not self._stop.is_set():
             try:
                 conn, addr = self.tcp.accept()
-            except (socket.timeout, TimeoutError):
+            except TimeoutError:
                 continue
             with conn:
                 conn.settimeout(2.0)
@@ -153,7 +156,7 @@ class ScriptedDrone:
         while not self._stop.is_set():
             try:
                 data, _addr = self.udp.recvfrom(65535)
-            except (socket.timeout, TimeoutError):
+            except TimeoutError:
                 continue
             except OSError:
                 return

@@ -64,7 +64,7 @@ def test_bad_flags_exit_2(args):
 
 
 def test_a_shipped_shots_name_wins_over_a_folder_of_that_name(tmp_path, monkeypatch):
-    from studio.cli import resolve_shot
+    from protocol.shot import resolve_shot
 
     (tmp_path / "demo").mkdir()  # e.g. an output folder called "demo" where the command runs
     monkeypatch.chdir(tmp_path)

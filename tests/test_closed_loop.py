@@ -9,12 +9,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from helpers import shipped, shot_from_toml
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
+from agent.simulate import run_shot
+from helpers import shipped, shot_from_toml
 from studio.metrics import compute_metrics, contour_errors
-from studio.sim import run_shot
 
 coord = st.floats(-6.0, 6.0, allow_nan=False)
 

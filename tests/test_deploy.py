@@ -1,4 +1,6 @@
-"""Checks of the deployment (deploy/): the compose file, the Zenoh configurations, the image recipe, and the compose services run as local processes.
+"""Checks of the deployment (deploy/).
+
+The compose file, the Zenoh configurations, the image recipe, and the compose services run as local processes.
 
 No Docker engine exists on these machines, so nothing here builds an image or starts a
 container. Instead: the compose file is validated against the Compose specification
@@ -30,9 +32,9 @@ import pytest
 from ruamel.yaml import YAML
 
 from helpers import wait_until
-from studio.launcher import free_port
 from protocol.shot import load_shot
 from protocol.zenoh_glue import zenoh_config
+from studio.launcher import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy"
@@ -696,8 +698,8 @@ async def _fly(shot, port: int, log_dir: Path) -> dict[str, Any]:
     """Start the compose services as local processes, observe the shot to its end, stop them; what was seen."""
     import zenoh
 
-    from studio.launcher import Collector
     from protocol.zenoh_glue import AsyncBridge
+    from studio.launcher import Collector
 
     ticks = shot.ticks
     (router_name,) = services_running("router")
@@ -766,8 +768,8 @@ def test_compose_services_fly_the_demo_shot_as_local_processes(tmp_path):
     """Each compose service's command line, run as a local process (router endpoint on a free loopback port,
     nothing else changed), flies the demo shot to its end, and the safety figures hold on the true states."""
     assert_the_cli_runs()
-    from agent.mpcc.planner import Planner
     from bebop_bridge.safety import SafetyPolicy
+    from studio.launcher import prebuild_solver
     from studio.metrics import compute_metrics
 
     (shot_arg,) = {option(a, "--shot") for a in services_running("coordinator").values()}
@@ -775,7 +777,7 @@ def test_compose_services_fly_the_demo_shot_as_local_processes(tmp_path):
     order = [d.name for d in shot.drones]
     # The first start compiles the solver (10-30 s; the compose coordinator's --wait allows for it):
     # build it here first so that the time measured is the shot's.
-    Planner(shot, order[0])
+    prebuild_solver(shot)
 
     seen = asyncio.run(_fly(shot, free_port(), tmp_path))
     logs = "\n".join(f"--- {n}\n{text}" for n, text in seen["logs"].items())

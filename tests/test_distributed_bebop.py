@@ -6,11 +6,11 @@ import subprocess
 import sys
 
 import pytest
+from test_distributed_support import System, short_shot
 
 from agent.mpcc import model
 from bebop_bridge.emulator import BebopEmulator
 from helpers import wait_until
-from test_distributed_support import System, short_shot
 
 
 def test_set_land_lands_a_bebop_with_its_landing_command(tmp_path):

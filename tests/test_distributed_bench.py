@@ -6,12 +6,13 @@ import io
 import json
 
 from benchmarks.distributed import main
+from studio.launcher import fly_for_bench
 
 
 def test_distributed_bench_prints_round_handover_and_solve_times(tmp_path):
     out = io.StringIO()
     path = tmp_path / "bench.json"
-    assert main(drones=[1, 2], horizon=20, ticks=12, json_path=str(path), stream=out, compiled=False) == 0
+    assert main(fly_for_bench, drones=[1, 2], horizon=20, ticks=12, json_path=str(path), stream=out, compiled=False) == 0
     text = out.getvalue()
     for field in ("round med", "solve med", "hand-over/hop med", "turn overhead med", "non-solve/holder med",
                   "1-process round med", "ratio"):

@@ -13,10 +13,10 @@ import time
 
 import msgspec
 import pytest
-
-from studio.metrics import compute_metrics
-from studio.sim import run_shot
 from test_distributed_support import short_shot, write_shot
+
+from agent.simulate import run_shot
+from studio.metrics import compute_metrics
 
 
 def skyrail(*args, timeout=180):

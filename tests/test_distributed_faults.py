@@ -1,4 +1,6 @@
-"""Faults with real processes and real Zenoh on loopback: a killed or hung agent, a killed coordinator, a restarted router, garbage on every key.
+"""Faults with real processes and real Zenoh on loopback.
+
+A killed or hung agent, a killed coordinator, a restarted router, garbage on every key.
 
 Each test runs router, scene, two agents and the coordinator (real time: a tick every 50 ms of
 wall time, which keeps the CPU load of the machine bounded) and watches the run through a plain
@@ -14,10 +16,10 @@ import time
 import msgspec
 import pytest
 import zenoh
+from test_distributed_support import System, short_shot
 
 from protocol import messages as m
 from protocol.zenoh_glue import request, zenoh_config
-from test_distributed_support import System, short_shot
 
 BUDGET = ["--budget", "0.04"]  # generous per-holder deadlines: these tests are about faults, not speed
 

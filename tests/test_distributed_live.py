@@ -1,4 +1,7 @@
-"""Live operator edits and the monitor during a real-time run, with real processes: ``skyrail set`` and ``skyrail monitor --once --json``."""
+"""Live operator edits and the monitor during a real-time run, with real processes.
+
+``skyrail set`` and ``skyrail monitor --once --json``.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +12,6 @@ import time
 
 import numpy as np
 import pytest
-
 from test_distributed_support import System, short_shot
 
 

@@ -15,9 +15,9 @@ import subprocess
 import time
 
 import pytest
+from test_distributed_support import short_shot, write_shot
 
 from studio.launcher import Cluster
-from test_distributed_support import short_shot, write_shot
 
 
 def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:

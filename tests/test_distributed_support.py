@@ -18,13 +18,13 @@ from typing import Any
 import msgspec
 import zenoh
 
-from protocol.runtime import ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext
+from helpers import wait_until
 from protocol import messages as m
 from protocol.keys import ShotKeys
+from protocol.runtime import ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext
 from protocol.shot import Event, FramingChange, builtin_shot, load_shot
 from protocol.zenoh_glue import zenoh_config
 from studio.launcher import Cluster, shot_to_toml
-from helpers import wait_until
 
 WAIT_ALIVE_S = 60.0
 

@@ -1,4 +1,7 @@
-"""The distributed runtime's pure pieces, without processes: command checks, event commands, wire extensions, shot files for children, the monitor's view."""
+"""The distributed runtime's pure pieces, without processes.
+
+Command checks, event commands, the token relay, wire extensions, shot files for children, the monitor's view.
+"""
 
 from __future__ import annotations
 
@@ -8,17 +11,17 @@ import msgspec
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_distributed_support import short_shot
 
-from agent.service import check_command
-from protocol.runtime import EXT_VERSION, ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext, encode_ext
+from agent.edits import check_command
 from protocol import messages as m
 from protocol.keys import ShotKeys
+from protocol.messages import event_commands
+from protocol.runtime import EXT_VERSION, ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext, encode_ext
 from protocol.shot import builtin_shot, builtin_shot_names, load_shot, loads_shot
 from studio.launcher import shot_to_toml
 from studio.monitor import MonitorView
-from studio.scene import event_commands
 from studio.setcmd import SetError, parse_points
-from test_distributed_support import short_shot
 
 SUBJECTS = ["alice", "bob"]
 
@@ -170,60 +173,111 @@ def test_monitor_view_follows_the_token_along_its_chain():
 
 
 # --------------------------------------------------------------------------- the agent's reading of the token traffic
-@pytest.fixture(scope="module")
+SHOT = "fig7"
+ORDER = ["cam1", "cam2", "cam3", "cam4"]
+
+
+@pytest.fixture
 def cam3():
-    import zenoh
+    from agent.relay import TokenRelay
 
-    from agent.service import Agent, AgentConfig
-    from helpers import shipped
+    return TokenRelay(SHOT, ORDER, "cam3")
 
-    return Agent(AgentConfig(shot=shipped("fig7-four-drones"), drone="cam3", zenoh=zenoh.Config()))
+
+def _turn(decision):
+    from agent.relay import Turn
+
+    return decision.token if isinstance(decision, Turn) else None
 
 
 def test_the_agent_takes_the_token_from_its_predecessors_done(cam3):
-    a = cam3
-    shot = a.keys.shot
-    tok = m.TokenMsg(shot=shot, tick=7, t=0.35, holder="cam1", seq=100, deadline_s=0.01, chain=["cam2", "cam3", "cam4"])
-    assert a._note_traffic(tok) is None                                        # not this drone's turn yet
-    assert a._note_traffic(m.TokenDoneMsg(holder="cam1", tick=7, seq=100)) is None  # cam2's
-    assert a._note_traffic(m.TokenDoneMsg(holder="cam2", tick=7, seq=99)) is None   # not the seq the chain gives
-    mine = a._note_traffic(m.TokenDoneMsg(holder="cam2", tick=7, seq=101))
+    from agent.relay import Prepare
+
+    r = cam3
+    tok = m.TokenMsg(shot=SHOT, tick=7, t=0.35, holder="cam1", seq=100, deadline_s=0.01, chain=["cam2", "cam3", "cam4"])
+    assert r.on_traffic(tok) == Prepare(7, 0.35, False)                      # its turn comes later this tick
+    assert r.on_traffic(m.TokenDoneMsg(holder="cam1", tick=7, seq=100)) is None  # cam2's
+    assert r.on_traffic(m.TokenDoneMsg(holder="cam2", tick=7, seq=99)) is None   # not the seq the chain gives
+    mine = _turn(r.on_traffic(m.TokenDoneMsg(holder="cam2", tick=7, seq=101)))
     assert (mine.holder, mine.tick, mine.t, mine.seq, mine.deadline_s, mine.chain) == ("cam3", 7, 0.35, 102, 0.01, ["cam4"])
     # the drones before it in this tick planned: their plans are waited for
-    assert a.handed["cam1"] == 7 and a.handed["cam2"] == 7 and "cam4" not in a.handed
+    assert r.handed["cam1"] == 7 and r.handed["cam2"] == 7 and "cam4" not in r.handed
     # the coordinator's explicit token for the same turn (sent when it skipped someone) is not a second turn
-    a._taken.append((7, 102))
-    again = m.TokenMsg(shot=shot, tick=7, t=0.35, holder="cam3", seq=102, deadline_s=0.01, chain=["cam4"])
-    before = a.counters.duplicate_tokens
-    assert a._note_traffic(again) is None and a.counters.duplicate_tokens == before + 1
+    again = m.TokenMsg(shot=SHOT, tick=7, t=0.35, holder="cam3", seq=102, deadline_s=0.01, chain=["cam4"])
+    assert r.on_traffic(again) is None and r.duplicates == 1
     # a token of another shot is nobody's
-    assert a._note_traffic(m.TokenMsg(shot="other", tick=9, holder="cam3", seq=1, deadline_s=0.01)) is None
+    assert r.on_traffic(m.TokenMsg(shot="other", tick=9, holder="cam3", seq=1, deadline_s=0.01)) is None
 
 
 def test_a_done_that_overtook_its_token_still_hands_it_on(cam3):
-    a = cam3
-    assert a._note_traffic(m.TokenDoneMsg(holder="cam2", tick=8, seq=105)) is None
-    tok = m.TokenMsg(shot=a.keys.shot, tick=8, t=0.4, holder="cam1", seq=104, deadline_s=0.01, chain=["cam2", "cam3"])
-    got = a._note_traffic(tok)
+    r = cam3
+    assert r.on_traffic(m.TokenDoneMsg(holder="cam2", tick=8, seq=105)) is None
+    tok = m.TokenMsg(shot=SHOT, tick=8, t=0.4, holder="cam1", seq=104, deadline_s=0.01, chain=["cam2", "cam3"])
+    got = _turn(r.on_traffic(tok))
     assert got is not None and got.holder == "cam3" and got.seq == 106 and got.chain == []
 
 
 def test_a_member_skipped_in_the_chain_cannot_hand_this_drone_a_second_turn(cam3):
-    a = cam3
-    shot = a.keys.shot
-    a._note_traffic(m.TokenMsg(shot=shot, tick=20, t=1.0, holder="cam1", seq=200, deadline_s=0.01,
-                               chain=["cam2", "cam3", "cam4"]))
+    r = cam3
+    r.on_traffic(m.TokenMsg(shot=SHOT, tick=20, t=1.0, holder="cam1", seq=200, deadline_s=0.01,
+                            chain=["cam2", "cam3", "cam4"]))
     # cam2's liveliness lapsed: after cam1's done the coordinator sends cam3 its token itself
-    assert a._note_traffic(m.TokenDoneMsg(holder="cam1", tick=20, seq=200)) is None
-    mine = a._note_traffic(m.TokenMsg(shot=shot, tick=20, t=1.0, holder="cam3", seq=201, deadline_s=0.01, chain=["cam4"]))
+    assert r.on_traffic(m.TokenDoneMsg(holder="cam1", tick=20, seq=200)) is None
+    mine = _turn(r.on_traffic(m.TokenMsg(shot=SHOT, tick=20, t=1.0, holder="cam3", seq=201, deadline_s=0.01,
+                                         chain=["cam4"])))
     assert mine is not None and mine.seq == 201
-    a._taken.append((20, 201))
     # cam2 was still running and hands on the token it was handed: not a second turn for cam3
-    assert a._note_traffic(m.TokenDoneMsg(holder="cam2", tick=20, seq=201)) is None
+    assert r.on_traffic(m.TokenDoneMsg(holder="cam2", tick=20, seq=201)) is None
+
+
+def test_a_token_is_served_only_once_ready_and_a_stale_one_never(cam3):
+    r = cam3
+    tok = m.TokenMsg(shot=SHOT, tick=3, t=0.15, holder="cam3", seq=5, deadline_s=0.01)
+    assert r.on_traffic(tok, ready=False) is None and r.clock_tick == 3   # noted, not served
+    assert _turn(r.on_traffic(m.TokenMsg(shot=SHOT, tick=4, t=0.2, holder="cam3", seq=6, deadline_s=0.01))) is not None
+    # a hand-over of tick 5 that comes only after the coordinator moved on to tick 6 is over
+    r.on_traffic(m.TokenMsg(shot=SHOT, tick=5, t=0.25, holder="cam2", seq=7, deadline_s=0.01, chain=["cam3"]))
+    r.on_traffic(m.TokenMsg(shot=SHOT, tick=6, t=0.3, holder="cam1", seq=9, deadline_s=0.01))
+    assert r.on_traffic(m.TokenDoneMsg(holder="cam2", tick=5, seq=7)) is None and r.stale == 1
 
 
 def test_a_coordinator_restarted_at_an_earlier_tick_is_followed(cam3):
-    a = cam3
-    a.clock_tick = 50
-    tok = m.TokenMsg(shot=a.keys.shot, tick=30, t=1.5, holder="cam3", seq=9, deadline_s=0.01)
-    assert a._note_traffic(tok) is tok and a.clock_tick == 30  # its token says where the shot is now
+    r = cam3
+    r.clock_tick = 50
+    tok = m.TokenMsg(shot=SHOT, tick=30, t=1.5, holder="cam3", seq=9, deadline_s=0.01)
+    assert _turn(r.on_traffic(tok)) is tok and r.clock_tick == 30  # its token says where the shot is now
+
+
+@given(st.integers(2, 5).flatmap(lambda n: st.tuples(st.permutations([f"d{i}" for i in range(n)]),
+                                                       st.lists(st.integers(0, 3), min_size=1, max_size=4),
+                                                       st.booleans())))
+def test_every_member_of_a_chain_plans_once_per_tick_in_chain_order(case):
+    """The ring's hand-over, drone to drone: whatever the chain, each drone plans once per tick, in the chain's order,
+    with the seq the chain gives it, and an explicit token the coordinator sends again for a turn is not a second one."""
+    from agent.relay import TokenRelay, Turn
+
+    chain, resends, early_done = case
+    relays = {name: TokenRelay(SHOT, sorted(chain), name) for name in chain}
+    for tick in range(3):
+        seq0 = 10 * tick
+        traffic = [m.TokenMsg(shot=SHOT, tick=tick, t=0.05 * tick, holder=chain[0], seq=seq0, deadline_s=0.01,
+                              chain=list(chain[1:]))]
+        if early_done and len(chain) > 2:
+            # in a peer mesh the first holder's done may reach the third drone before the token did
+            traffic.insert(0, m.TokenDoneMsg(holder=chain[0], tick=tick, seq=seq0))
+        turns: list[tuple[str, int]] = []
+        for _ in range(40 * len(chain)):   # bounded: a relay that takes a turn twice would loop forever
+            if not traffic:
+                break
+            msg = traffic.pop(0)
+            for name, r in relays.items():
+                d = r.on_traffic(msg)
+                if isinstance(d, Turn):
+                    turns.append((name, d.token.seq))
+                    traffic.append(m.TokenDoneMsg(holder=name, tick=tick, seq=d.token.seq))
+                    for k in resends:  # the coordinator re-sends someone's token of this tick
+                        if k < len(chain) and chain[k] == name:
+                            traffic.append(m.TokenMsg(shot=SHOT, tick=tick, t=0.05 * tick, holder=name,
+                                                      seq=seq0 + k, deadline_s=0.01, chain=list(chain[k + 1:])))
+        assert not traffic, f"the hand-over never settled: {turns[:12]}"
+        assert turns == [(name, seq0 + k) for k, name in enumerate(chain)]

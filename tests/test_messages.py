@@ -113,6 +113,7 @@ def test_plan_msg_rejects_inconsistent_shapes():
 
 
 def test_plan_conversion_from_and_to_planner_plan():
+    from agent.core import plan_from_msg
     from agent.mpcc.planner import Plan
 
     rng = np.random.default_rng(1)
@@ -120,7 +121,7 @@ def test_plan_conversion_from_and_to_planner_plan():
                 theta=np.linspace(0.0, 2.0, N + 1), radius_m=0.4, status="slack", slack_max=0.2, solve_ms=3.0)
     msg = PlanMsg.from_plan(plan, tick=25, dt=0.05)
     assert (msg.n, msg.nx, msg.nu, msg.tick, msg.dt) == (N, 10, 6, 25, 0.05)
-    back = decode(encode(msg), PlanMsg, "k", DecodeStats()).to_plan()
+    back = plan_from_msg(decode(encode(msg), PlanMsg, "k", DecodeStats()))
     assert isinstance(back, Plan)
     np.testing.assert_array_equal(back.states, plan.states)  # float64 on the wire: bit-exact
     np.testing.assert_array_equal(back.inputs, plan.inputs)

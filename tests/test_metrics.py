@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from agent.mpcc.model import NU, hover_state, input_bounds
+from agent.records import DroneTrace, FramingSetpoint, ShotLog
 from protocol.shot import Camera, Drone, Framing, Obstacle, Shot, Subject, Vehicle
 from studio.metrics import compute_metrics, write_metrics
 from studio.plots import write_pictures
-from studio.shotlog import DroneTrace, FramingSetpoint, ShotLog
 
 CAM = Camera()
 CENTRE = (CAM.cx / CAM.width, CAM.cy / CAM.height)  # the screen point of the optical axis

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from helpers import shot_from_toml
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -12,6 +11,7 @@ from agent.mpcc import camera, model
 from agent.mpcc.planner import Planner, SubjectPrediction
 from agent.mpcc.rail import Rail
 from bebop_bridge.twin import SimulatedDrone
+from helpers import shot_from_toml
 
 # One drone 4 m south of a standing actor, at the actor's height, looking north at her, on a
 # straight east-west rail through its own position.
@@ -51,7 +51,7 @@ def fly(shot, planner, x0, ticks):
 def test_hovering_drone_with_its_subject_framed_stays_put():
     shot = shot_from_toml(HOVER_SHOT)
     x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
-    planner = Planner(shot, "cam")
+    planner = Planner.for_shot(shot, "cam")
     drone, plans = fly(shot, planner, x0, 40)
     assert np.linalg.norm(drone.state[:3] - x0[:3]) < 0.05
     assert max(np.abs(p.u0).max() for p in plans) < 0.05
@@ -66,7 +66,7 @@ def test_framing_gradient_turns_the_camera_toward_an_off_centre_subject(side, si
     text = HOVER_SHOT.replace("path = [[0.0, 0.0, 0.0, 1.5]]", f"path = [[0.0, {-1.2 * side}, 0.0, 1.5]]")
     shot = shot_from_toml(text)
     x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
-    planner = Planner(shot, "cam")
+    planner = Planner.for_shot(shot, "cam")
     plan = planner.plan(0.0, x0, predictions(shot))
     heading_rate = plan.u0[model.U_YAW_RATE] + plan.u0[model.U_PAN_RATE]
     assert sign * heading_rate > 0.05   # counter-clockwise (left) is positive
@@ -81,7 +81,7 @@ def test_framing_gradient_turns_the_camera_toward_an_off_centre_subject(side, si
 def test_subject_below_the_axis_tilts_the_camera_down():
     text = HOVER_SHOT.replace("path = [[0.0, 0.0, 0.0, 1.5]]", "path = [[0.0, 0.0, 0.0, 0.3]]")
     shot = shot_from_toml(text)
-    planner = Planner(shot, "cam")
+    planner = Planner.for_shot(shot, "cam")
     plan = planner.plan(0.0, model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2), predictions(shot))
     assert plan.u0[model.U_TILT_RATE] < -0.05
 
@@ -126,7 +126,7 @@ def test_rail_is_arc_length_parametrised_and_through_its_points():
 
 def test_replacing_the_rail_keeps_the_solver_and_the_warm_start():
     shot = shot_from_toml(HOVER_SHOT)
-    planner = Planner(shot, "cam")
+    planner = Planner.for_shot(shot, "cam")
     x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
     planner.plan(0.0, x0, predictions(shot))
     solver = planner.solver
@@ -140,7 +140,7 @@ def test_replacing_the_rail_keeps_the_solver_and_the_warm_start():
 
 def test_solver_failure_falls_back_to_the_shifted_plan_then_to_hover():
     shot = shot_from_toml(HOVER_SHOT)
-    planner = Planner(shot, "cam")
+    planner = Planner.for_shot(shot, "cam")
     x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
     good = planner.plan(0.0, x0, predictions(shot))
     assert good.status == "ok"
@@ -162,7 +162,7 @@ def test_solver_failure_falls_back_to_the_shifted_plan_then_to_hover():
 
 def test_non_finite_measurement_never_reaches_the_inputs():
     shot = shot_from_toml(HOVER_SHOT)
-    planner = Planner(shot, "cam")
+    planner = Planner.for_shot(shot, "cam")
     x = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
     x[0] = np.nan
     plan = planner.plan(0.0, x, predictions(shot))
@@ -171,7 +171,7 @@ def test_non_finite_measurement_never_reaches_the_inputs():
 
 def test_landing_descends_and_stays_in_bounds():
     shot = shot_from_toml(HOVER_SHOT)
-    planner = Planner(shot, "cam")
+    planner = Planner.for_shot(shot, "cam")
     x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
     planner.plan(0.0, x0, predictions(shot))
     planner.land()
@@ -181,7 +181,7 @@ def test_landing_descends_and_stays_in_bounds():
 
 def test_framing_edit_moves_the_subject_on_screen():
     shot = shot_from_toml(HOVER_SHOT)
-    planner = Planner(shot, "cam")
+    planner = Planner.for_shot(shot, "cam")
     x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
     planner.set_framing("alice", screen=(0.3, 0.5))
     drone, _ = fly(shot, planner, x0, 50)
@@ -250,16 +250,16 @@ def test_prepare_then_finish_is_exactly_plan():
 
     shot = shipped("fig4-crossing")
     names = [d.name for d in shot.drones]
-    whole = {n: Planner(shot, n) for n in names}
-    split = {n: Planner(shot, n, solver=whole[n].solver) for n in names}
+    whole = {n: Planner.for_shot(shot, n) for n in names}
+    split = {n: Planner.for_shot(shot, n, solver=whole[n].solver) for n in names}
     states = {d.name: model.hover_state(d.start, d.yaw, d.gimbal_tilt) for d in shot.drones}
     plans_a, plans_b = {}, {}
     for k in range(6):
         t = k * shot.dt
         subj = predictions(shot, t)
-        plans_a = _crossing_step(shot, {n: (lambda n, t, x, nb: whole[n].plan(t, x, subj, nb)) for n in names},
+        plans_a = _crossing_step(shot, {n: (lambda n, t, x, nb, subj=subj: whole[n].plan(t, x, subj, nb)) for n in names},
                                  t, states, plans_a)
-        plans_b = _crossing_step(shot, {n: (lambda n, t, x, nb: split[n].finish(split[n].prepare(t, x, subj), nb))
+        plans_b = _crossing_step(shot, {n: (lambda n, t, x, nb, subj=subj: split[n].finish(split[n].prepare(t, x, subj), nb))
                                         for n in names}, t, states, plans_b)
         for n in names:
             assert plans_a[n].status == plans_b[n].status == "ok"
@@ -271,8 +271,8 @@ def test_prepare_then_finish_is_exactly_plan():
 def test_an_operator_edit_between_prepare_and_finish_is_not_lost():
     shot = shot_from_toml(HOVER_SHOT)
     x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
-    a, b = Planner(shot, "cam"), None
-    b = Planner(shot, "cam", solver=a.solver)
+    a, b = Planner.for_shot(shot, "cam"), None
+    b = Planner.for_shot(shot, "cam", solver=a.solver)
     for p in (a, b):
         p.plan(0.0, x0, predictions(shot))
     new_rail = [[-3.0, -5.0, 2.0], [3.0, -5.0, 2.0]]
@@ -291,7 +291,7 @@ def test_a_plan_a_few_ticks_old_is_moved_on_and_an_older_one_restarts_cold():
 
     shot = shot_from_toml(HOVER_SHOT)
     x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
-    p = Planner(shot, "cam")
+    p = Planner.for_shot(shot, "cam")
     p.plan(0.0, x0, predictions(shot))
     assert not p.prepare(0.05, x0, predictions(shot)).first
     late = p.prepare(MAX_WARM_SHIFT * shot.dt, x0, predictions(shot))

@@ -20,6 +20,7 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
+from agent.simulate import run_shot
 from protocol import messages as m
 from protocol.keys import ShotKeys
 from protocol.zenoh_glue import AsyncBridge, open_bridge, open_session, zenoh_config
@@ -28,7 +29,6 @@ from studio import replay as replay_mod
 from studio.foxglove_scene import TOPIC_ACTORS, TOPIC_DRONES, TOPIC_HORIZONS, TOPIC_RAILS, TOPIC_TF, pose_topic
 from studio.record import Recorder, record, write_shotlog_mcap
 from studio.replay import read_skyrail, replay
-from studio.sim import run_shot
 from tests.helpers import client_args, shot_from_toml
 
 WAIT = 5.0

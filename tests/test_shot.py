@@ -8,11 +8,10 @@ import tomllib
 
 import msgspec
 import pytest
-
-from agent.mpcc.rail import Rail
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from agent.mpcc.rail import Rail
 from protocol.shot import (
     Camera,
     Framing,

@@ -26,7 +26,6 @@ import zenoh
 
 from coordinator import router
 from helpers import await_until
-from studio.launcher import free_port
 from protocol import messages as m
 from protocol.keys import ShotKeys, name_of
 from protocol.zenoh_glue import (
@@ -42,6 +41,7 @@ from protocol.zenoh_glue import (
     request,
     zenoh_config,
 )
+from studio.launcher import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 K = ShotKeys.for_shot("glue test")

@@ -1,4 +1,4 @@
-"""The quadrotor-plus-gimbal model of the paper's Appendix B, written once for the planner and the simulated twin.
+"""The quadrotor-plus-gimbal model's layout: state and input vectors, their bounds, the model parameters.
 
 Frames and signs (the planner's world is z-up, yaw counter-clockwise from +x):
 
@@ -13,13 +13,12 @@ Frames and signs (the planner's world is z-up, yaw counter-clockwise from +x):
   (first-order attitude response ``d roll/dt = (gain*roll_cmd - roll)/tau`` identified for a
   Bebop 2, and body-frame linear drag in 1/s).
 
-Every function here accepts CasADi symbols as well as numbers, so the MPCC and the fake drone
-integrate the very same expressions (:data:`F_RK4`).
+CasADi-free, so that a link, a message or a report can be handled without the solver: the
+dynamics themselves (paper Appendix B) are in :mod:`agent.mpcc.dynamics`.
 """
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 
 NX = 10
@@ -36,64 +35,12 @@ STATE_NAMES = ("px", "py", "pz", "vx", "vy", "roll", "pitch", "yaw", "tilt", "pa
 INPUT_NAMES = ("vz", "roll_cmd", "pitch_cmd", "yaw_rate", "tilt_rate", "pan_rate")
 
 
-def ode(x, u, mp):
-    """Continuous-time dynamics dx/dt = f(x, u) (paper Eq. 13-14, with the identified Bebop 2 lag)."""
-    tau_r, tau_p, k_r, k_p, c_x, c_y = (mp[i] for i in range(NMP))
-    yaw = x[YAW]
-    cy, sy = ca.cos(yaw), ca.sin(yaw)
-    vx, vy = x[VX], x[VY]
-    # horizontal velocity in the yaw-only body frame
-    vbx = cy * vx + sy * vy
-    vby = -sy * vx + cy * vy
-    abx = GRAVITY * ca.tan(x[PITCH]) - c_x * vbx
-    aby = -GRAVITY * ca.tan(x[ROLL]) - c_y * vby
-    ax = cy * abx - sy * aby
-    ay = sy * abx + cy * aby
-    return ca.vertcat(
-        vx,
-        vy,
-        u[U_VZ],
-        ax,
-        ay,
-        (k_r * u[U_ROLL] - x[ROLL]) / tau_r,
-        (k_p * u[U_PITCH] - x[PITCH]) / tau_p,
-        u[U_YAW_RATE],
-        u[U_TILT_RATE],
-        u[U_PAN_RATE],
-    )
-
-
-def rk4(x, u, mp, dt):
-    """One classical Runge-Kutta step of length dt (input held constant over the step)."""
-    k1 = ode(x, u, mp)
-    k2 = ode(x + dt / 2 * k1, u, mp)
-    k3 = ode(x + dt / 2 * k2, u, mp)
-    k4 = ode(x + dt * k3, u, mp)
-    return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-
-def _make_step_function() -> ca.Function:
-    x = ca.SX.sym("x", NX)
-    u = ca.SX.sym("u", NU)
-    mp = ca.SX.sym("mp", NMP)
-    dt = ca.SX.sym("dt")
-    return ca.Function("F_rk4", [x, u, mp, dt], [rk4(x, u, mp, dt)], ["x", "u", "mp", "dt"], ["x_next"])
-
-
-F_RK4 = _make_step_function()
-
-
 def model_params(vehicle) -> np.ndarray:
     """The model-parameter vector ``mp`` from a shot's ``[vehicle]`` table."""
     return np.array(
         [vehicle.tau_roll, vehicle.tau_pitch, vehicle.gain_roll, vehicle.gain_pitch, vehicle.drag_x, vehicle.drag_y],
         dtype=float,
     )
-
-
-def step(x: np.ndarray, u: np.ndarray, mp: np.ndarray, dt_s: float) -> np.ndarray:
-    """Advance a numeric state by dt_s seconds under input u: the simulated twin's integrator."""
-    return np.asarray(F_RK4(x, u, mp, dt_s)).reshape(NX)
 
 
 def input_bounds(vehicle) -> tuple[np.ndarray, np.ndarray]:

@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
 from agent.mpcc import camera, model, problem
-from agent.mpcc.problem import GLOBAL, NU_BASE, NXA, THETA, THETA_DOT, U_PREV, Shape
+from agent.mpcc.problem import GLOBAL, NU_BASE, NXA, THETA, THETA_DOT, Shape
 from agent.mpcc.rail import Rail
 from agent.mpcc.solver import get_solver
 
@@ -227,34 +227,72 @@ class PassingRule:
         return total * scale[:, None]
 
 
-class Planner:
-    """The MPCC of one drone of a shot (paper Eq. 8, with Eq. 9 and 10 against the other drones)."""
+@dataclass(frozen=True)
+class PlannerConfig:
+    """What one drone's planner is told: its drone (rail, framing, radius, start), the scene's fixed parts, weights and limits.
 
-    def __init__(self, shot, drone_name: str, *, solver_kind: str = "rti", solver=None, on_compile=None):
-        self.shot = shot
+    The shot's parts are passed as they are (``protocol.shot`` records: read by attribute, the
+    planner imports nothing of the project); :meth:`from_shot` picks them out of a whole shot.
+    """
+
+    drone: Any                 # name, rail, closed, framing, radius, start, yaw, gimbal_tilt
+    others: tuple[str, ...]    # the other drones, in the shot's order
+    subjects: tuple[str, ...]
+    obstacles: tuple[Any, ...]  # center, radii
+    horizon: int
+    dt: float
+    camera: Any
+    vehicle: Any
+    weights: Any
+    solver: Any                # compiled, qp_iter_max, qp_tol
+    mutual_visibility: bool = True
+
+    @classmethod
+    def from_shot(cls, shot, drone_name: str) -> PlannerConfig:
         names = [d.name for d in shot.drones]
         if drone_name not in names:
             raise KeyError(f"unknown drone {drone_name!r} (shot has {', '.join(names)})")
-        self.drone = shot.drones[names.index(drone_name)]
-        self.name = drone_name
-        self.others = [n for n in names if n != drone_name]
-        self.subject_names = [s.name for s in shot.subjects]
-        self.shape = Shape(horizon=shot.horizon, subjects=len(shot.subjects), obstacles=len(shot.obstacles),
+        return cls(drone=shot.drones[names.index(drone_name)], others=tuple(n for n in names if n != drone_name),
+                   subjects=tuple(s.name for s in shot.subjects), obstacles=tuple(shot.obstacles),
+                   horizon=int(shot.horizon), dt=float(shot.dt), camera=shot.camera, vehicle=shot.vehicle,
+                   weights=shot.weights, solver=shot.solver, mutual_visibility=bool(shot.options.mutual_visibility))
+
+
+class Planner:
+    """The MPCC of one drone of a shot (paper Eq. 8, with Eq. 9 and 10 against the other drones).
+
+    ``compiler``: turns the QP model into compiled code (``agent.codegen``); without one the
+    planner evaluates CasADi's functions itself (no I/O in the planner: compiling and caching are
+    its caller's). ``solver``: a solver to share (planners of one shape can share one).
+    """
+
+    @classmethod
+    def for_shot(cls, shot, drone_name: str, **kwargs) -> Planner:
+        """The planner of `drone_name` in a whole shot (its :class:`PlannerConfig` picked out of it)."""
+        return cls(PlannerConfig.from_shot(shot, drone_name), **kwargs)
+
+    def __init__(self, config: PlannerConfig, *, solver_kind: str = "rti", solver=None, compiler=None):
+        self.config = config
+        self.drone = config.drone
+        self.name = config.drone.name
+        self.others = list(config.others)
+        self.subject_names = list(config.subjects)
+        self.shape = Shape(horizon=config.horizon, subjects=len(config.subjects), obstacles=len(config.obstacles),
                            neighbours=len(self.others))
         self.layout = problem.stage_layout(self.shape)
-        settings = shot.solver
+        settings = config.solver
         if solver is None:
             kwargs = {}
             if solver_kind == "rti":
-                kwargs = dict(compiled=settings.compiled, cache_dir=settings.cache_dir, qp_iter_max=settings.qp_iter_max,
-                              qp_tol=settings.qp_tol, on_compile=on_compile)
+                kwargs = dict(compiler=compiler if settings.compiled else None, qp_iter_max=settings.qp_iter_max,
+                              qp_tol=settings.qp_tol)
             solver = get_solver(self.shape, solver_kind, **kwargs)
         self.solver = solver
-        self.N = shot.horizon
-        self.dt = shot.dt
-        self.intrinsics = camera.intrinsics_of(shot.camera)
-        self.lbx, self.ubx = model.state_bounds(shot.vehicle)
-        self.lbu, self.ubu = model.input_bounds(shot.vehicle)
+        self.N = config.horizon
+        self.dt = config.dt
+        self.intrinsics = camera.intrinsics_of(config.camera)
+        self.lbx, self.ubx = model.state_bounds(config.vehicle)
+        self.lbu, self.ubu = model.input_bounds(config.vehicle)
         self.rail = Rail(self.drone.rail, closed=self.drone.closed)
         self.rail_version = 0
         self.edits = 0  # counts the operator's edits (rail, framing, land): a prepared step older than one is redone
@@ -319,7 +357,7 @@ class Planner:
 
     # ----- parameters -----------------------------------------------------------------
     def _global_params(self, descent: bool = False) -> np.ndarray:
-        sw, veh = self.shot.weights, self.shot.vehicle
+        sw, veh = self.config.weights, self.config.vehicle
         g = np.zeros(GLOBAL.size)
 
         def put(name, value):
@@ -343,13 +381,13 @@ class Planner:
         put("w_du", sw.input_rate)
         put("w_slack_lin", sw.slack_linear)
         put("w_slack_quad", sw.slack_quadratic)
-        put("w_vis", sw.visibility if self.shot.options.mutual_visibility and not descent else 0.0)
+        put("w_vis", sw.visibility if self.config.mutual_visibility and not descent else 0.0)
         put("margin", sw.margin)
         tx, ty = camera.half_fov_tans(self.intrinsics)
         put("tan_half_fov_x", tx)
         put("tan_half_fov_y", ty)
         put("mp", model.model_params(veh))
-        put("dt", self.shot.dt)
+        put("dt", self.config.dt)
         put("keep_right_m", KEEP_RIGHT_M)
         put("radius_m", self.drone.radius)
         put("max_speed", veh.max_speed)
@@ -388,7 +426,7 @@ class Planner:
             else:
                 P[:, L[f"framing{i}.ray"]] = (0.0, 0.0, 1.0)
                 P[:, L[f"framing{i}.distance"]] = 1.0
-        for i, ob in enumerate(self.shot.obstacles):
+        for i, ob in enumerate(self.config.obstacles):
             P[:, L[f"obstacle{i}.center"]] = ob.center
             P[:, L[f"obstacle{i}.radii"]] = ob.radii
             P[:, L[f"obstacle{i}.active"]] = 1.0
@@ -418,7 +456,7 @@ class Planner:
             P[:, L[f"neighbour{j}.collide"]] = 1.0 if nb.collide else 0.0
             engaged = np.zeros(N + 1)
             if nb.collide:
-                radius_sum = (self.drone.radius + radius_j) * (1 + self.shot.weights.margin)
+                radius_sum = (self.drone.radius + radius_j) * (1 + self.config.weights.margin)
                 offset, sense, engaged = self.passing.offsets(name, x_guess, nb.plan.states[idx], radius_sum,
                                                               share=0.5 if nb.reciprocal else 1.0)
                 passing.append(offset)
@@ -431,13 +469,13 @@ class Planner:
                 P[:, L[f"neighbour{j}.vis_theirs"]] = free * theirs
                 P[:, L[f"neighbour{j}.vis_mine"]] = 0.0 if nb.reciprocal else free * mine
         s0 = s0 + PassingRule.combine(passing)
-        clearance = (1 + self.shot.weights.margin) * DETOUR_CLEARANCE
+        clearance = (1 + self.config.weights.margin) * DETOUR_CLEARANCE
         tangent = own.tangent
         before = s0
-        for i, name in enumerate(self.subject_names):
+        for i in range(len(self.subject_names)):
             if P[0, L.index(f"subject{i}.active")] > 0:
                 s0 = detour(s0, tangent, P[:, L[f"subject{i}.pos"]], P[0, L[f"subject{i}.radii"]], clearance)
-        for ob in self.shot.obstacles:
+        for ob in self.config.obstacles:
             s0 = detour(s0, tangent, np.broadcast_to(np.asarray(ob.center, dtype=float), s0.shape), ob.radii, clearance)
         # flying round an obstacle or an actor on the rail comes first: the drone may be seen meanwhile (a camera
         # held back in front of a pillar by another's picture would stop its move)
@@ -456,7 +494,7 @@ class Planner:
         """Where this drone could be to clear a picture: along its rail within reach of theta, across it within the
         contour band."""
         reach = CLEAR_REACH_TIMED_M if self.drone.speed > 0 else CLEAR_REACH_FREE_M
-        return self.rail.around(theta, reach, 0.95 * self.shot.weights.contour_tolerance)
+        return self.rail.around(theta, reach, 0.95 * self.config.weights.contour_tolerance)
 
     def _clear_gate_for(self, name: str, which: str, clearable: bool) -> float:
         """The will to clear another drone's picture (or it out of mine), eased towards whether it can be done."""
@@ -509,7 +547,7 @@ class Planner:
                 theta_lb, theta_ub = 0.0, self.rail.length_m
             lx = np.concatenate([self.lbx, [theta_lb], self.lbu])
             ux = np.concatenate([self.ubx, [theta_ub], self.ubu])
-            vmax = self.shot.vehicle.max_speed
+            vmax = self.config.vehicle.max_speed
             lu = np.concatenate([self.lbu, [-vmax], np.zeros(nc)])
             uu = np.concatenate([self.ubu, [vmax], np.full(nc, np.inf)])
             lbw = self._pack(np.tile(lx, (N + 1, 1)), np.tile(lu, (N, 1)))
@@ -701,7 +739,7 @@ class Planner:
 
     @property
     def descent_mps(self) -> float:
-        return 0.5 * self.shot.vehicle.max_vz
+        return 0.5 * self.config.vehicle.max_vz
 
     def _landing_plan(self, t: float, x_m: np.ndarray) -> Plan:
         N = self.N

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 
 import casadi as ca
 
-from agent.mpcc import camera, model
+from agent.mpcc import camera, dynamics, model
 from agent.mpcc.layout import Layout
 
 THETA = model.NX            # index of theta in the augmented state
@@ -269,7 +269,7 @@ def build(shape: Shape) -> dict:
     for k in range(N):
         x, u, pk = xs[k], us[k], stage[k]
         w += [x, u]
-        x_next = ca.vertcat(model.rk4(x[:model.NX], u[:model.NU], mp, dt), x[THETA] + dt * u[THETA_DOT], u[:model.NU])
+        x_next = ca.vertcat(dynamics.rk4(x[:model.NX], u[:model.NU], mp, dt), x[THETA] + dt * u[THETA_DOT], u[:model.NU])
         cons.append(xs[k + 1] - x_next)
         res += _stage_residuals(shape, L, x, u, pk, g)
         rows = _collision_rows(shape, L, x, pk, g)

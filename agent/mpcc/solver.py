@@ -1,23 +1,16 @@
-"""Solvers for the MPCC: real-time-iteration SQP with HPIPM and a Gauss-Newton Hessian, compiled once and cached.
+"""Solvers for the MPCC: real-time-iteration SQP with HPIPM and a Gauss-Newton Hessian.
 
-The compiled form is CasADi's generated C for the NLP's functions, built with gcc into shared
-libraries under a cache folder keyed by a hash of everything it was built from (problem shape,
-the source of the problem modules, CasADi's version, compiler flags). A second start loads the
-libraries in milliseconds. The baseline is CasADi with IPOPT, default options, nothing compiled.
+The QP's data come from one CasADi function of the built problem; given a ``compiler`` (the
+caller's: :class:`agent.codegen.SolverCache` builds it into C and caches it on disk) the solver
+evaluates the compiled form, else CasADi's own. No I/O here. The baseline is CasADi with IPOPT,
+default options, nothing compiled.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
-import os
-import shutil
-import subprocess
-import tempfile
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -26,29 +19,6 @@ from agent.mpcc import problem
 from agent.mpcc.problem import NXA, Shape
 
 log = logging.getLogger(__name__)
-
-CFLAGS = ("-O1", "-fPIC", "-shared")
-_SOURCES = ("model.py", "camera.py", "layout.py", "problem.py", "solver.py")
-
-
-def default_cache_dir() -> Path:
-    """``$SKYRAIL_CACHE`` or ``$XDG_CACHE_HOME/skyrail`` or ``~/.cache/skyrail``."""
-    env = os.environ.get("SKYRAIL_CACHE")
-    if env:
-        return Path(env)
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(base) / "skyrail"
-
-
-def build_key(shape: Shape, kind: str) -> str:
-    """Hash of what a compiled solver is built from."""
-    h = hashlib.sha256()
-    h.update(json.dumps({"shape": shape.as_dict(), "kind": kind, "casadi": ca.__version__, "cflags": CFLAGS}).encode())
-    here = Path(__file__).parent
-    for name in _SOURCES:
-        h.update((here / name).read_bytes())
-    return h.hexdigest()[:20]
-
 
 @dataclass
 class SolveResult:
@@ -75,32 +45,19 @@ class RtiSolver:
 
     kind = "rti-hpipm-gn-qp"
 
-    def __init__(self, shape: Shape, *, compiled: bool = True, cache_dir: Path | None = None,
-                 qp_iter_max: int = 50, qp_tol: float = 1e-4, on_compile=None):
+    def __init__(self, shape: Shape, nlp: dict | None = None, *, compiler=None, qp_iter_max: int = 50,
+                 qp_tol: float = 1e-4):
         self.shape = shape
         self.build_s = 0.0
         self.compile_s = 0.0
         self.cache_hit = False
         t0 = time.perf_counter()
-        nlp = problem.build(shape)
+        nlp = nlp if nlp is not None else problem.build(shape)   # the built problem, or built here
         self.nlp = nlp
         qp_model = problem.qp_model_function(nlp)
-        if compiled:
-            key = build_key(shape, self.kind)
-            folder = Path(cache_dir or default_cache_dir()) / f"solver-{key}"
-            so = folder / "qp_model.so"
-            if not so.exists():
-                if on_compile is not None:
-                    on_compile(shape)
-                tc = time.perf_counter()
-                _compile_into(folder, [("qp_model", qp_model)])
-                self.compile_s = time.perf_counter() - tc
-                log.info("compiled the solver for %s in %.1f s into %s", shape, self.compile_s, folder)
-                if on_compile is not None and hasattr(on_compile, "done"):
-                    on_compile.done(shape, self.compile_s, folder)
-            else:
-                self.cache_hit = True
-            self.model = ca.external("qp_model", str(so))
+        if compiler is not None:
+            built = compiler(shape, self.kind, "qp_model", qp_model)
+            self.model, self.compile_s, self.cache_hit = built.function, built.compile_s, built.cache_hit
         else:
             self.model = qp_model
         N, nrows = shape.horizon, shape.n_path_rows
@@ -138,12 +95,12 @@ class IpoptSolver:
 
     kind = "ipopt-default"
 
-    def __init__(self, shape: Shape, **_):
+    def __init__(self, shape: Shape, nlp: dict | None = None, **_):
         self.shape = shape
         self.cache_hit = False
         self.compile_s = 0.0
         t0 = time.perf_counter()
-        nlp = problem.build(shape)
+        nlp = nlp if nlp is not None else problem.build(shape)   # the built problem, or built here
         self.nlp = nlp
         nlp_dict = {k: nlp[k] for k in ("x", "p", "f", "g")}
         self.solver = ca.nlpsol("S", "ipopt", nlp_dict, {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
@@ -163,40 +120,18 @@ class IpoptSolver:
         return SolveResult(w, ok, status, dt)
 
 
-def _compile_into(folder: Path, functions) -> None:
-    """Generate C for each CasADi function and build <name>.so into folder, atomically."""
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    cc = shutil.which("gcc") or shutil.which("cc")
-    if cc is None:
-        raise RuntimeError("no C compiler (gcc or cc) found to compile the solver; set [solver] compiled = false")
-    tmp = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent))
-    try:
-        for name, function in functions:
-            gen = ca.CodeGenerator(f"{name}.c")
-            gen.add(function)
-            c_file = gen.generate(str(tmp) + os.sep)
-            subprocess.run([cc, *CFLAGS, c_file, "-o", str(tmp / f"{name}.so"), "-lm"], check=True,
-                           capture_output=True)
-        try:
-            os.replace(tmp, folder)  # atomic when folder does not exist yet
-        except OSError:
-            if not folder.exists():
-                raise
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
-
-
 _SOLVERS: dict[tuple, object] = {}
 
 
+_PROBLEMS: dict[Shape, dict] = {}
+
+
 def get_solver(shape: Shape, kind: str = "rti", **kwargs):
-    """A solver for this shape, built once per process and shared by every planner of that shape."""
-    key = (shape, kind, tuple(sorted((k, str(v)) for k, v in kwargs.items() if k != "on_compile")))
+    """A solver for this shape, built once per process and shared by every planner of that shape (the problem too)."""
+    key = (shape, kind, tuple(sorted((k, repr(v)) for k, v in kwargs.items())))
     if key not in _SOLVERS:
+        if shape not in _PROBLEMS:
+            _PROBLEMS[shape] = problem.build(shape)
         cls = RtiSolver if kind == "rti" else IpoptSolver
-        _SOLVERS[key] = cls(shape, **kwargs)
+        _SOLVERS[key] = cls(shape, _PROBLEMS[shape], **kwargs)
     return _SOLVERS[key]
-
-
-

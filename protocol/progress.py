@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import sys
 import time
+from typing import Any, TextIO
 
 
 class ProgressBar:
     """``[#######.....]  120/400 ticks  85 ticks/s`` on a terminal; a line every quarter otherwise."""
 
-    def __init__(self, label: str, total: int, stream=None, width: int = 30, unit: str = "ticks"):
+    def __init__(self, label: str, total: int, stream: TextIO | None = None, width: int = 30, unit: str = "ticks"):
         self.label = label
         self.unit = unit
         self.total = max(1, int(total))
@@ -54,18 +55,18 @@ class _CompileNotice:
     def __init__(self, stream):
         self.stream = stream
 
-    def __call__(self, shape) -> None:
+    def __call__(self, shape: Any) -> None:
         self.stream.write(
             f"compiling the MPCC solver for horizon {shape.horizon}, {shape.subjects} subject(s), "
             f"{shape.obstacles} obstacle(s), {shape.neighbours} other drone(s) (first run only, 10-30 s)...\n"
         )
         self.stream.flush()
 
-    def done(self, shape, seconds: float, folder) -> None:
+    def done(self, shape: Any, seconds: float, folder: Any) -> None:
         self.stream.write(f"compiled in {seconds:.1f} s; cached in {folder}\n")
         self.stream.flush()
 
 
-def compile_notice(stream=None) -> _CompileNotice:
+def compile_notice(stream: TextIO | None = None) -> _CompileNotice:
     """A callback for the solver: says that a first build compiles, and how long it took."""
     return _CompileNotice(stream or sys.stderr)

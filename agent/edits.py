@@ -1,0 +1,78 @@
+"""The operator's live edits of a drone's shot (``skyrail set``, a shot's ``[[events]]``): checked and applied in one place.
+
+:func:`check_command` says why a command cannot be applied (or None); :func:`apply_command`
+applies one to a planner. The agent service and the in-process simulator both go through here,
+so an edit means the same thing whichever runs the shot.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from protocol.messages import FramingCmd, LandCmd, RailCmd
+
+__all__ = ["check_command", "apply_command", "command_kind"]
+
+_KINDS: dict[type, str] = {FramingCmd: "framing", RailCmd: "rail", LandCmd: "land"}
+
+
+def finite(values: Any) -> bool:
+    """Whether every value is a finite number."""
+    try:
+        return all(math.isfinite(float(v)) for v in values)
+    except (TypeError, ValueError):
+        return False
+
+
+def command_kind(cmd: Any) -> str | None:
+    """``"framing"``, ``"rail"`` or ``"land"``; None for anything else."""
+    return _KINDS.get(type(cmd))
+
+
+def check_command(cmd: Any, drone: str, subjects: list[str], verb: str | None = None) -> str | None:
+    """Why `cmd` cannot be applied to `drone` (a shot with `subjects`), or None if it can.
+
+    Refused: a command for another drone, or on another verb's key; a framing of an unknown
+    subject, a non-finite or off-image screen position (outside [0, 1]), a non-finite or
+    non-positive distance, a non-finite or negative weight; a rail with fewer than 2 points or a
+    non-finite coordinate.
+    """
+    kind = command_kind(cmd)
+    if kind is None:
+        return f"not an operator command ({type(cmd).__name__})"
+    if cmd.drone != drone:
+        return f"the command is for drone {cmd.drone!r}, this is {drone!r}"
+    if verb is not None and verb != kind:
+        return f"a {kind} command sent to the {verb} key"
+    if isinstance(cmd, FramingCmd):
+        if cmd.subject not in subjects:
+            return f"unknown subject {cmd.subject!r} (the shot has {', '.join(subjects) or 'no subjects'})"
+        if cmd.screen is not None:
+            if not finite(cmd.screen):
+                return f"screen position {list(cmd.screen)} is not finite"
+            if not all(0.0 <= float(s) <= 1.0 for s in cmd.screen):
+                return f"screen position {list(cmd.screen)} is outside the image ([0, 1] of width and height)"
+        if cmd.distance is not None and not (finite([cmd.distance]) and cmd.distance > 0):
+            return f"distance {cmd.distance} must be a positive number of metres"
+        if cmd.weight is not None and not (finite([cmd.weight]) and cmd.weight >= 0):
+            return f"weight {cmd.weight} must be a finite number >= 0"
+    elif isinstance(cmd, RailCmd):
+        if len(cmd.points) < 2:
+            return f"a rail needs at least 2 points, got {len(cmd.points)}"
+        for k, p in enumerate(cmd.points):
+            if not finite(p):
+                return f"rail point {k} {list(p)} is not finite"
+    return None
+
+
+def apply_command(planner: Any, cmd: Any) -> None:
+    """Apply a checked command to `planner`; a rail the planner cannot build raises ValueError and changes nothing."""
+    if isinstance(cmd, RailCmd):
+        planner.set_rail([tuple(map(float, p)) for p in cmd.points], closed=cmd.closed)
+    elif isinstance(cmd, FramingCmd):
+        planner.set_framing(cmd.subject, cmd.screen, cmd.distance, cmd.weight)
+    elif isinstance(cmd, LandCmd):
+        planner.land()
+    else:
+        raise TypeError(f"not an operator command ({type(cmd).__name__})")

@@ -1,0 +1,99 @@
+"""The in-process simulator: every drone of a shot flown by its own :class:`~agent.step.DroneLoop`, in one process, in lockstep.
+
+This is ``skyrail sim`` and the reference that the distributed run must reproduce. It is the
+agents' own closed-loop step, run one after the other over lockstep ``fake://`` links (the
+twins the agents fly in ``skyrail demo``). Each tick: due ``[[events]]`` are applied as the
+operator commands the scene service would send; the scripted actors are "measured" by motion
+capture; every drone takes its turn in the shot's order against the others' newest plans
+(consensus, priority or none); then every link is simulated to the end of the tick.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from agent.core import select_neighbours
+from agent.mpcc import model
+from agent.mpcc.planner import Plan
+from agent.records import DroneTrace, ShotLog
+from agent.step import DroneLoop
+from bebop_bridge.fake import FakeLink
+from protocol.messages import event_commands
+
+__all__ = ["run_shot"]
+
+log = logging.getLogger(__name__)
+
+
+def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], None] | None = None,
+             on_compile=None, noise_std: float = 0.0, seed: int = 0) -> ShotLog:
+    """Fly a whole shot in one process and return its log, measured on the twins' true states."""
+    dt = shot.dt
+    order = [d.name for d in shot.drones]
+    loops: dict[str, DroneLoop] = {}
+    for i, d in enumerate(shot.drones):
+        link = FakeLink(shot.vehicle, dt_s=dt, x0=model.hover_state(d.start, d.yaw, d.gimbal_tilt),
+                        noise_std=noise_std, seed=seed + i)
+        link.connect()
+        loops[d.name] = DroneLoop(shot, d.name, link, solver_kind=solver_kind, on_compile=on_compile)
+    log_ = ShotLog(shot.name, dt)
+    traces: dict[str, DroneTrace] = {}
+    for d in shot.drones:
+        tr = DroneTrace(d.name, d.radius)
+        tr.start(loops[d.name].link.true_state(), d.rail, d.closed)
+        traces[d.name] = tr
+        log_.drones.append(tr)
+    for s in shot.subjects:
+        log_.subjects[s.name] = [np.array(s.position(0.0))]
+    log_.times.append(0.0)
+    events = sorted(shot.events, key=lambda e: e.at)
+    next_event = 0
+    newest: dict[str, Plan] = {}
+    rail_version = {name: 0 for name in order}
+    try:
+        for i in range(shot.ticks):
+            t = i * dt
+            while next_event < len(events) and events[next_event].at <= t + 1e-9:
+                ev = events[next_event]
+                for verb, cmd in event_commands(ev, f"event-{next_event}"):
+                    reason = loops[ev.drone].apply(cmd, verb)
+                    if reason is not None:
+                        log.warning("event at %.2f s: %s refused the %s command: %s", ev.at, ev.drone, verb, reason)
+                next_event += 1
+            mocap = {s.name: s.position(t) for s in shot.subjects}
+            t_round = time.perf_counter()
+            turns = {}
+            for name in order:
+                lp = loops[name]
+                nb = select_neighbours(shot.options.coordination, order, name, newest,
+                                       mutual_visibility=shot.options.mutual_visibility)
+                obs, plan, plan_ms = lp.step(i, t, mocap, nb)
+                lp.fly(plan)
+                newest[name] = plan
+                turns[name] = (obs, plan, plan_ms, lp.setpoints(), lp.cost(obs, plan))
+            round_ms = (time.perf_counter() - t_round) * 1e3
+            log_.round_ms.append(round_ms)
+            if round_ms > dt * 1e3:
+                log_.missed_deadlines += 1
+            for name in order:
+                lp = loops[name]
+                obs, plan, plan_ms, setp, cost = turns[name]
+                x_next = lp.advance(i)
+                lp.predict(i)
+                rec = lp.record(obs, t, plan, setp, x_next=x_next, plan_ms=plan_ms, cost=cost)
+                traces[name].add(rec, rail_changed=rec.rail_version != rail_version[name], x_next=x_next)
+                rail_version[name] = rec.rail_version
+            log_.times.append((i + 1) * dt)
+            for s in shot.subjects:
+                log_.subjects[s.name].append(np.array(s.position((i + 1) * dt)))
+            if progress is not None:
+                progress(i + 1, shot.ticks)
+    finally:
+        for lp in loops.values():
+            lp.link.close()
+    log_.solver_failures = sum(lp.planner.failures for lp in loops.values())
+    return log_

@@ -1,0 +1,182 @@
+"""One drone's closed-loop step over its link: observe -> prepare -> finish -> fly -> advance -> predict -> record.
+
+The in-process simulator (:mod:`agent.simulate`) runs one :class:`DroneLoop` per drone in one
+process over lockstep ``fake://`` links; the agent service runs one behind Zenoh, over whatever
+link it was given. Both call the same methods in the same order, so ``skyrail sim`` and
+``skyrail demo`` make the same decisions by construction:
+
+1. :meth:`DroneLoop.observe`: this tick's subject measurements (in the shot's order) and the
+   link's state into the filters (predicted on to this tick first if ticks went by without a turn);
+2. :meth:`DroneLoop.prepare`: every planning step but the other drones' plans;
+3. :meth:`DroneLoop.finish`: the others' newest plans in, the plan out (the landing policy may land);
+4. :meth:`DroneLoop.fly`: the first input to the link;
+5. :meth:`DroneLoop.advance`: a lockstep link simulated to the end of the tick (a real one flies on);
+6. :meth:`DroneLoop.predict`: the filters one tick on;
+7. :meth:`DroneLoop.record`: the tick as a :class:`~agent.records.TurnRecord` for the report.
+
+Operator edits go through :meth:`DroneLoop.apply` (checked, then applied, between two steps).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from agent.core import DroneBrain
+from agent.edits import apply_command, check_command, command_kind
+from agent.mpcc.planner import Neighbour, Plan, Prepared
+from agent.records import FramingSetpoint, TurnRecord
+
+__all__ = ["DroneLoop", "Observation", "Setpoints", "MAX_CATCH_UP_TICKS"]
+
+MAX_CATCH_UP_TICKS = 40
+"""At most this many ticks of filter prediction to catch up with the shot clock after ticks without a turn."""
+
+
+def _vec3(p: Any) -> tuple[float, float, float]:
+    return (float(p[0]), float(p[1]), float(p[2]))
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a drone saw at the start of a tick: the subjects measured, the link's report, the true state (simulated only)."""
+
+    tick: int
+    seen: Mapping[str, Any]   # subject -> measured position (3,)
+    link_state: Any           # bebop_bridge.link.LinkState
+    x_true: np.ndarray | None
+
+    @property
+    def x(self) -> np.ndarray:
+        """The measured state."""
+        return np.asarray(self.link_state.x, dtype=float)
+
+
+@dataclass(frozen=True)
+class Setpoints:
+    """What the planner was asked to do during a tick (taken when it planned, before any later edit)."""
+
+    framing: tuple[FramingSetpoint, ...]
+    rail_version: int
+    rail: tuple[tuple[float, float, float], ...]
+    rail_closed: bool
+    failures: int
+
+
+class DroneLoop:
+    """One drone's brain (filters and MPCC) flying through a :class:`~bebop_bridge.link.DroneLink` (see the module docstring)."""
+
+    def __init__(self, shot: Any, name: str, link: Any, *, brain: DroneBrain | None = None, solver_kind: str = "rti",
+                 on_compile: Any = None) -> None:
+        self.shot = shot
+        self.name = name
+        self.link = link
+        self.dt = float(shot.dt)
+        self.brain = brain if brain is not None else DroneBrain(shot, name, solver_kind=solver_kind,
+                                                                on_compile=on_compile)
+        self.subjects = [s.name for s in shot.subjects]
+        drone = shot.drone(name)
+        self.rail_points: tuple[tuple[float, float, float], ...] = tuple(_vec3(p) for p in drone.rail)
+        self.filter_tick: int | None = None   # the tick the filters are predicted to
+        self.twin_tick: int | None = None     # the tick a lockstep link has been simulated to
+
+    @property
+    def planner(self):
+        return self.brain.planner
+
+    # ------------------------------------------------------------------ edits
+    def apply(self, cmd: Any, verb: str | None = None) -> str | None:
+        """Check and apply an operator command (between two steps); why it was refused, or None."""
+        reason = check_command(cmd, self.name, self.subjects, verb)
+        if reason is not None:
+            return reason
+        try:
+            apply_command(self.planner, cmd)
+        except (ValueError, KeyError) as exc:
+            return str(exc)
+        if command_kind(cmd) == "rail":
+            self.rail_points = tuple(_vec3(p) for p in cmd.points)
+        return None
+
+    # ------------------------------------------------------------------ the step
+    def observe(self, tick: int, seen: Mapping[str, Any]) -> Observation:
+        """This tick's measurements into the filters: the subjects in `seen` (name -> position), then the link's state."""
+        brain = self.brain
+        if self.filter_tick is not None and tick > self.filter_tick:
+            # ticks went by without a turn (a late round in real time, or this drone was skipped):
+            # keep the filters on the shot clock, as a drone planning every tick predicts them
+            for _ in range(min(tick - self.filter_tick, MAX_CATCH_UP_TICKS)):
+                brain.predict()
+            self.filter_tick = tick
+        for s in self.subjects:   # the shot's order, whatever order the measurements came in
+            p = seen.get(s)
+            if p is not None:
+                brain.observe_subject(s, p)
+        ls = self.link.state()
+        x_true = self.link.true_state()
+        brain.observe_self(ls.x)
+        return Observation(tick, dict(seen), ls, None if x_true is None else np.asarray(x_true, dtype=float))
+
+    def prepare(self, t: float) -> Prepared:
+        return self.brain.prepare(t)
+
+    def finish(self, prep: Prepared, neighbours: Mapping[str, Neighbour]) -> Plan:
+        return self.brain.finish(prep, dict(neighbours))
+
+    def fly(self, plan: Plan) -> None:
+        self.link.send_inputs(plan.u0)
+
+    def setpoints(self) -> Setpoints:
+        planner = self.planner
+        framing = tuple(FramingSetpoint(s, tuple(g.screen), g.distance_m, g.weight) for s, g in planner.framing.items())
+        return Setpoints(framing, int(planner.rail_version), self.rail_points, bool(planner.rail.closed),
+                         int(planner.failures))
+
+    def cost(self, obs: Observation, plan: Plan) -> float:
+        """The stage cost of the true state (the measured one for a real drone) and the input flown: the closed-loop cost."""
+        return float(self.planner.stage_cost(obs.x_true if obs.x_true is not None else obs.x, plan.u0))
+
+    def advance(self, tick: int) -> np.ndarray | None:
+        """A lockstep link simulated to the end of `tick` (a real-time one flies on by itself); its true state then."""
+        link = self.link
+        if link.realtime:
+            return None
+        if self.twin_tick is None:
+            self.twin_tick = tick
+        steps = tick + 1 - self.twin_tick
+        if steps > 0:
+            link.wait(steps * self.dt)
+            self.twin_tick = tick + 1
+        x = link.true_state()
+        return None if x is None else np.asarray(x, dtype=float)
+
+    def predict(self, tick: int) -> None:
+        """The filters one tick on, to ``tick + 1``."""
+        self.brain.predict()
+        self.filter_tick = tick + 1
+
+    def record(self, obs: Observation, t: float, plan: Plan, setpoints: Setpoints, *, x_next: Any, plan_ms: float,
+               cost: float, turn_ms: float = 0.0, neighbour_ticks: Mapping[str, int] | None = None,
+               token_at: float = 0.0, done_at: float = 0.0) -> TurnRecord:
+        u = np.asarray(plan.u0, dtype=float)
+        return TurnRecord(
+            drone=self.name, tick=obs.tick, t=float(t), x_meas=obs.x, x_true=obs.x_true,
+            x_next=None if x_next is None else np.asarray(x_next, dtype=float),
+            u=u.copy(), u_commanded=u.copy() if plan.u0_commanded is None else np.asarray(plan.u0_commanded, dtype=float),
+            status=plan.status, slack_max=float(plan.slack_max), solve_ms=float(plan.solve_ms), plan_ms=float(plan_ms),
+            cost=float(cost), framing=setpoints.framing, rail_version=setpoints.rail_version, rail=setpoints.rail,
+            rail_closed=setpoints.rail_closed, qp_converged=bool(plan.qp_converged), plan=plan.positions.copy(),
+            turn_ms=float(turn_ms), neighbour_ticks=dict(neighbour_ticks or {}), mocap_seen=tuple(sorted(obs.seen)),
+            token_at=float(token_at), done_at=float(done_at))
+
+    def step(self, tick: int, t: float, seen: Mapping[str, Any],
+             neighbours: Mapping[str, Neighbour]) -> tuple[Observation, Plan, float]:
+        """Observe, prepare and finish in one go (no other drone plans in between); the plan and what the record needs."""
+        obs = self.observe(tick, seen)
+        t0 = time.perf_counter()
+        plan = self.finish(self.prepare(t), neighbours)
+        return obs, plan, (time.perf_counter() - t0) * 1e3

@@ -1,0 +1,79 @@
+"""The closed-loop step (agent/step.py) over a real fake:// link, the edits it applies, and the report it makes of a turn."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agent import reporting
+from agent.core import select_neighbours
+from agent.mpcc import model
+from agent.step import DroneLoop
+from bebop_bridge.link import open_link
+from helpers import shipped
+from protocol.messages import FramingCmd, LandCmd, RailCmd
+
+
+@pytest.fixture(scope="module")
+def shot():
+    return shipped("demo")
+
+
+def _loop(shot, name="cam1"):
+    d = shot.drone(name)
+    link = open_link("fake://", shot.vehicle, dt_s=shot.dt, x0=model.hover_state(d.start, d.yaw, d.gimbal_tilt))
+    link.connect()
+    return DroneLoop(shot, name, link)
+
+
+def test_one_turn_observes_plans_flies_and_records_the_true_states(shot):
+    lp = _loop(shot)
+    seen = {s.name: s.position(0.0) for s in shot.subjects}
+    obs = lp.observe(0, seen)
+    x0 = lp.link.true_state()
+    np.testing.assert_array_equal(obs.x_true, x0)
+    plan = lp.finish(lp.prepare(0.0), select_neighbours("consensus", [d.name for d in shot.drones], "cam1", {}))
+    assert plan.status == "ok" and np.all(np.isfinite(plan.u0))
+    lp.fly(plan)
+    setpoints, cost = lp.setpoints(), lp.cost(obs, plan)
+    x1 = lp.advance(0)
+    lp.predict(0)
+    assert lp.filter_tick == 1 and lp.twin_tick == 1
+    np.testing.assert_array_equal(x1, lp.link.true_state())   # the link flew the tick
+    assert not np.allclose(x1, x0)                              # and the drone moved under the planned input
+    rec = lp.record(obs, 0.0, plan, setpoints, x_next=x1, plan_ms=1.0, cost=cost)
+    assert (rec.drone, rec.tick, rec.rail_version, rec.mocap_seen) == ("cam1", 0, 0, tuple(sorted(seen)))
+    np.testing.assert_array_equal(rec.u, plan.u0)
+    assert rec.plan.shape == (shot.horizon + 1, 3) and cost >= 0.0
+    stats = reporting.stats_msg(shot, rec, obs, setpoints, {})
+    assert stats.framing_px is not None and stats.min_subject_clearance > 1.0 and stats.min_drone_separation_m is None
+    lp.link.close()
+
+
+def test_edits_are_checked_then_applied_in_one_place(shot):
+    lp = _loop(shot)
+    subject = shot.subjects[0].name
+    assert "unknown subject" in lp.apply(FramingCmd(drone="cam1", subject="nobody", request_id="r1"))
+    assert "for drone 'cam2'" in lp.apply(LandCmd(drone="cam2", request_id="r2"))
+    assert "at least 2 points" in lp.apply(RailCmd(drone="cam1", points=[(0.0, 0.0, 1.5)], request_id="r3"))
+    assert "rail command sent to the land key" in lp.apply(RailCmd(drone="cam1", points=[(0, 0, 1), (1, 0, 1)],
+                                                                   request_id="r4"), "land")
+    assert lp.setpoints().rail_version == 0   # nothing refused changed anything
+    new_rail = [(0.0, 0.0, 1.5), (2.0, 1.0, 1.6), (4.0, 0.0, 1.5)]
+    assert lp.apply(RailCmd(drone="cam1", points=new_rail, request_id="r5")) is None
+    assert lp.apply(FramingCmd(drone="cam1", subject=subject, screen=(0.3, 0.4), distance=3.0, request_id="r6")) is None
+    sp = lp.setpoints()
+    assert sp.rail_version == 1 and sp.rail == tuple(new_rail)
+    assert {f.subject: (f.screen, f.distance_m) for f in sp.framing}[subject] == ((0.3, 0.4), 3.0)
+    assert lp.apply(LandCmd(drone="cam1", request_id="r7")) is None and lp.planner.landing
+    lp.link.close()
+
+
+def test_ticks_without_a_turn_keep_the_filters_on_the_shot_clock(shot):
+    lp = _loop(shot)
+    seen = {s.name: s.position(0.0) for s in shot.subjects}
+    lp.observe(0, seen)
+    lp.predict(0)
+    lp.observe(5, {})          # skipped for four ticks: predicted on to tick 5 first
+    assert lp.filter_tick == 5
+    lp.link.close()
