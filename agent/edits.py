@@ -8,9 +8,11 @@ so an edit means the same thing whichever runs the shot.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 from protocol.messages import FramingCmd, LandCmd, RailCmd
+from protocol.shot import MAX_RAIL_POINTS, rail_outside
 
 __all__ = ["check_command", "apply_command", "command_kind"]
 
@@ -30,13 +32,15 @@ def command_kind(cmd: Any) -> str | None:
     return _KINDS.get(type(cmd))
 
 
-def check_command(cmd: Any, drone: str, subjects: list[str], verb: str | None = None) -> str | None:
+def check_command(cmd: Any, drone: str, subjects: list[str], verb: str | None = None,
+                  volume: tuple[Sequence[float], Sequence[float]] | None = None) -> str | None:
     """Why `cmd` cannot be applied to `drone` (a shot with `subjects`), or None if it can.
 
     Refused: a command for another drone, or on another verb's key; a framing of an unknown
     subject, a non-finite or off-image screen position (outside [0, 1]), a non-finite or
-    non-positive distance, a non-finite or negative weight; a rail with fewer than 2 points or a
-    non-finite coordinate.
+    non-positive distance, a non-finite or negative weight; a rail with fewer than 2 points, a
+    non-finite coordinate, more than ``protocol.shot.MAX_RAIL_POINTS`` points or a point outside
+    the flight `volume` (``(min, max)`` corners: the shot's :meth:`~protocol.shot.Shot.flight_volume`).
     """
     kind = command_kind(cmd)
     if kind is None:
@@ -60,9 +64,13 @@ def check_command(cmd: Any, drone: str, subjects: list[str], verb: str | None = 
     elif isinstance(cmd, RailCmd):
         if len(cmd.points) < 2:
             return f"a rail needs at least 2 points, got {len(cmd.points)}"
+        if len(cmd.points) > MAX_RAIL_POINTS:
+            return f"a rail has at most {MAX_RAIL_POINTS} points, got {len(cmd.points)}"
         for k, p in enumerate(cmd.points):
             if not finite(p):
                 return f"rail point {k} {list(p)} is not finite"
+        if volume is not None:
+            return rail_outside(cmd.points, *volume)
     return None
 
 

@@ -272,7 +272,7 @@ class Agent:
             return self.keys.cmd(self.name, reply_verb), encode(CmdReply(request_id="", drone=self.name,
                                                                           applied=False, reason=reason))
         kind = command_kind(cmd)
-        reason = check_command(cmd, self.name, self.subjects, verb)
+        reason = check_command(cmd, self.name, self.subjects, verb, self.shot.flight_volume())
         if reason is None:
             reason = await asyncio.to_thread(self._apply_between_turns, cmd, verb)
         if reason is None:

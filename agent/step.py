@@ -79,6 +79,7 @@ class DroneLoop:
         self.brain = brain if brain is not None else DroneBrain(shot, name, solver_kind=solver_kind,
                                                                 on_compile=on_compile)
         self.subjects = [s.name for s in shot.subjects]
+        self.volume = shot.flight_volume()   # where an operator's rail may go
         drone = shot.drone(name)
         self.rail_points: tuple[tuple[float, float, float], ...] = tuple(_vec3(p) for p in drone.rail)
         self.filter_tick: int | None = None   # the tick the filters are predicted to
@@ -91,7 +92,7 @@ class DroneLoop:
     # ------------------------------------------------------------------ edits
     def apply(self, cmd: Any, verb: str | None = None) -> str | None:
         """Check and apply an operator command (between two steps); why it was refused, or None."""
-        reason = check_command(cmd, self.name, self.subjects, verb)
+        reason = check_command(cmd, self.name, self.subjects, verb, self.volume)
         if reason is not None:
             return reason
         try:

@@ -10,6 +10,7 @@ import os
 import pathlib
 import re
 import tomllib
+from collections.abc import Sequence
 from typing import Annotated, Any, Literal
 
 import msgspec
@@ -225,6 +226,20 @@ class Weights(msgspec.Struct, **_BASE):
     margin: NonNegative = 0.05
 
 
+class Bounds(msgspec.Struct, **_BASE):
+    """The shot's flight volume: every rail (the shot's, an event's, an operator's) stays inside this box, in m."""
+
+    min: Vec3
+    max: Vec3
+
+
+BOUNDS_MARGIN_M = 10.0
+"""The default flight volume: the box around everything the shot places (rails, starts, actors' paths,
+obstacles), this much wider on every horizontal side, and the vehicle's altitude band."""
+MAX_RAIL_POINTS = 1000
+"""The most points a rail may have (an operator's edit, an event or the shot's own)."""
+
+
 class SolverSettings(msgspec.Struct, **_BASE):
     compiled: bool = True
     qp_iter_max: Annotated[int, Meta(ge=1, le=1000)] = 50
@@ -248,11 +263,25 @@ class Shot(msgspec.Struct, **_BASE):
     vehicle: Vehicle = msgspec.field(default_factory=Vehicle)
     weights: Weights = msgspec.field(default_factory=Weights)
     solver: SolverSettings = msgspec.field(default_factory=SolverSettings)
+    bounds: Bounds | None = None   # default: see flight_volume()
 
     @property
     def ticks(self) -> int:
         """Number of sampling periods in the shot."""
         return round(self.duration / self.dt)
+
+    def flight_volume(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """``(min, max)`` corners of the box every rail stays in: ``[bounds]`` if given, else the default
+        (:data:`BOUNDS_MARGIN_M` around what the shot places, z within the vehicle's ``[z_min, z_max]``)."""
+        if self.bounds is not None:
+            lo, hi = self.bounds.min, self.bounds.max
+            return (float(lo[0]), float(lo[1]), float(lo[2])), (float(hi[0]), float(hi[1]), float(hi[2]))
+        pts = [p for d in self.drones for p in d.rail] + [p for e in self.events if e.rail for p in e.rail]
+        pts += [w[1:] for s in self.subjects for w in s.path] + [o.center for o in self.obstacles]
+        xs, ys = [float(p[0]) for p in pts], [float(p[1]) for p in pts]
+        m = BOUNDS_MARGIN_M
+        return ((min(xs) - m, min(ys) - m, float(self.vehicle.z_min)),
+                (max(xs) + m, max(ys) + m, float(self.vehicle.z_max)))
 
     def subject(self, name: str) -> Subject:
         """The subject called `name` (KeyError if none)."""
@@ -393,6 +422,13 @@ def validate(shot: Shot, source: str = "<string>") -> Shot:
     if not v.z_min < v.z_max:
         raise ShotError(source, "vehicle.z_min", f"must be less than z_max ({v.z_max!r}), got {v.z_min!r}")
 
+    if shot.bounds is not None:
+        lo, hi = shot.bounds.min, shot.bounds.max
+        for k, axis in enumerate("xyz"):
+            if not lo[k] < hi[k]:
+                raise ShotError(source, f"bounds.min[{k}]", f"must be less than bounds.max[{k}] ({hi[k]!r}) ({axis}), "
+                                                           f"got {lo[k]!r}")
+
     subjects: list[str] = []
     for i, s in enumerate(shot.subjects):
         _check_key_name(s.name, f"subjects[{i}].name", source)
@@ -436,6 +472,13 @@ def validate(shot: Shot, source: str = "<string>") -> Shot:
             _check_rail(e.rail, f"events[{i}].rail", source, e.closed)
         if e.framing is not None:
             _check_framing(e.framing, subjects, f"events[{i}].framing", source)
+    lo, hi = shot.flight_volume()
+    rails = [(f"drones[{i}].rail", d.rail) for i, d in enumerate(shot.drones)]
+    rails += [(f"events[{i}].rail", e.rail) for i, e in enumerate(shot.events) if e.rail is not None]
+    for key, rail in rails:
+        why = rail_outside(rail, lo, hi)
+        if why is not None:
+            raise ShotError(source, key, why)
     return shot
 
 
@@ -498,3 +541,14 @@ def resolve_shot(arg: str | None) -> Shot:
     if not os.path.isfile(arg) and not arg.endswith(".toml") and arg in builtin_shot_names():
         return load_shot(builtin_shot(arg))
     return load_shot(arg)
+
+
+def rail_outside(points: Sequence[Sequence[float]], lo: Sequence[float], hi: Sequence[float]) -> str | None:
+    """Why a rail may not be flown in the flight volume ``[lo, hi]`` (too many points, a point outside), or None."""
+    if len(points) > MAX_RAIL_POINTS:
+        return f"a rail has at most {MAX_RAIL_POINTS} points, got {len(points)}"
+    for k, p in enumerate(points):
+        if not all(lo[i] <= float(p[i]) <= hi[i] for i in range(3)):
+            box = f"[{lo[0]:g}, {hi[0]:g}] x [{lo[1]:g}, {hi[1]:g}] x [{lo[2]:g}, {hi[2]:g}]"
+            return f"rail point {k} {[float(v) for v in p]} is outside the shot's flight volume {box} m"
+    return None

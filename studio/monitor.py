@@ -33,6 +33,7 @@ from protocol import messages
 from protocol.keys import ShotKeys, parse
 from protocol.messages import DroneStateMsg, SolveStatsMsg, TokenDoneMsg, TokenMsg, TokenTraffic
 from protocol.runtime import ExtKeys, HealthMsg, decode_ext
+from protocol.shell import STOP_SIGNALS
 from protocol.zenoh_glue import AsyncBridge, SessionError, open_session
 
 __all__ = ["MonitorView", "add_arguments", "run"]
@@ -184,8 +185,18 @@ async def _watch(args: argparse.Namespace, out) -> int:
                 print(json.dumps(snap) if args.json else view.table(loop.time()), file=out, flush=True)
                 return 0
             tty = bool(getattr(out, "isatty", lambda: False)())
-            while True:
-                await asyncio.sleep(args.period)
+            stop = asyncio.Event()   # SIGINT/SIGTERM end the live view cleanly (exit 0), as every command's
+            for sig in STOP_SIGNALS:
+                try:
+                    loop.add_signal_handler(sig, stop.set)
+                except (RuntimeError, ValueError):  # not the main thread: only its caller ends it
+                    pass
+            while not stop.is_set():
+                try:
+                    await asyncio.wait_for(stop.wait(), args.period)
+                    break
+                except TimeoutError:
+                    pass
                 drain()
                 now = loop.time()
                 if args.json:
@@ -196,6 +207,7 @@ async def _watch(args: argparse.Namespace, out) -> int:
                     out.flush()
                 else:
                     print(view.table(now) + "\n", file=out, flush=True)
+            return 0
     finally:
         await asyncio.to_thread(session.close)
 

@@ -80,6 +80,8 @@ def test_a_live_rail_change_is_followed_within_a_few_ticks_without_a_solver_rebu
     (("rail", "--drone", "cam2", "--points", "0,0,nan 1,1,1"), "not finite"),
     (("rail", "--drone", "cam2", "--points", "0,0,2"), "at least 2 points"),
     (("rail", "--drone", "cam2", "--points", "0,0,2 1,1,2", "--closed"), "closed rail needs at least 3"),
+    (("rail", "--drone", "cam2", "--points", "0,0,2 1000,0,2"), "outside the shot's flight volume"),
+    (("rail", "--drone", "cam2", "--points", "0,0,2 1,1,-5"), "outside the shot's flight volume"),
 ])
 def test_a_refused_edit_exits_2_and_says_why(live, args, reason):
     r = skyrail("set", *args, "--shot", str(live.shot_path), "--connect", live.endpoint)

@@ -453,3 +453,28 @@ def test_names_that_cannot_be_zenoh_key_chunks_are_refused(name):
     with pytest.raises(ShotError) as info:
         loads_shot(text)
     assert info.value.key == "drones[0].name" and "Zenoh key" in info.value.problem
+
+
+# --------------------------------------------------------------------------- the flight volume
+def test_the_default_flight_volume_is_around_what_the_shot_places_and_the_altitude_band():
+    shot = loads_shot(MINIMAL)
+    (x0, y0, z0), (x1, y1, z1) = shot.flight_volume()
+    assert (x0, x1) == (-14.0, 14.0) and (z0, z1) == (shot.vehicle.z_min, shot.vehicle.z_max)
+    assert y0 <= -10.0 and y1 >= 10.0
+
+
+def test_a_bounds_table_is_the_flight_volume_and_rails_must_stay_in_it():
+    shot = loads_shot(MINIMAL + "\n[bounds]\nmin = [-5, -5, 0.5]\nmax = [5, 5, 4]\n")
+    assert shot.flight_volume() == ((-5.0, -5.0, 0.5), (5.0, 5.0, 4.0))
+    err = _err(MINIMAL + "\n[bounds]\nmin = [-3, -5, 0.5]\nmax = [5, 5, 4]\n")
+    assert err.key == "drones[0].rail" and "outside the shot's flight volume" in err.problem
+    err = _err(MINIMAL + "\n[bounds]\nmin = [5, -5, 0.5]\nmax = [-5, 5, 4]\n")
+    assert err.key == "bounds.min[0]"
+
+
+def test_a_rail_below_the_altitude_band_or_with_too_many_points_is_refused():
+    err = _err(_replace(MINIMAL, "rail = [[-4, 0, 2], [4, 0, 2]]", "rail = [[-4, 0, 2], [4, 0, -5]]"))
+    assert err.key == "drones[0].rail" and "point 1" in err.problem
+    many = ", ".join(f"[{-4 + 8 * k / 1000:.4f}, 0, 2]" for k in range(1001))
+    err = _err(_replace(MINIMAL, "rail = [[-4, 0, 2], [4, 0, 2]]", f"rail = [{many}]"))
+    assert "at most 1000 points" in err.problem

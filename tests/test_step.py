@@ -77,3 +77,17 @@ def test_ticks_without_a_turn_keep_the_filters_on_the_shot_clock(shot):
     lp.observe(5, {})          # skipped for four ticks: predicted on to tick 5 first
     assert lp.filter_tick == 5
     lp.link.close()
+
+
+def test_an_operators_rail_stays_in_the_flight_volume(shot):
+    lp = _loop(shot)
+    (x0, y0, _), (x1, y1, z1) = shot.flight_volume()
+    far = RailCmd(drone="cam1", points=[(0.0, 0.0, 1.5), (x1 + 1000.0, 0.0, 1.5)], request_id="r1")
+    assert "outside the shot's flight volume" in lp.apply(far)
+    under = RailCmd(drone="cam1", points=[(0.0, 0.0, 1.5), (1.0, 0.0, -5.0)], request_id="r2")
+    assert "outside" in lp.apply(under)
+    many = RailCmd(drone="cam1", points=[(x0 + (x1 - x0) * k / 1500, 0.5 * (y0 + y1), 1.5) for k in range(1500)],
+                   request_id="r3")
+    assert "at most 1000 points" in lp.apply(many)
+    assert lp.setpoints().rail_version == 0
+    lp.link.close()

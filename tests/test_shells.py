@@ -1,0 +1,62 @@
+"""The process-shell convention (protocol/shell.py) held by the long-running commands: SIGTERM and SIGINT stop them
+cleanly with exit 0, after they said they were serving."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from helpers import wait_until
+from studio.launcher import free_port
+
+
+def _spawn(*args: str) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "studio.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _first_line(proc: subprocess.Popen) -> str:
+    line = proc.stdout.readline()   # blocks until the command printed its first line (or died)
+    assert line, f"the command said nothing and exited {proc.poll()}: {proc.stderr.read()[-2000:]}"
+    return line
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_the_monitor_stops_with_exit_0_on_a_signal(router_ep, sig):
+    with _spawn("monitor", "--connect", router_ep, "--period", "0.1") as proc:
+        try:
+            assert "no drone alive" in _first_line(proc) + proc.stdout.readline()
+            proc.send_signal(sig)
+            assert proc.wait(timeout=20) == 0, proc.stderr.read()[-2000:]
+        finally:
+            proc.kill()
+
+
+@pytest.mark.parametrize("args", [
+    ("router", "--listen", "tcp/127.0.0.1:{port}"),
+    ("bebop-emulator", "--port", "0"),
+], ids=["router", "bebop-emulator"])
+def test_servers_stop_with_exit_0_on_sigterm(args):
+    port = free_port()
+    with _spawn(*(a.format(port=port) for a in args)) as proc:
+        try:
+            assert "listening on" in _first_line(proc)
+            proc.send_signal(signal.SIGTERM)
+            wait_until(lambda: proc.poll() is not None, 20, f"skyrail {args[0]} to exit after SIGTERM")
+            assert proc.returncode == 0, proc.stderr.read()[-2000:]
+        finally:
+            proc.kill()
+
+
+def test_a_test_that_hangs_fails_at_its_timeout_and_the_run_goes_on(tmp_path):
+    """pytest-timeout is wired (pyproject's [tool.pytest.ini_options] timeout): a hang is a failure, not a stuck CI."""
+    (tmp_path / "test_hang.py").write_text("import time\n\ndef test_hangs():\n    time.sleep(60)\n\n"
+                                           "def test_after():\n    assert True\n")
+    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--timeout", "2",
+                        "-o", "timeout_method=signal", str(tmp_path)], capture_output=True, text=True, timeout=120,
+                       cwd=tmp_path)
+    assert r.returncode == 1, r.stdout[-2000:]
+    assert "Timeout" in r.stdout and "1 failed, 1 passed" in r.stdout, r.stdout[-2000:]
