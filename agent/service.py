@@ -66,6 +66,7 @@ from protocol.messages import (
     CmdReply,
     Command,
     DroneStateMsg,
+    LandCmd,
     MocapMsg,
     PlanMsg,
     SolveStatsMsg,
@@ -106,6 +107,8 @@ CAUSAL_WAIT_LOCKSTEP_S = 0.5
 CAUSAL_WAIT_DT = 0.1
 """Real time: the same, as a fraction of dt."""
 SIMULATED_SCHEMES = ("fake", "bebop-emulator")
+LAND_CONFIRM_S = 25.0
+"""An operator's landing is answered once the drone confirms it, within this long (``skyrail set land`` waits 30 s)."""
 
 
 # --------------------------------------------------------------------------- commands
@@ -125,6 +128,7 @@ class AgentConfig:
     link_uri: str = "fake://"
     watchdog_s: float = WATCHDOG_S
     resume: bool = True
+    land_on_exit: bool = False   # stopped (SIGTERM, SIGINT): land the drone first; else it is left hovering
 
 
 @dataclass
@@ -273,7 +277,9 @@ class Agent:
                                                                           applied=False, reason=reason))
         kind = command_kind(cmd)
         reason = check_command(cmd, self.name, self.subjects, verb, self.shot.flight_volume())
-        if reason is None:
+        if reason is None and isinstance(cmd, LandCmd) and cmd.now:
+            reason = await asyncio.to_thread(self._land_now, cmd, verb)
+        elif reason is None:
             reason = await asyncio.to_thread(self._apply_between_turns, cmd, verb)
         if reason is None:
             self.counters.applied += 1
@@ -290,13 +296,27 @@ class Agent:
             self.turn_lock.release()
 
     def _close_link(self) -> None:
-        """Close the link once no turn uses it (a turn still running on a Zenoh thread gets 2 s to end)."""
+        """Close the link once no turn uses it (a turn still running on a Zenoh thread gets 2 s to end).
+
+        The drone is left hovering (a Bebop hovers when its PCMDs stop; the link commands hover
+        first), or landed with ``--land-on-exit``.
+        """
         locked = self.turn_lock.acquire(timeout=2.0)
         try:
+            if self.cfg.land_on_exit:
+                self._land_link()
+            else:
+                self._hover_link()
             self.link.close()
         finally:
             if locked:
                 self.turn_lock.release()
+
+    def _hover_link(self) -> None:
+        try:
+            self.link.hover()
+        except Exception as exc:  # noqa: BLE001 - closing anyway; the drone's own failsafe still holds
+            log.warning("%s: hover at exit failed: %s", self.name, exc)
 
     def _land_link(self) -> None:
         try:
@@ -304,6 +324,24 @@ class Agent:
             log.info("%s: landed", self.name)
         except Exception as exc:  # noqa: BLE001 - reported, the drone's own failsafe still holds
             log.error("%s: landing was not confirmed: %s", self.name, exc)
+
+    def _land_now(self, cmd: LandCmd, verb: str | None) -> str | None:
+        """An operator's landing: the planner leaves its rail and the link lands the drone now, whether or not a
+        coordinator hands out turns; why it could not (the drone did not confirm), or None once it has landed."""
+        with self.turn_lock:
+            if self.loop is None:
+                return "the agent is not ready yet (its link is not open)"
+            reason = self.loop.apply(cmd, verb)
+            if reason is not None:
+                return reason
+            self.landing_commanded = True   # a turn does not send the landing again
+            try:
+                self.link.land(timeout_s=LAND_CONFIRM_S)
+            except Exception as exc:  # noqa: BLE001 - LinkError, a link gone: the operator is told
+                log.error("%s: landing was not confirmed: %s", self.name, exc)
+                return f"the drone did not confirm the landing: {exc}"
+        log.info("%s: landed", self.name)
+        return None
 
     def _apply_between_turns(self, cmd: Any, verb: str | None = None) -> str | None:
         """Apply `cmd` when no turn runs (waits for the turn lock); why it could not be applied, or None."""
@@ -636,6 +674,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fake:// (default, a simulated twin), bebop://HOST[:PORT] or bebop-emulator://")
     parser.add_argument("--no-resume", action="store_true",
                         help="start a simulated twin at the shot's start even if the drone was reported elsewhere")
+    parser.add_argument("--land-on-exit", action="store_true",
+                        help="stopped by SIGTERM or SIGINT: land the drone first (default: leave it hovering)")
     add_zenoh_arguments(parser)
 
 
@@ -648,7 +688,8 @@ def config_from_args(args: argparse.Namespace, shot) -> AgentConfig:
         raise ValueError(f"--drone: unknown drone {args.drone!r} (the shot has {', '.join(names)})")
     parse_link_uri(args.link)  # LinkUriError (a ValueError) with one line
     zcfg = zenoh_config(mode=args.mode, connect=args.connect, listen=args.listen, config_file=args.config)
-    return AgentConfig(shot=shot, drone=args.drone, zenoh=zcfg, link_uri=args.link, resume=not args.no_resume)
+    return AgentConfig(shot=shot, drone=args.drone, zenoh=zcfg, link_uri=args.link, resume=not args.no_resume,
+                       land_on_exit=bool(args.land_on_exit))
 
 
 def main(cfg: AgentConfig) -> int:

@@ -285,10 +285,12 @@ class RailCmd(_Message, tag="cmd.rail", kw_only=True):
 
 
 class LandCmd(_Message, tag="cmd.land", kw_only=True):
-    """Land `drone` (``skyrail set land``)."""
+    """Land `drone`. ``now`` (``skyrail set land``): through its link at once, with or without a coordinator,
+    answered once the drone confirmed it; otherwise (a shot's event) the planner flies the descent in its turns."""
 
     drone: str
     request_id: str
+    now: bool = False
 
 
 def _vec3(p: Any) -> Vec3:

@@ -22,6 +22,9 @@ from protocol.messages import CmdReply, FramingCmd, LandCmd, RailCmd, decode, en
 __all__ = ["add_arguments", "build_command", "parse_points", "run"]
 
 EXIT_REFUSED = 2
+TIMEOUT_S = 2.0
+LAND_TIMEOUT_S = 30.0
+"""``set land`` is answered once the drone confirmed its landing (a Bebop descends at about 0.5 m/s)."""
 
 
 class SetError(ValueError):
@@ -53,7 +56,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     def common(p: argparse.ArgumentParser) -> None:
         p.add_argument("--drone", required=True, help="the drone whose agent applies the edit")
         p.add_argument("--shot", default=None, help="shot file, shipped shot name or shot name (default: any shot)")
-        p.add_argument("--timeout", type=float, default=2.0, metavar="S", help="how long to wait for the agent (default 2 s)")
+        p.add_argument("--timeout", type=float, default=None, metavar="S",
+                       help="how long to wait for the agent's answer (default 2 s; land: 30 s, it answers once landed)")
         add_zenoh_arguments(p)
 
     f = sub.add_parser("framing", help="change a framing goal: where a subject sits on screen, how far away")
@@ -78,7 +82,7 @@ def build_command(args: argparse.Namespace, request_id: str):
     if args.verb == "rail":
         return RailCmd(drone=args.drone, points=parse_points(args.points), request_id=request_id,
                        closed=bool(getattr(args, "closed", False)))
-    return LandCmd(drone=args.drone, request_id=request_id)
+    return LandCmd(drone=args.drone, request_id=request_id, now=True)
 
 
 def _shot_chunk(arg: str | None) -> ShotKeys:
@@ -101,6 +105,8 @@ def run(args: argparse.Namespace, out=None, err=None) -> int:
     prog = f"skyrail set {args.verb}"
     try:
         check_name(args.drone, "--drone")
+        if args.timeout is None:
+            args.timeout = LAND_TIMEOUT_S if args.verb == "land" else TIMEOUT_S
         if not (math.isfinite(args.timeout) and args.timeout > 0):
             raise SetError(f"--timeout: must be a positive number of seconds, got {args.timeout}")
         cmd = build_command(args, f"set-{uuid.uuid4().hex[:12]}")
@@ -128,7 +134,7 @@ def run(args: argparse.Namespace, out=None, err=None) -> int:
     if refused:
         print(f"{prog}: refused by {args.drone}: {'; '.join(a.reason for a in refused)}", file=err)
         return EXIT_REFUSED
-    what = {"framing": f"the framing of {getattr(args, 'subject', '')}", "land": "landing",
+    what = {"framing": f"the framing of {getattr(args, 'subject', '')}", "land": "landed (the drone confirmed it)",
             "rail": f"the new {'closed ' if getattr(cmd, 'closed', False) else ''}rail "
                     f"({len(getattr(cmd, 'points', []))} points)"}[args.verb]
     print(f"{prog}: applied by {args.drone}: {what}", file=out)
