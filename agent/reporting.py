@@ -59,9 +59,10 @@ def stats_msg(shot: Any, rec: TurnRecord, obs: Observation, setpoints: Setpoints
         failures=setpoints.failures)
 
 
-def heartbeat(drone: str, tick: int, prev: SolveStatsMsg | None, *, hovering: bool, failures: int) -> SolveStatsMsg:
-    """The newest statistics again (status ``hover`` while hovering, ``idle`` before the first turn)."""
-    status = "hover" if hovering else ("idle" if prev is None else prev.status)
+def heartbeat(drone: str, tick: int, prev: SolveStatsMsg | None, *, hovering: bool, failures: int,
+              status: str | None = None) -> SolveStatsMsg:
+    """The newest statistics again (status `status` if given, ``hover`` while hovering, ``idle`` before the first turn)."""
+    status = status or ("hover" if hovering else ("idle" if prev is None else prev.status))
     return SolveStatsMsg(drone=drone, tick=tick, solve_ms=prev.solve_ms if prev else 0.0, status=status,
                          slack_max=prev.slack_max if prev else 0.0, framing_px=prev.framing_px if prev else None,
                          min_subject_clearance=prev.min_subject_clearance if prev else None,

@@ -61,6 +61,7 @@ from agent.edits import check_command, command_kind, finite
 from agent.records import TurnRecord
 from agent.relay import Prepare, TokenRelay, Turn
 from agent.step import DroneLoop, Observation, Setpoints
+from protocol.cliargs import percent, positive
 from protocol.keys import COMMAND_VERBS, ShotKeys
 from protocol.messages import (
     CmdReply,
@@ -107,6 +108,8 @@ CAUSAL_WAIT_LOCKSTEP_S = 0.5
 CAUSAL_WAIT_DT = 0.1
 """Real time: the same, as a fraction of dt."""
 SIMULATED_SCHEMES = ("fake", "bebop-emulator")
+LAND_AFTER_S = 10.0
+"""The coordinator or the router gone: hover at once (:data:`WATCHDOG_S`), land after this long (PX4's data-link loss)."""
 LAND_CONFIRM_S = 25.0
 """An operator's landing is answered once the drone confirms it, within this long (``skyrail set land`` waits 30 s)."""
 
@@ -129,6 +132,8 @@ class AgentConfig:
     watchdog_s: float = WATCHDOG_S
     resume: bool = True
     land_on_exit: bool = False   # stopped (SIGTERM, SIGINT): land the drone first; else it is left hovering
+    land_after_s: float = LAND_AFTER_S   # hovering this long without a token or tick: land
+    land_below_pct: float | None = None  # the battery below this percentage: land
 
 
 @dataclass
@@ -187,6 +192,7 @@ class Agent:
         self.counters = _Counters()
         self.link = None
         self.landing_commanded = False
+        self.failsafe: str | None = None   # "landing" once a failsafe landed the drone (the monitor's status)
         self.turn_lock = threading.RLock()  # a turn, against operator commands and the loop's hover/heartbeat
         self._cv = threading.Condition()    # newest plans and mocap (filled on Zenoh's threads), waited for by a turn
         self.newest: dict[str, _Newest] = {}
@@ -311,6 +317,17 @@ class Agent:
         finally:
             if locked:
                 self.turn_lock.release()
+
+    def _failsafe_land(self, why: str) -> None:
+        """Land through the link (once, on a thread of its own: it waits for the drone), the planner off its rail."""
+        if self.landing_commanded:
+            return
+        self.landing_commanded = True
+        self.failsafe = "landing"
+        self.brain.planner.land()
+        log.warning("%s: %s: landing", self.name, why)
+        threading.Thread(target=self._land_link, name=f"failsafe-land-{self.name}", daemon=True).start()
+        self._publish_idle()
 
     def _hover_link(self) -> None:
         try:
@@ -579,7 +596,7 @@ class Agent:
         state = reporting.state_msg(self.name, self.last_tick, self.last_state.t if self.last_state else 0.0,
                                     self.link.state())
         stats = reporting.heartbeat(self.name, self.last_tick, self.last_stats, hovering=self.hovering,
-                                    failures=int(self.brain.planner.failures))
+                                    failures=int(self.brain.planner.failures), status=self.failsafe)
         self.pub_state.put(encode(state))
         self.pub_stats.put(encode(stats))
         self.last_publish_s = time.monotonic()
@@ -594,6 +611,13 @@ class Agent:
                 self._apply_position_fix()
                 if self.flying and not self.hovering and now - self.last_coord_s > self.cfg.watchdog_s:
                     self._hover(f"no token or tick for {self.cfg.watchdog_s:.2f} s")
+                if self.flying and self.hovering and now - self.last_coord_s > self.cfg.land_after_s:
+                    self._failsafe_land(f"no token or tick for {self.cfg.land_after_s:g} s")
+                floor = self.cfg.land_below_pct
+                if floor is not None and self.flying:
+                    battery = self.link.state().battery_percent
+                    if battery is not None and battery < floor:
+                        self._failsafe_land(f"battery {battery:g} % below the floor of {floor:g} %")
                 if now - self.last_publish_s > HEARTBEAT_S:
                     self._publish_idle()
             finally:
@@ -674,6 +698,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fake:// (default, a simulated twin), bebop://HOST[:PORT] or bebop-emulator://")
     parser.add_argument("--no-resume", action="store_true",
                         help="start a simulated twin at the shot's start even if the drone was reported elsewhere")
+    parser.add_argument("--land-after", type=positive, default=LAND_AFTER_S, metavar="S",
+                        help=f"no token or tick for S seconds while flying (the coordinator or the router gone): "
+                             f"land (it hovers at once; default {LAND_AFTER_S:g})")
+    parser.add_argument("--land-below", type=percent, default=None, metavar="PCT",
+                        help="land when the drone's battery is below PCT percent (default: no floor)")
     parser.add_argument("--land-on-exit", action="store_true",
                         help="stopped by SIGTERM or SIGINT: land the drone first (default: leave it hovering)")
     add_zenoh_arguments(parser)
@@ -689,7 +718,8 @@ def config_from_args(args: argparse.Namespace, shot) -> AgentConfig:
     parse_link_uri(args.link)  # LinkUriError (a ValueError) with one line
     zcfg = zenoh_config(mode=args.mode, connect=args.connect, listen=args.listen, config_file=args.config)
     return AgentConfig(shot=shot, drone=args.drone, zenoh=zcfg, link_uri=args.link, resume=not args.no_resume,
-                       land_on_exit=bool(args.land_on_exit))
+                       land_on_exit=bool(args.land_on_exit), land_after_s=float(args.land_after),
+                       land_below_pct=args.land_below)
 
 
 def main(cfg: AgentConfig) -> int:

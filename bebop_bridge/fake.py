@@ -268,6 +268,7 @@ register_driver(LinkDriver(
         "seed": ("seed", opt_int(0, 2**32 - 1)),
         "realtime": ("realtime", opt_bool),
         "takeoff_height": ("takeoff_height_m", opt_float(positive=True)),
+        "battery": ("battery_percent", opt_float(minimum=0.0, then=lambda pct: min(pct, 100.0))),
     },
     open=_open,
     summary="a simulated twin (the planner's own model), lockstep or ?realtime=1",

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 
-__all__ = ["port", "positive"]
+__all__ = ["percent", "port", "positive"]
 
 
 def port(text: str) -> int:
@@ -31,4 +31,15 @@ def positive(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
     if not (math.isfinite(v) and v > 0):
         raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return v
+
+
+def percent(text: str) -> float:
+    """A percentage, 0..100."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a percentage, got {text!r}") from None
+    if not (math.isfinite(v) and 0 <= v <= 100):
+        raise argparse.ArgumentTypeError(f"must be a percentage between 0 and 100, got {text!r}")
     return v

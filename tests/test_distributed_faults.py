@@ -111,6 +111,34 @@ def test_when_the_coordinator_dies_every_agent_hovers_and_a_new_one_resumes(syst
     assert "planning again" in s.log_text("agent-cam1")
 
 
+def test_with_the_coordinator_gone_for_good_every_agent_hovers_then_lands_after_land_after(system):
+    s = system(agent_args={n: ["--link", "fake://?realtime=1", "--land-after", "1.5"] for n in ("cam1", "cam2")})
+    s.wait_rounds(10, planned={"cam1", "cam2"})
+    t_kill = time.time()
+    s.cluster.kill("coordinator")
+
+    def landed() -> set[str]:
+        return {st.drone for t, st in s.watcher.snapshot("states") if t > t_kill and st.flying_state == "landed"}
+
+    s.watcher.wait_for("both drones landed", lambda: landed() == {"cam1", "cam2"}, 20)
+    for n in ("cam1", "cam2"):
+        log = s.log_text(f"agent-{n}")
+        assert ": hovering" in log and "no token or tick for 1.5 s: landing" in log and f"{n}: landed" in log
+    hovered = [t for t, st in s.watcher.snapshot("stats") if st.drone == "cam1" and st.status == "hover" and t > t_kill]
+    assert hovered and min(hovered) - t_kill < 1.5   # it hovered first, and only landed later
+    assert {st.drone for t, st in s.watcher.snapshot("stats") if t > t_kill and st.status == "landing"} == {"cam1", "cam2"}
+
+
+def test_a_drone_below_its_battery_floor_lands(system):
+    s = system(agent_args={"cam1": ["--link", "fake://?realtime=1&battery=30", "--land-below", "40"],
+                           "cam2": ["--link", "fake://?realtime=1&battery=90", "--land-below", "40"]})
+    s.wait_rounds(5, planned={"cam1", "cam2"})
+    s.watcher.wait_for("cam1 landed", lambda: any(st.drone == "cam1" and st.flying_state == "landed"
+                                                  for _, st in s.watcher.snapshot("states")), 20)
+    assert "battery 30 % below the floor of 40 %: landing" in s.log_text("agent-cam1")
+    assert not any(st.drone == "cam2" and st.flying_state == "landed" for _, st in s.watcher.snapshot("states"))
+
+
 def test_a_restarted_router_and_the_system_resumes_within_seconds(system):
     s = system()
     s.wait_rounds(10, planned={"cam1", "cam2"})
