@@ -45,6 +45,7 @@ import argparse
 import asyncio
 import collections
 import logging
+import math
 import os
 import sys
 import threading
@@ -108,6 +109,9 @@ CAUSAL_WAIT_LOCKSTEP_S = 0.5
 CAUSAL_WAIT_DT = 0.1
 """Real time: the same, as a fraction of dt."""
 SIMULATED_SCHEMES = ("fake", "bebop-emulator")
+MOCAP_STALE_S = 1.0
+"""No motion capture of a subject for this long (shot time): the drone hovers instead of planning on a guess."""
+HELD_BACK = ("link-lost", "mocap-stale")
 LAND_AFTER_S = 10.0
 """The coordinator or the router gone: hover at once (:data:`WATCHDOG_S`), land after this long (PX4's data-link loss)."""
 LAND_CONFIRM_S = 25.0
@@ -504,6 +508,30 @@ class Agent:
             prep = self.loop.prepare(t)
             self._prepared = (tick, prep, time.monotonic() - t0)
 
+    def _held_back(self, obs: Observation, t: float) -> str | None:
+        """Why this turn must not plan (``link-lost``, ``mocap-stale``), acting on it once; None to plan.
+
+        Link lost: the drone is left to its own failsafe (a Bebop hovers, then lands, on its own).
+        Motion capture stale (no measurement of a subject for :data:`MOCAP_STALE_S` of shot time):
+        its estimate would extrapolate on without end, so the drone hovers until it comes back.
+        """
+        why = None
+        if not obs.link_state.link_ok:
+            why = "link-lost"
+        elif self.subjects and t > MOCAP_STALE_S:
+            newest = {s: (self.mocap[s][-1].t if self.mocap[s] else -math.inf) for s in self.subjects}
+            if any(t - m > MOCAP_STALE_S for m in newest.values()):
+                why = "mocap-stale"
+        if why is None:
+            return None
+        if self.failsafe != why and self.failsafe != "landing":
+            log.warning("%s: %s: not planning", self.name, {"link-lost": "the link to the drone is lost",
+                                                             "mocap-stale": f"no motion capture for {MOCAP_STALE_S:g} s"}[why])
+            if why == "mocap-stale":
+                self._hover("motion capture stale")
+            self.failsafe = why
+        return why
+
     def _turn(self, tok: TokenMsg, received: float) -> None:
         """One turn, on the token traffic's thread: gather, plan, publish the plan, fly u0, hand the token on, then the rest."""
         from agent.core import select_neighbours
@@ -516,6 +544,14 @@ class Agent:
                 obs = self._observed
                 prep, prep_s = self._prepared[1:]
                 self._prepared = None
+                held_back = self._held_back(obs, t)
+                if held_back is not None:   # not planned: the token goes on at once
+                    self._observed = None
+                    self.pub_done.put(encode(TokenDoneMsg(holder=self.name, tick=tick, seq=tok.seq, ok=False)))
+                    self.last_tick = tick
+                    self._publish_idle()
+                    return
+                self.failsafe = None if self.failsafe in HELD_BACK else self.failsafe
                 self._gather(t, mocap=False)
                 with self._cv:
                     held = dict(self.newest)

@@ -17,6 +17,7 @@ brings an external measurement (motion capture in a studio). Frames and signs:
 from __future__ import annotations
 
 import dataclasses
+import datetime
 import json
 import logging
 import math
@@ -370,6 +371,7 @@ class BebopLink(DroneLink):
         self.unknown_events = 0
         self.send_errors = 0
         self.pcmd_sent = 0
+        self._pcmd_t0 = time.monotonic()   # PCMD's timestampAndSeqNum: ms since the link was made, and a seq
 
     # ------------------------------------------------------------------ connection
     def connect(self, timeout_s: float = 5.0) -> None:
@@ -450,6 +452,11 @@ class BebopLink(DroneLink):
             t.start()
 
     def _read_settings(self, deadline: float, timeout_s: float) -> None:
+        # as Parrot's own controller opens a session: the date and time first (the drone stamps its media and
+        # logs with them), then every setting and state
+        now = datetime.datetime.now().astimezone()
+        self._send_command(arsdk.current_date(now.strftime("%Y-%m-%d")))
+        self._send_command(arsdk.current_time(now.strftime("T%H%M%S%z")))
         self._send_command(arsdk.all_settings())  # both retried until acked (the table's RETRY)
         self._send_command(arsdk.all_states())
         tel = self._telemetry
@@ -582,7 +589,8 @@ class BebopLink(DroneLink):
                 pcmd = HOVER_PCMD
             else:
                 pcmd = inputs_to_pcmd(u, settings)
-            frames.append(self._endpoint.outgoing(arsdk.pcmd(*pcmd), now))
+            stamp = arsdk.pcmd_timestamp_and_seq(int((now - self._pcmd_t0) * 1000.0), self.pcmd_sent)
+            frames.append(self._endpoint.outgoing(arsdk.pcmd(*pcmd, stamp), now))
             self.pcmd_sent += 1
             if settings is not None:
                 tilt_deg, pan_deg = tel.camera_deg or (None, None)

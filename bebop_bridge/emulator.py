@@ -131,6 +131,11 @@ class EmulatorCore:
         self.endpoint = ArsdkEndpoint(drop=self._observe)
         self.arrivals: deque[tuple[float, Frame]] = deque(maxlen=20000)  # every frame received, duplicates included
         self.commands: Counter[str] = Counter()  # accepted (non-duplicate) commands by name
+        # what a controller should do as Parrot's own does, checked: the date and time sent before the settings
+        # are asked for, and PCMD's timestampAndSeqNum counting up (seq + 1 mod 256, the ms stamp never back)
+        self.dated_before_settings: bool | None = None
+        self.pcmd_out_of_order = 0
+        self._pcmd_stamp: tuple[int, int] | None = None   # (seq, ms) of the newest PCMD
         self.unknown_commands = 0
         self.bad_commands = 0
         self.pcmd = HOVER_PCMD
@@ -218,6 +223,13 @@ class EmulatorCore:
             case "PCMD":
                 self.pcmd = Pcmd(*(int(args[k]) for k in Pcmd._fields))  # flag, roll, pitch, yaw, gaz
                 self._pcmd_t = now_s
+                stamp = int(args["timestamp_and_seq"])
+                seq, ms = stamp >> 24, stamp & 0xFFFFFF
+                if self._pcmd_stamp is not None:
+                    last_seq, last_ms = self._pcmd_stamp
+                    if seq != (last_seq + 1) & 0xFF or (ms - last_ms) % (1 << 24) > (1 << 23):
+                        self.pcmd_out_of_order += 1
+                self._pcmd_stamp = (seq, ms)
             case "TakeOff":
                 if fl.takeoff():
                     log.info("bebop emulator: taking off")
@@ -237,6 +249,8 @@ class EmulatorCore:
             case "MaxTilt" | "MaxVerticalSpeed" | "MaxRotationSpeed":
                 return [self._change_setting(name, float(args["current"]), now_s)]
             case "AllSettings":
+                if self.dated_before_settings is None:
+                    self.dated_before_settings = self.commands["CurrentDate"] > 0 and self.commands["CurrentTime"] > 0
                 return [self._event(e, now_s) for e in (*self._settings_events(), arsdk.AllSettingsChanged())]
             case "AllStates":
                 self._reported_fs = fl.flying_state

@@ -438,3 +438,18 @@ def test_emulator_process_port_in_use() -> None:
                              capture_output=True, text=True, timeout=30)
     assert res.returncode == 1
     assert f"cannot listen on 127.0.0.1 (TCP {port}" in res.stderr
+
+
+def test_the_link_opens_its_session_as_parrots_controller_does_and_stamps_its_pcmds() -> None:
+    """CurrentDate and CurrentTime before AllSettings; PCMD's timestampAndSeqNum counting up (checked by the emulator)."""
+    x0 = model.hover_state((0.0, 0.0, 1.0))
+    with BebopEmulator(VEHICLE, x0) as emu:
+        with open_link(emu.uri, VEHICLE, dt_s=0.05, x0=x0) as link:
+            assert emu.call(lambda core: core.dated_before_settings) is True
+            assert emu.call(lambda core: (core.commands["CurrentDate"], core.commands["CurrentTime"])) == (1, 1)
+            start = emu.call(lambda core: core.commands["PCMD"])
+            wait_until(lambda: emu.call(lambda core: core.commands["PCMD"]) >= start + 300, 30.0,
+                       "300 more PCMDs (the 8-bit seq wraps past 255)")
+            seq, ms = emu.call(lambda core: core._pcmd_stamp)
+            assert emu.call(lambda core: core.pcmd_out_of_order) == 0
+            assert ms > 0 and link.pcmd_sent > 256

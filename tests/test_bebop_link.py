@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import socket
 import struct
 import threading
@@ -225,8 +226,12 @@ def test_handshake_accepted(drones) -> None:
     assert request["d2c_port"] == link.local_port and isinstance(request["d2c_port"], int)
     assert request["controller_type"] == "computer" and request["controller_name"] == "skyrail"
     # the first things on UDP: AllSettings and AllStates on the ack buffer
-    firsts = [f for _, f in drone.frames() if f.buffer_id == BufferId.C2D_ACK][:2]
-    assert [ids_of(f) for f in firsts] == [(0, 2, 0), (0, 4, 0)]
+    firsts = [f for _, f in drone.frames() if f.buffer_id == BufferId.C2D_ACK][:4]
+    # as Parrot's controller opens a session: CurrentDate, CurrentTime, then AllSettings, AllStates
+    assert [ids_of(f) for f in firsts] == [(0, 4, 1), (0, 4, 2), (0, 2, 0), (0, 4, 0)]
+    date = arsdk.decode_command(firsts[0].payload).named()["date"]
+    clock = arsdk.decode_command(firsts[1].payload).named()["time"]
+    assert re.fullmatch(r"\d{4}-\d{2}-\d{2}", date) and re.fullmatch(r"T\d{6}[+-]\d{4}", clock), (date, clock)
     assert all(f.type == FrameType.DATA_WITH_ACK for f in firsts)
     assert link.state().battery_percent == 80
 
@@ -328,7 +333,10 @@ def test_pcmd_repeated_even_unchanged(drones) -> None:
     assert all(f.type == FrameType.DATA and f.buffer_id == BufferId.C2D_NONACK for _, f, _ in got)
     seqs = [f.seq for _, f, _ in got]
     assert all((b - a) % 256 == 1 for a, b in zip(seqs, seqs[1:]))  # no gaps: the non-ack buffer's own counter
-    assert {args for _, _, args in got} == {(0, 0, 0, 0, 0, 0)}  # hover, repeated
+    assert {args[:5] for _, _, args in got} == {(0, 0, 0, 0, 0)}  # hover, repeated
+    # timestampAndSeqNum: its own 8-bit seq one up each time, its 24-bit ms stamp never going back
+    stamps = [(args[5] >> 24, args[5] & 0xFFFFFF) for _, _, args in got]
+    assert all((b[0] - a[0]) % 256 == 1 and b[1] >= a[1] for a, b in zip(stamps, stamps[1:]))
 
 
 def test_inputs_reach_pcmd_and_go_stale_after_0_2_s(drones) -> None:

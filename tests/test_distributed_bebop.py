@@ -7,6 +7,7 @@ import contextlib
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 
 import pytest
@@ -60,6 +61,22 @@ def test_set_land_lands_a_bebop_at_once_with_no_coordinator_and_answers_once_it_
         assert emulator.flying_state == "landed"           # confirmed before the answer, not after
         assert emulator.true_state[model.PZ] < 0.05
         assert emulator.core.commands["Landing"] >= 1
+
+
+def test_a_lost_link_is_reported_and_the_drone_left_to_its_own_failsafe_while_the_other_flies_on(tmp_path):
+    with emulated_cam1(tmp_path, coordinator_args=["--budget", "0.04"]) as (system, emulator):
+        system.wait_rounds(10, planned={"cam1", "cam2"})
+        t_lost = time.time()
+        emulator.stop()   # the drone is gone: no pings answered, no telemetry
+        system.watcher.wait_for("cam1 reporting link-lost", lambda: any(
+            st.drone == "cam1" and st.status == "link-lost" for t, st in system.watcher.snapshot("stats")
+            if t > t_lost), 30)
+        assert "the link to the drone is lost: not planning" in system.log_text("agent-cam1")
+        t_seen = time.time()
+        system.watcher.wait_for("cam2 planning on", lambda: len(
+            [r for r in system.watcher.rounds_after(t_seen) if "cam2" in r.planned]) >= 5, 30)
+        assert not any("cam1" in r.planned for r in system.watcher.rounds_after(t_seen))
+        assert system.running("agent-cam1")
 
 
 @pytest.mark.parametrize("land_on_exit", [False, True], ids=["hovers", "--land-on-exit lands"])

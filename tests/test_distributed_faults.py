@@ -129,6 +129,28 @@ def test_with_the_coordinator_gone_for_good_every_agent_hovers_then_lands_after_
     assert {st.drone for t, st in s.watcher.snapshot("stats") if t > t_kill and st.status == "landing"} == {"cam1", "cam2"}
 
 
+def test_with_motion_capture_stale_the_agents_hover_instead_of_planning_and_resume_when_it_returns(system):
+    s = system()
+    s.wait_rounds(10, planned={"cam1", "cam2"})
+    t_kill = time.time()
+    s.cluster.kill("scene")
+
+    def statuses(since: float) -> dict[str, set[str]]:
+        out: dict[str, set[str]] = {}
+        for t, st in s.watcher.snapshot("stats"):
+            if t > since:
+                out.setdefault(st.drone, set()).add(st.status)
+        return out
+
+    s.watcher.wait_for("both agents reporting mocap-stale",
+                       lambda: all("mocap-stale" in statuses(t_kill).get(n, ()) for n in ("cam1", "cam2")), 20)
+    assert "no motion capture for 1 s: not planning" in s.log_text("agent-cam1")
+    t_back = time.time()
+    s.cluster.start("scene", ["scene", "--shot", str(s.shot_path)])
+    s.watcher.wait_for("planning again with fresh motion capture",
+                       lambda: all("ok" in statuses(t_back).get(n, ()) for n in ("cam1", "cam2")), 30)
+
+
 def test_a_drone_below_its_battery_floor_lands(system):
     s = system(agent_args={"cam1": ["--link", "fake://?realtime=1&battery=30", "--land-below", "40"],
                            "cam2": ["--link", "fake://?realtime=1&battery=90", "--land-below", "40"]})
