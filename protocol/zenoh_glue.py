@@ -39,6 +39,7 @@ import contextlib
 import json
 import logging
 import os
+import queue
 import re
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
@@ -55,6 +56,7 @@ __all__ = [
     "ZenohConfig",
     "ZenohSession",
     "blocking_publisher",
+    "BoundedInbox",
     "DEFAULT_ENDPOINT",
     "LivelinessEvent",
     "MODES",
@@ -596,6 +598,26 @@ async def open_bridge(source: argparse.Namespace | zenoh.Config, **overrides: An
             yield bridge
     finally:
         await asyncio.to_thread(session.close)
+
+
+class BoundedInbox:
+    """A thread-safe queue of at most `maxsize` items that drops (and counts) what does not fit, never blocking Zenoh."""
+
+    def __init__(self, maxsize: int) -> None:
+        self._q: queue.Queue = queue.Queue(maxsize=maxsize)
+        self.dropped = 0
+
+    def put(self, item: Any) -> None:
+        try:
+            self._q.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+
+    def get(self, timeout: float | None = None) -> Any:
+        return self._q.get(timeout=timeout)
+
+    def get_nowait(self) -> Any:
+        return self._q.get_nowait()
 
 
 def feed_queue(session: zenoh.Session, key_expr: str, inbox: Any, what: str) -> list[Any]:

@@ -33,6 +33,7 @@ Entry points: :func:`record` (blocking; the CLI, and the demo launcher from a wo
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import pathlib
@@ -49,7 +50,7 @@ from foxglove import Context, open_mcap
 from protocol import messages as m
 from protocol.keys import ROOT, ShotKeys
 from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
-from protocol.zenoh_glue import SessionError, ZenohConfig, ZenohSession, add_zenoh_arguments, feed_queue, open_session
+from protocol.zenoh_glue import BoundedInbox, SessionError, ZenohConfig, ZenohSession, add_zenoh_arguments, feed_queue, open_session
 from studio.foxglove_scene import FoxgloveSink, SceneInfo
 
 __all__ = ["RecordSummary", "Recorder", "add_arguments", "record", "run", "write_shotlog_mcap"]
@@ -58,6 +59,9 @@ log = logging.getLogger(__name__)
 
 EVERYTHING = f"{ROOT}/**"
 _POLL_S = 0.05
+FLUSH_EVERY_S = 0.5
+INBOX_MAX = 100_000
+"""How often the current chunk is finished and written out: a killed recorder loses at most about this much."""
 
 
 @dataclass
@@ -69,6 +73,7 @@ class RecordSummary:
     liveliness_events: int = 0
     undecodable: int = 0
     duration_s: float = 0.0
+    dropped: int = 0          # samples that arrived while the recorder's queue was full
 
     @property
     def messages(self) -> int:
@@ -76,7 +81,8 @@ class RecordSummary:
 
     def line(self) -> str:
         return (f"{self.messages} message(s) on {len(self.counts)} skyrail key(s), {self.liveliness_events} liveliness "
-                f"change(s), {self.undecodable} undecodable, in {self.duration_s:.1f} s -> {self.path}")
+                f"change(s), {self.undecodable} undecodable, {self.dropped} dropped (queue full), "
+                f"in {self.duration_s:.1f} s -> {self.path}")
 
 
 class Recorder:
@@ -93,6 +99,8 @@ class Recorder:
         self._t_start = time.monotonic()
         self._last_ns = 0
         self._closed = False
+        self._flushed_at = time.monotonic()
+        self.flushes = 0
 
     def _stamp(self, t_ns: int | None) -> int:
         """Log times never go back (the wall clock may be stepped), so log-time order is arrival order."""
@@ -109,6 +117,17 @@ class Recorder:
         self.liveliness_events += 1
         self.sink.liveliness(key, alive, self._stamp(t_ns))
         self.written += 1
+
+    def flush_due(self, now: float | None = None) -> bool:
+        """Finish the current chunk if the last one is :data:`FLUSH_EVERY_S` old: a recorder killed then loses
+        at most that much (a stream reader reads every finished chunk); whether it flushed."""
+        now = time.monotonic() if now is None else now
+        if self._closed or now - self._flushed_at < FLUSH_EVERY_S:
+            return False
+        self._writer.flush()
+        self._flushed_at = now
+        self.flushes += 1
+        return True
 
     def summary(self) -> RecordSummary:
         return RecordSummary(self.path, dict(self.sink.counts), self.liveliness_events, self.sink.stats.total,
@@ -153,7 +172,7 @@ def record(session_or_args: ZenohSession | argparse.Namespace | ZenohConfig, pat
     if path.exists() and not overwrite:
         raise FileExistsError(f"{path}: already exists (use --force to overwrite)")
     session = open_session(session_or_args) if own else session_or_args
-    inbox: queue.SimpleQueue[tuple[str, str, Any, int]] = queue.SimpleQueue()
+    inbox = BoundedInbox(INBOX_MAX)   # a recorder that falls behind drops (and counts), it never stalls Zenoh
     declared: list[Any] = []
     try:
         with Recorder(path, shot=shot, overwrite=overwrite) as rec:
@@ -169,8 +188,10 @@ def record(session_or_args: ZenohSession | argparse.Namespace | ZenohConfig, pat
                     item = inbox.get(timeout=timeout)
                 except queue.Empty:
                     rec.sink.tick(time.time_ns())
+                    rec.flush_due()
                     continue
                 _write(rec, item)
+                rec.flush_due()
             for obj in reversed(declared):  # stop the inflow, then write what already arrived
                 _undeclare(obj)
             declared.clear()
@@ -179,7 +200,7 @@ def record(session_or_args: ZenohSession | argparse.Namespace | ZenohConfig, pat
                     _write(rec, inbox.get_nowait())
                 except queue.Empty:
                     break
-        return rec.summary()
+        return dataclasses.replace(rec.summary(), dropped=inbox.dropped)
     finally:
         for obj in reversed(declared):
             _undeclare(obj)

@@ -20,6 +20,7 @@ import logging
 import math
 import os
 import pathlib
+import struct
 import sys
 import threading
 import time
@@ -27,8 +28,11 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, Message
+from mcap.stream_reader import StreamReader
 
 from protocol.cliargs import positive
 from protocol.shell import EXIT_BAD_INPUT
@@ -49,6 +53,7 @@ class ReplaySummary:
     liveliness_events: int = 0
     duration_s: float = 0.0
     stopped: bool = False
+    truncated: bool = False   # the file had no summary (its recorder was killed): what was whole was played
 
     @property
     def messages(self) -> int:
@@ -56,8 +61,10 @@ class ReplaySummary:
 
     def line(self) -> str:
         how = "stopped after" if self.stopped else "published"
+        cut = (f" (a truncated recording: recovered {self.messages} message(s) up to where the recorder was cut off)"
+               if self.truncated else "")
         return (f"{how} {self.messages} message(s) on {len(self.counts)} skyrail key(s) and "
-                f"{self.liveliness_events} liveliness change(s) in {self.duration_s:.1f} s from {self.path}")
+                f"{self.liveliness_events} liveliness change(s) in {self.duration_s:.1f} s from {self.path}{cut}")
 
 
 def _kind(channel: Any) -> str | None:
@@ -68,28 +75,75 @@ def _kind(channel: Any) -> str | None:
     return kind
 
 
+def _summary(path: str | os.PathLike) -> Any:
+    """The file's summary, or None when it has none (a recorder killed before it finished the file)."""
+    with open(path, "rb") as f:
+        try:
+            return make_reader(f).get_summary()
+        except (McapError, EOFError, ValueError, struct.error):
+            return None
+
+
+def _streamed(path: str | os.PathLike) -> Iterator[tuple[Any, Any]]:
+    """(channel, message) of a file read front to back, as far as it is whole (the records up to a cut are kept)."""
+    channels: dict[int, Any] = {}
+    with open(path, "rb") as f:
+        records = StreamReader(f, skip_magic=False, emit_chunks=False).records
+        whole = False   # past the magic and the header: an error from here on is where the file was cut
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                return
+            except (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError):
+                if not whole:
+                    raise   # not an MCAP file at all
+                return   # the cut: what came before it is the recording
+            whole = True
+            if isinstance(record, Channel):
+                channels[record.id] = record
+            elif isinstance(record, Message) and record.channel_id in channels:
+                yield channels[record.channel_id], record
+
+
+def is_truncated(path: str | os.PathLike) -> bool:
+    """Whether a recording has no summary (its recorder was killed): replay then reads it as far as it is whole."""
+    return _summary(path) is None
+
+
 def skyrail_channels(path: str | os.PathLike) -> dict[int, tuple[str, str]]:
     """The channels of a recording that replay publishes: channel id -> (kind ``put``/``liveliness``, Zenoh key)."""
-    with open(path, "rb") as f:
-        summary = make_reader(f).get_summary()
+    summary = _summary(path)
+    if summary is not None:
+        chans = summary.channels.values()
+    else:
+        chans = {ch.id: ch for ch, _ in _streamed(path)}.values()
     out: dict[int, tuple[str, str]] = {}
-    if summary is None:
-        return out
-    for cid, ch in summary.channels.items():
+    for ch in chans:
         kind = _kind(ch)
         if kind in ("put", "liveliness"):
-            out[cid] = (kind, (ch.metadata or {}).get("zenoh_key", ch.topic))
+            out[ch.id] = (kind, (ch.metadata or {}).get("zenoh_key", ch.topic))
     return out
 
 
 def read_skyrail(path: str | os.PathLike) -> Iterator[tuple[int, str, str, bytes]]:
-    """(log_time_ns, kind, key, payload) of every skyrail message of a recording, in log-time order."""
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(log_time_order=True):
-            kind = _kind(channel)
-            if kind not in ("put", "liveliness"):
-                continue
+    """(log_time_ns, kind, key, payload) of every skyrail message of a recording, in log-time order.
+
+    A truncated recording (no summary) is read front to back as far as it is whole: the recorder's
+    log times never go back, so its file order is its log-time order.
+    """
+    if _summary(path) is not None:
+        with open(path, "rb") as f:
+            pairs = ((ch, msg) for _s, ch, msg in make_reader(f).iter_messages(log_time_order=True))
+            yield from _skyrail_only(pairs)
+    else:
+        yield from _skyrail_only(_streamed(path))
+
+
+def _skyrail_only(pairs) -> Iterator[tuple[int, str, str, bytes]]:
+    for channel, message in pairs:
+        kind = _kind(channel)
+        if kind in ("put", "liveliness"):
             yield message.log_time, kind, (channel.metadata or {}).get("zenoh_key", channel.topic), message.data
 
 
@@ -110,7 +164,7 @@ def replay(session_or_args: ZenohSession | argparse.Namespace | ZenohConfig, pat
     session = open_session(session_or_args) if own else session_or_args
     publishers: dict[str, Publisher] = {}
     tokens: dict[str, LivelinessToken] = {}
-    summary = ReplaySummary(path)
+    summary = ReplaySummary(path, truncated=is_truncated(path))
     try:
         for kind, key in channels.values():
             if kind == "put" and key not in publishers:

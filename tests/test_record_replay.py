@@ -396,3 +396,48 @@ def test_keys_of_other_families_are_recorded_raw_and_mirrored_untyped_or_typed_o
             assert channels[key][1:3] == ("skyrail.RoundLike", "jsonschema") and summary.undecodable == 1
         else:
             assert channels[key][1] == channels["/" + key][1] == "skyrail.round" and summary.undecodable == 0
+
+
+# --------------------------------------------------------------------------- a recorder killed mid-shot
+def test_a_sigkilled_recorder_loses_at_most_two_seconds_and_replay_plays_what_it_recovered(router_ep, tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    from helpers import wait_until
+
+    path = tmp_path / "killed.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "studio.cli", "record", str(path), "--connect", router_ep],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with proc:
+        try:
+            assert "recording" in proc.stdout.readline()
+            session = open_session(client_args(router_ep))
+            key = ShotKeys.for_shot("crash").state("cam1")
+            pub = session.declare_publisher(key)
+            sent: list[float] = []
+            try:
+                wait_until(lambda: pub.matching_status.matching, WAIT, "the recorder subscribed")
+                for i in range(60):   # 3 s at 20 Hz
+                    state = m.DroneStateMsg(drone="cam1", tick=i, t=0.05 * i, x=[0.0] * 10)
+                    pub.put(m.encode(state))
+                    sent.append(time.monotonic())
+                    time.sleep(0.05)
+                t_kill = time.monotonic()
+                proc.send_signal(signal.SIGKILL)
+                proc.wait(timeout=10)
+            finally:
+                pub.undeclare()
+                session.close()
+        finally:
+            proc.kill()
+    assert replay_mod.is_truncated(path)   # no summary: the file was never finished
+    got = [msgspec.msgpack.decode(data, type=m.DroneStateMsg) for _, kind, k, data in read_skyrail(path)
+           if kind == "put" and k == key]
+    must = sum(1 for t in sent if t < t_kill - 2.0)
+    assert len(got) >= must > 0, (len(got), must)
+    assert [s.tick for s in got] == list(range(len(got)))   # in order, from the start, nothing lost before the cut
+    r = subprocess.run([sys.executable, "-m", "studio.cli", "replay", str(path), "--speed", "20", "--connect",
+                        router_ep], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert f"a truncated recording: recovered {len(got)} message(s)" in r.stdout, r.stdout
