@@ -14,7 +14,7 @@ from typing import Any
 from protocol.messages import FramingCmd, LandCmd, RailCmd
 from protocol.shot import MAX_RAIL_POINTS, rail_outside
 
-__all__ = ["check_command", "apply_command", "command_kind"]
+__all__ = ["check_command", "check_plan", "apply_command", "command_kind"]
 
 _KINDS: dict[type, str] = {FramingCmd: "framing", RailCmd: "rail", LandCmd: "land"}
 
@@ -84,3 +84,20 @@ def apply_command(planner: Any, cmd: Any) -> None:
         planner.land()
     else:
         raise TypeError(f"not an operator command ({type(cmd).__name__})")
+
+
+def check_plan(msg: Any, shot: Any, nx: int, nu: int) -> str | None:
+    """Why another drone's plan (a ``PlanMsg`` off the wire) is not planned around, or None: checked for sense,
+    not only shape. Its horizon and vector sizes are the shot's, its radius the one the shot gives that drone (a
+    forged plan with a huge radius would push its neighbours away, or make them land), every value finite."""
+    try:
+        radius = next(d.radius for d in shot.drones if d.name == msg.drone)
+    except StopIteration:
+        return f"a plan of {msg.drone!r}, not a drone of this shot"
+    if (msg.n, msg.nx, msg.nu) != (shot.horizon, nx, nu):
+        return f"a plan of {msg.n} stages of {msg.nx} states and {msg.nu} inputs, the shot's are {shot.horizon}, {nx}, {nu}"
+    if not math.isclose(float(msg.radius_m), float(radius), rel_tol=1e-9, abs_tol=1e-9):
+        return f"a plan with radius {msg.radius_m!r} m, the shot gives {msg.drone} {radius!r} m"
+    if not (finite([msg.t0]) and finite(msg.states) and finite(msg.inputs) and finite(msg.theta)):
+        return "a plan with a value that is not finite"
+    return None

@@ -58,7 +58,8 @@ import numpy as np
 
 from agent import reporting
 from agent.core import DroneBrain
-from agent.edits import check_command, command_kind, finite
+from agent.edits import check_command, check_plan, command_kind, finite
+from agent.mpcc import model
 from agent.records import TurnRecord
 from agent.relay import Prepare, TokenRelay, Turn
 from agent.step import DroneLoop, Observation, Setpoints
@@ -151,6 +152,7 @@ class _Counters:
     mocap_missing: int = 0
     plans_late: int = 0
     foreign_plans: int = 0
+    insane_plans: int = 0   # plans of a drone of the shot that made no sense (size, radius, a NaN): ignored
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
@@ -173,7 +175,6 @@ class Agent:
     """One drone's agent process (see the module docstring)."""
 
     def __init__(self, cfg: AgentConfig) -> None:
-        from agent.mpcc import model
         from protocol.progress import compile_notice
 
         shot = cfg.shot
@@ -388,6 +389,12 @@ class Agent:
             return
         if msg.drone not in self.order or not key.endswith("/" + msg.drone):
             self.counters.foreign_plans += 1
+            return
+        why = check_plan(msg, self.shot, model.NX, model.NU)
+        if why is not None:
+            self.counters.insane_plans += 1
+            if self.counters.insane_plans == 1 or self.counters.insane_plans % 100 == 0:
+                log.warning("%s: ignored %s on %s (%d so far)", self.name, why, key, self.counters.insane_plans)
             return
         newest = _Newest(msg)  # converted when a turn needs it: a hand-over is no time to compete for the CPU
         with self._cv:

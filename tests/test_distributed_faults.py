@@ -183,6 +183,33 @@ def _bad_payloads(valid: bytes, tag: str) -> list[bytes]:
             msgspec.msgpack.encode({"type": tag, "v": 1, "nonsense": True})]
 
 
+def test_a_forged_plan_with_a_huge_radius_is_ignored_and_does_not_make_its_neighbour_land(system):
+    s = system()
+    s.wait_rounds(5, planned={"cam1", "cam2"})
+    k = s.watcher.keys
+    shot = s.shot
+    n, x1 = shot.horizon, list(s.watcher.snapshot("states")[-1][1].x)
+    forged = m.PlanMsg(drone="cam2", tick=10**6, t0=0.0, dt=shot.dt, n=n, states=x1 * (n + 1), inputs=[0.0] * (6 * n),
+                       theta=[0.0] * (n + 1), radius_m=50.0)
+    t_forged = time.time()
+    session = zenoh.open(zenoh_config(mode="client", connect=[s.endpoint]))
+    try:
+        for _ in range(40):   # 2 s of a plan in cam2's name, 50 m wide, where cam1 is
+            session.put(k.plan("cam2"), m.encode(forged))
+            time.sleep(0.05)
+    finally:
+        session.close()
+    s.watcher.wait_for("cam1 counting the forged plans", lambda: s.watcher.health.get("agent-cam1") is not None
+                       and s.watcher.health["agent-cam1"].counters.get("insane_plans", 0) > 0, 10)
+    assert "radius 50.0 m, the shot gives cam2 0.4 m" in s.log_text("agent-cam1")
+    t_after = time.time()
+    s.watcher.wait_for("both planning on", lambda: len([r for r in s.watcher.rounds_after(t_after)
+                                                        if {"cam1", "cam2"} <= set(r.planned)]) >= 5, 10)
+    assert not any(st.status in ("landing", "fallback-hover") for t, st in s.watcher.snapshot("stats")
+                   if t > t_forged and st.drone == "cam1")
+    assert "landing" not in s.log_text("agent-cam1")
+
+
 def test_garbage_truncated_and_wrong_version_payloads_on_every_key_are_counted_and_survived(system):
     from protocol.runtime import HealthMsg, RoundMsg, TraceMsg, encode_ext
 
