@@ -87,7 +87,10 @@ def test_every_message_is_tagged_and_versioned():
         tags.add(info.tag)
         assert "v" in kind.__struct_fields__
     wire = msgspec.msgpack.decode(encode(LandCmd(drone="a", request_id="r")))
-    assert wire == {"type": "cmd.land", "v": 1, "drone": "a", "request_id": "r"}
+    assert wire == {"type": "cmd.land", "v": 1, "drone": "a", "request_id": "r", "now": False}
+    # a land command as a sender before `now` wrote it still decodes (a shot event's landing)
+    old = msgspec.msgpack.encode({"type": "cmd.land", "v": 1, "drone": "a", "request_id": "r"})
+    assert decode(old, m.Command) == LandCmd(drone="a", request_id="r", now=False)
 
 
 def test_commands_decode_as_one_family(stats):
