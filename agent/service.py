@@ -54,6 +54,7 @@ import uuid
 from dataclasses import dataclass
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from agent import reporting
@@ -81,6 +82,7 @@ from protocol.messages import (
     encode,
 )
 from protocol.runtime import (
+    CommandEventMsg,
     ExtKeys,
     TraceMsg,
     close_service_bridge,
@@ -299,6 +301,10 @@ class Agent:
             self.counters.refused += 1
             log.warning("%s: refused %s command %s: %s", self.name, kind, cmd.request_id, reason)
         reply = CmdReply(request_id=cmd.request_id, drone=self.name, applied=reason is None, reason=reason or "")
+        self.pub_command.put(encode_ext(CommandEventMsg(
+            drone=self.name, request_id=cmd.request_id, verb=verb or kind or "", applied=reason is None,
+            reason=reason or "", t=self.last_state.t if self.last_state else 0.0,
+            detail=msgspec.json.encode(cmd).decode())))
         return self.keys.cmd(self.name, verb or kind), encode(reply)
 
     def _wait_turn_end(self) -> None:
@@ -695,6 +701,7 @@ class Agent:
             self.pub_stats = bridge.publisher(k.stats(self.name), express=False)
             self.pub_done = reliable_publisher(bridge, k.token_done, remote_only=True)
             self.pub_trace = reliable_publisher(bridge, self.ext.trace(self.name), express=False, record=True)
+            self.pub_command = reliable_publisher(bridge, self.ext.command(self.name), express=False, record=True)
             x0 = await self._resume_x0(bridge)
             try:
                 self.link = self._open_link(x0)

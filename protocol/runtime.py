@@ -133,6 +133,20 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
             u_commanded=vec(rec.u_commanded), qp_converged=bool(rec.qp_converged), rail_closed=bool(rec.rail_closed))
 
 
+class CommandEventMsg(_Ext, tag="command", kw_only=True):
+    """An operator command as the drone's agent decided it, on ``command/<drone>`` (recorded with the rest: who was
+    asked what, when, and whether it was applied). ``t``: the shot time of the agent's newest tick; ``detail``: the
+    command's own fields as JSON text."""
+
+    drone: str
+    request_id: str
+    verb: str
+    applied: bool
+    reason: str = ""
+    t: float = 0.0
+    detail: str = ""
+
+
 class HealthMsg(_Ext, tag="health", kw_only=True):
     """A process's counters, every second on ``health/<process>``: ``dropped`` undecodable payloads (by key) and more."""
 
@@ -143,9 +157,9 @@ class HealthMsg(_Ext, tag="health", kw_only=True):
     counters: dict[str, int] = {}
 
 
-ExtMessage = RoundMsg | TraceMsg | HealthMsg
+ExtMessage = RoundMsg | TraceMsg | HealthMsg | CommandEventMsg
 _EXT_ENCODER = msgspec.msgpack.Encoder()
-_EXT_DECODERS = {k: msgspec.msgpack.Decoder(k) for k in (RoundMsg, TraceMsg, HealthMsg)}
+_EXT_DECODERS = {k: msgspec.msgpack.Decoder(k) for k in (RoundMsg, TraceMsg, HealthMsg, CommandEventMsg)}
 
 
 def encode_ext(msg: _Ext) -> bytes:
@@ -186,6 +200,13 @@ class ExtKeys:
     @property
     def all_traces(self) -> str:
         return f"{self.keys.prefix}/trace/*"
+
+    def command(self, drone: str) -> str:
+        return f"{self.keys.prefix}/command/{check_name(drone, 'drone name')}"
+
+    @property
+    def all_commands(self) -> str:
+        return f"{self.keys.prefix}/command/*"
 
     def health(self, process: str) -> str:
         return f"{self.keys.prefix}/health/{check_name(process, 'process name')}"

@@ -111,3 +111,26 @@ def test_a_closed_rail_set_live_is_flown_as_a_loop(live):
     assert "applied by cam2: the new closed rail (4 points)" in r.stdout
     w.wait_for("cam2 flying the loop", lambda: [tr for t, tr in w.snapshot("traces")
                                                 if tr.drone == "cam2" and t > t_set and tr.rail_closed], 5)
+
+
+def test_every_operator_command_is_published_as_an_event_a_recorder_keeps(live, tmp_path):
+    from protocol.runtime import CommandEventMsg, decode_ext
+    from studio.replay import read_skyrail
+
+    ext = live.watcher.ext
+    path = tmp_path / "commands.mcap"
+    rec = subprocess.Popen([sys.executable, "-m", "studio.cli", "record", str(path), "--duration", "6",
+                            "--shot", str(live.shot_path), "--connect", live.endpoint],
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with rec:
+        assert "recording" in rec.stdout.readline()
+        ok = skyrail("set", "framing", "--drone", "cam1", "--subject", "alice", "--distance", "4.5",
+                     "--shot", str(live.shot_path), "--connect", live.endpoint)
+        bad = skyrail("set", "framing", "--drone", "cam2", "--subject", "zed",
+                      "--shot", str(live.shot_path), "--connect", live.endpoint)
+        assert ok.returncode == 0 and bad.returncode == 2, ok.stderr + bad.stderr
+        assert rec.wait(timeout=60) == 0, rec.stderr.read()
+    events = [decode_ext(data, CommandEventMsg, key) for _, kind, key, data in read_skyrail(path)
+              if key in (ext.command("cam1"), ext.command("cam2"))]
+    assert [(e.drone, e.verb, e.applied) for e in events] == [("cam1", "framing", True), ("cam2", "framing", False)]
+    assert "unknown subject 'zed'" in events[1].reason and '"distance":4.5' in events[0].detail
