@@ -188,6 +188,7 @@ class Agent:
             raise KeyError(f"unknown drone {self.name!r} (the shot has {', '.join(self.order)})")
         self.drone = shot.drone(self.name)
         self.subjects = [s.name for s in shot.subjects]
+        self.volume = shot.flight_volume()   # where an operator's rail may go (checked before the turn lock)
         self.keys = ShotKeys.for_shot(shot)
         self.ext = ExtKeys(self.keys)
         self.dt = float(shot.dt)
@@ -289,7 +290,7 @@ class Agent:
             return self.keys.cmd(self.name, reply_verb), encode(CmdReply(request_id="", drone=self.name,
                                                                           applied=False, reason=reason))
         kind = command_kind(cmd)
-        reason = check_command(cmd, self.name, self.subjects, verb, self.shot.flight_volume())
+        reason = check_command(cmd, self.name, self.subjects, verb, self.volume)
         if reason is None and isinstance(cmd, LandCmd) and cmd.now:
             reason = await asyncio.to_thread(self._land_now, cmd, verb)
         elif reason is None:
