@@ -149,8 +149,6 @@ class _Counters:
     applied: int = 0
     refused: int = 0
     hover_commands: int = 0
-    stale_tokens: int = 0
-    duplicate_tokens: int = 0
     mocap_missing: int = 0
     plans_late: int = 0
     foreign_plans: int = 0
@@ -231,6 +229,10 @@ class Agent:
     def handed(self) -> dict[str, int]:
         """Other drone -> the newest tick it was handed the token in (the relay's reading of the traffic)."""
         return self.relay.handed
+
+    def _health_counters(self) -> dict[str, int]:
+        """The counters every health message carries: the agent's own and its token relay's."""
+        return {**self.counters.as_dict(), "stale_tokens": self.relay.stale, "duplicate_tokens": self.relay.duplicates}
 
     # ------------------------------------------------------------------ link
     def _open_link(self, x0) -> Any:
@@ -483,7 +485,6 @@ class Agent:
         """
         self.last_coord_s = time.monotonic()
         decision = self.relay.on_traffic(item.payload, ready=self.ready)
-        self.counters.duplicate_tokens, self.counters.stale_tokens = self.relay.duplicates, self.relay.stale
         if isinstance(decision, Prepare):
             # this drone plans later in this tick: everything but the others' plans now, while they
             # plan (once the holder is under way: on two cores it should not wait for this work)
@@ -723,7 +724,7 @@ class Agent:
                              tg.create_task(self._coordinator_loop(coord_q)),
                              tg.create_task(self._watchdog_loop()),
                              tg.create_task(publish_health(bridge, self.ext, f"agent-{self.name}",
-                                                           self.counters.as_dict))]
+                                                           self._health_counters))]
                     await stop.wait()
                     for task in tasks:
                         task.cancel()
