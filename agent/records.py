@@ -129,7 +129,7 @@ class ShotLog:
     round_ms: list[float] = field(default_factory=list)           # T: wall time of each planning round
     missed_deadlines: int = 0
     solver_failures: int = 0
-    plant: dict = field(default_factory=lambda: {"name": "ideal"})   # what flew the drones (metrics.json "plant")
+    plant: dict = field(default_factory=lambda: {"name": "ideal", "noise": 0.0, "latency_ms": 0.0})  # metrics.json "plant"
 
     @property
     def ticks(self) -> int:

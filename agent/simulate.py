@@ -6,6 +6,10 @@ twins the agents fly in ``skyrail demo``). Each tick: due ``[[events]]`` are app
 operator commands the scene service would send; the scripted actors are "measured" by motion
 capture; every drone takes its turn in the shot's order against the others' newest plans
 (consensus, priority or none); then every link is simulated to the end of the tick.
+
+``plant`` flies the drones on another physics than the planner's (:mod:`bebop_bridge.plant`);
+``noise_std`` and ``latency_s`` spoil what the agents measure, their own state (through the link)
+and the actors' positions (through motion capture) alike. Metrics stay on the true states.
 """
 
 from __future__ import annotations
@@ -22,25 +26,50 @@ from agent.mpcc.planner import Plan
 from agent.records import DroneTrace, ShotLog
 from agent.step import DroneLoop
 from bebop_bridge.fake import FakeLink
+from bebop_bridge.plant import PlantSpec
 from protocol.messages import event_commands
 
-__all__ = ["run_shot"]
+__all__ = ["MotionCapture", "run_shot"]
 
 log = logging.getLogger(__name__)
 
 
+class MotionCapture:
+    """The actors as the agents measure them: each scripted position ``latency_s`` late, with Gaussian noise."""
+
+    def __init__(self, subjects, *, noise_std: float = 0.0, latency_s: float = 0.0, seed: int = 0) -> None:
+        self.subjects = list(subjects)
+        self.noise_std = float(noise_std)
+        self.latency_s = float(latency_s)
+        self._rng = np.random.default_rng(seed)
+
+    def __call__(self, t: float) -> dict:
+        seen = max(0.0, t - self.latency_s)
+        out = {}
+        for s in self.subjects:
+            p = np.asarray(s.position(seen), dtype=float)
+            if self.noise_std > 0:
+                p = p + self._rng.normal(0.0, self.noise_std, 3)
+            out[s.name] = p
+        return out
+
+
 def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], None] | None = None,
-             on_compile=None, noise_std: float = 0.0, seed: int = 0) -> ShotLog:
-    """Fly a whole shot in one process and return its log, measured on the twins' true states."""
+             on_compile=None, noise_std: float = 0.0, seed: int = 0, plant: PlantSpec | None = None,
+             latency_s: float = 0.0) -> ShotLog:
+    """Fly a whole shot in one process and return its log, measured on the drones' true states."""
     dt = shot.dt
+    plant = plant if plant is not None else PlantSpec()
     order = [d.name for d in shot.drones]
     loops: dict[str, DroneLoop] = {}
     for i, d in enumerate(shot.drones):
         link = FakeLink(shot.vehicle, dt_s=dt, x0=model.hover_state(d.start, d.yaw, d.gimbal_tilt),
-                        noise_std=noise_std, seed=seed + i)
+                        noise_std=noise_std, latency_s=latency_s, seed=seed + i, plant=plant)
         link.connect()
         loops[d.name] = DroneLoop(shot, d.name, link, solver_kind=solver_kind, on_compile=on_compile)
+    measure = MotionCapture(shot.subjects, noise_std=noise_std, latency_s=latency_s, seed=seed + 104729)
     log_ = ShotLog(shot.name, dt)
+    log_.plant = plant.metrics(noise=noise_std, latency_ms=latency_s * 1e3)
     traces: dict[str, DroneTrace] = {}
     for d in shot.drones:
         tr = DroneTrace(d.name, d.radius)
@@ -64,7 +93,7 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
                     if reason is not None:
                         log.warning("event at %.2f s: %s refused the %s command: %s", ev.at, ev.drone, verb, reason)
                 next_event += 1
-            mocap = {s.name: s.position(t) for s in shot.subjects}
+            mocap = measure(t)
             t_round = time.perf_counter()
             turns = {}
             for name in order:

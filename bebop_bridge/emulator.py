@@ -49,6 +49,9 @@ from bebop_bridge.mapping import (
     world_to_ned_attitude,
     world_to_ned_velocity,
 )
+from bebop_bridge.plant import PLANT_URI_OPTIONS, PlantSpec, plant_from_options
+from bebop_bridge.plant import add_arguments as plant_arguments
+from bebop_bridge.plant import from_args as plant_from_args
 from bebop_bridge.session import ArsdkEndpoint
 from protocol.cliargs import port, positive
 from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
@@ -104,6 +107,7 @@ class EmulatorCore:
         battery_percent: float = 100.0,
         ground_z: float = 0.0,
         drop: Callable[[Frame], bool] | None = None,
+        plant: PlantSpec | None = None,
     ) -> None:
         if vehicle is None:
             from protocol.shot import Vehicle
@@ -118,7 +122,7 @@ class EmulatorCore:
         from bebop_bridge.flight import FlightSim  # the twin's dynamics (CasADi): not needed to read a URI
 
         self.flight = FlightSim(x0, _vehicle_for(vehicle, self.settings), noise_std=noise_std, seed=seed,
-                                ground_z=ground_z, takeoff_height_m=takeoff_height_m)
+                                ground_z=ground_z, takeoff_height_m=takeoff_height_m, plant=plant)
         self.ground_z = float(ground_z)
         self.north_yaw_rad = float(north_yaw_rad)
         self.telemetry_period_s = 1.0 / telemetry_hz
@@ -597,7 +601,7 @@ class BebopEmulator:
 # ------------------------------------------------------------------------------ agent-facing helper
 
 _EMULATOR_KWARGS = frozenset({"telemetry_hz", "camera_hz", "seed", "noise_std", "takeoff_height_m", "settings",
-                              "ping_period_s", "pcmd_hold_s", "physics_dt_s", "battery_percent", "ground_z"})
+                              "ping_period_s", "pcmd_hold_s", "physics_dt_s", "battery_percent", "ground_z", "plant"})
 
 
 class EmulatedBebopLink(BebopLink):
@@ -637,7 +641,7 @@ def open_emulated_link(vehicle, *, dt_s: float, x0=None, uri: str = "bebop-emula
 
 
 def _open(vehicle, *, dt_s: float, x0=None, uri: str, host=None, port=None, **options) -> EmulatedBebopLink:
-    return open_emulated_link(vehicle, dt_s=dt_s, x0=x0, uri=uri, **options)
+    return open_emulated_link(vehicle, dt_s=dt_s, x0=x0, uri=uri, **plant_from_options(options, uri))
 
 
 register_driver(LinkDriver(
@@ -647,6 +651,7 @@ register_driver(LinkDriver(
         "seed": ("seed", opt_int(0, 2**32 - 1)),
         "noise": ("noise_std", opt_float(minimum=0.0)),
         "takeoff_height": ("takeoff_height_m", opt_float(positive=True)),
+        **PLANT_URI_OPTIONS,
     },
     open=_open,
     summary="a BebopLink to its own ARSDK3 emulator on loopback (the real bytes, a simulated drone)",
@@ -678,6 +683,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--telemetry-hz", type=positive, default=10.0, help="attitude/speed/altitude rate (default 10)")
     parser.add_argument("--noise", type=float, default=0.0, help="std of the noise on reported speeds, m/s")
     parser.add_argument("--seed", type=int, default=0, help="noise seed")
+    plant_arguments(parser, measurements=False)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -685,9 +691,14 @@ def run(args: argparse.Namespace) -> int:
     if not math.isfinite(args.yaw) or not (math.isfinite(args.noise) and args.noise >= 0):
         print("skyrail bebop-emulator: --yaw must be finite and --noise >= 0", file=sys.stderr)
         return EXIT_BAD_INPUT
+    try:
+        plant = plant_from_args(args).plant
+    except ValueError as exc:
+        print(f"skyrail bebop-emulator: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     x0 = model.hover_state(args.start, args.yaw)
     emu = BebopEmulator(None, x0, host=args.host, port=args.port, c2d_port=args.c2d_port,
-                        telemetry_hz=args.telemetry_hz, noise_std=args.noise, seed=args.seed)
+                        telemetry_hz=args.telemetry_hz, noise_std=args.noise, seed=args.seed, plant=plant)
     try:
         emu.start()
     except OSError as exc:

@@ -8,6 +8,9 @@ that clock themselves until the drone confirms or the timeout (simulated seconds
 ``latency_s`` delays inputs (they act ``latency_s`` after :meth:`send_inputs`) and telemetry
 (:meth:`state` reports the drone as it was ``latency_s`` ago); take-off, landing and emergency
 act at once. ``noise_std`` adds Gaussian noise to the reported positions and velocities.
+
+``plant`` says what flies it: the planner's own model (the default) or rotorpy's multirotor with a
+Bebop-like autopilot, in wind (``fake://?plant=rotorpy&wind=3&gusts=1``; see :mod:`bebop_bridge.plant`).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from agent.mpcc import model
 from bebop_bridge.arsdk import FlyingState
 from bebop_bridge.link import DroneLink, LinkDriver, LinkError, LinkState, opt_bool, opt_float, opt_int, register_driver
 from bebop_bridge.mapping import settings_from_vehicle
+from bebop_bridge.plant import PLANT_URI_OPTIONS, PlantSpec, plant_from_options
 from bebop_bridge.safety import STALE_INPUT_S, InputWatchdog, sanitize_inputs
 
 __all__ = ["FakeLink", "BATTERY_DRAIN_PER_S"]
@@ -59,6 +63,7 @@ class FakeLink(DroneLink):
         ground_z: float = 0.0,
         watchdog_s: float = STALE_INPUT_S,
         battery_percent: float = 100.0,
+        plant: PlantSpec | None = None,
     ) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0):
             raise ValueError("dt_s must be positive")
@@ -72,8 +77,9 @@ class FakeLink(DroneLink):
             x0 = model.hover_state((0.0, 0.0, ground_z))
         from bebop_bridge.flight import FlightSim  # the twin's dynamics (CasADi): not needed to read a URI
 
+        self.plant = plant if plant is not None else PlantSpec()
         self.flight = FlightSim(x0, vehicle, noise_std=noise_std, seed=seed, ground_z=ground_z,
-                                takeoff_height_m=takeoff_height_m)
+                                takeoff_height_m=takeoff_height_m, plant=self.plant)
         self.settings = settings_from_vehicle(vehicle)
         self._settings_dict = self.settings.as_dict()
         self._watchdog = InputWatchdog(watchdog_s)
@@ -257,7 +263,7 @@ class FakeLink(DroneLink):
 
 
 def _open(vehicle, *, dt_s: float, x0=None, uri: str, host=None, port=None, **options) -> FakeLink:
-    return FakeLink(vehicle, dt_s=dt_s, x0=x0, uri=uri, **options)
+    return FakeLink(vehicle, dt_s=dt_s, x0=x0, uri=uri, **plant_from_options(options, uri))
 
 
 register_driver(LinkDriver(
@@ -269,7 +275,8 @@ register_driver(LinkDriver(
         "realtime": ("realtime", opt_bool),
         "takeoff_height": ("takeoff_height_m", opt_float(positive=True)),
         "battery": ("battery_percent", opt_float(minimum=0.0, then=lambda pct: min(pct, 100.0))),
+        **PLANT_URI_OPTIONS,
     },
     open=_open,
-    summary="a simulated twin (the planner's own model), lockstep or ?realtime=1",
+    summary="a simulated drone (the planner's own model, or ?plant=rotorpy), lockstep or ?realtime=1",
 ))

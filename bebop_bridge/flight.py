@@ -13,8 +13,8 @@ import numpy as np
 
 from agent.mpcc import model
 from bebop_bridge.arsdk import FlyingState
+from bebop_bridge.plant import PlantSpec, make_plant
 from bebop_bridge.safety import sanitize_inputs
-from bebop_bridge.twin import SimulatedDrone
 
 __all__ = ["FlightSim", "AIRBORNE", "GROUND_EPS_M"]
 
@@ -22,6 +22,8 @@ AIRBORNE = frozenset({FlyingState.HOVERING, FlyingState.FLYING})
 GROUND_EPS_M = 0.02
 _FLYING_INPUT_EPS = 1e-3
 _FLYING_SPEED_MPS = 0.1
+TAKEOFF_TOLERANCE_M = 0.03
+"""A take-off on a physical plant ends this close below its height."""
 
 
 class FlightSim:
@@ -41,11 +43,13 @@ class FlightSim:
         ground_z: float = 0.0,
         takeoff_height_m: float = 1.0,
         descent_mps: float | None = None,
+        plant: PlantSpec | None = None,
     ) -> None:
         if not takeoff_height_m > 0:
             raise ValueError("takeoff_height_m must be positive")
         self.vehicle = vehicle
-        self.twin = SimulatedDrone(x0, vehicle, noise_std=noise_std, seed=seed, ground_z=ground_z)
+        self.plant = plant if plant is not None else PlantSpec()
+        self.twin = make_plant(self.plant, x0, vehicle, noise_std=noise_std, seed=seed, ground_z=ground_z)
         self.ground_z = float(ground_z)
         self.takeoff_height_m = float(takeoff_height_m)
         self.descent_mps = float(descent_mps) if descent_mps is not None else 0.5 * float(vehicle.max_vz)
@@ -54,6 +58,8 @@ class FlightSim:
         self.t = 0.0
         self._target_z = self.twin.x[model.PZ]
         self._fall_v = 0.0
+        # the ideal twin climbs to the take-off height exactly; a physical plant's climb-rate loop settles near it
+        self._arrive_m = 1e-6 if self.plant.ideal else TAKEOFF_TOLERANCE_M
 
     # ------------------------------------------------------------------ commands
     def takeoff(self) -> bool:
@@ -109,7 +115,7 @@ class FlightSim:
             uc = gimbal_only.copy()
             uc[model.U_VZ] = min(self.vehicle.max_vz, (self._target_z - z0) / dt_s)
             self.twin.apply(uc, dt_s)
-            if self.twin.x[model.PZ] >= self._target_z - 1e-6:
+            if self.twin.x[model.PZ] >= self._target_z - self._arrive_m:
                 self.flying_state = FlyingState.HOVERING
         elif fs == FlyingState.LANDING:
             uc = gimbal_only.copy()
@@ -119,30 +125,17 @@ class FlightSim:
                 self._touch_down()
         elif fs == FlyingState.EMERGENCY:
             self._fall_v += model.GRAVITY * dt_s
-            x = self.twin.x
-            x[model.PZ] -= self._fall_v * dt_s
-            x[model.PX] += x[model.VX] * dt_s
-            x[model.PY] += x[model.VY] * dt_s
-            self.twin.t += dt_s
-            if x[model.PZ] <= self.ground_z:
+            self.twin.fall(dt_s, self._fall_v)
+            if self.twin.x[model.PZ] <= self.ground_z:
                 self._touch_down()
         else:  # landed (or a state this simulation never enters): motors idle, gimbal free
-            self.twin.apply(gimbal_only, dt_s)
-        self._saturate_gimbal()
+            self.twin.rest(gimbal_only, dt_s)
+        self.twin.clamp_gimbal()
         self.vz = (float(self.twin.x[model.PZ]) - z0) / dt_s if dt_s > 0 else 0.0
         self.t += dt_s
         return self.twin.state
 
     def _touch_down(self) -> None:
-        x = self.twin.x
-        x[model.PZ] = self.ground_z
-        x[model.VX] = x[model.VY] = 0.0
-        x[model.ROLL] = x[model.PITCH] = 0.0
+        self.twin.touch_down(self.ground_z)
         self._fall_v = 0.0
         self.flying_state = FlyingState.LANDED
-
-    def _saturate_gimbal(self) -> None:
-        v = self.vehicle
-        x = self.twin.x
-        x[model.TILT] = min(max(x[model.TILT], v.gimbal_tilt_min), v.gimbal_tilt_max)
-        x[model.PAN] = min(max(x[model.PAN], -v.gimbal_pan_max), v.gimbal_pan_max)

@@ -19,6 +19,7 @@ class SimulatedDrone:
 
     def __init__(self, x0, vehicle, *, noise_std: float = 0.0, seed: int = 0, ground_z: float = 0.0):
         self.x = np.array(x0, dtype=float).reshape(model.NX)
+        self.vehicle = vehicle
         self.mp = model.model_params(vehicle)
         self.lbu, self.ubu = model.input_bounds(vehicle)
         self.noise_std = float(noise_std)
@@ -41,6 +42,30 @@ class SimulatedDrone:
         self.x = x
         self.t += dt_s
         return self.state
+
+    def rest(self, u, dt_s: float) -> np.ndarray:
+        """On the ground with the motors idle: the model flies the input as given (gimbal rates only, from the flight state machine)."""
+        return self.apply(u, dt_s)
+
+    def touch_down(self, ground_z: float) -> None:
+        x = self.x
+        x[model.PZ] = ground_z
+        x[model.VX] = x[model.VY] = 0.0
+        x[model.ROLL] = x[model.PITCH] = 0.0
+
+    def fall(self, dt_s: float, fall_speed: float) -> None:
+        """Motors cut: the body drops at ``fall_speed`` and drifts with its horizontal velocity."""
+        x = self.x
+        x[model.PZ] -= fall_speed * dt_s
+        x[model.PX] += x[model.VX] * dt_s
+        x[model.PY] += x[model.VY] * dt_s
+        self.t += dt_s
+
+    def clamp_gimbal(self) -> None:
+        """Gimbal angles saturate at the vehicle's limits, as the drone's do."""
+        v, x = self.vehicle, self.x
+        x[model.TILT] = min(max(x[model.TILT], v.gimbal_tilt_min), v.gimbal_tilt_max)
+        x[model.PAN] = min(max(x[model.PAN], -v.gimbal_pan_max), v.gimbal_pan_max)
 
     def measure(self) -> np.ndarray:
         """What the drone reports: its state, with Gaussian noise on positions and velocities if configured."""

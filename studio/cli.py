@@ -38,11 +38,21 @@ def _bounded_int(lo: int, hi: int):
     return parse
 
 
+def _mismatch(args):
+    from bebop_bridge.plant import from_args
+
+    try:
+        return from_args(args)
+    except ValueError as exc:
+        raise BadInput(str(exc)) from None
+
+
 def cmd_sim(args) -> int:
     from studio.report import run_and_report
 
+    mismatch = _mismatch(args)
     shot = resolve_shot(args.shot)
-    run_and_report(shot, Path(args.out), mode="sim")
+    run_and_report(shot, Path(args.out), mode="sim", mismatch=mismatch, seed=args.seed)
     return 0
 
 
@@ -84,11 +94,10 @@ def _override(text: str):
 def cmd_eval(args) -> int:
     from studio.evaluate import main as eval_main
 
-    if args.plant != "ideal":
-        raise BadInput(f"--plant: only 'ideal' flies here so far, got {args.plant!r}")
+    mismatch = _mismatch(args)
     eval_main(families=args.families, seeds=list(args.seeds), jobs=args.jobs, out=Path(args.out),
               seeds_text=getattr(args.seeds, "text", "") or ",".join(map(str, args.seeds)), plant=args.plant,
-              compiled=not args.uncompiled, overrides=args.set)
+              compiled=not args.uncompiled, overrides=args.set, mismatch=mismatch)
     return 0
 
 
@@ -105,6 +114,10 @@ def cmd_demo(args) -> int:
     from studio.launcher import DemoConfig, check_bebop_emulators
     from studio.launcher import main as demo_main
 
+    mismatch = _mismatch(args)
+    if args.bebop_emulators and (mismatch.noise or mismatch.latency_ms):
+        raise BadInput("--noise and --latency-ms: not with --bebop-emulators (the emulated drones take --plant, --wind, "
+                       "--gusts and --lag)")
     shot = resolve_shot(args.shot)
     link, realtime = "fake://", args.realtime
     if args.bebop_emulators:
@@ -112,11 +125,15 @@ def cmd_demo(args) -> int:
         if why is not None:
             raise BadInput(f"--bebop-emulators: {why}")
         link = "bebop-emulator://"
+    query = mismatch.link_query()
+    if query:
+        link += "?" + query
         if not realtime:
             print("skyrail demo: --bebop-emulators: the emulated drones fly in wall-clock time, so the coordinator "
                   "ticks in real time (--realtime)", flush=True)
             realtime = True
-    cfg = DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime, link=link)
+    cfg = DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime, link=link,
+                     plant=mismatch.metrics())
     return demo_main(cfg)
 
 
@@ -167,17 +184,21 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="skyrail", description="Real-time multi-drone cinematography (Nägeli et al. 2017).")
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    from bebop_bridge import plant as plant_args
 
     d = sub.add_parser("demo", help="the main job: fly a shot with every drone simulated, write the report")
     d.add_argument("shot", nargs="?", default=None, help="shot file or shipped shot name (default: the built-in demo)")
     d.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
     d.add_argument("--realtime", action="store_true", help="tick in wall-clock time instead of lockstep")
     d.add_argument("--bebop-emulators", action="store_true", help="fly every agent's Bebop link against an emulator")
+    plant_args.add_arguments(d)
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("sim", help="plan a shot in one process (the reference run), write the report")
     s.add_argument("shot", help="shot file or shipped shot name")
     s.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
+    s.add_argument("--seed", type=_bounded_int(0, 2**31 - 1), default=0, help="seed of the noise and the gusts (default 0)")
+    plant_args.add_arguments(s)
     s.set_defaults(func=cmd_sim)
 
     b = sub.add_parser("bench", help="solve-time benchmark (paper Fig. 7) against a baseline measured in the same run")
@@ -199,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seeds", type=_seed_list, default="0-39", help="seeds: 0-39 (default), 1-79/2, 3,5,8, ...")
     ev.add_argument("--jobs", type=_bounded_int(1, 64), default=default_jobs(),
                     help=f"parallel processes (default {default_jobs()}: this machine's cores)")
-    ev.add_argument("--plant", default="ideal", help="what flies the simulated drones (default ideal)")
+    plant_args.add_arguments(ev)
     ev.add_argument("--out", default="skyrail-eval", help="output folder (default ./skyrail-eval)")
     ev.add_argument("--set", type=_override, action="append", default=[], metavar="TABLE.KEY=VALUE",
                     help="a shot-file setting for every case (TOML value), e.g. weights.visibility=0; repeatable")
@@ -242,7 +263,11 @@ def build_parser() -> argparse.ArgumentParser:
     pilot.add_arguments(pl)
     pl.set_defaults(func=pilot.run)
 
-    from studio import record, replay, view
+    from studio import identify, record, replay, view
+
+    idf = sub.add_parser("identify", help="fly excitation manoeuvres on a plant and fit the planner model's [vehicle] parameters")
+    identify.add_arguments(idf)
+    idf.set_defaults(func=identify.run)
 
     for name, mod, text in (("record", record, "record every skyrail message on Zenoh to an MCAP file"),
                             ("replay", replay, "publish an MCAP recording back on Zenoh with its timing"),

@@ -151,9 +151,10 @@ def _pictures(shot, log, folder: Path) -> list[str]:
 
 
 def run_case(family: str, seed: int, out_dir: str | None, *, compiled: bool = True, pictures: bool = True,
-             overrides=(), only: tuple[str, ...] | None = None) -> dict:
+             overrides=(), only: tuple[str, ...] | None = None, mismatch=None) -> dict:
     """Fly every variant of (family, seed) (or `only` those named), write its files under ``out_dir`` (if given),
-    return the case's record with its verdict."""
+    return the case's record with its verdict. ``mismatch`` (:class:`bebop_bridge.plant.Mismatch`): what flies
+    the drones and what spoils their measurements (default the ideal twin, exact measurements)."""
     from agent.simulate import run_shot
     from studio.metrics import compute_metrics, write_metrics
     from studio.scenarios import generate, variants_of
@@ -169,7 +170,7 @@ def run_case(family: str, seed: int, out_dir: str | None, *, compiled: bool = Tr
             continue
         t0 = time.perf_counter()
         shot, text = _load(apply_overrides(case.variant(v), overrides), f"{family}/{seed:03d}/{v.name}.toml", compiled)
-        log = run_shot(shot)
+        log = run_shot(shot, **_flown_by(mismatch, seed))
         run = {"scores": score_run(shot, log), "wall_s": round(time.perf_counter() - t0, 2)}
         if folder is not None:
             (folder / f"{v.name}.toml").write_text(text, encoding="utf-8")
@@ -180,6 +181,12 @@ def run_case(family: str, seed: int, out_dir: str | None, *, compiled: bool = Tr
         record["runs"][v.name] = run
     record["verdict"] = judge(record)
     return record
+
+
+def _flown_by(mismatch, seed: int) -> dict:
+    if mismatch is None:
+        return {}
+    return {"plant": mismatch.plant, "noise_std": mismatch.noise, "latency_s": mismatch.latency_ms / 1e3, "seed": 1000 * seed}
 
 
 # --------------------------------------------------------------------------- judging
@@ -426,7 +433,7 @@ def _compile(shapes, stream, jobs: int = 1) -> None:
 
 def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, seeds_text: str = "",
          plant: str = "ideal", stream=None, progress: Callable[[int, int], None] | None = None,
-         compiled: bool = True, overrides=()) -> dict:
+         compiled: bool = True, overrides=(), mismatch=None) -> dict:
     """Run the benchmark; print the table; write eval.json and index.html into `out`. Returns the summary."""
     from protocol.progress import ProgressBar
     from studio.scenarios import generate, shipped_names, variants_of
@@ -445,20 +452,22 @@ def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, seeds_t
     t0 = time.perf_counter()
     if jobs <= 1:
         for fam, seed in tasks:
-            records.append(run_case(fam, seed, str(out), compiled=compiled, overrides=overrides))
+            records.append(run_case(fam, seed, str(out), compiled=compiled, overrides=overrides, mismatch=mismatch))
             bar(len(records), len(tasks))
     else:
         import multiprocessing
 
         with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(run_case, fam, seed, str(out), compiled=compiled, overrides=overrides)
+            futures = [pool.submit(run_case, fam, seed, str(out), compiled=compiled, overrides=overrides, mismatch=mismatch)
                        for fam, seed in tasks]
             for fut in as_completed(futures):
                 records.append(fut.result())
                 bar(len(records), len(tasks))
     records.sort(key=lambda r: (families.index(r["family"]), r["seed"]))
     summary = {
-        "version": 1, "plant": plant, "seeds": seeds, "seeds_text": seeds_text or ",".join(map(str, seeds)),
+        "version": 1, "plant": mismatch.plant.name if mismatch is not None else plant,
+        "mismatch": mismatch.metrics() if mismatch is not None else {"name": plant},
+        "seeds": seeds, "seeds_text": seeds_text or ",".join(map(str, seeds)),
         "families": {f: summarise([r for r in records if r["family"] == f]) for f in families},
         "overall": summarise(records), "cases": len(records), "bounds": BOUNDS,
         "wall_s": round(time.perf_counter() - t0, 1), "jobs": jobs,

@@ -370,6 +370,7 @@ class DemoConfig:
     progress: bool = True
     coordinator_args: list[str] = field(default_factory=list)
     label: str = "demo"
+    plant: dict | None = None     # what flies the links (metrics.json "plant"); None: the ideal twin
 
 
 @dataclass
@@ -476,6 +477,8 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
             if missing:
                 log.warning("%d drone-tick trace(s) never arrived, e.g. %s", len(missing), missing[:3])
             shot_log = col.build_log(ticks)
+            if cfg.plant is not None:
+                shot_log.plant = dict(cfg.plant)
     finally:
         cluster.stop_all(order=["coordinator", "scene", *[f"agent-{n}" for n in order]])
         stop_recording.set()

@@ -64,8 +64,12 @@ def write_report(shot, log, out: Path, *, stream=None, slack_total: float | None
     return metrics
 
 
-def run_and_report(shot, out: Path, *, mode: str, stream=None) -> dict:
-    """Fly ``shot`` in the in-process simulator and write the report into ``out``; returns the metrics."""
+def run_and_report(shot, out: Path, *, mode: str, stream=None, mismatch=None, seed: int = 0) -> dict:
+    """Fly ``shot`` in the in-process simulator and write the report into ``out``; returns the metrics.
+
+    ``mismatch`` (:class:`bebop_bridge.plant.Mismatch`): the plant and the measurements' noise and latency."""
     bar = ProgressBar(f"{mode} {shot.name!r}", shot.ticks)
-    log = run_shot(shot, progress=bar, on_compile=compile_notice())
+    flown = {} if mismatch is None else {"plant": mismatch.plant, "noise_std": mismatch.noise,
+                                         "latency_s": mismatch.latency_ms / 1e3, "seed": seed}
+    log = run_shot(shot, progress=bar, on_compile=compile_notice(), **flown)
     return write_report(shot, log, out, stream=stream, mcap_from_log=True)

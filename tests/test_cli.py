@@ -26,7 +26,8 @@ def test_sim_writes_the_report_of_the_contract(tmp_path):
     assert set(metrics["safety"]) == {"min_subject_clearance", "min_obstacle_clearance", "min_drone_separation_m",
                                       "slack_max", "input_bound_violations", "state_bound_violations"}
     assert metrics["safety"]["min_subject_clearance"] >= 1.0
-    assert metrics["safety"]["state_bound_violations"] == 0 and metrics["plant"] == {"name": "ideal"}
+    assert metrics["safety"]["state_bound_violations"] == 0
+    assert metrics["plant"] == {"name": "ideal", "noise": 0.0, "latency_ms": 0.0}
     assert set(metrics["timing"]) == {"solve_ms", "round_ms", "missed_deadlines", "solver_failures", "qp_not_converged"}
     for png in ("top.png", "side.png", "framing.png", "solve_times.png"):
         assert (out / png).stat().st_size > 1000
@@ -106,7 +107,7 @@ def test_eval_prints_a_table_and_writes_its_report(tmp_path):
 def test_eval_refuses_bad_flags_with_one_line():
     for flags, words in ((["--seeds", "9-3"], "--seeds"), (["--families", "nope"], "unknown family nope"),
                          (["--jobs", "0"], "--jobs"), (["--set", "weights.image"], "--set"),
-                         (["--plant", "rotorpy"], "--plant")):
+                         (["--plant", "jsbsim"], "--plant"), (["--wind", "3"], "rotorpy")):
         r = skyrail("eval", *flags, "--out", "/nonexistent/never")
         assert r.returncode == 2 and words in r.stderr, (flags, r.stderr)
 

@@ -75,7 +75,7 @@ def test_contract_keys_and_json_safe(tmp_path):
                        "visibility", "timing"]
     assert list(m["safety"]) == ["min_subject_clearance", "min_obstacle_clearance", "min_drone_separation_m",
                                  "slack_max", "input_bound_violations", "state_bound_violations"]
-    assert m["plant"] == {"name": "ideal"}
+    assert m["plant"] == {"name": "ideal", "noise": 0.0, "latency_ms": 0.0}
     assert list(m["smoothness"]["cam1"]) == ["camera_jerk_rms", "image_speed_rms_px_s"]
     assert m["shot"] == "tiny" and m["ticks"] == T and m["dt"] == DT and m["drones"] == ["cam1"]
     assert list(m["framing"]["cam1"]) == ["rms_px", "p90_px"]
