@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import sys
@@ -91,13 +92,44 @@ def _override(text: str):
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def _eval_json(path: str) -> tuple[Path, dict]:
+    p = Path(path)
+    if p.is_dir():
+        p = p / "eval.json"
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+        doc["records"]  # noqa: B018 - a benchmark's file has its records
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise BadInput(f"{path}: not a skyrail eval output ({exc.__class__.__name__}: {exc})") from None
+    return p, doc
+
+
+def _compare_plants(base_path: str, other_path: str) -> None:
+    from studio.plantcheck import compare, format_comparison
+
+    _, base = _eval_json(base_path)
+    where, other = _eval_json(other_path)
+    result = compare(base, other)
+    print(format_comparison(result))
+    out = where.parent / "compare.json"
+    out.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+    print(f"compare.json: {out}")
+
+
 def cmd_eval(args) -> int:
     from studio.evaluate import main as eval_main
 
+    if args.compare:
+        _compare_plants(*args.compare)
+        return 0
     mismatch = _mismatch(args)
+    if args.baseline:
+        _eval_json(args.baseline)   # a wrong baseline is said before the run, not after it
     eval_main(families=args.families, seeds=list(args.seeds), jobs=args.jobs, out=Path(args.out),
               seeds_text=getattr(args.seeds, "text", "") or ",".join(map(str, args.seeds)), plant=args.plant,
               compiled=not args.uncompiled, overrides=args.set, mismatch=mismatch)
+    if args.baseline:
+        _compare_plants(args.baseline, args.out)
     return 0
 
 
@@ -224,6 +256,11 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--out", default="skyrail-eval", help="output folder (default ./skyrail-eval)")
     ev.add_argument("--set", type=_override, action="append", default=[], metavar="TABLE.KEY=VALUE",
                     help="a shot-file setting for every case (TOML value), e.g. weights.visibility=0; repeatable")
+    ev.add_argument("--baseline", default=None, metavar="DIR",
+                    help="after the run, hold it against DIR/eval.json (the same cases on the ideal twin): safety, "
+                         "framing, contour (compare.json)")
+    ev.add_argument("--compare", nargs=2, default=None, metavar=("BASE", "OTHER"),
+                    help="fly nothing: hold OTHER/eval.json against BASE/eval.json and print the comparison")
     ev.add_argument("--uncompiled", action="store_true",
                     help="CasADi's own function evaluation instead of compiled C (no gcc, no compile step; slower)")
     ev.set_defaults(func=cmd_eval)

@@ -172,13 +172,14 @@ def test_ctrl_c_stops_the_demo_and_every_child(tmp_path):
     assert _processes_mentioning(endpoint[1]) == []
 
 
-def test_demo_with_bebop_emulators_keeps_the_safety_figures(tmp_path):
+def test_demo_with_bebop_emulators_on_rotorpy_in_wind_keeps_the_safety_figures(tmp_path):
     path = write_shot(tmp_path / "shot.toml", short_shot(2.0))
     out = tmp_path / "o"
-    r = skyrail("demo", str(path), "--out", str(out), "--bebop-emulators")
+    r = skyrail("demo", str(path), "--out", str(out), "--bebop-emulators", "--plant", "rotorpy", "--wind", "2")
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "bebop-emulator:// links" in r.stdout and "real time" in r.stdout
+    assert "bebop-emulator://?plant=rotorpy&wind=2 links" in r.stdout and "real time" in r.stdout
     m = json.loads((out / "metrics.json").read_text())
+    assert m["plant"]["name"] == "rotorpy" and m["plant"]["wind_mps"] == 2.0
     s = m["safety"]
     assert m["ticks"] == 40 and m["timing"]["solver_failures"] == 0
     assert s["min_subject_clearance"] >= 1.0 and s["min_drone_separation_m"] >= 0.8
