@@ -14,7 +14,7 @@ small inner loop, as a Bebop 2's firmware takes them from PCMD:
 
 rotorpy's model is not the planner's: its attitude is second order (rotor lag plus the attitude
 loop), its drag is rotor drag plus quadratic parasitic drag, and wind enters through the airspeed.
-The controller runs at 1/:data:`SUBSTEP_S`, rotorpy integrates each sub-step (RK45).
+The controller runs at 1/:data:`SUBSTEP_S`, rotorpy integrates each sub-step (:data:`INTEGRATOR`).
 
 Bebop 2 parameters (:data:`BEBOP2`) are from public sources, cited where they are set: mass and
 geometry from Parrot's specification (500 g), inertia, rotor thrust and moment constants, rotor
@@ -79,6 +79,9 @@ GIMBAL_TAU_S = 0.05
 """The camera gimbal's rate response (a Bebop 2's camera is digitally stabilised: fast)."""
 SUBSTEP_S = 0.01
 """The autopilot's and rotorpy's step (100 Hz, rotorpy's own default rate)."""
+INTEGRATOR = "RK23"
+"""scipy's integrator for each sub-step (error-controlled; half the rotorpy evaluations of its default RK45,
+with the same trajectories to well under a millimetre over a shot's seconds)."""
 
 
 def euler_to_quat(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -184,7 +187,8 @@ class RotorpyDrone:
         self.ground_z = float(ground_z)
         self.noise_std = float(noise_std)
         self._rng = np.random.default_rng(seed)
-        self._mr = Multirotor(BEBOP2, control_abstraction="cmd_ctatt", aero=True, enable_ground=False)
+        self._mr = Multirotor(BEBOP2, control_abstraction="cmd_ctatt", aero=True, enable_ground=False,
+                              integrator_kwargs={"method": INTEGRATOR})
         yaw, roll, pitch = float(x0[model.YAW]), float(x0[model.ROLL]), float(x0[model.PITCH])
         self._s = {
             "x": x0[model.PX:model.PZ + 1].copy(),
