@@ -80,8 +80,9 @@ GIMBAL_TAU_S = 0.05
 SUBSTEP_S = 0.01
 """The autopilot's and rotorpy's step (100 Hz, rotorpy's own default rate)."""
 INTEGRATOR = "RK23"
-"""scipy's integrator for each sub-step (error-controlled; half the rotorpy evaluations of its default RK45,
-with the same trajectories to well under a millimetre over a shot's seconds)."""
+"""scipy's integrator for each sub-step, error-controlled, started on the whole sub-step: about 4 evaluations
+of rotorpy's dynamics a sub-step instead of 8 with its default (RK45 and a step-size search), the same
+trajectories to well under a millimetre over a shot's seconds."""
 
 
 def euler_to_quat(yaw: float, pitch: float, roll: float) -> np.ndarray:
@@ -242,6 +243,8 @@ class RotorpyDrone:
         u = np.clip(sanitize_inputs(u), self.lbu, self.ubu)
         n = max(1, math.ceil(dt_s / SUBSTEP_S - 1e-9))
         h = dt_s / n
+        # the whole sub-step as the integrator's first step: no step-size search (it still refines if it must)
+        self._mr.integrator_kwargs = {"method": INTEGRATOR, "first_step": h}
         for _ in range(n):
             s = self._s
             s["wind"] = np.asarray(self.wind.update(self.t, s["x"]), dtype=float)
