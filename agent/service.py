@@ -85,6 +85,7 @@ from protocol.runtime import (
     CommandEventMsg,
     ExtKeys,
     TraceMsg,
+    agent_process,
     close_service_bridge,
     drops_line,
     encode_ext,
@@ -723,7 +724,7 @@ class Agent:
                     tasks = [tg.create_task(self._tick_loop(tick_q)),
                              tg.create_task(self._coordinator_loop(coord_q)),
                              tg.create_task(self._watchdog_loop()),
-                             tg.create_task(publish_health(bridge, self.ext, f"agent-{self.name}",
+                             tg.create_task(publish_health(bridge, self.ext, agent_process(self.name),
                                                            self._health_counters))]
                     await stop.wait()
                     for task in tasks:
@@ -762,13 +763,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace, shot) -> AgentConfig:
     from bebop_bridge.link import parse_link_uri
-    from protocol.zenoh_glue import zenoh_config
+    from protocol.zenoh_glue import config_from_flags
 
     names = [d.name for d in shot.drones]
     if args.drone not in names:
         raise ValueError(f"--drone: unknown drone {args.drone!r} (the shot has {', '.join(names)})")
     parse_link_uri(args.link)  # LinkUriError (a ValueError) with one line
-    zcfg = zenoh_config(mode=args.mode, connect=args.connect, listen=args.listen, config_file=args.config)
+    zcfg = config_from_flags(args, default_identity=args.drone)
     return AgentConfig(shot=shot, drone=args.drone, zenoh=zcfg, link_uri=args.link, resume=not args.no_resume,
                        land_on_exit=bool(args.land_on_exit), land_after_s=float(args.land_after),
                        land_below_pct=args.land_below)

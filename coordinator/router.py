@@ -3,6 +3,11 @@
 It holds no application logic: it listens (default ``tcp/127.0.0.1:7447``), optionally
 connects to other routers, routes, and exits 0 on SIGINT or SIGTERM after closing its
 session. Also runnable as ``python -m coordinator.router``.
+
+``--secure DIR --shot SHOT``: mutual TLS with the certificates of ``skyrail certs`` (it presents
+``DIR/router.pem``; endpoints ``tls/``, default ``tls/localhost:7447``) and the access-control
+list :func:`protocol.acl.acl_for_shot` generates from the shot, enforced by client certificate
+common name (default deny).
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import sys
 import threading
 
 from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
-from protocol.zenoh_glue import SessionError, add_zenoh_arguments, listen_endpoints, open_session, zenoh_config
+from protocol.zenoh_glue import SessionError, add_zenoh_arguments, config_from_flags, listen_endpoints, open_session
 
 __all__ = ["add_arguments", "main", "run"]
 
@@ -21,16 +26,34 @@ log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The router's flags: the common Zenoh ones without ``--mode`` (it is always a router)."""
-    return add_zenoh_arguments(parser, mode=False)
+    """The router's flags: the common Zenoh ones without ``--mode`` (it is always a router), and ``--shot`` for ``--secure``."""
+    parser.add_argument("--shot", default=None,
+                        help="with --secure: the shot whose access-control list the router enforces (shot file or shipped name)")
+    return add_zenoh_arguments(parser, mode=False, identity="router")
+
+
+def _access_control(args: argparse.Namespace) -> dict | None:
+    """The ACL of ``--shot`` for a ``--secure`` router (None without --secure); ValueError if --shot is missing or bad."""
+    if getattr(args, "secure", None) is None:
+        if getattr(args, "shot", None) is not None:
+            raise ValueError("--shot: only with --secure DIR (a plain router enforces no access control)")
+        return None
+    if getattr(args, "shot", None) is None:
+        raise ValueError("--secure: --shot SHOT is required (the access-control list is generated from the shot)")
+    from protocol.acl import acl_for_shot
+    from protocol.shot import ShotError, resolve_shot
+
+    try:
+        return acl_for_shot(resolve_shot(args.shot))
+    except ShotError as exc:
+        raise ValueError(str(exc)) from None
 
 
 def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int:
     """Serve as a router until SIGINT/SIGTERM (or until `stop` is set); 0 on a clean stop, 2 on bad flags, 1 if it cannot open."""
     stop = stop if stop is not None else threading.Event()
     try:
-        cfg = zenoh_config(mode="router", connect=getattr(args, "connect", None),
-                           listen=getattr(args, "listen", None), config_file=getattr(args, "config", None))
+        cfg = config_from_flags(args, mode="router", access_control=_access_control(args))
     except ValueError as exc:
         print(f"skyrail router: {exc}", file=sys.stderr, flush=True)
         return EXIT_BAD_INPUT
@@ -43,7 +66,8 @@ def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int
             return EXIT_FAILED
         try:
             endpoints = listen_endpoints(cfg)
-            print(f"skyrail router: listening on {', '.join(endpoints) or '(no endpoints)'}", flush=True)
+            acl = f", access control for shot {args.shot!r} (default deny)" if getattr(args, "secure", None) else ""
+            print(f"skyrail router: listening on {', '.join(endpoints) or '(no endpoints)'}{acl}", flush=True)
             while not stop.wait(0.5):
                 pass
         finally:

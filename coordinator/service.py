@@ -406,11 +406,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-tick", type=int, default=None, metavar="N",
                         help="first tick (default: 0, or after the newest tick the agents report)")
     parser.add_argument("--ticks", type=int, default=None, metavar="N", help="end the shot after tick N-1 (default: its duration)")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, identity="coordinator")
 
 
 def config_from_args(args: argparse.Namespace, shot) -> CoordinatorConfig:
-    from protocol.zenoh_glue import zenoh_config
+    from protocol.zenoh_glue import config_from_flags
 
     for flag, value in (("--budget", args.budget), ("--scene-timeout", args.scene_timeout), ("--wait", args.wait)):
         if value is not None and not (math.isfinite(value) and value > 0):
@@ -419,7 +419,7 @@ def config_from_args(args: argparse.Namespace, shot) -> CoordinatorConfig:
         raise ValueError(f"--start-tick: must be >= 0, got {args.start_tick}")
     if args.ticks is not None and args.ticks < 1:
         raise ValueError(f"--ticks: must be >= 1, got {args.ticks}")
-    zcfg = zenoh_config(mode=args.mode, connect=args.connect, listen=args.listen, config_file=args.config)
+    zcfg = config_from_flags(args)
     return CoordinatorConfig(shot=shot, zenoh=zcfg, realtime=args.realtime, budget_s=args.budget,
                              scene_timeout_s=args.scene_timeout, wait_s=args.wait, start_tick=args.start_tick,
                              ticks=args.ticks)

@@ -224,6 +224,11 @@ class ExtKeys:
         return f"{self.keys.prefix}/alive/scene"
 
 
+def agent_process(drone: str) -> str:
+    """The process name of `drone`'s agent, as its health key and the studio's access control name it (``agent-<drone>``)."""
+    return f"agent-{check_name(drone, 'drone name')}"
+
+
 def health_message(process: str, counters: dict[str, int]) -> HealthMsg:
     by_key = messages.STATS.by_key()
     return HealthMsg(process=process, pid=os.getpid(), dropped=sum(by_key.values()), dropped_by_key=by_key,

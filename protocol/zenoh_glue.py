@@ -20,6 +20,13 @@ loads a Zenoh JSON5 config as the base; flags given on the command line override
 file's own mode and endpoints are kept where no flag is given. The two scouting settings
 above are applied on top of any file.
 
+``--secure DIR --identity NAME``: mutual TLS with the certificates ``skyrail certs`` made in DIR
+(trust ``DIR/ca.pem`` only, present ``DIR/NAME.pem``); the endpoints must be ``tls/`` (defaults
+``tls/localhost:7447``, peers listening on ``tls/localhost:0``) and no other protocol is
+accepted. Each command has its own default identity (the agent its drone, ``set`` operator,
+``monitor``/``record``/``view`` observer, ``router`` router). A secured router enforces the
+shot's access-control list (:mod:`protocol.acl`).
+
 A hung peer is noticed when its lease expires (about 0.75-1 x the lease of the *hung*
 process, default 10 s): processes that must be dropped quickly pass ``lease_ms``.
 
@@ -58,6 +65,7 @@ __all__ = [
     "blocking_publisher",
     "BoundedInbox",
     "DEFAULT_ENDPOINT",
+    "SECURE_ENDPOINT",
     "LivelinessEvent",
     "MODES",
     "QueryReply",
@@ -66,6 +74,7 @@ __all__ = [
     "SessionError",
     "Stamped",
     "add_zenoh_arguments",
+    "config_from_flags",
     "describe",
     "listen_endpoints",
     "open_bridge",
@@ -86,6 +95,9 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 """Where the router listens and where clients and peers connect, unless told otherwise."""
 
 PEER_LISTEN = "tcp/127.0.0.1:0"
+SECURE_ENDPOINT = "tls/localhost:7447"
+"""The default endpoint of a secured studio (the router's certificate names localhost and 127.0.0.1)."""
+SECURE_PEER_LISTEN = "tls/localhost:0"
 MODES = ("peer", "client", "router")
 DEFAULT_MODE = "client"
 
@@ -95,8 +107,13 @@ class SessionError(ConnectionError):
 
 
 # --------------------------------------------------------------------------- flags and config
-def add_zenoh_arguments(parser: argparse.ArgumentParser, *, mode: bool = True) -> argparse.ArgumentParser:
-    """Add the common Zenoh flags ``--mode --connect --listen --config`` (``mode=False`` leaves out ``--mode``)."""
+def add_zenoh_arguments(parser: argparse.ArgumentParser, *, mode: bool = True,
+                        identity: str | None = None) -> argparse.ArgumentParser:
+    """Add the common Zenoh flags ``--mode --connect --listen --config --secure --identity`` (``mode=False`` leaves out ``--mode``).
+
+    `identity` is the ``--identity`` a command takes when ``--secure`` is given without one
+    (``None``: the command says, or ``--identity`` is required).
+    """
     g = parser.add_argument_group("zenoh")
     if mode:
         g.add_argument("--mode", choices=MODES, default=None,
@@ -108,6 +125,13 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, *, mode: bool = True) -
                         f"{PEER_LISTEN} for peers; clients do not listen)")
     g.add_argument("--config", default=None, metavar="FILE",
                    help="Zenoh JSON5 config file; flags override it; multicast scouting stays off")
+    g.add_argument("--secure", default=None, metavar="DIR",
+                   help="mutual TLS with the certificates in DIR (skyrail certs): DIR/ca.pem, DIR/IDENTITY.pem and .key; "
+                        f"endpoints are tls/ (default {SECURE_ENDPOINT})")
+    parser.set_defaults(default_identity=identity)
+    g.add_argument("--identity", default=None, metavar="NAME",
+                   help="with --secure: whose certificate this process presents"
+                        + (f" (default {identity})" if identity else ""))
     return parser
 
 
@@ -161,8 +185,16 @@ def zenoh_config(
     config_file: str | os.PathLike[str] | None = None,
     lease_ms: int | None = None,
     connect_timeout_ms: int | None = None,
+    secure: str | os.PathLike[str] | None = None,
+    identity: str | None = None,
+    access_control: dict[str, Any] | None = None,
 ) -> zenoh.Config:
     """A ``zenoh.Config`` for the common flags (see the module docstring for the defaults).
+
+    `secure` (a directory made by ``skyrail certs``) with `identity`: mutual TLS, presenting
+    ``DIR/IDENTITY.pem`` and trusting only ``DIR/ca.pem``; every endpoint must be ``tls/``
+    (default :data:`SECURE_ENDPOINT`), and no other protocol is accepted. `access_control`: Zenoh's
+    ``access_control`` table (a router's, see :func:`protocol.acl.acl_for_shot`).
 
     `lease_ms` sets ``transport/link/tx/lease`` (how soon *others* notice this process hang);
     `connect_timeout_ms` sets ``connect/timeout_ms`` (-1: ``open`` waits for the router).
@@ -174,6 +206,9 @@ def zenoh_config(
         if values is not None and (isinstance(values, str) or not all(isinstance(v, str) and v for v in values)):
             raise ValueError(f"{flag}: expected a list of endpoints like {DEFAULT_ENDPOINT!r}, got {values!r}")
 
+    if identity is not None and secure is None:
+        raise ValueError("--identity: only with --secure DIR")
+    default_ep, peer_listen = (SECURE_ENDPOINT, SECURE_PEER_LISTEN) if secure is not None else (DEFAULT_ENDPOINT, PEER_LISTEN)
     if config_file is not None:
         cfg = _load_file(config_file)
         file_mode = json.loads(cfg.get_json("mode"))
@@ -182,11 +217,11 @@ def zenoh_config(
         cfg = zenoh.Config()
         effective = mode or DEFAULT_MODE
         if connect is None and effective in ("client", "peer"):
-            connect = [DEFAULT_ENDPOINT]
+            connect = [default_ep]
         if listen is None and effective == "router":
-            listen = [DEFAULT_ENDPOINT]
+            listen = [default_ep]
         if listen is None and effective == "peer":
-            listen = [PEER_LISTEN]
+            listen = [peer_listen]
 
     if effective == "client" and listen:
         raise ValueError("--listen: a client does not listen; use --mode peer or --mode router")
@@ -203,7 +238,52 @@ def zenoh_config(
         _insert(cfg, "transport/link/tx/lease", lease_ms, "transport/link/tx/lease")
     if connect_timeout_ms is not None:
         _insert(cfg, "connect/timeout_ms", int(connect_timeout_ms), "connect/timeout_ms")
+    if secure is not None:
+        _secure(cfg, effective, secure, identity)
+    if access_control is not None:
+        _insert(cfg, "access_control", access_control, "access_control")
     return cfg
+
+
+def _secure(cfg: zenoh.Config, mode: str, secure: str | os.PathLike[str], identity: str | None) -> None:
+    """Mutual TLS with the certificates of `secure` for `identity`; every endpoint tls/, no other protocol."""
+    d = os.fspath(secure)
+    if identity is None:
+        raise ValueError("--secure: --identity NAME is required (whose certificate this process presents)")
+    if not os.path.isdir(d):
+        raise ValueError(f"--secure {d}: no such directory (make one with skyrail certs {d} --shot SHOT)")
+    files = {"ca": os.path.join(d, "ca.pem"), "cert": os.path.join(d, f"{identity}.pem"), "key": os.path.join(d, f"{identity}.key")}
+    for path in files.values():
+        if not os.path.isfile(path):
+            raise ValueError(f"--secure {d}: no {os.path.basename(path)} (identity {identity!r}; skyrail certs makes one per identity)")
+    for key in ("connect/endpoints", "listen/endpoints"):
+        bad = [e for e in _endpoints(cfg, key, mode) if not e.startswith("tls/")]
+        if bad:
+            raise ValueError(f"--secure: every endpoint must be tls/HOST:PORT, got {' '.join(bad)}")
+    _insert(cfg, "transport/link/protocols", ["tls"], "transport/link/protocols")
+    _insert(cfg, "transport/link/tls", {
+        "root_ca_certificate": files["ca"],
+        "listen_private_key": files["key"], "listen_certificate": files["cert"],
+        "connect_private_key": files["key"], "connect_certificate": files["cert"],
+        "enable_mtls": True, "verify_name_on_connect": True,
+    }, "transport/link/tls")
+
+
+def config_from_flags(args: argparse.Namespace, *, default_identity: str | None = None, **overrides: Any) -> zenoh.Config:
+    """:func:`zenoh_config` from parsed common flags (``--mode --connect --listen --config --secure --identity``); `overrides` win.
+
+    With ``--secure`` and no ``--identity`` the identity is `default_identity`, else the command's
+    own default (``add_zenoh_arguments(identity=...)``).
+    """
+    kwargs: dict[str, Any] = dict(
+        mode=getattr(args, "mode", None), connect=getattr(args, "connect", None),
+        listen=getattr(args, "listen", None), config_file=getattr(args, "config", None),
+        secure=getattr(args, "secure", None), identity=getattr(args, "identity", None),
+    )
+    if kwargs["secure"] is not None and kwargs["identity"] is None:
+        kwargs["identity"] = default_identity or getattr(args, "default_identity", None)
+    kwargs.update(overrides)
+    return zenoh_config(**kwargs)
 
 
 def describe(cfg: zenoh.Config) -> str:
@@ -235,12 +315,7 @@ def open_session(source: argparse.Namespace | zenoh.Config, **overrides: Any) ->
             raise TypeError("open_session: overrides apply to flags, not to a ready zenoh.Config")
         cfg = source
     else:
-        kwargs = dict(
-            mode=getattr(source, "mode", None), connect=getattr(source, "connect", None),
-            listen=getattr(source, "listen", None), config_file=getattr(source, "config", None),
-        )
-        kwargs.update(overrides)
-        cfg = zenoh_config(**kwargs)
+        cfg = config_from_flags(source, **overrides)
     try:
         return zenoh.open(cfg)
     except zenoh.ZError as exc:

@@ -242,7 +242,11 @@ def build_parser() -> argparse.ArgumentParser:
     pilot.add_arguments(pl)
     pl.set_defaults(func=pilot.run)
 
-    from studio import record, replay, view
+    from studio import certs, record, replay, view
+
+    ce = sub.add_parser("certs", help="a CA and a key and certificate per identity of a secured studio (mutual TLS)")
+    certs.add_arguments(ce)
+    ce.set_defaults(func=certs.run)
 
     for name, mod, text in (("record", record, "record every skyrail message on Zenoh to an MCAP file"),
                             ("replay", replay, "publish an MCAP recording back on Zenoh with its timing"),

@@ -220,7 +220,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print JSON (the contract object) instead of the table")
     parser.add_argument("--wait", type=float, default=2.0, metavar="S", help="--once: gather for at most S s (default 2)")
     parser.add_argument("--period", type=float, default=0.5, metavar="S", help="refresh period of the live view (default 0.5 s)")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, identity="observer")
 
 
 def run(args: argparse.Namespace, out=None) -> int:

@@ -283,7 +283,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--shot", default=None, help="shot file or shipped shot name: draws its rails and obstacles, "
                                                      "actor sizes and camera frusta in the 3D scene")
     parser.add_argument("--force", action="store_true", help="overwrite FILE if it exists")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, identity="observer")
     return parser
 
 

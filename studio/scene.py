@@ -140,13 +140,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from protocol.zenoh_glue import add_zenoh_arguments
 
     parser.add_argument("--shot", required=True, help="shot file or shipped shot name")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, identity="scene")
 
 
 def config_from_args(args: argparse.Namespace, shot) -> SceneConfig:
-    from protocol.zenoh_glue import zenoh_config
+    from protocol.zenoh_glue import config_from_flags
 
-    zcfg = zenoh_config(mode=args.mode, connect=args.connect, listen=args.listen, config_file=args.config)
+    zcfg = config_from_flags(args)
     return SceneConfig(shot=shot, zenoh=zcfg)
 
 

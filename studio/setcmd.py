@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         p.add_argument("--shot", default=None, help="shot file, shipped shot name or shot name (default: any shot)")
         p.add_argument("--timeout", type=float, default=None, metavar="S",
                        help="how long to wait for the agent's answer (default 2 s; land: 30 s, it answers once landed)")
-        add_zenoh_arguments(p)
+        add_zenoh_arguments(p, identity="operator")
 
     f = sub.add_parser("framing", help="change a framing goal: where a subject sits on screen, how far away")
     f.add_argument("--subject", required=True)

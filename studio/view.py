@@ -156,7 +156,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--port", type=port, default=DEFAULT_PORT, help=f"WebSocket port (default {DEFAULT_PORT})")
     parser.add_argument("--shot", default=None, help="shot file or shipped shot name: draws its rails and obstacles, "
                                                      "actor sizes and camera frusta")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, identity="observer")
     return parser
 
 

@@ -1,0 +1,236 @@
+"""The secured studio with real Zenoh sessions on loopback: mutual TLS to a router enforcing the shot's ACL by certificate common name.
+
+Each denial is shown next to the legitimate traffic it must not stop: a drone's identity
+publishing another drone's plan or declaring its token is not delivered, the observer's
+command query gets no reply while the operator's does, a client without a certificate (or with
+one from another CA, or over plain TCP) cannot join. The certificates are made once per module.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import stat
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from coordinator import router
+from helpers import shipped, wait_until
+from protocol.acl import ROLES, acl_for_shot, identities
+from protocol.keys import ShotKeys
+from protocol.runtime import ExtKeys
+from protocol.zenoh_glue import SECURE_ENDPOINT, SessionError, config_from_flags, open_session, request, zenoh_config
+from studio.certs import make_studio
+from studio.launcher import free_port
+
+SHOT = shipped("demo")  # drones cam1, cam2; subjects alice, bob
+K = ShotKeys.for_shot(SHOT)
+EXT = ExtKeys(K)
+WAIT = 5.0
+
+
+@pytest.fixture(scope="module")
+def certs(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("certs")
+    make_studio(out, SHOT)
+    make_studio(out / "other", SHOT)  # a second CA: valid certificates the studio must not trust
+    return out
+
+
+@pytest.fixture
+def studio(certs):
+    """A secured router in this process on a free port: (endpoint, client(identity) -> session)."""
+    ep = f"tls/localhost:{free_port()}"
+    rs = open_session(zenoh_config(mode="router", listen=[ep], secure=certs, identity="router",
+                                   access_control=acl_for_shot(SHOT)))
+    sessions = []
+
+    def client(identity: str, secure: Path = certs):
+        s = open_session(zenoh_config(mode="client", connect=[ep], secure=secure, identity=identity))
+        sessions.append(s)
+        return s
+
+    yield ep, client
+    for s in sessions:
+        s.close()
+    rs.close()
+
+
+def collect(session, key: str) -> list[tuple[str, bytes]]:
+    got: list[tuple[str, bytes]] = []
+    session.declare_subscriber(key, lambda s: got.append((str(s.key_expr), s.payload.to_bytes())))
+    return got
+
+
+# --------------------------------------------------------------------------- the pure parts
+def test_acl_names_every_identity_and_denies_by_default():
+    acl = acl_for_shot(SHOT)
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert identities(SHOT) == [*ROLES, "cam1", "cam2"]
+    names = {n for s in acl["subjects"] for n in s["cert_common_names"]}
+    assert names == {"coordinator", "scene", "operator", "observer", "cam1", "cam2"}  # the router is no client
+    rules = {r["id"]: r for r in acl["rules"]}
+    for p in acl["policies"]:
+        assert set(p["rules"]) <= set(rules)
+    # every key is the shot's, built by protocol.keys / ExtKeys
+    assert all(k.startswith(K.prefix + "/") for r in acl["rules"] for k in r["key_exprs"])
+    assert rules["cam1-put"]["key_exprs"] == [K.plan("cam1"), K.state("cam1"), K.stats("cam1"), EXT.trace("cam1"),
+                                              EXT.command("cam1"), EXT.health("agent-cam1"), K.token_done]
+    assert rules["command"]["key_exprs"] == [K.all_cmds]
+    allowed = {p["id"]: p["rules"] for p in acl["policies"]}
+    assert "command" in allowed["operator"] and not any("command" in v for k, v in allowed.items() if k.startswith("cam"))
+    assert "observer" not in allowed  # only what everyone has: subscribing and receiving
+    assert json.loads(json.dumps(acl)) == acl
+
+
+def test_acl_refuses_a_drone_named_like_a_role():
+    import msgspec
+
+    bad = msgspec.structs.replace(SHOT, drones=[msgspec.structs.replace(SHOT.drones[0], name="operator"), SHOT.drones[1]])
+    with pytest.raises(ValueError, match="operator"):
+        acl_for_shot(bad)
+
+
+def test_certs_files_and_modes(certs):
+    from cryptography import x509
+
+    for name in identities(SHOT):
+        assert stat.S_IMODE(os.stat(certs / f"{name}.key").st_mode) == 0o600
+        cert = x509.load_pem_x509_certificate((certs / f"{name}.pem").read_bytes())
+        assert cert.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)[0].value == name
+    san = x509.load_pem_x509_certificate((certs / "router.pem").read_bytes()).extensions.get_extension_for_class(
+        x509.SubjectAlternativeName).value
+    assert "localhost" in san.get_values_for_type(x509.DNSName)
+    assert [str(a) for a in san.get_values_for_type(x509.IPAddress)] == ["127.0.0.1"]
+
+
+def test_secure_flags_are_checked(certs, tmp_path):
+    with pytest.raises(ValueError, match="--identity NAME is required"):
+        zenoh_config(secure=certs)
+    with pytest.raises(ValueError, match="no nobody.pem"):
+        zenoh_config(secure=certs, identity="nobody")
+    with pytest.raises(ValueError, match="must be tls/"):
+        zenoh_config(connect=["tcp/127.0.0.1:7447"], secure=certs, identity="cam1")
+    with pytest.raises(ValueError, match="only with --secure"):
+        zenoh_config(identity="cam1")
+    with pytest.raises(ValueError, match="no such directory"):
+        zenoh_config(secure=tmp_path / "missing", identity="cam1")
+    args = argparse.Namespace(mode=None, connect=None, listen=None, config=None, secure=str(certs), identity=None,
+                              default_identity="observer")
+    cfg = config_from_flags(args)
+    assert json.loads(cfg.get_json("connect/endpoints")) == [SECURE_ENDPOINT]
+    assert json.loads(cfg.get_json("transport/link/tls/connect_certificate")).endswith("observer.pem")
+    assert json.loads(cfg.get_json("transport/link/protocols")) == ["tls"]
+
+
+# --------------------------------------------------------------------------- real sessions
+def test_a_drone_publishes_only_its_own_plan_and_token(studio):
+    _, client = studio
+    obs = client("observer")
+    plans = collect(obs, K.all_plans)
+    alive: list[tuple[str, bool]] = []
+    obs.liveliness().declare_subscriber(K.all_agents, lambda s: alive.append((str(s.key_expr), s.kind == zenoh.SampleKind.PUT)),
+                                        history=True)
+    cam1, cam2 = client("cam1"), client("cam2")
+    time.sleep(0.2)
+    cam2.put(K.plan("cam1"), b"forged by cam2")        # denied: another drone's plan
+    cam2.put(K.token, b"forged token")                 # denied: only the coordinator
+    forged = cam2.liveliness().declare_token(K.agent("cam1"))   # denied: another drone's token
+    cam1.put(K.plan("cam1"), b"cam1's own")                     # allowed
+    own = cam2.liveliness().declare_token(K.agent("cam2"))      # allowed
+    wait_until(lambda: plans and alive, WAIT, "the legitimate plan and token")
+    time.sleep(0.3)  # room for a forged one to arrive, were it let through
+    assert plans == [(K.plan("cam1"), b"cam1's own")]
+    assert alive == [(K.agent("cam2"), True)]
+    del forged, own
+
+
+def test_only_the_coordinator_ticks_and_only_the_scene_sends_motion_capture(studio):
+    _, client = studio
+    cam1 = client("cam1")
+    got = collect(cam1, K.everything)
+    coord, scene, operator = client("coordinator"), client("scene"), client("operator")
+    time.sleep(0.2)
+    for who in (scene, operator):
+        who.put(K.tick, b"forged tick")
+    operator.put(K.mocap("alice"), b"forged fix")
+    coord.put(K.mocap("alice"), b"forged fix")
+    coord.put(K.tick, b"tick")
+    scene.put(K.mocap("alice"), b"fix")
+    wait_until(lambda: len(got) >= 2, WAIT, "the tick and the fix")
+    time.sleep(0.3)
+    assert sorted(got) == sorted([(K.tick, b"tick"), (K.mocap("alice"), b"fix")])
+
+
+def test_the_observer_cannot_command_a_drone_and_the_operator_can(studio):
+    _, client = studio
+    cam1 = client("cam1")
+    served: list[str] = []
+
+    def on_query(q):
+        served.append(str(q.key_expr))
+        q.reply(str(q.key_expr), b"applied")
+
+    cam1.declare_queryable(K.cmds("cam1"), on_query)
+    impostor = client("cam2")
+    impostor.declare_queryable(K.cmds("cam1"), lambda q: q.reply(str(q.key_expr), b"impostor"))  # denied: not its commands
+    time.sleep(0.2)
+    observer, operator, cam2 = client("observer"), client("operator"), client("cam2")
+    assert request(observer, K.cmd("cam1", "land"), b"land", timeout=1.0) == []
+    assert request(cam2, K.cmd("cam1", "land"), b"land", timeout=1.0) == []  # a drone does not command another
+    assert served == []  # the denied queries never reached the drone
+    replies = request(operator, K.cmd("cam1", "land"), b"land", timeout=2.0)
+    assert [(r.key, r.payload, r.ok) for r in replies] == [(K.cmd("cam1", "land"), b"applied", True)]
+
+
+def test_a_client_without_the_studios_certificate_cannot_join(studio, certs):
+    ep, client = studio
+    port = ep.rsplit(":", 1)[1]
+    client("observer")  # the router is up and takes a good client
+    with pytest.raises(SessionError):  # TLS, trusting the CA, but presenting no certificate
+        open_session(_no_client_cert(ep, certs))
+    with pytest.raises(SessionError):  # a certificate from another CA
+        client("cam1", secure=certs / "other")
+    with pytest.raises(SessionError):  # plain TCP to the TLS port
+        open_session(zenoh_config(mode="client", connect=[f"tcp/127.0.0.1:{port}"]))
+
+
+def _no_client_cert(ep: str, certs: Path):
+    cfg = zenoh_config(mode="client", connect=[ep])
+    cfg.insert_json5("transport/link/tls", json.dumps({"root_ca_certificate": str(certs / "ca.pem")}))
+    return cfg
+
+
+def test_router_command_enforces_the_shots_acl(certs, capsys):
+    ep = f"tls/127.0.0.1:{free_port()}"
+    args = argparse.Namespace(connect=None, listen=[ep], config=None, secure=str(certs), identity=None,
+                              default_identity="router", shot="demo")
+    stop = threading.Event()
+    t = threading.Thread(target=lambda: router.run(args, stop=stop))
+    t.start()
+    try:
+        wait_until(lambda: "listening" in capsys.readouterr().out or None, WAIT, "the router's start line")
+        cfg = zenoh_config(mode="client", connect=[ep], secure=certs, identity="cam1")
+        cam1 = open_session(cfg)
+        obs = open_session(zenoh_config(mode="client", connect=[ep], secure=certs, identity="observer"))
+        got = collect(obs, K.all_plans)
+        time.sleep(0.2)
+        cam1.put(K.plan("cam2"), b"forged")
+        cam1.put(K.plan("cam1"), b"own")
+        wait_until(lambda: got, WAIT, "cam1's own plan through a router on 127.0.0.1")
+        time.sleep(0.2)
+        assert got == [(K.plan("cam1"), b"own")]
+        cam1.close()
+        obs.close()
+    finally:
+        stop.set()
+        t.join(10)
+    bad = argparse.Namespace(connect=None, listen=[ep], config=None, secure=str(certs), identity=None,
+                             default_identity="router", shot=None)
+    assert router.run(bad) == 2
+    assert "--shot SHOT is required" in capsys.readouterr().err
