@@ -20,8 +20,12 @@ observer      nothing (monitor, record, view)
 ============  ======================================================================================
 
 What the router sends on to a client (egress) is allowed on the shot's keys for every identity:
-what reached the router had passed its ingress check. Nothing is allowed outside
-``skyrail/<shot>/**``, and ``router`` itself is not a client identity.
+what reached the router had passed its ingress check. Subscribing and watching tokens is allowed
+on ``skyrail/**`` (tools that name no shot subscribe to ``skyrail/**``; Zenoh checks a
+liveliness subscription's key as declared, so the shot's prefix alone would refuse it), while
+nothing may be sent outside ``skyrail/<shot>/**``, so nothing else can arrive. A command query
+must name the shot (``skyrail set --shot SHOT``): one on ``skyrail/*/cmd/...`` is refused.
+``router`` itself is not a client identity.
 
 What the key layout cannot enforce: ``token_done`` is one key for every drone (the order of
 ``token`` and ``token_done`` is kept by one subscription, ``token$*``), so the router can only
@@ -35,7 +39,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from protocol.keys import ShotKeys, check_name
+from protocol.keys import ROOT, ShotKeys, check_name
 from protocol.runtime import ExtKeys, agent_process
 
 __all__ = ["ROLES", "ALL_MESSAGES", "READ_MESSAGES", "acl_for_shot", "identities"]
@@ -80,7 +84,7 @@ def acl_for_shot(shot: Any) -> dict[str, Any]:
     drones = _drones(shot)
     subjects = [{"id": f"id-{name}", "cert_common_names": [name]} for name in ROLES[1:] + tuple(drones)]
     rules = [
-        _rule("read", READ_MESSAGES, [keys.everything]),
+        _rule("read", READ_MESSAGES, [f"{ROOT}/**"]),  # every shot: only this shot's keys can carry anything
         _rule("receive", ALL_MESSAGES, [keys.everything], flow="egress"),
         _rule("coordinator-put", ("put",), [keys.tick, keys.token, ext.round, ext.health("coordinator")]),
         _rule("coordinator-token", ("liveliness_token",), [ext.coordinator_alive]),

@@ -116,7 +116,8 @@ def cmd_demo(args) -> int:
             print("skyrail demo: --bebop-emulators: the emulated drones fly in wall-clock time, so the coordinator "
                   "ticks in real time (--realtime)", flush=True)
             realtime = True
-    cfg = DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime, link=link)
+    cfg = DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime, link=link,
+                     secure=args.secure)
     return demo_main(cfg)
 
 
@@ -173,6 +174,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
     d.add_argument("--realtime", action="store_true", help="tick in wall-clock time instead of lockstep")
     d.add_argument("--bebop-emulators", action="store_true", help="fly every agent's Bebop link against an emulator")
+    d.add_argument("--secure", action="store_true",
+                   help="a secured studio: certificates made in OUT/certs, every process on its own identity over mutual TLS, "
+                        "the router enforcing the shot's access control")
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("sim", help="plan a shot in one process (the reference run), write the report")

@@ -158,22 +158,26 @@ class Cluster:
     """
 
     def __init__(self, log_dir: Path, *, endpoint: str | None = None, env: dict[str, str] | None = None,
-                 prefix: list[str] | None = None) -> None:
+                 prefix: list[str] | None = None, secure: Path | None = None) -> None:
         self.log_dir = Path(log_dir)
         self.log_dir.mkdir(parents=True, exist_ok=True)
-        self.endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
+        self.secure = None if secure is None else Path(secure).resolve()
+        self.endpoint = endpoint or f"{'tls/localhost' if secure is not None else 'tcp/127.0.0.1'}:{free_port()}"
         self.env = dict(os.environ, PYTHONUNBUFFERED="1", SKYRAIL_EXIT_WITH_PARENT="1", **(env or {}))
         self.prefix = list(prefix or [])  # e.g. ["ip", "netns", "exec", "ns1"]
         self.children: dict[str, Child] = {}
 
     def start(self, name: str, args: list[str], *, prefix: list[str] | None = None, connect: bool = True) -> Child:
-        """Start ``python -m studio.cli ARGS`` (plus ``--connect ENDPOINT``) as `name`; a running child of that name is an error."""
+        """Start ``python -m studio.cli ARGS`` (plus ``--connect ENDPOINT``, and ``--secure DIR`` in a secured
+        cluster: each command's own identity) as `name`; a running child of that name is an error."""
         old = self.children.get(name)
         if old is not None and old.proc.poll() is None:
             raise RuntimeError(f"{name} is already running")
         cmd = [*(self.prefix if prefix is None else prefix), sys.executable, "-m", "studio.cli", *args]
         if connect:
             cmd += ["--connect", self.endpoint]
+        if self.secure is not None:
+            cmd += ["--secure", str(self.secure)]
         log_path = self.log_dir / f"{name}.log"
         with open(log_path, "ab") as fh:
             fh.write(f"--- {time.strftime('%H:%M:%S')} {' '.join(cmd)}\n".encode())
@@ -184,8 +188,18 @@ class Cluster:
         self.children[name] = child
         return child
 
-    def start_router(self, *, listen: str | None = None, prefix: list[str] | None = None) -> Child:
-        return self.start("router", ["router", "--listen", listen or self.endpoint], prefix=prefix, connect=False)
+    def start_router(self, *, listen: str | None = None, prefix: list[str] | None = None, shot_arg: str | None = None) -> Child:
+        """The router; a secured cluster's enforces the access-control list of `shot_arg` (required then)."""
+        if self.secure is not None and shot_arg is None:
+            raise ValueError("a secured cluster's router needs the shot (its access-control list)")
+        extra = ["--shot", shot_arg] if self.secure is not None and shot_arg is not None else []
+        return self.start("router", ["router", "--listen", listen or self.endpoint, *extra], prefix=prefix, connect=False)
+
+    def client_config(self, identity: str = "observer"):
+        """The Zenoh config of a client of this cluster's router (with `identity`'s certificate in a secured one)."""
+        if self.secure is None:
+            return zenoh_config(mode="client", connect=[self.endpoint])
+        return zenoh_config(mode="client", connect=[self.endpoint], secure=self.secure, identity=identity)
 
     def signal(self, name: str, sig: int) -> None:
         child = self.children[name]
@@ -370,6 +384,8 @@ class DemoConfig:
     progress: bool = True
     coordinator_args: list[str] = field(default_factory=list)
     label: str = "demo"
+    secure: bool = False
+    """Mutual TLS: certificates made in ``OUT/certs``, every process on its own identity, the router enforcing the ACL."""
 
 
 @dataclass
@@ -392,7 +408,7 @@ def prebuild_solver(shot, stream=None) -> None:
 
 
 async def _wait_router(endpoint: str, deadline: float, cluster: Cluster):
-    cfg = zenoh_config(mode="client", connect=[endpoint])
+    cfg = cluster.client_config("observer")
     while True:
         try:
             return await asyncio.to_thread(open_session, cfg)
@@ -416,15 +432,22 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
     logs = Path(cfg.out) / "logs"
     t_start = time.monotonic()
     await asyncio.to_thread(prebuild_solver, shot)
-    cluster = Cluster(logs)
+    certs = None
+    if cfg.secure:
+        from studio.certs import make_studio
+
+        certs = Path(cfg.out) / "certs"
+        await asyncio.to_thread(make_studio, certs, shot, force=True)
+    cluster = Cluster(logs, secure=certs)
     mode = "real time" if cfg.realtime else "lockstep"
+    tls = f", mutual TLS and the shot's access control (certificates in {certs})" if certs is not None else ""
     print(f"skyrail {cfg.label}: router on {cluster.endpoint}, scene, coordinator ({mode}) and {len(order)} agent "
-          f"process(es) ({cfg.link} links); logs in {logs}", file=stream, flush=True)
+          f"process(es) ({cfg.link} links){tls}; logs in {logs}", file=stream, flush=True)
     session = None
     stop_recording = threading.Event()
     recording = None
     try:
-        cluster.start_router()
+        cluster.start_router(shot_arg=cfg.shot_arg)
         session = await _wait_router(cluster.endpoint, time.monotonic() + 20.0, cluster)
         if cfg.report:  # every run is recorded to DIR/shot.mcap
             from studio.record import record

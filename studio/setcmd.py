@@ -109,6 +109,8 @@ def run(args: argparse.Namespace, out=None, err=None) -> int:
             args.timeout = LAND_TIMEOUT_S if args.verb == "land" else TIMEOUT_S
         if not (math.isfinite(args.timeout) and args.timeout > 0):
             raise SetError(f"--timeout: must be a positive number of seconds, got {args.timeout}")
+        if getattr(args, "secure", None) is not None and args.shot is None:
+            raise SetError("--secure: --shot SHOT is required (the studio's access control names the shot's command keys)")
         cmd = build_command(args, f"set-{uuid.uuid4().hex[:12]}")
         keys = _shot_chunk(args.shot)
         session = open_session(args)

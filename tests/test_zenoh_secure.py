@@ -78,7 +78,8 @@ def test_acl_names_every_identity_and_denies_by_default():
     for p in acl["policies"]:
         assert set(p["rules"]) <= set(rules)
     # every key is the shot's, built by protocol.keys / ExtKeys
-    assert all(k.startswith(K.prefix + "/") for r in acl["rules"] for k in r["key_exprs"])
+    assert all(k.startswith(K.prefix + "/") for r in acl["rules"] if r["id"] != "read" for k in r["key_exprs"])
+    assert rules["read"]["key_exprs"] == ["skyrail/**"] and rules["read"]["flows"] == ["ingress"]
     assert rules["cam1-put"]["key_exprs"] == [K.plan("cam1"), K.state("cam1"), K.stats("cam1"), EXT.trace("cam1"),
                                               EXT.command("cam1"), EXT.health("agent-cam1"), K.token_done]
     assert rules["command"]["key_exprs"] == [K.all_cmds]
@@ -234,3 +235,71 @@ def test_router_command_enforces_the_shots_acl(certs, capsys):
                              default_identity="router", shot=None)
     assert router.run(bad) == 2
     assert "--shot SHOT is required" in capsys.readouterr().err
+
+
+def test_set_monitor_and_record_work_over_the_secured_studio(studio, certs, tmp_path, capsys):
+    from protocol.messages import CmdReply, encode
+    from studio.cli import build_parser
+    from studio.record import record
+
+    ep, client = studio
+    cam1 = client("cam1")
+    cam1.declare_queryable(K.cmds("cam1"), lambda q: q.reply(str(q.key_expr), encode(
+        CmdReply(request_id="r", drone="cam1", applied=True))))
+    token = cam1.liveliness().declare_token(K.agent("cam1"))
+    flags = ["--connect", ep, "--secure", str(certs)]
+
+    def skyrail(*argv: str) -> int:
+        args = build_parser().parse_args(list(argv))
+        return int(args.func(args) or 0)
+
+    assert skyrail("set", "land", "--drone", "cam1", "--shot", "demo", *flags) == 0  # the operator's identity by default
+    assert "applied by cam1" in capsys.readouterr().out
+    assert skyrail("set", "land", "--drone", "cam1", "--shot", "demo", "--timeout", "0.5", *flags, "--identity", "observer") == 2
+    assert "nobody answered" in capsys.readouterr().err
+    assert skyrail("set", "land", "--drone", "cam1", *flags) == 2
+    assert "--shot SHOT is required" in capsys.readouterr().err
+
+    assert skyrail("monitor", "--once", "--json", "--wait", "0.5", "--shot", "demo", *flags) == 0  # as the observer
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1])["alive"] == ["cam1"]
+
+    stop = threading.Event()
+    cfg = zenoh_config(mode="client", connect=[ep], secure=certs, identity="observer")
+    t = threading.Thread(target=lambda: out.append(record(cfg, tmp_path / "r.mcap", stop_event=stop,
+                                                          on_ready=lambda _r: ready.set())))
+    out: list = []
+    ready = threading.Event()
+    t.start()
+    assert ready.wait(WAIT)
+    cam1.put(K.plan("cam1"), b"own")
+    client("cam2").put(K.plan("cam1"), b"forged")
+    time.sleep(0.3)
+    stop.set()
+    t.join(WAIT)
+    summary = out[0]
+    assert summary.counts.get(K.plan("cam1")) == 1 and summary.liveliness_events == 1
+    del token
+
+
+def test_demo_secure_flies_a_short_shot_with_every_process_on_its_own_identity(tmp_path):
+    import subprocess
+    import sys
+
+    from test_distributed_support import short_shot, write_shot
+
+    shot = short_shot(1.0)  # 20 ticks; the scene's rail and framing commands at 0.5 s go through the ACL too
+    path = write_shot(tmp_path / "shot.toml", shot)
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "studio.cli", "demo", str(path), "--out", str(out), "--secure"],
+                       capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "mutual TLS and the shot's access control" in r.stdout and "router on tls/localhost:" in r.stdout
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["ticks"] == 20 and metrics["timing"]["missed_deadlines"] == 0
+    assert (out / "shot.mcap").stat().st_size > 0
+    assert stat.S_IMODE(os.stat(out / "certs" / "cam1.key").st_mode) == 0o600
+    logs = out / "logs"
+    assert "access control for shot" in (logs / "router.log").read_text()
+    for name in ("scene", "coordinator", "agent-cam1", "agent-cam2"):  # each on its command's own identity
+        assert f"--secure {(out / 'certs').resolve()}" in (logs / f"{name}.log").read_text().splitlines()[0], name
+    assert "applied rail command" in (logs / "agent-cam1.log").read_text()
