@@ -29,14 +29,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The router's flags: the common Zenoh ones without ``--mode`` (it is always a router), and ``--shot`` for ``--secure``."""
     parser.add_argument("--shot", default=None,
                         help="with --secure: the shot whose access-control list the router enforces (shot file or shipped name)")
+    parser.add_argument("--revoke", action="append", default=[], metavar="NAME",
+                        help="with --secure: deny everything to this identity (its certificate still passes TLS: Zenoh has "
+                             "no revocation list); repeatable")
     return add_zenoh_arguments(parser, mode=False, identity="router")
 
 
 def _access_control(args: argparse.Namespace) -> dict | None:
     """The ACL of ``--shot`` for a ``--secure`` router (None without --secure); ValueError if --shot is missing or bad."""
     if getattr(args, "secure", None) is None:
-        if getattr(args, "shot", None) is not None:
-            raise ValueError("--shot: only with --secure DIR (a plain router enforces no access control)")
+        if getattr(args, "shot", None) is not None or getattr(args, "revoke", None):
+            raise ValueError("--shot, --revoke: only with --secure DIR (a plain router enforces no access control)")
         return None
     if getattr(args, "shot", None) is None:
         raise ValueError("--secure: --shot SHOT is required (the access-control list is generated from the shot)")
@@ -44,7 +47,7 @@ def _access_control(args: argparse.Namespace) -> dict | None:
     from protocol.shot import ShotError, resolve_shot
 
     try:
-        return acl_for_shot(resolve_shot(args.shot))
+        return acl_for_shot(resolve_shot(args.shot), revoked=getattr(args, "revoke", None) or ())
     except ShotError as exc:
         raise ValueError(str(exc)) from None
 
@@ -66,7 +69,8 @@ def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int
             return EXIT_FAILED
         try:
             endpoints = listen_endpoints(cfg)
-            acl = f", access control for shot {args.shot!r} (default deny)" if getattr(args, "secure", None) else ""
+            revoked = f", revoked: {', '.join(args.revoke)}" if getattr(args, "revoke", None) else ""
+            acl = f", access control for shot {args.shot!r} (default deny{revoked})" if getattr(args, "secure", None) else ""
             print(f"skyrail router: listening on {', '.join(endpoints) or '(no endpoints)'}{acl}", flush=True)
             while not stop.wait(0.5):
                 pass

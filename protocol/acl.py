@@ -72,16 +72,32 @@ def _rule(rule_id: str, messages: tuple[str, ...] | list[str], key_exprs: list[s
     return {"id": rule_id, "messages": list(messages), "flows": [flow], "permission": "allow", "key_exprs": key_exprs}
 
 
-def acl_for_shot(shot: Any) -> dict[str, Any]:
+def acl_for_shot(shot: Any, revoked: tuple[str, ...] | list[str] = ()) -> dict[str, Any]:
     """Zenoh's ``access_control`` config (a JSON-able dict) for the router of a secured studio flying `shot`.
 
     Default deny; one subject per identity (matched by certificate common name) and a policy
-    naming the rules it is allowed (see the module docstring). Raises ValueError if a drone's
-    name is one of :data:`ROLES`.
+    naming the rules it is allowed (see the module docstring). `revoked` identities are left out:
+    their certificates still pass TLS (Zenoh has no revocation list) but every message they send
+    is denied, and nothing is sent to them. Raises ValueError if a drone's name is one of
+    :data:`ROLES` or a revoked name is no identity of the shot.
     """
     keys = ShotKeys.for_shot(shot)
     ext = ExtKeys(keys)
     drones = _drones(shot)
+    unknown = sorted(set(revoked) - set(identities(shot)))
+    if unknown:
+        raise ValueError(f"revoked identity {', '.join(unknown)} is not one of {', '.join(identities(shot))}")
+    acl = _acl(keys, ext, shot, drones)
+    if revoked:
+        gone = {f"id-{name}" for name in revoked}
+        acl["subjects"] = [s for s in acl["subjects"] if s["id"] not in gone]
+        for p in acl["policies"]:
+            p["subjects"] = [s for s in p["subjects"] if s not in gone]
+        acl["policies"] = [p for p in acl["policies"] if p["subjects"]]
+    return acl
+
+
+def _acl(keys: ShotKeys, ext: ExtKeys, shot: Any, drones: list[str]) -> dict[str, Any]:
     subjects = [{"id": f"id-{name}", "cert_common_names": [name]} for name in ROLES[1:] + tuple(drones)]
     rules = [
         _rule("read", READ_MESSAGES, [f"{ROOT}/**"]),  # every shot: only this shot's keys can carry anything

@@ -369,7 +369,7 @@ def test_dockerignore_keeps_what_the_image_needs_and_drops_the_rest():
         assert not _ignored(rel, patterns), f".dockerignore drops {rel}, which the image needs"
     for rel in (".git/HEAD", "tests/test_deploy.py", "protocol/__pycache__/shot.cpython-311.pyc",
                 "skyrail.egg-info/PKG-INFO", ".hypothesis/x", "tests/.hypothesis/x", "skyrail-out/metrics.json",
-                "deploy/docker-compose.yml"):
+                "deploy/docker-compose.yml", "deploy/docker-compose.secure.yml", "deploy/certs/cam1.key"):
         assert _ignored(rel, patterns), f".dockerignore keeps {rel}"
 
 
@@ -399,6 +399,33 @@ def test_every_compose_command_line_parses_with_the_real_cli():
         args = _parse(argv, f"service {name}")
         if getattr(args, "link", None):
             parse_link_uri(args.link)
+
+
+def test_the_secure_override_gives_every_service_tls_and_its_own_certificates(tmp_path):
+    """deploy/docker-compose.secure.yml: every service of the demo, its command the plain one with tls/ endpoints and
+    --secure (the router also --shot, the shot of the others), the certificates mounted read-only, and each
+    command line parses with the real CLI; merged onto the base file it still validates."""
+    secure_path = DEPLOY / "docker-compose.secure.yml"
+    secure = load_compose(secure_path)["services"]
+    assert set(secure) == set(SERVICES)
+    shot = option(SERVICES_ARGV["coordinator"], "--shot")
+    for name, service in secure.items():
+        argv = argv_of(service)
+        plain = SERVICES_ARGV[name]
+        assert argv[:2] == plain[:2], name
+        assert option(argv, "--secure") == "deploy/certs", name
+        assert "./certs:/opt/skyrail/deploy/certs:ro" in service["volumes"], name
+        assert option(argv, "--shot") == shot, name
+        eps = options(argv, "--listen" if name == "router" else "--connect")
+        assert eps and all(e.startswith("tls/") for e in eps), (name, eps)
+        _parse(argv, f"secure service {name}")
+    merged = dict(COMPOSE_DATA)
+    merged["services"] = {n: {**s, "command": secure[n]["command"], "volumes": [*s.get("volumes", []), *secure[n]["volumes"]]}
+                          for n, s in COMPOSE_DATA["services"].items()}
+    out = tmp_path / "merged.yml"
+    out.write_text(json.dumps(merged))
+    r = check_jsonschema(out)
+    assert r.returncode == 0, r.stdout + r.stderr
 
 
 def bebop_variant_text() -> str:

@@ -207,10 +207,44 @@ def _no_client_cert(ep: str, certs: Path):
     return cfg
 
 
+def test_a_revoked_identity_and_a_stranger_of_the_same_ca_get_nothing(certs):
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
+    from studio.certs import _key_pem, issue
+
+    ca_key = serialization.load_pem_private_key((certs / "ca.key").read_bytes(), password=None)
+    ca_cert = x509.load_pem_x509_certificate((certs / "ca.pem").read_bytes())
+    key, cert = issue(ca_key, ca_cert, "stranger", ["stranger"])
+    (certs / "stranger.key").write_bytes(_key_pem(key))
+    (certs / "stranger.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
+    ep = f"tls/localhost:{free_port()}"
+    rs = open_session(zenoh_config(mode="router", listen=[ep], secure=certs, identity="router",
+                                   access_control=acl_for_shot(SHOT, revoked=["cam2"])))
+    sessions = [open_session(zenoh_config(mode="client", connect=[ep], secure=certs, identity=n))
+                for n in ("observer", "stranger", "cam1", "cam2", "stranger")]
+    try:
+        obs, stranger, cam1, cam2, stranger2 = sessions
+        seen, peeked = collect(obs, K.everything), collect(stranger, K.everything)
+        time.sleep(0.2)
+        cam2.put(K.plan("cam2"), b"revoked")
+        stranger2.put(K.plan("cam1"), b"stranger")
+        cam1.put(K.plan("cam1"), b"own")
+        wait_until(lambda: seen, WAIT, "cam1's plan")
+        time.sleep(0.3)
+        assert seen == [(K.plan("cam1"), b"own")] and peeked == []
+    finally:
+        for s in sessions:
+            s.close()
+        rs.close()
+    with pytest.raises(ValueError, match="not one of"):
+        acl_for_shot(SHOT, revoked=["cam9"])
+
+
 def test_router_command_enforces_the_shots_acl(certs, capsys):
     ep = f"tls/127.0.0.1:{free_port()}"
     args = argparse.Namespace(connect=None, listen=[ep], config=None, secure=str(certs), identity=None,
-                              default_identity="router", shot="demo")
+                              default_identity="router", shot="demo", revoke=[])
     stop = threading.Event()
     t = threading.Thread(target=lambda: router.run(args, stop=stop))
     t.start()
@@ -232,7 +266,7 @@ def test_router_command_enforces_the_shots_acl(certs, capsys):
         stop.set()
         t.join(10)
     bad = argparse.Namespace(connect=None, listen=[ep], config=None, secure=str(certs), identity=None,
-                             default_identity="router", shot=None)
+                             default_identity="router", shot=None, revoke=[])
     assert router.run(bad) == 2
     assert "--shot SHOT is required" in capsys.readouterr().err
 
@@ -303,3 +337,28 @@ def test_demo_secure_flies_a_short_shot_with_every_process_on_its_own_identity(t
     for name in ("scene", "coordinator", "agent-cam1", "agent-cam2"):  # each on its command's own identity
         assert f"--secure {(out / 'certs').resolve()}" in (logs / f"{name}.log").read_text().splitlines()[0], name
     assert "applied rail command" in (logs / "agent-cam1.log").read_text()
+
+
+def test_skyrail_certs_command(tmp_path, capsys):
+    import subprocess
+    import sys
+
+    from studio.cli import build_parser
+
+    out = tmp_path / "c"
+    r = subprocess.run([sys.executable, "-m", "studio.cli", "certs", str(out), "--shot", "demo", "--host", "studio.lan"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "7 identities" in r.stdout and sorted(p.name for p in out.glob("*.pem")) == sorted(
+        f"{n}.pem" for n in ["ca", *identities(SHOT)])
+    before = (out / "cam1.pem").read_bytes(), (out / "cam2.pem").read_bytes(), (out / "ca.pem").read_bytes()
+
+    def certs(*argv: str) -> int:
+        args = build_parser().parse_args(["certs", str(out), "--shot", "demo", *argv])
+        return args.func(args)
+
+    assert certs() == 2 and "--force" in capsys.readouterr().err  # never replaces a studio's files silently
+    assert certs("--identity", "cam1") == 0 and "reissued 1 identity" in capsys.readouterr().out
+    after = (out / "cam1.pem").read_bytes(), (out / "cam2.pem").read_bytes(), (out / "ca.pem").read_bytes()
+    assert after[0] != before[0] and after[1:] == before[1:]  # rotation of one key, same CA
+    assert certs("--identity", "cam9") == 2 and "not an identity" in capsys.readouterr().err
