@@ -241,6 +241,14 @@ class Agent:
 
         return open_link(self.cfg.link_uri, self.shot.vehicle, dt_s=self.dt, x0=x0)
 
+    def _outside_geofence(self) -> str | None:
+        """Why the drone's own limits (MaxAltitude, MaxDistance) would clip the shot's flight volume, or None."""
+        from bebop_bridge.geofence import refusal
+
+        fence = getattr(self.link, "geofence", None)
+        got = fence() if callable(fence) else None
+        return None if got is None else refusal(got[0], self.volume, got[1], self.cfg.link_uri)
+
     def _simulated(self) -> bool:
         return self.cfg.link_uri.split("://", 1)[0].lower() in SIMULATED_SCHEMES
 
@@ -713,6 +721,11 @@ class Agent:
             except Exception as exc:  # noqa: BLE001 - LinkError, a bad URI option, an emulator that cannot bind
                 print(f"skyrail agent {self.name}: link {self.cfg.link_uri}: {exc}", file=sys.stderr, flush=True)
                 return 1
+            refused = self._outside_geofence()
+            if refused is not None:  # the firmware would clip the plan unnoticed: fly nothing
+                print(f"skyrail agent {self.name}: {refused}", file=sys.stderr, flush=True)
+                await asyncio.to_thread(self._close_link)
+                return 2
             await asyncio.to_thread(self._warm_up)
             try:
                 self.ready = True

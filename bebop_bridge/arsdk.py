@@ -82,7 +82,10 @@ __all__ = [
     "CameraOrientationV2",
     "CameraOrientation",
     "VelocityRange",
+    "MaxAltitudeChanged",
+    "MaxDistanceChanged",
     "MaxTiltChanged",
+    "NoFlyOverMaxDistanceChanged",
     "MaxVerticalSpeedChanged",
     "MaxRotationSpeedChanged",
     "BatteryStateChanged",
@@ -580,7 +583,11 @@ MESSAGES: tuple[MessageSpec, ...] = (
     _d2c("SpeedChanged", "ardrone3.PilotingState.SpeedChanged", (1, 4, 5), "speed_x:f speed_y:f speed_z:f", _NON_ACK),
     _d2c("AttitudeChanged", "ardrone3.PilotingState.AttitudeChanged", (1, 4, 6), "roll:f pitch:f yaw:f", _NON_ACK),
     _d2c("AltitudeChanged", "ardrone3.PilotingState.AltitudeChanged", (1, 4, 8), "altitude:d", _NON_ACK),
+    _d2c("MaxAltitudeChanged", "ardrone3.PilotingSettingsState.MaxAltitudeChanged", (1, 6, 0), "current:f min:f max:f"),
     _d2c("MaxTiltChanged", "ardrone3.PilotingSettingsState.MaxTiltChanged", (1, 6, 1), "current:f min:f max:f"),
+    _d2c("MaxDistanceChanged", "ardrone3.PilotingSettingsState.MaxDistanceChanged", (1, 6, 3), "current:f min:f max:f"),
+    _d2c("NoFlyOverMaxDistanceChanged", "ardrone3.PilotingSettingsState.NoFlyOverMaxDistanceChanged", (1, 6, 4),
+         "should_not_fly_over:B"),
     _d2c("MaxVerticalSpeedChanged", "ardrone3.SpeedSettingsState.MaxVerticalSpeedChanged", (1, 12, 0),
          "current:f min:f max:f"),
     _d2c("MaxRotationSpeedChanged", "ardrone3.SpeedSettingsState.MaxRotationSpeedChanged", (1, 12, 1),
@@ -837,6 +844,34 @@ class AltitudeChanged(Event):
 
 @_of_table
 @dataclass(frozen=True, slots=True)
+class MaxAltitudeChanged(Event):
+    """The altitude the firmware keeps the drone under, m above its take-off point (it clips the controller's climb)."""
+
+    current: float
+    min: float
+    max: float
+
+
+@_of_table
+@dataclass(frozen=True, slots=True)
+class MaxDistanceChanged(Event):
+    """The horizontal distance from home the firmware keeps the drone within, m (only with NoFlyOverMaxDistance)."""
+
+    current: float
+    min: float
+    max: float
+
+
+@_of_table
+@dataclass(frozen=True, slots=True)
+class NoFlyOverMaxDistanceChanged(Event):
+    """1 if the drone will not fly beyond MaxDistance (the geofence is active), 0 otherwise."""
+
+    should_not_fly_over: int
+
+
+@_of_table
+@dataclass(frozen=True, slots=True)
 class MaxTiltChanged(Event):
     """Degrees."""
 
@@ -960,23 +995,34 @@ def encode_event(event: Event) -> Outgoing:
 # --------------------------------------------------------------------------------------
 
 
+QOS_MODE = 1
+"""``qos_mode`` as libARDiscovery's controller sends it in the handshake request (an int; its
+``requested_qos_level`` is 1, "request QoS by default", ``ARDISCOVERY_DEVICE_Wifi.c``); the drone
+answers with its own ``qos_mode``, and with 1 the controller marks its UDP sockets IP class
+selector CS6 (``ARNETWORKAL_Manager_SetSendClassSelector``/``SetRecvClassSelector``)."""
+CS6_TOS = 0xC0
+"""The IP TOS byte of class selector CS6 (DSCP 48 << 2)."""
+
+
 @dataclass(frozen=True, slots=True)
 class HandshakeRequest:
-    """The controller's connection request as parsed by the drone side."""
+    """The controller's connection request as parsed by the drone side (``qos_mode`` None when absent or not an int)."""
 
     d2c_port: int
     controller_name: str | None
     controller_type: str | None
     raw: dict[str, Any] = field(default_factory=dict, compare=False)
+    qos_mode: int | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class HandshakeReply:
-    """The drone's accepted reply: status 0 and the UDP port to send commands to."""
+    """The drone's accepted reply: status 0, the UDP port to send commands to, and its ``qos_mode`` (0 when absent)."""
 
     status: int
     c2d_port: int
     raw: dict[str, Any] = field(default_factory=dict, compare=False)
+    qos_mode: int = 0
 
 
 def _check_port(name: str, port: int) -> int:
@@ -985,10 +1031,14 @@ def _check_port(name: str, port: int) -> int:
     return port
 
 
-def handshake_request(d2c_port: int, controller_name: str = "skyrail", controller_type: str = "computer") -> bytes:
-    """The JSON object the controller sends on TCP 44444 (``d2c_port`` as an int)."""
+def handshake_request(d2c_port: int, controller_name: str = "skyrail", controller_type: str = "computer",
+                      qos_mode: int = QOS_MODE) -> bytes:
+    """The JSON object the controller sends on TCP 44444 (``d2c_port`` and ``qos_mode`` as ints, as libARDiscovery does)."""
     _check_port("d2c_port", d2c_port)
-    body = {"d2c_port": d2c_port, "controller_type": controller_type, "controller_name": controller_name}
+    if isinstance(qos_mode, bool) or not isinstance(qos_mode, int):
+        raise ValueError(f"qos_mode must be an int, got {qos_mode!r}")
+    body = {"qos_mode": qos_mode, "d2c_port": d2c_port, "controller_type": controller_type,
+            "controller_name": controller_name}
     return json.dumps(body, separators=(",", ":")).encode("utf-8")
 
 
@@ -1028,7 +1078,8 @@ def parse_handshake_reply(data: bytes) -> HandshakeReply:
     if "c2d_port" not in obj:
         raise ArsdkDecodeError("handshake reply accepted (status 0) but has no 'c2d_port'")
     c2d_port = _json_port(obj["c2d_port"], "c2d_port", "handshake reply")
-    return HandshakeReply(status, c2d_port, obj)
+    qos = obj.get("qos_mode", 0)
+    return HandshakeReply(status, c2d_port, obj, qos if isinstance(qos, int) and not isinstance(qos, bool) else 0)
 
 
 def parse_handshake_request(data: bytes) -> HandshakeRequest:
@@ -1039,16 +1090,19 @@ def parse_handshake_request(data: bytes) -> HandshakeRequest:
     d2c_port = _json_port(obj["d2c_port"], "d2c_port", "handshake request")
     name = obj.get("controller_name")
     ctype = obj.get("controller_type")
+    qos = obj.get("qos_mode")
     return HandshakeRequest(
         d2c_port,
         name if isinstance(name, str) else None,
         ctype if isinstance(ctype, str) else None,
         obj,
+        qos if isinstance(qos, int) and not isinstance(qos, bool) else None,
     )
 
 
-def handshake_reply(status: int, c2d_port: int | None = None) -> bytes:
-    """The drone's NUL-terminated JSON reply; a refusal (status != 0) carries only ``status``."""
+def handshake_reply(status: int, c2d_port: int | None = None, qos_mode: int | None = None) -> bytes:
+    """The drone's NUL-terminated JSON reply; a refusal (status != 0) carries only ``status``; an accepting one
+    carries ``qos_mode`` when given (the drone's answer to the controller's request)."""
     if isinstance(status, bool) or not isinstance(status, int):
         raise ValueError(f"status must be an int, got {status!r}")
     body: dict[str, Any] = {"status": status}
@@ -1056,4 +1110,6 @@ def handshake_reply(status: int, c2d_port: int | None = None) -> bytes:
         if c2d_port is None:
             raise ValueError("an accepting reply (status 0) needs a c2d_port")
         body["c2d_port"] = _check_port("c2d_port", c2d_port)
+        if qos_mode is not None:
+            body["qos_mode"] = int(qos_mode)
     return json.dumps(body, separators=(",", ":")).encode("utf-8") + b"\x00"

@@ -40,6 +40,7 @@ from bebop_bridge.arsdk import (
     Frame,
     HandshakeReply,
 )
+from bebop_bridge.geofence import Geofence
 from bebop_bridge.link import (
     AIRBORNE_STATES,
     DEFAULT_BEBOP_PORT,
@@ -133,6 +134,7 @@ class DroneTelemetry:
     def __init__(self, x0=None, north_yaw_rad: float | None = None) -> None:
         self._x = np.zeros(model.NX) if x0 is None else np.array(x0, dtype=float).reshape(model.NX)
         self._x0_yaw = float(self._x[model.YAW])
+        self._x0_xy = (float(self._x[model.PX]), float(self._x[model.PY]))
         self._heading_known = north_yaw_rad is not None or x0 is None
         self.north_yaw_rad = float(north_yaw_rad) if north_yaw_rad is not None else 0.0
         self._calibrate_z = x0 is not None
@@ -147,6 +149,9 @@ class DroneTelemetry:
         self.max_tilt_deg: Setting | None = None
         self.max_vertical_speed_mps: Setting | None = None
         self.max_rotation_speed_dps: Setting | None = None
+        self.max_altitude_m: Setting | None = None
+        self.max_distance_m: Setting | None = None
+        self.no_fly_over_max_distance: bool | None = None
         self.camera_speed_range_dps: tuple[float, float] | None = None
         self.camera_deg: tuple[float, float] | None = None  # drone convention (pan + = right)
         self.all_settings_done = False
@@ -207,6 +212,12 @@ class DroneTelemetry:
                 self.max_vertical_speed_mps = Setting(c, lo, hi)
             case arsdk.MaxRotationSpeedChanged(current=c, min=lo, max=hi):
                 self.max_rotation_speed_dps = Setting(c, lo, hi)
+            case arsdk.MaxAltitudeChanged(current=c, min=lo, max=hi):
+                self.max_altitude_m = Setting(c, lo, hi)
+            case arsdk.MaxDistanceChanged(current=c, min=lo, max=hi):
+                self.max_distance_m = Setting(c, lo, hi)
+            case arsdk.NoFlyOverMaxDistanceChanged(should_not_fly_over=v):
+                self.no_fly_over_max_distance = bool(v)
             case arsdk.VelocityRange(max_tilt=t, max_pan=p):
                 if math.isfinite(t) and math.isfinite(p) and t > 0 and p > 0:
                     self.camera_speed_range_dps = (t, p)
@@ -253,6 +264,18 @@ class DroneTelemetry:
         tilt, pan = self.camera_speed_range_dps or (fallback_camera_dps, fallback_camera_dps)
         return DroneSettings(self.max_tilt_deg, self.max_vertical_speed_mps, self.max_rotation_speed_dps, tilt, pan)
 
+    def geofence(self) -> Geofence | None:
+        """The drone's altitude and distance limits, or None until both are reported (the distance is enforced
+        only if NoFlyOverMaxDistance said so; unknown counts as enforced)."""
+        if self.max_altitude_m is None or self.max_distance_m is None:
+            return None
+        enforced = True if self.no_fly_over_max_distance is None else self.no_fly_over_max_distance
+        return Geofence(self.max_altitude_m, self.max_distance_m, enforced)
+
+    def home(self) -> tuple[float, float, float]:
+        """The take-off point in the planner's frame: the position at connection horizontally, the altimeter's zero."""
+        return (float(self._x0_xy[0]), float(self._x0_xy[1]), float(self.z_offset))
+
     def missing_settings(self) -> list[str]:
         names = {"MaxTiltChanged": self.max_tilt_deg, "MaxVerticalSpeedChanged": self.max_vertical_speed_mps,
                  "MaxRotationSpeedChanged": self.max_rotation_speed_dps}
@@ -260,6 +283,16 @@ class DroneTelemetry:
 
 
 # ------------------------------------------------------------------------------ handshake
+def _mark_cs6(udp: socket.socket) -> None:
+    """The drone accepted QoS: mark our datagrams class selector CS6, as libARDiscovery does (best effort)."""
+    try:
+        if udp.family == socket.AF_INET6:
+            udp.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_TCLASS, arsdk.CS6_TOS)
+        else:
+            udp.setsockopt(socket.IPPROTO_IP, socket.IP_TOS, arsdk.CS6_TOS)
+    except OSError as exc:
+        log.debug("cannot mark the UDP socket CS6: %s", exc)
+
 
 
 def _reply_complete(buf: bytes) -> bool:
@@ -371,6 +404,7 @@ class BebopLink(DroneLink):
         self.unknown_events = 0
         self.send_errors = 0
         self.pcmd_sent = 0
+        self.qos_mode = 0   # the drone's answer to our handshake's qos_mode (1: datagrams marked CS6)
         self._pcmd_t0 = time.monotonic()   # PCMD's timestampAndSeqNum: ms since the link was made, and a seq
 
     # ------------------------------------------------------------------ connection
@@ -429,6 +463,9 @@ class BebopLink(DroneLink):
                 udp.close()
                 raise LinkError(f"{self.uri}: handshake failed: {exc.strerror or exc}") from None
         udp.settimeout(0.1)
+        if reply.qos_mode == 1:
+            _mark_cs6(udp)
+        self.qos_mode = reply.qos_mode
         with self._cond:
             self._endpoint.reset()  # a new session: sequence numbers and duplicates start over
             self._telemetry.all_settings_done = self._telemetry.all_states_done = False
@@ -733,6 +770,12 @@ class BebopLink(DroneLink):
         """Our UDP receive (d2c) port once connected."""
         udp = self._udp
         return udp.getsockname()[1] if udp is not None else None
+
+    def geofence(self) -> tuple[Geofence, tuple[float, float, float]] | None:
+        """The drone's reported altitude and distance limits and its home (take-off point, planner frame), or None."""
+        with self._cond:
+            fence = self._telemetry.geofence()
+            return None if fence is None else (fence, self._telemetry.home())
 
     def camera_deg(self) -> tuple[float, float] | None:
         """The last reported camera orientation in the drone's convention (deg, pan + = right)."""

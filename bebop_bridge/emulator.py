@@ -34,6 +34,7 @@ from agent.mpcc import model
 from bebop_bridge import arsdk
 from bebop_bridge.arsdk import AlertState, ArsdkDecodeError, ArsdkUnknownMessage, Event, FlyingState, Frame
 from bebop_bridge.bebop import BebopLink
+from bebop_bridge.geofence import DEFAULT_GEOFENCE, Geofence
 from bebop_bridge.link import LinkDriver, opt_float, opt_int, register_driver
 from bebop_bridge.mapping import (
     CAMERA_PAN_RANGE_DEG,
@@ -92,6 +93,7 @@ class EmulatorCore:
         x0=None,
         *,
         settings: DroneSettings | None = None,
+        geofence: Geofence = DEFAULT_GEOFENCE,
         seed: int = 0,
         noise_std: float = 0.0,
         telemetry_hz: float = 10.0,
@@ -113,6 +115,7 @@ class EmulatorCore:
             raise ValueError("rates and periods must be positive")
         self.base_vehicle = vehicle
         self.settings = settings or settings_from_vehicle(vehicle)
+        self.geofence = geofence   # reported with the settings; not enforced on the simulated flight
         if x0 is None:
             x0 = model.hover_state((0.0, 0.0, ground_z))
         from bebop_bridge.flight import FlightSim  # the twin's dynamics (CasADi): not needed to read a URI
@@ -268,7 +271,7 @@ class EmulatorCore:
         v = _vehicle_for(self.base_vehicle, self.settings)
         self.flight.vehicle = v
         self.flight.twin.lbu, self.flight.twin.ubu = model.input_bounds(v)
-        events = dict(zip(("MaxTilt", "MaxVerticalSpeed", "MaxRotationSpeed"), self._settings_events()))
+        events = dict(zip(("MaxTilt", "MaxVerticalSpeed", "MaxRotationSpeed"), self._settings_events()[:3]))
         return self._event(events[name], now_s)
 
     def _settings_events(self) -> tuple[Event, ...]:
@@ -277,6 +280,9 @@ class EmulatorCore:
             arsdk.MaxTiltChanged(*s.max_tilt_deg),
             arsdk.MaxVerticalSpeedChanged(*s.max_vertical_speed_mps),
             arsdk.MaxRotationSpeedChanged(*s.max_rotation_speed_dps),
+            arsdk.MaxAltitudeChanged(*self.geofence.max_altitude_m),
+            arsdk.MaxDistanceChanged(*self.geofence.max_distance_m),
+            arsdk.NoFlyOverMaxDistanceChanged(int(self.geofence.distance_enforced)),
         )
 
     def _states_events(self) -> tuple[Event, ...]:
@@ -400,6 +406,10 @@ class BebopEmulator:
         self.controller: tuple[str, int] | None = None
         self.handshakes = 0
         self.bad_handshakes = 0
+        # libARDiscovery's controller sends "qos_mode": 1 (an int); checked: what the last one sent (None: absent
+        # or not an int), and how many handshakes came without it
+        self.qos_mode: int | None = None
+        self.handshakes_without_qos = 0
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> BebopEmulator:
@@ -487,7 +497,8 @@ class BebopEmulator:
             out: dict[str, Any] = {k: getattr(st, k) for k in st.__dataclass_fields__}
             out.update(unknown_commands=self.core.unknown_commands, bad_commands=self.core.bad_commands,
                        commands=dict(self.core.commands), handshakes=self.handshakes,
-                       bad_handshakes=self.bad_handshakes)
+                       bad_handshakes=self.bad_handshakes, qos_mode=self.qos_mode,
+                       handshakes_without_qos=self.handshakes_without_qos)
             return out
 
     def arrivals(self) -> list[tuple[float, Frame]]:
@@ -558,7 +569,14 @@ class BebopEmulator:
             self.controller = (addr[0], req.d2c_port)
             self.core.start_session(time.monotonic())
             self.handshakes += 1
-        conn.sendall(arsdk.handshake_reply(0, self.c2d_port))
+            self.qos_mode = req.qos_mode
+            if req.qos_mode is None:
+                self.handshakes_without_qos += 1
+        if req.qos_mode is None:
+            log.warning("bebop emulator: handshake from %s without an int qos_mode (libARDiscovery sends 1): %r",
+                        addr[0], req.raw)
+        # the reply's qos_mode, as libARDiscovery reads it back: QoS granted when asked for
+        conn.sendall(arsdk.handshake_reply(0, self.c2d_port, qos_mode=1 if req.qos_mode == 1 else 0))
         log.info("bebop emulator: controller %r at %s, telemetry to UDP %d", req.controller_name, addr[0], req.d2c_port)
 
     def _serve_udp(self) -> None:
@@ -597,7 +615,8 @@ class BebopEmulator:
 # ------------------------------------------------------------------------------ agent-facing helper
 
 _EMULATOR_KWARGS = frozenset({"telemetry_hz", "camera_hz", "seed", "noise_std", "takeoff_height_m", "settings",
-                              "ping_period_s", "pcmd_hold_s", "physics_dt_s", "battery_percent", "ground_z"})
+                              "ping_period_s", "pcmd_hold_s", "physics_dt_s", "battery_percent", "ground_z",
+                              "geofence"})
 
 
 class EmulatedBebopLink(BebopLink):
@@ -632,6 +651,13 @@ def open_emulated_link(vehicle, *, dt_s: float, x0=None, uri: str = "bebop-emula
     Emulator keywords (``telemetry_hz``, ``seed``, ``noise_std``, ``takeoff_height_m``, ...) go
     to the emulator, the rest to the link. ``true_state()`` is the emulator's.
     """
+    fence = {k: options.pop(k) for k in ("max_altitude_m", "max_distance_m") if k in options}
+    if fence:  # ?max_altitude=M&max_distance=M: the emulated drone's fence (a max distance turns it on)
+        d = DEFAULT_GEOFENCE
+        options["geofence"] = Geofence(
+            d.max_altitude_m._replace(current=fence.get("max_altitude_m", d.max_altitude_m.current)),
+            d.max_distance_m._replace(current=fence.get("max_distance_m", d.max_distance_m.current)),
+            "max_distance_m" in fence)
     emu = {k: options.pop(k) for k in list(options) if k in _EMULATOR_KWARGS}
     return EmulatedBebopLink(vehicle, dt_s=dt_s, x0=x0, uri=uri, emulator_options=emu, **options)
 
@@ -647,6 +673,8 @@ register_driver(LinkDriver(
         "seed": ("seed", opt_int(0, 2**32 - 1)),
         "noise": ("noise_std", opt_float(minimum=0.0)),
         "takeoff_height": ("takeoff_height_m", opt_float(positive=True)),
+        "max_altitude": ("max_altitude_m", opt_float(positive=True)),
+        "max_distance": ("max_distance_m", opt_float(positive=True)),
     },
     open=_open,
     summary="a BebopLink to its own ARSDK3 emulator on loopback (the real bytes, a simulated drone)",

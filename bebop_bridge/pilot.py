@@ -1,8 +1,13 @@
 """``skyrail pilot``: the operator's pre-flight tool for one drone; steps run in command-line order, each confirmed by the drone.
 
-Exit status: 0 when every step was confirmed, 2 for bad input (a bad ``--link`` URI), 1 when
-the link fails or the drone does not confirm a step in time. A step that fails while the drone
-is in the air is followed by a landing.
+Exit status: 0 when every step was confirmed, 2 for bad input (a bad ``--link`` URI, a bad
+shot, or a shot the drone's own limits would clip), 1 when the link fails or the drone does not
+confirm a step in time. A step that fails while the drone is in the air is followed by a landing.
+
+``--shot SHOT --drone NAME``: before any step, the shot's flight volume is checked against the
+drone's MaxAltitude and (with NoFlyOverMaxDistance on) MaxDistance, seen from home = the drone's
+start horizontally on the studio floor (z = 0): a shot the firmware would clip is refused and
+nothing is sent to the drone (no takeoff).
 """
 
 from __future__ import annotations
@@ -67,6 +72,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="how long each step waits for the drone's confirmation (default 10)")
     parser.add_argument("--connect-timeout", type=_positive_seconds, default=5.0, metavar="SECONDS",
                         help="how long to wait for the connection and the drone's settings (default 5)")
+    parser.add_argument("--shot", default=None, help="refuse to fly if this shot's flight volume leaves the drone's "
+                                                     "MaxAltitude/MaxDistance (with --drone)")
+    parser.add_argument("--drone", default=None, help="with --shot: which of its drones this is (its start is home)")
+
+
+def _shot_check(args: argparse.Namespace) -> tuple[Any, tuple[float, float, float]] | None:
+    """The shot's flight volume and the drone's home for ``--shot``/``--drone``, or None; ValueError for bad flags."""
+    shot_arg, drone = getattr(args, "shot", None), getattr(args, "drone", None)
+    if shot_arg is None and drone is None:
+        return None
+    if shot_arg is None or drone is None:
+        raise ValueError("--shot and --drone go together")
+    from protocol.shot import ShotError, resolve_shot
+
+    try:
+        shot = resolve_shot(shot_arg)
+        start = shot.drone(drone).start
+    except ShotError as exc:
+        raise ValueError(str(exc)) from None
+    except KeyError:
+        raise ValueError(f"--drone: the shot has no drone {drone!r}") from None
+    return shot.flight_volume(), (float(start[0]), float(start[1]), 0.0)
 
 
 def describe(s: LinkState) -> str:
@@ -137,6 +164,11 @@ def run(args: argparse.Namespace) -> int:
 
     steps = list(getattr(args, "steps", None) or []) or [("status", None)]
     try:
+        check = _shot_check(args)
+    except ValueError as exc:
+        print(f"{_PROG}: {exc}", file=sys.stderr, flush=True)
+        return 2
+    try:
         link = open_link(args.link, Vehicle(), dt_s=0.05)
     except LinkUriError as exc:
         print(f"{_PROG}: --link: {exc}", file=sys.stderr, flush=True)
@@ -147,6 +179,19 @@ def run(args: argparse.Namespace) -> int:
         except LinkError as exc:
             return _fail(str(exc))
         _say(f"connected to {args.link}: {link.state().flying_state}")
+        fence = getattr(link, "geofence", None)
+        got = fence() if callable(fence) else None
+        if check is not None and got is not None:
+            f = got[0]
+            _say(f"geofence: max altitude {f.max_altitude_m.current:.1f} m, max distance {f.max_distance_m.current:.1f} m "
+                 f"({'enforced' if f.distance_enforced else 'not enforced'})")
+        if check is not None and got is not None:
+            from bebop_bridge.geofence import refusal
+
+            why = refusal(got[0], check[0], check[1], args.link)
+            if why is not None:
+                print(f"{_PROG}: {why}", file=sys.stderr, flush=True)
+                return 2
         for name, value in steps:
             t0 = link.state().t
             try:

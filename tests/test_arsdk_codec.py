@@ -38,10 +38,13 @@ from bebop_bridge.arsdk import (
     FlyingStateChanged,
     Frame,
     FrameType,
+    MaxAltitudeChanged,
+    MaxDistanceChanged,
     MaxRotationSpeedChanged,
     MaxTiltChanged,
     MaxVerticalSpeedChanged,
     MessageSpec,
+    NoFlyOverMaxDistanceChanged,
     Outgoing,
     PositionChanged,
     SpeedChanged,
@@ -407,6 +410,9 @@ SAMPLE_EVENTS: list[Event] = [
     CameraOrientation(-83, 35),
     VelocityRange(35.0, 35.0),
     MaxTiltChanged(12.0, 5.0, 30.0),
+    MaxAltitudeChanged(5.0, 0.5, 150.0),
+    MaxDistanceChanged(500.0, 10.0, 2000.0),
+    NoFlyOverMaxDistanceChanged(1),
     MaxVerticalSpeedChanged(1.0, 0.5, 2.5),
     MaxRotationSpeedChanged(90.0, 10.0, 200.0),
     BatteryStateChanged(87),
@@ -421,6 +427,9 @@ ACK_EVENTS = {
     AlertStateChanged,
     VelocityRange,
     MaxTiltChanged,
+    MaxAltitudeChanged,
+    MaxDistanceChanged,
+    NoFlyOverMaxDistanceChanged,
     MaxVerticalSpeedChanged,
     MaxRotationSpeedChanged,
     AllStatesChanged,
@@ -461,6 +470,10 @@ def test_event_round_trip_and_buffer(event: Event) -> None:
         ("01 04 08 00 00 00 00 00 00 00 f8 3f", AltitudeChanged(1.5)),
         ("01 04 05 00 00 00 80 3f 00 00 00 bf 00 00 80 3e", SpeedChanged(1.0, -0.5, 0.25)),
         ("01 06 01 00 00 00 40 41 00 00 a0 40 00 00 f0 41", MaxTiltChanged(12.0, 5.0, 30.0)),
+        # ardrone3.PilotingSettingsState (class 6): MaxAltitudeChanged 0, MaxDistanceChanged 3, NoFlyOverMaxDistanceChanged 4
+        ("01 06 00 00 00 00 a0 40 00 00 00 3f 00 00 16 43", MaxAltitudeChanged(5.0, 0.5, 150.0)),
+        ("01 06 03 00 00 00 fa 43 00 00 20 41 00 00 fa 44", MaxDistanceChanged(500.0, 10.0, 2000.0)),
+        ("01 06 04 00 01", NoFlyOverMaxDistanceChanged(1)),
         ("01 19 00 00 ad 23", CameraOrientation(-83, 35)),
         ("00 05 00 00", AllStatesChanged()),
         ("00 03 00 00", AllSettingsChanged()),
@@ -503,6 +516,9 @@ event_strategy = st.one_of(
     st.builds(CameraOrientation, st.integers(-128, 127), st.integers(-128, 127)),
     st.builds(VelocityRange, float32, float32),
     st.builds(MaxTiltChanged, float32, float32, float32),
+    st.builds(MaxAltitudeChanged, float32, float32, float32),
+    st.builds(MaxDistanceChanged, float32, float32, float32),
+    st.builds(NoFlyOverMaxDistanceChanged, st.integers(0, 255)),
     st.builds(MaxVerticalSpeedChanged, float32, float32, float32),
     st.builds(MaxRotationSpeedChanged, float32, float32, float32),
     st.builds(BatteryStateChanged, st.integers(0, 255)),
@@ -534,19 +550,30 @@ def test_encode_event_rejects_out_of_range() -> None:
 def test_handshake_request() -> None:
     raw = handshake_request(43210)
     obj = json.loads(raw)
-    assert obj == {"d2c_port": 43210, "controller_type": "computer", "controller_name": "skyrail"}
+    # qos_mode first and an int, as libARDiscovery's ARDISCOVERY_DEVICE_Wifi_SendJsonCallback adds it
+    assert obj == {"qos_mode": 1, "d2c_port": 43210, "controller_type": "computer", "controller_name": "skyrail"}
+    assert list(obj)[0] == "qos_mode"
     assert isinstance(obj["d2c_port"], int)
     req = parse_handshake_request(raw)
-    assert (req.d2c_port, req.controller_name, req.controller_type) == (43210, "skyrail", "computer")
-    # node-bebop style: port as a string, plus NUL padding
+    assert (req.d2c_port, req.controller_name, req.controller_type, req.qos_mode) == (43210, "skyrail", "computer", 1)
+    # node-bebop style: port as a string, plus NUL padding, no qos_mode
     req = parse_handshake_request(b'{"d2c_port":"43210","controller_type":"computer"}\x00')
-    assert req.d2c_port == 43210 and req.controller_name is None
+    assert req.d2c_port == 43210 and req.controller_name is None and req.qos_mode is None
+    assert parse_handshake_request(b'{"d2c_port":1,"qos_mode":"1"}').qos_mode is None  # a string is not the int
+    with pytest.raises(ValueError):
+        handshake_request(43210, qos_mode=True)
     with pytest.raises(ValueError):
         handshake_request(0)
     with pytest.raises(ArsdkDecodeError):
         parse_handshake_request(b'{"controller_type":"computer"}')
     with pytest.raises(ArsdkDecodeError):
         parse_handshake_request(b'{"d2c_port":"\xc2\xb2"}')  # superscript two is not a port
+
+
+def test_handshake_reply_carries_the_drones_qos_mode() -> None:
+    assert json.loads(handshake_reply(0, 54321, qos_mode=1).rstrip(b"\x00")) == {"status": 0, "c2d_port": 54321, "qos_mode": 1}
+    assert parse_handshake_reply(handshake_reply(0, 54321, qos_mode=1)).qos_mode == 1
+    assert parse_handshake_reply(handshake_reply(0, 54321)).qos_mode == 0  # absent: no QoS
 
 
 def test_handshake_reply_parse_with_nul_padding() -> None:

@@ -453,3 +453,49 @@ def test_the_link_opens_its_session_as_parrots_controller_does_and_stamps_its_pc
             seq, ms = emu.call(lambda core: core._pcmd_stamp)
             assert emu.call(lambda core: core.pcmd_out_of_order) == 0
             assert ms > 0 and link.pcmd_sent > 256
+
+
+def test_the_handshake_carries_qos_mode_as_libardiscovery_sends_it_and_the_link_marks_its_datagrams() -> None:
+    """The link sends "qos_mode": 1 (an int, libARDiscovery's default request); the emulator checks it and grants it,
+    and the link then marks its UDP socket class selector CS6 (TOS 0xc0), as libARDiscovery does. A request
+    without it (node-bebop's) is still served, and counted."""
+    with BebopEmulator(VEHICLE) as emu:
+        with open_link(emu.uri, VEHICLE, dt_s=0.05) as link:
+            st = emu.stats()
+            assert (st["qos_mode"], st["handshakes_without_qos"]) == (1, 0)
+            assert link.qos_mode == 1
+            assert link._udp.getsockopt(socket.IPPROTO_IP, socket.IP_TOS) == arsdk.CS6_TOS
+        with socket.create_connection(("127.0.0.1", emu.port), timeout=2.0) as tcp:
+            tcp.sendall(json.dumps({"d2c_port": 43210, "controller_type": "node"}).encode() + b"\x00")
+            reply = arsdk.parse_handshake_reply(tcp.recv(4096))
+        assert reply.qos_mode == 0
+        assert emu.stats()["handshakes_without_qos"] == 1 and emu.stats()["qos_mode"] is None
+
+
+def test_the_drones_geofence_is_read_and_a_shot_beyond_it_refused() -> None:
+    """MaxAltitude, MaxDistance and NoFlyOverMaxDistance from the settings dump; the shot's flight volume against them."""
+    from types import SimpleNamespace
+
+    from agent.service import Agent
+    from bebop_bridge.geofence import Geofence, geofence_violations
+    from helpers import shipped
+
+    shot = shipped("demo")
+    volume = shot.flight_volume()
+    x0 = model.hover_state((0.0, 0.0, 0.0))
+    with open_link("bebop-emulator://?max_altitude=8&max_distance=15", VEHICLE, dt_s=0.05, x0=x0) as link:
+        fence, home = link.geofence()
+        assert fence == Geofence(Setting(8.0, 0.5, 150.0), Setting(15.0, 10.0, 2000.0), True)
+        assert home == pytest.approx((0.0, 0.0, 0.0))
+        why = geofence_violations(fence, volume, home)
+        assert len(why) == 2 and "MaxAltitude 8.00 m" in why[0] and "MaxDistance 15.00 m" in why[1]
+        # what the agent does right after connecting (before it plans or serves a token): refuse, saying why
+        agent = SimpleNamespace(link=link, volume=volume, cfg=SimpleNamespace(link_uri="bebop-emulator://"))
+        refused = Agent._outside_geofence(agent)
+        assert refused is not None and refused.startswith("bebop-emulator://: refusing the shot:")
+    with open_link("bebop-emulator://", VEHICLE, dt_s=0.05, x0=x0) as link:  # the default fence: the shot fits
+        agent = SimpleNamespace(link=link, volume=volume, cfg=SimpleNamespace(link_uri="bebop-emulator://"))
+        assert Agent._outside_geofence(agent) is None
+    inside = Geofence(Setting(20.0, 0.5, 150.0), Setting(15.0, 10.0, 2000.0), False)  # distance not enforced
+    assert geofence_violations(inside, volume, (0.0, 0.0, 0.0)) == []
+    assert geofence_violations(inside, volume, (0.0, 0.0, -9.0)) != []  # home 9 m below: the top is 21 m above it

@@ -100,3 +100,25 @@ def test_pilot_on_the_fake_link_defaults_to_status(capsys: pytest.CaptureFixture
     assert pilot.run(parse(["--link", "fake://"])) == 0
     out = capsys.readouterr().out
     assert out.splitlines()[1].startswith("pilot: status: landed, battery 100%, link ok")
+
+
+def test_pilot_refuses_a_shot_the_drones_geofence_would_clip_and_does_not_take_off(capsys: pytest.CaptureFixture[str]) -> None:
+    """The emulated drone reports MaxAltitude 5 m; the demo shot's default flight volume reaches z = 12 m: refused, exit 2,
+    before any step (no TakeOff sent). With a fence that fits, the same steps fly."""
+    from bebop_bridge.geofence import Geofence
+    from bebop_bridge.mapping import Setting
+
+    low = Geofence(Setting(5.0, 0.5, 150.0), Setting(2000.0, 10.0, 2000.0), False)
+    with BebopEmulator(takeoff_height_m=0.3, geofence=low) as emu:
+        rc = pilot.run(parse(["--link", emu.uri, "--shot", "demo", "--drone", "cam1", "--takeoff", "--land"]))
+        commands = emu.stats()["commands"]
+        assert emu.flying_state == "landed"
+    out, err = capsys.readouterr()
+    assert rc == 2
+    assert "geofence: max altitude 5.0 m" in out and "takeoff" not in out
+    assert "refusing the shot" in err and "above the drone's MaxAltitude 5.00 m" in err
+    assert commands.get("TakeOff", 0) == 0 and commands["AllSettings"] == 1
+    with BebopEmulator(takeoff_height_m=0.3) as emu:  # the emulator's default fence fits the shot
+        assert pilot.run(parse(["--link", emu.uri, "--shot", "demo", "--drone", "cam1", "--status"])) == 0
+    assert pilot.run(parse(["--link", "fake://", "--shot", "demo"])) == 2  # --drone missing
+    assert "go together" in capsys.readouterr().err
