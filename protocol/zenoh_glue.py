@@ -21,10 +21,11 @@ file's own mode and endpoints are kept where no flag is given. The two scouting 
 above are applied on top of any file.
 
 ``--secure DIR --identity NAME``: mutual TLS with the certificates ``skyrail certs`` made in DIR
-(trust ``DIR/ca.pem`` only, present ``DIR/NAME.pem``); the endpoints must be ``tls/`` (defaults
-``tls/localhost:7447``, peers listening on ``tls/localhost:0``) and no other protocol is
-accepted. Each command has its own default identity (the agent its drone, ``set`` operator,
-``monitor``/``record``/``view`` observer, ``router`` router). A secured router enforces the
+(trust ``DIR/ca.pem`` only, present ``DIR/NAME.pem``); the endpoints must be ``tls/`` (default
+``tls/localhost:7447``) and no other protocol is accepted; clients and routers only (a peer
+would take other peers' messages past the router's access control). Each command has its own
+default identity (the agent its drone, ``set`` operator, ``monitor``/``record``/``view``
+observer, ``router`` router). A secured router enforces the
 shot's access-control list (:mod:`protocol.acl`).
 
 A hung peer is noticed when its lease expires (about 0.75-1 x the lease of the *hung*
@@ -97,7 +98,6 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 PEER_LISTEN = "tcp/127.0.0.1:0"
 SECURE_ENDPOINT = "tls/localhost:7447"
 """The default endpoint of a secured studio (the router's certificate names localhost and 127.0.0.1)."""
-SECURE_PEER_LISTEN = "tls/localhost:0"
 MODES = ("peer", "client", "router")
 DEFAULT_MODE = "client"
 
@@ -208,7 +208,7 @@ def zenoh_config(
 
     if identity is not None and secure is None:
         raise ValueError("--identity: only with --secure DIR")
-    default_ep, peer_listen = (SECURE_ENDPOINT, SECURE_PEER_LISTEN) if secure is not None else (DEFAULT_ENDPOINT, PEER_LISTEN)
+    default_ep = SECURE_ENDPOINT if secure is not None else DEFAULT_ENDPOINT
     if config_file is not None:
         cfg = _load_file(config_file)
         file_mode = json.loads(cfg.get_json("mode"))
@@ -221,7 +221,7 @@ def zenoh_config(
         if listen is None and effective == "router":
             listen = [default_ep]
         if listen is None and effective == "peer":
-            listen = [peer_listen]
+            listen = [PEER_LISTEN]
 
     if effective == "client" and listen:
         raise ValueError("--listen: a client does not listen; use --mode peer or --mode router")
@@ -248,6 +248,9 @@ def zenoh_config(
 def _secure(cfg: zenoh.Config, mode: str, secure: str | os.PathLike[str], identity: str | None) -> None:
     """Mutual TLS with the certificates of `secure` for `identity`; every endpoint tls/, no other protocol."""
     d = os.fspath(secure)
+    if mode == "peer":
+        raise ValueError("--secure: a peer takes other peers' messages directly, past the router's access control; "
+                         "use --mode client (the default) or router")
     if identity is None:
         raise ValueError("--secure: --identity NAME is required (whose certificate this process presents)")
     if not os.path.isdir(d):

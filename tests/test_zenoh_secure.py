@@ -119,6 +119,8 @@ def test_secure_flags_are_checked(certs, tmp_path):
         zenoh_config(connect=["tcp/127.0.0.1:7447"], secure=certs, identity="cam1")
     with pytest.raises(ValueError, match="only with --secure"):
         zenoh_config(identity="cam1")
+    with pytest.raises(ValueError, match="past the router's access control"):
+        zenoh_config(mode="peer", secure=certs, identity="cam1")
     with pytest.raises(ValueError, match="no such directory"):
         zenoh_config(secure=tmp_path / "missing", identity="cam1")
     args = argparse.Namespace(mode=None, connect=None, listen=None, config=None, secure=str(certs), identity=None,
