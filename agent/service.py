@@ -85,6 +85,7 @@ from protocol.runtime import (
     CommandEventMsg,
     ExtKeys,
     TraceMsg,
+    agent_process,
     close_service_bridge,
     drops_line,
     encode_ext,
@@ -239,6 +240,14 @@ class Agent:
         from bebop_bridge.link import open_link
 
         return open_link(self.cfg.link_uri, self.shot.vehicle, dt_s=self.dt, x0=x0)
+
+    def _outside_geofence(self) -> str | None:
+        """Why the drone's own limits (MaxAltitude, MaxDistance) would clip the shot's flight volume, or None."""
+        from bebop_bridge.geofence import refusal
+
+        fence = getattr(self.link, "geofence", None)
+        got = fence() if callable(fence) else None
+        return None if got is None else refusal(got[0], self.volume, got[1], self.cfg.link_uri)
 
     def _simulated(self) -> bool:
         return self.cfg.link_uri.split("://", 1)[0].lower() in SIMULATED_SCHEMES
@@ -712,6 +721,11 @@ class Agent:
             except Exception as exc:  # noqa: BLE001 - LinkError, a bad URI option, an emulator that cannot bind
                 print(f"skyrail agent {self.name}: link {self.cfg.link_uri}: {exc}", file=sys.stderr, flush=True)
                 return 1
+            refused = self._outside_geofence()
+            if refused is not None:  # the firmware would clip the plan unnoticed: fly nothing
+                print(f"skyrail agent {self.name}: {refused}", file=sys.stderr, flush=True)
+                await asyncio.to_thread(self._close_link)
+                return 2
             await asyncio.to_thread(self._warm_up)
             try:
                 self.ready = True
@@ -723,7 +737,7 @@ class Agent:
                     tasks = [tg.create_task(self._tick_loop(tick_q)),
                              tg.create_task(self._coordinator_loop(coord_q)),
                              tg.create_task(self._watchdog_loop()),
-                             tg.create_task(publish_health(bridge, self.ext, f"agent-{self.name}",
+                             tg.create_task(publish_health(bridge, self.ext, agent_process(self.name),
                                                            self._health_counters))]
                     await stop.wait()
                     for task in tasks:
@@ -762,13 +776,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def config_from_args(args: argparse.Namespace, shot) -> AgentConfig:
     from bebop_bridge.link import parse_link_uri
-    from protocol.zenoh_glue import zenoh_config
+    from protocol.zenoh_glue import config_from_flags
 
     names = [d.name for d in shot.drones]
     if args.drone not in names:
         raise ValueError(f"--drone: unknown drone {args.drone!r} (the shot has {', '.join(names)})")
     parse_link_uri(args.link)  # LinkUriError (a ValueError) with one line
-    zcfg = zenoh_config(mode=args.mode, connect=args.connect, listen=args.listen, config_file=args.config)
+    zcfg = config_from_flags(args, default_identity=args.drone)
     return AgentConfig(shot=shot, drone=args.drone, zenoh=zcfg, link_uri=args.link, resume=not args.no_resume,
                        land_on_exit=bool(args.land_on_exit), land_after_s=float(args.land_after),
                        land_below_pct=args.land_below)

@@ -165,7 +165,7 @@ def cmd_demo(args) -> int:
                   "ticks in real time (--realtime)", flush=True)
             realtime = True
     cfg = DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime, link=link,
-                     plant=mismatch.metrics())
+                     plant=mismatch.metrics(), secure=args.secure)
     return demo_main(cfg)
 
 
@@ -223,6 +223,9 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
     d.add_argument("--realtime", action="store_true", help="tick in wall-clock time instead of lockstep")
     d.add_argument("--bebop-emulators", action="store_true", help="fly every agent's Bebop link against an emulator")
+    d.add_argument("--secure", action="store_true",
+                   help="a secured studio: certificates made in OUT/certs, every process on its own identity over mutual TLS, "
+                        "the router enforcing the shot's access control")
     plant_args.add_arguments(d)
     d.set_defaults(func=cmd_demo)
 
@@ -300,8 +303,11 @@ def build_parser() -> argparse.ArgumentParser:
     pilot.add_arguments(pl)
     pl.set_defaults(func=pilot.run)
 
-    from studio import identify, record, replay, view
+    from studio import certs, identify, record, replay, view
 
+    ce = sub.add_parser("certs", help="a CA and a key and certificate per identity of a secured studio (mutual TLS)")
+    certs.add_arguments(ce)
+    ce.set_defaults(func=certs.run)
     idf = sub.add_parser("identify", help="fly excitation manoeuvres on a plant and fit the planner model's [vehicle] parameters")
     identify.add_arguments(idf)
     idf.set_defaults(func=identify.run)

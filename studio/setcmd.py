@@ -58,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         p.add_argument("--shot", default=None, help="shot file, shipped shot name or shot name (default: any shot)")
         p.add_argument("--timeout", type=float, default=None, metavar="S",
                        help="how long to wait for the agent's answer (default 2 s; land: 30 s, it answers once landed)")
-        add_zenoh_arguments(p)
+        add_zenoh_arguments(p, identity="operator")
 
     f = sub.add_parser("framing", help="change a framing goal: where a subject sits on screen, how far away")
     f.add_argument("--subject", required=True)
@@ -109,6 +109,8 @@ def run(args: argparse.Namespace, out=None, err=None) -> int:
             args.timeout = LAND_TIMEOUT_S if args.verb == "land" else TIMEOUT_S
         if not (math.isfinite(args.timeout) and args.timeout > 0):
             raise SetError(f"--timeout: must be a positive number of seconds, got {args.timeout}")
+        if getattr(args, "secure", None) is not None and args.shot is None:
+            raise SetError("--secure: --shot SHOT is required (the studio's access control names the shot's command keys)")
         cmd = build_command(args, f"set-{uuid.uuid4().hex[:12]}")
         keys = _shot_chunk(args.shot)
         session = open_session(args)
