@@ -301,3 +301,25 @@ def test_a_plan_a_few_ticks_old_is_moved_on_and_an_older_one_restarts_cold():
     assert p.prepare((MAX_WARM_SHIFT + 1) * shot.dt, x0, predictions(shot)).first
     plan = p.finish(late, {})
     assert plan.status == "ok"
+
+
+def test_a_drone_at_its_speed_limit_and_still_tilted_is_planned_not_dropped(monkeypatch):
+    """A plant that is not the model (or a gust) can leave the drone at its speed limit with its tilt still
+    accelerating it: no plan keeps the next stages under the limit, so the planner solves once more with the
+    limit lifted for the stages within its attitude lag, instead of falling back (and landing after five)."""
+    from agent.mpcc import planner as planner_module
+
+    shot = shot_from_toml(HOVER_SHOT)
+    x = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
+    v = shot.vehicle
+    x[model.VY] = v.max_speed                              # flying north (its nose) at the limit
+    x[model.PITCH] = v.gain_pitch * v.max_tilt             # nose down: still accelerating north
+    planner = Planner.for_shot(shot, "cam")
+    plan = planner.plan(0.0, x, predictions(shot))
+    assert plan.status == "ok" and planner.recovered == 1 and planner.failures == 0
+    assert plan.u0[model.U_PITCH] < 0                       # braking
+    speeds = np.hypot(plan.states[:, model.VX], plan.states[:, model.VY])
+    assert np.all(speeds[planner._lag_stages() + 1:] <= v.max_speed * (1 + 1e-3))   # within the limit after the lag
+    monkeypatch.setattr(planner_module, "RECOVER_SPEED_FRACTION", np.inf)       # without the recovery: a fallback
+    fresh = Planner.for_shot(shot, "cam")
+    assert fresh.plan(0.0, x, predictions(shot)).status != "ok" and fresh.failures == 1

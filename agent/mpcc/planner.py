@@ -33,6 +33,9 @@ UNYIELDING_MARGIN = 0.3   # a drone that does not plan against me (priority) is 
                           # of its radius): it will not swerve, so I swerve earlier
 TOUCHDOWN_M = 0.15  # a landing drone this close above its lowest flying height goes straight down to the ground
 MAX_WARM_SHIFT = 3
+RECOVER_SPEED_FRACTION = 0.9   # a failed solve at this fraction of the speed limit or more is tried again, relaxed:
+# the speed limit lifted for the stages within the attitude lag (a drone already at its limit and still tilted
+# cannot stop accelerating at once: a model that is not the drone's, or a gust, leaves it there)
 """A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
 
 
@@ -303,6 +306,7 @@ class Planner:
         self.descending = False   # landing, and still planning: down a vertical rail, still clear of everything
         self.failures = 0
         self.solves = 0
+        self.recovered = 0   # failed solves that a recovery solve (speed limit lifted within the attitude lag) saved
         self.qp_not_converged = 0
         self.prev: Plan | None = None
         self.u_applied = np.zeros(model.NU)   # the first input of the newest plan: what the drone flies now
@@ -647,25 +651,13 @@ class Planner:
             return self._fallback(t, x_m, "bad-measurement")
         if prep.early == "landing":
             return self._landing_plan(t, x_m)
-        lbw, ubw, lbg, ubg = prep.bounds
-        w = prep.w
-        subjects = prep.subjects
-        own = prep.own
-        total_s = 0.0
-        res = None
-        for _ in range(WARMUP_ITERATIONS if prep.first else 1):
-            x_guess = self._stage_view(w)["x"]
-            if own is None:
-                own = self._own_params(x_guess, subjects)
-            P = self._with_neighbours(own, x_guess, neighbours, t)
-            own = None  # a further (warm-up) iteration starts from its own guess
-            p = np.concatenate([self._globals, P.reshape(-1)])
-            self._last_stage0 = P[0]
-            res = self.solver.solve(w, p, lbw, ubw, lbg, ubg)
-            total_s += res.solve_s
-            if not res.ok:
-                break
-            w = res.w
+        res, total_s = self._solve(prep, neighbours)
+        if not (res.ok and res.qp_converged) and self._near_speed_limit(x_m):
+            again, spent = self._solve(prep, neighbours, relax_stages=self._lag_stages())
+            total_s += spent
+            if again.ok and again.qp_converged:
+                self.recovered += 1
+                res = again
         self.solves += 1
         if not res.qp_converged:
             self.qp_not_converged += 1
@@ -695,6 +687,45 @@ class Planner:
         self.prev = plan
         self.u_applied = plan.inputs[0].copy()
         return plan
+
+    def _solve(self, prep: Prepared, neighbours: dict[str, Neighbour], relax_stages: int = 0):
+        """The QP iterations of one tick (several warm-up ones on a first plan); ``relax_stages``: the speed
+        limit lifted on stages 1..relax_stages (a recovery solve). Returns the last result and the time spent."""
+        lbw, ubw, lbg, ubg = prep.bounds
+        if relax_stages:
+            lbw, ubw = lbw.copy(), ubw.copy()
+            Xl, Xu = self._stage_view(lbw)["x"], self._stage_view(ubw)["x"]
+            Xl[1:relax_stages + 1, model.VX:model.VY + 1] = -np.inf
+            Xu[1:relax_stages + 1, model.VX:model.VY + 1] = np.inf
+            lbw, ubw = self._pack(Xl, self._stage_view(lbw)["u"]), self._pack(Xu, self._stage_view(ubw)["u"])
+        w = prep.w if not relax_stages else np.clip(prep.w, lbw, ubw)
+        own = prep.own
+        total_s = 0.0
+        res = None
+        for _ in range(WARMUP_ITERATIONS if prep.first else 1):
+            x_guess = self._stage_view(w)["x"]
+            if own is None:
+                own = self._own_params(x_guess, prep.subjects)
+            P = self._with_neighbours(own, x_guess, neighbours, prep.t)
+            own = None  # a further (warm-up) iteration starts from its own guess
+            if relax_stages:
+                P[1:relax_stages + 1, self.layout["speed_row"]] = 0.0
+            p = np.concatenate([self._globals, P.reshape(-1)])
+            self._last_stage0 = P[0]
+            res = self.solver.solve(w, p, lbw, ubw, lbg, ubg)
+            total_s += res.solve_s
+            if not res.ok:
+                break
+            w = res.w
+        return res, total_s
+
+    def _near_speed_limit(self, x_m: np.ndarray) -> bool:
+        return bool(np.hypot(x_m[model.VX], x_m[model.VY]) >= RECOVER_SPEED_FRACTION * self.config.vehicle.max_speed)
+
+    def _lag_stages(self) -> int:
+        """The stages within one attitude time constant: the drone cannot yet change its acceleration much."""
+        v = self.config.vehicle
+        return max(1, min(self.N - 1, int(np.ceil(max(v.tau_roll, v.tau_pitch) / self.dt))))
 
     def stage_cost(self, x_true, u_applied) -> float:
         """The stage cost (no slack) of a true state and the input applied, under this tick's parameters.
