@@ -303,7 +303,7 @@ def build_parser() -> argparse.ArgumentParser:
     pilot.add_arguments(pl)
     pl.set_defaults(func=pilot.run)
 
-    from studio import certs, identify, record, replay, view
+    from studio import certs, director, identify, record, replay, view
 
     ce = sub.add_parser("certs", help="a CA and a key and certificate per identity of a secured studio (mutual TLS)")
     certs.add_arguments(ce)
@@ -314,7 +314,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     for name, mod, text in (("record", record, "record every skyrail message on Zenoh to an MCAP file"),
                             ("replay", replay, "publish an MCAP recording back on Zenoh with its timing"),
-                            ("view", view, "a live Foxglove WebSocket view of the scene, fed from Zenoh")):
+                            ("view", view, "a live Foxglove WebSocket view of the scene, fed from Zenoh"),
+                            ("director", director, "the director's web studio: watch and steer a shot, author and fly one")):
         sp = sub.add_parser(name, help=text)
         mod.add_arguments(sp)
         sp.set_defaults(func=mod.run)

@@ -314,6 +314,24 @@ def run_tool(name: str, args: argparse.Namespace, stop: threading.Event | None,
             session.close()
 
 
+def run_server_tool(name: str, args: argparse.Namespace, stop: threading.Event | None,
+                    serve: Callable[[ZenohSession, threading.Event, Callable[[Any], None]], None],
+                    ready_line: Callable[[Any], str]) -> int:
+    """:func:`run_tool` for a tool that serves until stopped (``view``, ``director``): ``serve(session, stop, on_ready)``
+    blocks; `ready_line(server)` is printed once it listens; one line and exit 1 if it cannot (a RuntimeError)."""
+
+    def body(session: ZenohSession, stop: threading.Event) -> int:
+        try:
+            serve(session, stop, lambda server: print(f"skyrail {name}: {ready_line(server)}", flush=True))
+        except RuntimeError as exc:
+            print(f"skyrail {name}: {exc}", file=sys.stderr)
+            return EXIT_FAILED
+        print(f"skyrail {name}: stopped", flush=True)
+        return 0
+
+    return run_tool(name, args, stop, body)
+
+
 def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int:
     """The CLI: 0 when the recording ended cleanly, 2 on bad input, 1 when Zenoh cannot be reached."""
     if args.duration is not None and not args.duration > 0:

@@ -15,11 +15,12 @@ import argparse
 import math
 import sys
 import uuid
+from typing import NamedTuple
 
 from protocol.keys import ShotKeys, check_name
 from protocol.messages import CmdReply, FramingCmd, LandCmd, RailCmd, decode, encode
 
-__all__ = ["add_arguments", "build_command", "parse_points", "run"]
+__all__ = ["Outcome", "add_arguments", "build_command", "parse_points", "run", "send_command", "shot_keys"]
 
 EXIT_REFUSED = 2
 TIMEOUT_S = 2.0
@@ -85,7 +86,8 @@ def build_command(args: argparse.Namespace, request_id: str):
     return LandCmd(drone=args.drone, request_id=request_id, now=True)
 
 
-def _shot_chunk(arg: str | None) -> ShotKeys:
+def shot_keys(arg: str | None) -> ShotKeys:
+    """The keys of the shot a ``--shot`` flag names (a file, a shipped shot or a shot's name), or of any shot."""
     if arg is None:
         return ShotKeys.any()
     from protocol.shot import ShotError, resolve_shot
@@ -98,7 +100,7 @@ def _shot_chunk(arg: str | None) -> ShotKeys:
 
 def run(args: argparse.Namespace, out=None, err=None) -> int:
     """Send the edit and print one line; 0 if applied, 2 if refused, nobody answered or a flag is bad."""
-    from protocol.zenoh_glue import SessionError, open_session, request
+    from protocol.zenoh_glue import SessionError, open_session
 
     out = out or sys.stdout
     err = err or sys.stderr
@@ -112,7 +114,7 @@ def run(args: argparse.Namespace, out=None, err=None) -> int:
         if getattr(args, "secure", None) is not None and args.shot is None:
             raise SetError("--secure: --shot SHOT is required (the studio's access control names the shot's command keys)")
         cmd = build_command(args, f"set-{uuid.uuid4().hex[:12]}")
-        keys = _shot_chunk(args.shot)
+        keys = shot_keys(args.shot)
         session = open_session(args)
     except (SetError, ValueError) as exc:
         print(f"{prog}: {exc}", file=err)
@@ -121,23 +123,44 @@ def run(args: argparse.Namespace, out=None, err=None) -> int:
         print(f"{prog}: nobody answered: {exc}", file=err)
         return EXIT_REFUSED
     try:
-        key = keys.cmd(args.drone, args.verb)
-        replies = request(session, key, encode(cmd), timeout=args.timeout)
+        outcome = send_command(session, keys, cmd, args.verb, timeout=args.timeout)
     finally:
         session.close()
+    if not outcome.applied:
+        print(f"{prog}: {outcome.line}", file=err)
+        return EXIT_REFUSED
+    print(f"{prog}: {outcome.line}", file=out)
+    return 0
+
+
+class Outcome(NamedTuple):
+    """What became of one operator command: applied or not, and the one line that says so (the agent's reason if refused)."""
+
+    applied: bool
+    line: str
+
+
+def send_command(session, keys: ShotKeys, cmd, verb: str, *, timeout: float) -> Outcome:
+    """Send one FramingCmd, RailCmd or LandCmd to its drone's agent as a query and wait for its ``CmdReply``.
+
+    The one path of every operator edit (``skyrail set`` and ``skyrail director``): refused when
+    any answering agent refused (its reasons), "nobody answered" when no agent replied in `timeout` s.
+    """
+    from protocol.zenoh_glue import request
+
+    drone = cmd.drone
+    key = keys.cmd(drone, verb)
+    replies = request(session, key, encode(cmd), timeout=timeout)
     answers = [a for a in (decode(r.payload, CmdReply, key=str(r.key)) for r in replies if r.ok) if a is not None]
     errors = [r.payload.decode(errors="replace") for r in replies if not r.ok]
     if not answers:
         why = f" (error replies: {'; '.join(errors)})" if errors else ""
-        print(f"{prog}: nobody answered: no agent of drone {args.drone!r} replied within {args.timeout:g} s on {key}"
-              f"{why}; is it running and connected to the same router?", file=err)
-        return EXIT_REFUSED
+        return Outcome(False, f"nobody answered: no agent of drone {drone!r} replied within {timeout:g} s on {key}"
+                              f"{why}; is it running and connected to the same router?")
     refused = [a for a in answers if not a.applied]
     if refused:
-        print(f"{prog}: refused by {args.drone}: {'; '.join(a.reason for a in refused)}", file=err)
-        return EXIT_REFUSED
-    what = {"framing": f"the framing of {getattr(args, 'subject', '')}", "land": "landed (the drone confirmed it)",
+        return Outcome(False, f"refused by {drone}: {'; '.join(a.reason for a in refused)}")
+    what = {"framing": f"the framing of {getattr(cmd, 'subject', '')}", "land": "landed (the drone confirmed it)",
             "rail": f"the new {'closed ' if getattr(cmd, 'closed', False) else ''}rail "
-                    f"({len(getattr(cmd, 'points', []))} points)"}[args.verb]
-    print(f"{prog}: applied by {args.drone}: {what}", file=out)
-    return 0
+                    f"({len(getattr(cmd, 'points', []))} points)"}[verb]
+    return Outcome(True, f"applied by {drone}: {what}")

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import logging
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable
@@ -24,7 +23,6 @@ from foxglove import Context
 
 from protocol.cliargs import port
 from protocol.keys import ROOT
-from protocol.shell import EXIT_FAILED
 from protocol.zenoh_glue import ZenohConfig, ZenohSession, add_zenoh_arguments, feed_queue, open_session
 from studio.foxglove_scene import FoxgloveSink, SceneInfo
 
@@ -162,19 +160,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int:
     """The CLI: serve until ctrl-C/SIGTERM; 0 on a clean stop, 2 on bad input, 1 if it cannot listen or reach Zenoh."""
-    from studio.record import resolve_shot_arg, run_tool
+    from studio.record import resolve_shot_arg, run_server_tool
 
     shot = resolve_shot_arg(args.shot)
-
-    def body(session: ZenohSession, stop: threading.Event) -> int:
-        try:
-            serve(session, host=args.host, port=args.port, shot=shot, stop_event=stop, on_ready=lambda v: print(
-                f"skyrail view: Foxglove WebSocket server on {v.url} (open it in Foxglove: "
-                f"https://app.foxglove.dev/?ds=foxglove-websocket&ds.url={v.url}); ctrl-C to stop", flush=True))
-        except RuntimeError as exc:
-            print(f"skyrail view: {exc}", file=sys.stderr)
-            return EXIT_FAILED
-        print("skyrail view: stopped", flush=True)
-        return 0
-
-    return run_tool("view", args, stop, body)
+    return run_server_tool("view", args, stop,
+                           lambda session, stop, on_ready: serve(session, host=args.host, port=args.port, shot=shot,
+                                                                 stop_event=stop, on_ready=on_ready),
+                           lambda v: f"Foxglove WebSocket server on {v.url} (open it in Foxglove: "
+                                     f"https://app.foxglove.dev/?ds=foxglove-websocket&ds.url={v.url}); ctrl-C to stop")

@@ -42,6 +42,7 @@ __all__ = [
     "TARGET_COLOR",
     "contact_sheet",
     "render_shot",
+    "render_view",
     "write_visual_report",
 ]
 
@@ -251,6 +252,30 @@ def _framed(setpoints: Sequence[Any]) -> list[Any]:
     return [sp for sp in setpoints if sp.weight > 0]
 
 
+def render_view(renderer: CameraRenderer, drone: str, tick: int, t_s: float, x: np.ndarray, bodies: Sequence[Ellipsoid],
+                framed: Sequence[tuple[str, np.ndarray, tuple[float, float]]],
+                labelled: Sequence[Ellipsoid] = ()) -> CameraView:
+    """One camera's view: the drone in state x sees `bodies`; `framed` are (subject, its position, desired screen fractions).
+
+    The report's frames and the director's live views are both drawn here. `labelled`: bodies
+    whose label is written beside them (the other drones).
+    """
+    intr = renderer.intrinsics
+    width, height = intr[0], intr[1]
+    view = CameraView(drone, tick, float(t_s), np.zeros((0, 0, 3), np.uint8), (renderer.sx, renderer.sy))
+    for subject, ps, screen in framed:
+        view.subjects[subject] = project(x, ps, intr)
+        view.targets[subject] = (screen[0] * width, screen[1] * height)
+        view.errors_px[subject] = pixel_error(x, ps, screen, intr)
+    ok = bool(np.all(np.isfinite(x)))
+    img = renderer.render(x, bodies)[0] if ok else np.zeros((renderer.height, renderer.width, 3), np.uint8)
+    pil = Image.fromarray(img)
+    labels = [(b.label, b.center, b.color) for b in labelled if b.label] if ok else []
+    renderer.draw_marks(pil, view, labels, x)
+    view.image = np.asarray(pil)
+    return view
+
+
 def render_shot(shot: Any, log: ShotLog, *, width_px: int = DEFAULT_WIDTH_PX,
                 ticks: Sequence[int] | None = None) -> Iterator[tuple[int, list[CameraView]]]:
     """(k, one CameraView per drone) for every tick k (or the given ones), in drone order.
@@ -259,7 +284,6 @@ def render_shot(shot: Any, log: ShotLog, *, width_px: int = DEFAULT_WIDTH_PX,
     """
     intr = intrinsics_of(shot.camera)
     renderer = CameraRenderer(intr, width_px)
-    width, height = intr[0], intr[1]
     subjects = subject_positions(shot, log)
     names = [s.name for s in shot.subjects] + [n for n in subjects if n not in {s.name for s in shot.subjects}]
     radii = {s.name: np.asarray(s.radii, dtype=float) for s in shot.subjects}
@@ -282,25 +306,13 @@ def render_shot(shot: Any, log: ShotLog, *, width_px: int = DEFAULT_WIDTH_PX,
             x = np.asarray(d.states[i], dtype=float)
             others = [Ellipsoid(np.asarray(e.states[i], dtype=float)[PX:PZ + 1], np.full(3, e.radius_m),
                                 drone_color[e.name], e.name) for e in log.drones if e is not d and i < len(e.states)]
-            bodies = actors + others + obstacles
-            view = CameraView(d.name, k, float(t), np.zeros((0, 0, 3), np.uint8), (renderer.sx, renderer.sy))
+            framed = []
             for sp in _framed(d.framing[k]):
                 path = subjects.get(sp.subject)
-                if path is None or i >= len(path):
-                    continue
-                ps = np.asarray(path[i], dtype=float)
-                view.subjects[sp.subject] = project(x, ps, intr)
-                view.targets[sp.subject] = (sp.screen[0] * width, sp.screen[1] * height)
-                view.errors_px[sp.subject] = pixel_error(x, ps, sp.screen, intr)
-            if np.all(np.isfinite(x)):
-                img, _ = renderer.render(x, bodies)
-            else:
-                img = np.zeros((renderer.height, renderer.width, 3), np.uint8)
-            pil = Image.fromarray(img)
-            labels = [(b.label, b.center, b.color) for b in others if b.label] if np.all(np.isfinite(x)) else []
-            renderer.draw_marks(pil, view, labels, x)
-            view.image = np.asarray(pil)
-            views.append(view)
+                if path is not None and i < len(path):
+                    framed.append((sp.subject, np.asarray(path[i], dtype=float), tuple(sp.screen)))
+            views.append(render_view(renderer, d.name, k, float(t), x, actors + others + obstacles, framed,
+                                     labelled=others))
         yield k, views
 
 
