@@ -9,6 +9,7 @@ import os
 import sys
 from pathlib import Path
 
+from protocol.cliargs import port
 from protocol.shell import EXIT_BAD_INPUT
 from protocol.shot import ShotError, builtin_shot_names, resolve_shot
 
@@ -143,7 +144,7 @@ def shot_arg_for_children(arg: str | None) -> str:
 
 
 def cmd_demo(args) -> int:
-    from studio.launcher import DemoConfig, check_bebop_emulators
+    from studio.launcher import DemoConfig, check_bebop_emulators, free_port
     from studio.launcher import main as demo_main
 
     mismatch = _mismatch(args)
@@ -164,8 +165,13 @@ def cmd_demo(args) -> int:
             print("skyrail demo: --bebop-emulators: the emulated drones fly in wall-clock time, so the coordinator "
                   "ticks in real time (--realtime)", flush=True)
             realtime = True
+    if args.director and not realtime:
+        print("skyrail demo: --director: the shot flies in wall-clock time, so that it can be watched and steered "
+              "(--realtime)", flush=True)
+        realtime = True
     cfg = DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime, link=link,
-                     plant=mismatch.metrics(), secure=args.secure)
+                     plant=mismatch.metrics(), secure=args.secure,
+                     director_port=(args.director_port or free_port()) if args.director else None)
     return demo_main(cfg)
 
 
@@ -227,6 +233,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a secured studio: certificates made in OUT/certs, every process on its own identity over mutual TLS, "
                         "the router enforcing the shot's access control")
     plant_args.add_arguments(d)
+    d.add_argument("--director", action="store_true",
+                   help="open the director's studio on the demo (skyrail director; implies --realtime)")
+    d.add_argument("--director-port", type=port, default=8080, metavar="PORT",
+                   help="with --director: the studio's port (default 8080; 0: any free port)")
     d.set_defaults(func=cmd_demo)
 
     s = sub.add_parser("sim", help="plan a shot in one process (the reference run), write the report")

@@ -387,6 +387,7 @@ class DemoConfig:
     plant: dict | None = None     # what flies the links (metrics.json "plant"); None: the ideal twin
     secure: bool = False
     """Mutual TLS: certificates made in ``OUT/certs``, every process on its own identity, the router enforcing the ACL."""
+    director_port: int | None = None   # also run `skyrail director` on the shot, serving on this port
 
 
 @dataclass
@@ -450,6 +451,11 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
     try:
         cluster.start_router(shot_arg=cfg.shot_arg)
         session = await _wait_router(cluster.endpoint, time.monotonic() + 20.0, cluster)
+        if cfg.director_port is not None:
+            cluster.start("director", ["director", cfg.shot_arg, "--port", str(cfg.director_port),
+                                       "--out", str(Path(cfg.out) / "director")])
+            print(f"skyrail {cfg.label}: the director's studio on http://127.0.0.1:{cfg.director_port} (open it in a "
+                  f"browser; it stops with the demo)", file=stream, flush=True)
         if cfg.report:  # every run is recorded to DIR/shot.mcap
             from studio.record import record
 

@@ -1,8 +1,9 @@
 """``skyrail director`` in a real browser: headless Chromium driven by Playwright, on a shot flown by real processes.
 
-The studio runs as its own process (``python -m studio.cli director``) beside the router,
-scene, agents and coordinator of :class:`test_distributed_support.System` (real time, the demo
-shot's two drones). The browser drags a rail control point's gizmo and the agent flies the new
+The module flies ``skyrail demo SHOT --director`` (real time: router, scene, coordinator, an
+agent process per drone of the demo shot's two, and the studio as a process of its own) with a
+:class:`test_distributed_support.Watcher` on its router. The browser loads the page while the
+shot flies, drags a rail control point's gizmo and the agent flies the new
 rail; it looks through a camera, clicks on that camera's picture, and the agent applies the
 framing goal; it authors a two-drone shot and saves it, and ``skyrail sim`` flies the file.
 Screenshots are kept as test artefacts: in pytest's tmp folder, and in ``$SKYRAIL_SCREENSHOTS``
@@ -18,6 +19,7 @@ import math
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -25,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_distributed_support import System, short_shot
+from test_distributed_support import Watcher, short_shot, write_shot
 
 from helpers import wait_until
 from studio.launcher import free_port
@@ -84,30 +86,83 @@ def browser():
             b.close()
 
 
+class Studio:
+    """``skyrail demo SHOT --director`` running (real time), and a Watcher on its router."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.shot = short_shot(300.0, events=False)
+        self.shot_path = write_shot(tmp / "shot.toml", self.shot)
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.out = tmp / "out"
+        self.demo_log = tmp / "demo.log"
+        self.log_path = self.out / "logs" / "director.log"    # the studio's own output
+        self.watcher: Watcher | None = None
+        with open(self.demo_log, "w") as log:
+            self.demo = subprocess.Popen([sys.executable, "-m", "studio.cli", "demo", str(self.shot_path), "--director",
+                                          "--director-port", str(self.port), "--out", str(self.out)],
+                                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def log(self) -> str:
+        return self.demo_log.read_text(errors="replace")
+
+    def director_log(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+    def start(self) -> None:
+        found = wait_until(lambda: self._running() and re.search(r"router on (tcp/\S+),", self.log()), 60, "the demo's router")
+        self.watcher = wait_until(lambda: self._running() and self._watch(found.group(1)), 20, "a Watcher on the router")
+        wait_until(lambda: self._running() and "studio on" in self.director_log(), 60, "the demo's studio")
+        w = self.watcher
+        wait_until(lambda: self._running() and {"cam1", "cam2"} <= {tr.drone for _, tr in w.snapshot("traces")}, 90,
+                   "both drones planning")
+
+    def _watch(self, endpoint: str) -> Watcher | None:
+        import zenoh
+
+        try:
+            return Watcher(endpoint, self.shot)
+        except zenoh.ZError:   # the router is not listening yet
+            time.sleep(0.1)
+            return None
+
+    def _running(self) -> bool:
+        if self.demo.poll() is not None:
+            raise AssertionError(f"skyrail demo exited with {self.demo.returncode}:\n{self.log()[-3000:]}")
+        return True
+
+    def traces(self, drone: str, since: float) -> list:
+        return [tr for t, tr in self.watcher.snapshot("traces") if tr.drone == drone and t > since]
+
+    def close(self) -> None:
+        if self.watcher is not None:
+            self.watcher.close()
+        if self.demo.poll() is None:   # ctrl-C, as a director would: the demo stops every child
+            self.demo.send_signal(signal.SIGINT)
+        try:
+            self.demo.wait(30)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.demo.pid, signal.SIGKILL)
+            self.demo.wait(5)
+
+
 @pytest.fixture(scope="module")
 def studio(tmp_path_factory):
-    """A shot flying in real time, and the studio on it: (system, url, director log path)."""
-    tmp = tmp_path_factory.mktemp("director")
-    s = System(tmp, short_shot(300.0, events=False), realtime=True, coordinator_args=["--budget", "0.04"])
+    s = Studio(tmp_path_factory.mktemp("director"))
     try:
-        port = free_port()
-        s.cluster.start("director", ["director", str(s.shot_path), "--port", str(port), "--out", str(tmp / "studio")])
-        log_path = s.cluster.log_dir / "director.log"
-        wait_until(lambda: (s.check(), "studio on" in log_path.read_text())[1], 60, "the studio's URL")
-        s.wait_rounds(5, planned={"cam1", "cam2"})
-        yield s, f"http://127.0.0.1:{port}", log_path
+        s.start()
+        yield s
     finally:
         s.close()
 
 
 @pytest.fixture(scope="module")
 def page(browser, studio):
-    _, url, _ = studio
     pg = browser.new_page(viewport=VIEWPORT)
-    pg.goto(url)
+    pg.goto(studio.url)
     pg.get_by_text("Land all").wait_for(timeout=30000)
     try:   # chromium without a GPU says so, over the scene
-        pg.locator("#webgl-software-rendering button").click(timeout=5000)
+        pg.locator("#webgl-software-rendering button").click(timeout=2000)
     except Exception:  # noqa: BLE001 - no notice, nothing to close
         pass
     yield pg
@@ -122,10 +177,6 @@ def text_input(page, label: str):
 def shoot(page, artefacts, name: str) -> None:
     for folder in artefacts:
         page.screenshot(path=str(folder / name))
-
-
-def _traces(system, drone: str, since: float):
-    return [tr for t, tr in system.watcher.snapshot("traces") if tr.drone == drone and t > since]
 
 
 def test_the_home_view_the_test_projects_with_is_the_studios():
@@ -145,20 +196,15 @@ def test_the_page_shows_the_live_shot(page, studio, artefacts):
 
 
 def test_dragging_a_rail_point_sets_the_rail_the_agent_flies(page, studio, artefacts):
-    system, _, log_path = studio
+    system = studio
     p0 = np.array(system.shot.drones[0].rail[0], float)          # cam1's first rail point
     grab = screen_of(p0 + [0.35, 0.0, 0.0])                       # on the gizmo's x arrow (scale 0.6 m)
     drop = screen_of(p0 + [0.35 + 1.0, 0.0, 0.0])
     t0 = time.time()
-    page.mouse.move(*grab)
-    page.mouse.down()
-    for k in range(1, 11):
-        page.mouse.move(grab[0] + (drop[0] - grab[0]) * k / 10, grab[1] + (drop[1] - grab[1]) * k / 10)
-        time.sleep(0.03)
-    page.mouse.up()
+    drag(page, grab, drop)
     shoot(page, artefacts, "director-rail-dragged.png")
-    wait_until(lambda: "set rail: applied by cam1" in log_path.read_text(), 10, "the studio's set rail applied")
-    flown = wait_until(lambda: [tr for tr in _traces(system, "cam1", t0) if tr.rail_version >= 1], 10,
+    wait_until(lambda: "set rail: applied by cam1" in system.director_log(), 10, "the studio's set rail applied")
+    flown = wait_until(lambda: [tr for tr in system.traces("cam1", t0) if tr.rail_version >= 1], 10,
                        "cam1 flying a new rail")
     new = np.asarray(flown[-1].rail, float)
     assert len(new) == 2
@@ -166,8 +212,26 @@ def test_dragging_a_rail_point_sets_the_rail_the_agent_flies(page, studio, artef
     assert np.allclose(new[1], system.shot.drones[0].rail[1])
 
 
+def drag(page, start, end, steps: int = 10) -> None:
+    page.mouse.move(*start)
+    page.mouse.down()
+    for k in range(1, steps + 1):
+        page.mouse.move(start[0] + (end[0] - start[0]) * k / steps, start[1] + (end[1] - start[1]) * k / steps)
+        time.sleep(0.03)
+    page.mouse.up()
+
+
+def test_a_rail_the_agent_refuses_is_shown_with_its_reason(page, studio, artefacts):
+    system = studio
+    p1 = np.array(system.shot.drones[0].rail[1], float)          # cam1's second point, 4 m down: under the floor
+    drag(page, screen_of(p1 + [0.0, 0.0, 0.35]), screen_of(p1 + [0.0, 0.0, 0.35 - 4.0]))
+    wait_until(lambda: "set rail: refused by cam1" in system.director_log(), 10, "the studio's set rail refused")
+    page.get_by_text(re.compile(r"NOT applied.*refused by cam1.*flight volume")).first.wait_for(timeout=10000)
+    shoot(page, artefacts, "director-rail-refused.png")
+
+
 def test_clicking_a_camera_picture_sets_the_framing_the_agent_applies(page, studio, artefacts):
-    system, _, log_path = studio
+    system = studio
     page.get_by_role("button", name="Look through cam2").click()
     time.sleep(1.5)   # the view follows cam2's camera
     shoot(page, artefacts, "director-look-through-cam2.png")
@@ -180,11 +244,11 @@ def test_clicking_a_camera_picture_sets_the_framing_the_agent_applies(page, stud
     y = VIEWPORT["height"] / 2 + (want[1] - 0.5) * h_px
     t0 = time.time()
     page.mouse.click(x, y)
-    wait_until(lambda: "set framing: applied by cam2: the framing of alice" in log_path.read_text(), 10,
+    wait_until(lambda: "set framing: applied by cam2: the framing of alice" in system.director_log(), 10,
                "the studio's set framing applied")
 
     def applied():
-        for tr in _traces(system, "cam2", t0):
+        for tr in system.traces("cam2", t0):
             goal = {f[0]: f for f in tr.framing}["alice"]
             if abs(goal[1] - want[0]) < 0.06 and abs(goal[2] - want[1]) < 0.06:
                 return goal
@@ -196,10 +260,7 @@ def test_clicking_a_camera_picture_sets_the_framing_the_agent_applies(page, stud
     page.get_by_role("button", name="Free view").first.click()
 
 
-def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, studio, tmp_path, artefacts):
-    system = studio[0]
-    for name in ("coordinator", *[f"agent-{d.name}" for d in system.shot.drones]):   # no shot flying now
-        system.cluster.stop(name)
+def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp_path, artefacts):
     page.get_by_role("combobox").first.click()   # the Mode dropdown
     page.get_by_role("option", name="author").click()
     page.get_by_role("button", name="New shot").click()
@@ -223,3 +284,4 @@ def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, stu
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["drones"] == ["cam1", "cam2"] and metrics["ticks"] == 10
+
