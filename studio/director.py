@@ -375,6 +375,48 @@ class Director:
         def _(_e: Any) -> None:
             self.draft.setdefault("solver", {})["compiled"] = bool(compiled.value)
 
+        goal_drone = gui.add_dropdown("Drone", self._draft_names("drones"))
+        goal_subject = gui.add_dropdown("Frames", self._draft_names("subjects"),
+                                        hint="the actor this drone frames: click on its picture to place it there")
+        goal_distance = gui.add_number("Goal distance m", 4.0, min=0.5, max=50.0, step=0.1)
+        goal_weight = gui.add_number("Goal weight", 1.0, min=0.0, max=10.0, step=0.1)
+        remove_drone = gui.add_button("Remove drone")
+        self._gui.update({"a_drone": goal_drone, "a_subject": goal_subject, "a_distance": goal_distance,
+                          "a_weight": goal_weight})
+
+        def show_goal(_e: Any = None) -> None:
+            goal = self._draft_goal(goal_drone.value, goal_subject.value)
+            if goal is not None:
+                goal_distance.value = float(goal.get("distance", 4.0))
+                goal_weight.value = float(goal.get("weight", 1.0))
+
+        goal_drone.on_update(show_goal)
+        goal_subject.on_update(show_goal)
+
+        def goal_field(field: str, handle: Any) -> None:
+            @handle.on_update
+            def _(e: Any) -> None:
+                if e.client is None:
+                    return
+                try:
+                    core.set_goal(self.draft, goal_drone.value, goal_subject.value, **{field: float(handle.value)})
+                except core.DirectorError as exc:
+                    self._say(e.client, str(exc))
+                    return
+                self.draft_edited(f"{goal_drone.value} frames {goal_subject.value}: {field} {handle.value}")
+
+        goal_field("distance", goal_distance)
+        goal_field("weight", goal_weight)
+
+        @remove_drone.on_click
+        def _(e: Any) -> None:
+            try:
+                core.remove_drone(self.draft, goal_drone.value)
+            except core.DirectorError as exc:
+                self._say(e.client, str(exc))
+                return
+            self.draft_edited(f"removed {goal_drone.value}")
+
         clear = gui.add_button("New shot")
         save_to = gui.add_text("Save to", str(self.out_dir / "shot.toml"))
         save = gui.add_button("Save")
@@ -385,9 +427,7 @@ class Director:
         self._gui.update({"a_info": info, "a_report": report, "a_sheet": sheet, "a_name": name, "a_duration": duration})
 
         def edited(client: Any = None, text: str | None = None) -> None:
-            info.content = (f"{text}\n\n" if text else "") + self._draft_summary()
-            if self.mode == "author":
-                self._build_scene()
+            self.draft_edited(text)
 
         @open_b.on_click
         def _(e: Any) -> None:
@@ -463,6 +503,70 @@ class Director:
                 report.content = f"**the flight failed:** {exc}"
             finally:
                 fly.disabled = False
+
+    def _draft_names(self, what: str) -> tuple[str, ...]:
+        return tuple(x["name"] for x in self.draft.get(what, [])) or ("-",)
+
+    def _draft_goal(self, drone: str, subject: str) -> dict[str, Any] | None:
+        for d in self.draft.get("drones", []):
+            if d["name"] == drone:
+                return next((f for f in d.get("framing", []) if f["subject"] == subject), None)
+        return None
+
+    def draft_edited(self, text: str | None = None) -> None:
+        """The draft changed: the summary, the drone and actor choices and (in the author mode) the scene follow."""
+        self._gui["a_info"].content = (f"{text}\n\n" if text else "") + self._draft_summary()
+        for key, what in (("a_drone", "drones"), ("a_subject", "subjects")):
+            handle, names = self._gui[key], self._draft_names(what)
+            if tuple(handle.options) != names:
+                keep = handle.value if handle.value in names else names[0]
+                handle.options = names
+                handle.value = keep
+        if self.mode == "author":
+            self._build_scene()
+
+    def _draft_intrinsics(self) -> tuple[float, ...]:
+        import msgspec
+
+        from agent.mpcc.camera import intrinsics_of
+
+        try:
+            return intrinsics_of(msgspec.convert(self.draft.get("camera", {}), Camera))
+        except msgspec.ValidationError:
+            return self.intrinsics
+
+    def _draft_picture(self, d: dict[str, Any], intrinsics: tuple[float, ...]) -> np.ndarray:
+        """What a draft drone's camera sees at the start of the shot, with its framing goals' crosshairs."""
+        from studio.views import CameraRenderer, Ellipsoid, render_view
+
+        renderer = CameraRenderer(intrinsics, VIEW_WIDTH_PX)
+        actors = {s["name"]: core.actor_position(s, 0.0) for s in self.draft.get("subjects", [])}
+        radii = {s["name"]: np.asarray(s.get("radii", (0.8, 0.8, 1.2)), dtype=float) for s in self.draft.get("subjects", [])}
+        bodies = [Ellipsoid(p, radii[n], ACTOR_COLORS[k % len(ACTOR_COLORS)], n) for k, (n, p) in enumerate(actors.items())]
+        others = [Ellipsoid(np.asarray(o["start"], dtype=float), np.full(3, float(o.get("radius", 0.4))),
+                            self._color(o["name"]), o["name"]) for o in self.draft.get("drones", []) if o is not d]
+        obstacles = [Ellipsoid(np.asarray(o["center"], dtype=float), np.asarray(o["radii"], dtype=float), OBSTACLE_COLOR)
+                     for o in self.draft.get("obstacles", [])]
+        framed = [(f["subject"], actors[f["subject"]], tuple(f.get("screen", (0.5, 0.5)))) for f in d.get("framing", [])
+                  if f["subject"] in actors and float(f.get("weight", 1.0)) > 0]
+        return render_view(renderer, d["name"], 0, 0.0, core.start_state(d), bodies + others + obstacles, framed,
+                           labelled=others).image
+
+    def _on_draft_picture_click(self, drone: str, panel: core.Panel, event: Any) -> None:
+        hit = core.panel_hit(panel, event.ray_origin, event.ray_direction)
+        if hit is None:
+            return
+        subject = self._gui["a_subject"].value
+        d = next((x for x in self.draft.get("drones", []) if x["name"] == drone), None)
+        if d is not None and self._draft_goal(drone, subject) is None and d.get("framing"):
+            subject = d["framing"][0]["subject"] if subject == "-" else subject
+        try:
+            goal = core.set_goal(self.draft, drone, subject, screen=(round(hit[0], 3), round(hit[1], 3)))
+        except core.DirectorError as exc:
+            self._say(event.client, str(exc))
+            return
+        self._gui["a_drone"].value = drone
+        self.draft_edited(f"{drone} frames {subject} at {goal['screen']}")
 
     def _draft_summary(self) -> str:
         d = self.draft
@@ -721,6 +825,7 @@ class Director:
     # ------------------------------------------------------------------ the draft's scene
     def _draw_draft(self) -> None:
         scene = self.server.scene
+        intrinsics = self._draft_intrinsics()
         for d in self.draft.get("drones", []):
             color = self._color(d["name"])
             self._draw_rail(d["name"], d["rail"], bool(d.get("closed", False)), color, live=False)
@@ -732,8 +837,19 @@ class Director:
             def on_start(e: Any, d: dict = d) -> None:
                 if e.phase == "end":
                     d["start"] = [float(c) for c in e.target.position]
+                    self._build_scene()
             g.on_update(on_start)
             self._mode_nodes.append(g)
+            try:
+                panel = core.camera_panel(core.start_state(d), intrinsics, PANEL_DEPTH_M)
+                picture = self._draft_picture(d, intrinsics)
+            except (core.DirectorError, KeyError, ValueError) as exc:
+                log.debug("no picture of %s: %s", d.get("name"), exc)
+                continue
+            img = scene.add_image(f"/draft/{d['name']}/picture", picture, render_width=panel.width_m,
+                                  render_height=panel.height_m, position=panel.position, wxyz=panel.wxyz, format="jpeg")
+            img.on_click(lambda e, name=d["name"], panel=panel: self._on_draft_picture_click(name, panel, e))
+            self._mode_nodes.append(img)
         for k, s in enumerate(self.draft.get("subjects", [])):
             color = _rgb(ACTOR_COLORS[k % len(ACTOR_COLORS)])
             pts = np.asarray([w[1:] for w in s["path"]], dtype=np.float32)

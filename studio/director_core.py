@@ -27,9 +27,10 @@ from protocol.shot import Shot, ShotError, shot_from_dict
 from protocol.shot_toml import dumps, shot_to_dict
 
 __all__ = [
-    "DirectorError", "DroneLive", "LiveScene", "Panel", "add_drone", "add_obstacle", "add_subject", "camera_panel",
-    "draft_from_shot", "draft_shot", "draft_toml", "framing_command", "insert_point", "land_command", "look_through",
-    "move_point", "new_draft", "panel_hit", "rail_command", "remove_point",
+    "DirectorError", "DroneLive", "LiveScene", "Panel", "actor_position", "add_drone", "add_obstacle", "add_subject",
+    "camera_panel", "draft_from_shot", "draft_shot", "draft_toml", "framing_command", "insert_point", "land_command",
+    "look_through", "move_point", "new_draft", "panel_hit", "rail_command", "remove_drone", "remove_point", "set_goal",
+    "start_state",
 ]
 
 Vec3 = tuple[float, float, float]
@@ -342,6 +343,51 @@ def add_obstacle(draft: dict[str, Any], center: Sequence[float] = (0.0, 4.0, 1.0
     """A static obstacle (a 1 m ellipsoid) at `center`; returns its index."""
     draft["obstacles"].append({"center": list(_vec3(center)), "radii": [0.5, 0.5, 1.0]})
     return len(draft["obstacles"]) - 1
+
+
+def _draft_drone(draft: dict[str, Any], name: str) -> dict[str, Any]:
+    for d in draft.get("drones", []):
+        if d["name"] == name:
+            return d
+    raise DirectorError(f"the draft has no drone {name!r}")
+
+
+def remove_drone(draft: dict[str, Any], name: str) -> None:
+    """The draft without drone `name`."""
+    _draft_drone(draft, name)
+    draft["drones"] = [d for d in draft["drones"] if d["name"] != name]
+
+
+def set_goal(draft: dict[str, Any], drone: str, subject: str, *, screen: Sequence[float] | None = None,
+             distance: float | None = None, weight: float | None = None) -> dict[str, Any]:
+    """Change (or add) `drone`'s framing goal of `subject`: only the given fields; returns the goal."""
+    d = _draft_drone(draft, drone)
+    if subject not in [s["name"] for s in draft.get("subjects", [])]:
+        raise DirectorError(f"the draft has no actor {subject!r}")
+    goal = next((f for f in d.setdefault("framing", []) if f["subject"] == subject), None)
+    if goal is None:
+        goal = {"subject": subject, "screen": [0.5, 0.5], "distance": 4.0}
+        d["framing"].append(goal)
+    if screen is not None:
+        goal["screen"] = [float(screen[0]), float(screen[1])]
+    if distance is not None:
+        goal["distance"] = float(distance)
+    if weight is not None:
+        goal["weight"] = float(weight)
+    return goal
+
+
+def start_state(drone: dict[str, Any]) -> np.ndarray:
+    """The state a draft drone starts the shot in (hovering at its start, its yaw and gimbal tilt): what its camera sees first."""
+    from agent.mpcc.model import hover_state
+
+    return hover_state(_vec3(drone["start"]), float(drone.get("yaw", 0.0)), float(drone.get("gimbal_tilt", 0.0)))
+
+
+def actor_position(subject: dict[str, Any], t_s: float) -> np.ndarray:
+    """Where a draft actor is at shot time `t_s` (its path, linear between waypoints, held at the ends)."""
+    path = np.asarray(subject["path"], dtype=float).reshape(-1, 4)
+    return np.array([np.interp(t_s, path[:, 0], path[:, k]) for k in (1, 2, 3)])
 
 
 def draft_shot(draft: dict[str, Any]) -> Shot:

@@ -161,10 +161,6 @@ def page(browser, studio):
     pg = browser.new_page(viewport=VIEWPORT)
     pg.goto(studio.url)
     pg.get_by_text("Land all").wait_for(timeout=30000)
-    try:   # chromium without a GPU says so, over the scene
-        pg.locator("#webgl-software-rendering button").click(timeout=2000)
-    except Exception:  # noqa: BLE001 - no notice, nothing to close
-        pass
     yield pg
     pg.close()
 
@@ -175,6 +171,10 @@ def text_input(page, label: str):
 
 
 def shoot(page, artefacts, name: str) -> None:
+    notice = page.locator("#webgl-software-rendering button")   # chromium without a GPU says so, over the scene
+    if notice.count():
+        notice.first.click()
+        time.sleep(0.3)
     for folder in artefacts:
         page.screenshot(path=str(folder / name))
 
@@ -261,6 +261,10 @@ def test_clicking_a_camera_picture_sets_the_framing_the_agent_applies(page, stud
 
 
 def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp_path, artefacts):
+    from agent.mpcc.camera import intrinsics_of
+    from protocol.shot import Camera, load_shot
+    from studio import director_core as core
+
     page.get_by_role("combobox").first.click()   # the Mode dropdown
     page.get_by_role("option", name="author").click()
     page.get_by_role("button", name="New shot").click()
@@ -270,6 +274,14 @@ def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp
     page.get_by_role("button", name="Add drone").click()
     page.get_by_role("button", name="Add drone").click()
     page.get_by_text("drones cam1, cam2").wait_for(timeout=10000)
+    # cam1's picture hangs where the draft's own functions put it: click 30 % across, 40 % down
+    draft = core.new_draft()
+    core.add_drone(draft)
+    core.add_drone(draft)
+    panel = core.camera_panel(core.start_state(draft["drones"][0]), intrinsics_of(Camera()), 1.5)
+    axes = core._rotation(panel.wxyz)
+    page.mouse.click(*screen_of(np.asarray(panel.position) + axes @ [-0.2 * panel.width_m, -0.1 * panel.height_m, 0.0]))
+    page.get_by_text("cam1 frames actor1 at").wait_for(timeout=10000)
     target = tmp_path / "authored.toml"
     shoot(page, artefacts, "director-authoring.png")
     save_to = text_input(page, "Save to")
@@ -277,11 +289,23 @@ def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp
     save_to.press("Enter")
     page.get_by_role("button", name="Save").click()
     wait_until(target.exists, 10, "the saved shot file")
-    shoot(page, artefacts, "director-authored.png")
+    shot = load_shot(target)
+    assert [d.name for d in shot.drones] == ["cam1", "cam2"] and shot.duration == 0.5
+    assert shot.drones[0].framing[0].subject == "actor1"
+    assert shot.drones[0].framing[0].screen == pytest.approx((0.3, 0.4), abs=0.03)
     out = tmp_path / "out"
-    r = subprocess.run([sys.executable, "-m", "studio.cli", "sim", str(target), "--out", str(out)],
-                       capture_output=True, text=True, timeout=180)
-    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    sim = subprocess.Popen([sys.executable, "-m", "studio.cli", "sim", str(target), "--out", str(out)],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        page.get_by_role("button", name="Fly it").click()     # meanwhile, the same shot flown in the studio
+        page.get_by_text(re.compile(r"^safety: subject clearance")).wait_for(timeout=60000)
+        page.get_by_text("contact sheet").wait_for(timeout=10000)
+        page.get_by_text("contact sheet").scroll_into_view_if_needed()
+        shoot(page, artefacts, "director-flown.png")
+        text, _ = sim.communicate(timeout=180)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+    assert sim.returncode == 0, text[-3000:]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["drones"] == ["cam1", "cam2"] and metrics["ticks"] == 10
-

@@ -158,6 +158,39 @@ def test_every_shipped_shot_opened_and_saved_unchanged_is_the_same_shot(name):
     assert loads_shot(core.draft_toml(core.draft_from_shot(shot))) == shot
 
 
+def test_framing_goals_are_changed_or_added_field_by_field_and_drones_removed():
+    draft = core.new_draft("goals", 4.0)
+    core.add_drone(draft)
+    core.add_subject(draft)
+    assert core.set_goal(draft, "cam1", "actor1", screen=(0.25, 0.6)) == {"subject": "actor1", "screen": [0.25, 0.6],
+                                                                          "distance": 5.0}
+    core.set_goal(draft, "cam1", "actor2", distance=3.0, weight=0.5)     # a second goal
+    shot = core.draft_shot(draft)
+    assert [(f.subject, f.screen, f.distance, f.weight) for f in shot.drones[0].framing] == [
+        ("actor1", (0.25, 0.6), 5.0, 1.0), ("actor2", (0.5, 0.5), 3.0, 0.5)]
+    with pytest.raises(core.DirectorError, match="no actor 'zed'"):
+        core.set_goal(draft, "cam1", "zed", weight=1.0)
+    with pytest.raises(core.DirectorError, match="no drone 'cam9'"):
+        core.remove_drone(draft, "cam9")
+    core.remove_drone(draft, "cam1")
+    with pytest.raises(core.DirectorError, match="at least one drone"):
+        core.draft_shot(draft)
+
+
+def test_a_draft_drone_starts_hovering_where_it_is_placed_and_actors_walk_their_paths():
+    draft = core.new_draft("walk", 4.0)
+    core.add_drone(draft)
+    d, s = draft["drones"][0], draft["subjects"][0]
+    x = core.start_state(d)
+    shot = core.draft_shot(draft)
+    assert np.allclose(x, hover_state(shot.drones[0].start, shot.drones[0].yaw, shot.drones[0].gimbal_tilt))
+    for t in (0.0, 1.0, 4.0, 9.0):
+        assert np.allclose(core.actor_position(s, t), shot.subjects[0].position(t))
+    # the new camera looks at the actor it frames: the actor sits near the middle of its first picture
+    u, v, depth = project(x, core.actor_position(s, 0.0), INTR)
+    assert depth > 0 and abs(u / INTR[0] - 0.5) < 0.1 and 0.3 < v / INTR[1] < 0.9
+
+
 def test_a_bad_draft_says_which_key_is_wrong():
     draft = core.new_draft("bad")
     core.add_drone(draft)
