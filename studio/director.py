@@ -897,14 +897,18 @@ def serve(session: ZenohSession | None, shot: Shot | None, *, host: str, port: i
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """``skyrail director [SHOT] [--host H] [--port P] [--out DIR] [--author]`` and the Zenoh flags."""
+    """``skyrail director [SHOT] [--host H] [--port P] [--out DIR] [--author]`` and the Zenoh flags.
+
+    With ``--secure DIR`` the studio presents the operator's certificate (``--identity`` names another);
+    a secured router takes commands only on the shot's own keys, so name the SHOT there.
+    """
     parser.add_argument("shot", nargs="?", default=None,
                         help="shot file or shipped shot name: the shot flying (its rails, actors, cameras) and the draft")
     parser.add_argument("--host", default=DEFAULT_HOST, help=f"address to bind (default {DEFAULT_HOST}: this machine only)")
     parser.add_argument("--port", type=port, default=DEFAULT_PORT, help=f"HTTP port (default {DEFAULT_PORT})")
     parser.add_argument("--out", default="skyrail-director", help="where saved shots and flown reports go by default")
     parser.add_argument("--author", action="store_true", help="open in the author mode (default: live)")
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, identity="operator")   # in a secured studio the director is the operator
     return parser
 
 

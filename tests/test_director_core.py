@@ -201,3 +201,12 @@ def test_a_bad_draft_says_which_key_is_wrong():
     draft["dt"] = -1.0
     with pytest.raises(core.DirectorError, match="dt"):
         core.draft_toml(draft)
+
+
+def test_in_a_secured_studio_the_director_presents_the_operators_certificate():
+    from studio.cli import build_parser
+
+    args = build_parser().parse_args(["director", "demo", "--secure", "certs"])
+    assert args.default_identity == "operator" and args.identity is None
+    args = build_parser().parse_args(["demo", "--director", "--director-port", "0"])
+    assert args.director and args.director_port == 0
