@@ -1,8 +1,9 @@
 """``skyrail director`` in a real browser: headless Chromium driven by Playwright, on a shot flown by real processes.
 
-The module flies ``skyrail demo SHOT --director`` (real time: router, scene, coordinator, an
-agent process per drone of the demo shot's two, and the studio as a process of its own) with a
-:class:`test_distributed_support.Watcher` on its router. The browser loads the page while the
+The module flies ``skyrail demo SHOT --director --secure`` (real time, a secured studio: mutual
+TLS, the router enforcing the shot's access control; router, scene, coordinator, an agent
+process per drone of the demo shot's two, and the studio as a process of its own, on the
+operator's identity) with a :class:`test_distributed_support.Watcher` (the observer) on its router. The browser loads the page while the
 shot flies, drags a rail control point's gizmo and the agent flies the new
 rail; it looks through a camera, clicks on that camera's picture, and the agent applies the
 framing goal; it authors a two-drone shot and saves it, and ``skyrail sim`` flies the file.
@@ -100,7 +101,7 @@ class Studio:
         self.watcher: Watcher | None = None
         with open(self.demo_log, "w") as log:
             self.demo = subprocess.Popen([sys.executable, "-m", "studio.cli", "demo", str(self.shot_path), "--director",
-                                          "--director-port", str(self.port), "--out", str(self.out)],
+                                          "--director-port", str(self.port), "--secure", "--out", str(self.out)],
                                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
 
     def log(self) -> str:
@@ -110,7 +111,7 @@ class Studio:
         return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
 
     def start(self) -> None:
-        found = wait_until(lambda: self._running() and re.search(r"router on (tcp/\S+),", self.log()), 60, "the demo's router")
+        found = wait_until(lambda: self._running() and re.search(r"router on (tls/\S+),", self.log()), 60, "the demo's router")
         self.watcher = wait_until(lambda: self._running() and self._watch(found.group(1)), 20, "a Watcher on the router")
         wait_until(lambda: self._running() and "studio on" in self.director_log(), 60, "the demo's studio")
         w = self.watcher
@@ -121,7 +122,7 @@ class Studio:
         import zenoh
 
         try:
-            return Watcher(endpoint, self.shot)
+            return Watcher(endpoint, self.shot, secure=self.out / "certs", identity="observer")
         except zenoh.ZError:   # the router is not listening yet
             time.sleep(0.1)
             return None

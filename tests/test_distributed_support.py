@@ -50,9 +50,10 @@ def write_shot(path: Path, shot) -> Path:
 
 
 class Watcher:
-    """A Zenoh client recording what a run publishes (thread-safe lists of ``(arrival_time, message)``)."""
+    """A Zenoh client recording what a run publishes (thread-safe lists of ``(arrival_time, message)``); in a secured
+    studio (`secure`: its certificates) as `identity`."""
 
-    def __init__(self, endpoint: str, shot) -> None:
+    def __init__(self, endpoint: str, shot, *, secure: Path | None = None, identity: str = "observer") -> None:
         self.keys = ShotKeys.for_shot(shot)
         self.ext = ExtKeys(self.keys)
         self.lock = threading.Lock()
@@ -64,7 +65,8 @@ class Watcher:
         self.health: dict[str, HealthMsg] = {}
         self.alive: dict[str, bool] = {}
         self.stats_drops = m.DecodeStats()
-        self.session = zenoh.open(zenoh_config(mode="client", connect=[endpoint]))
+        self.session = zenoh.open(zenoh_config(mode="client", connect=[endpoint], secure=secure,
+                                               identity=identity if secure is not None else None))
         s = self.session
         self._subs = [
             s.declare_subscriber(self.ext.round, self._cb(self.rounds, RoundMsg, ext=True)),
