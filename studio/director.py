@@ -184,7 +184,9 @@ class Director:
             if self.mode == "live" and now - last_scene >= SCENE_PERIOD_S and self._dirty:
                 last_scene = now
                 try:
-                    self._update_live(views=now - last_view >= VIEW_PERIOD_S)
+                    with self.lock:   # the page's callbacks (a mode switch, a rail sent) change the same nodes
+                        if self.mode == "live":
+                            self._update_live(views=now - last_view >= VIEW_PERIOD_S)
                 except Exception:  # noqa: BLE001
                     log.exception("director: scene update failed")
                 if now - last_view >= VIEW_PERIOD_S:

@@ -168,7 +168,7 @@ def page(browser, studio):
 
 def text_input(page, label: str):
     """The text box of a labelled row of the panel (viser's text inputs are not tied to their labels)."""
-    return page.locator("label", has_text=label).locator("xpath=ancestor::div[.//input][1]//input")
+    return page.locator("label", has_text=label).locator("xpath=ancestor::div[.//input][1]//input[not(@type='hidden')]")
 
 
 def shoot(page, artefacts, name: str) -> None:
@@ -259,6 +259,24 @@ def test_clicking_a_camera_picture_sets_the_framing_the_agent_applies(page, stud
     time.sleep(1.0)
     shoot(page, artefacts, "director-framed.png")
     page.get_by_role("button", name="Free view").first.click()
+
+
+def test_the_distance_slider_sets_the_framing_distance(page, studio):
+    t0 = time.time()
+    box = text_input(page, "cam1 distance m")
+    box.fill("5.2")
+    box.press("Enter")
+    wait_until(lambda: "set framing: applied by cam1: the framing of alice" in studio.director_log(), 10,
+               "the studio's set framing (distance) applied")
+    wait_until(lambda: [tr for tr in studio.traces("cam1", t0) if {f[0]: f for f in tr.framing}["alice"][3] == 5.2], 10,
+               "cam1 framing alice from 5.2 m")
+
+
+def test_a_drone_landed_from_the_page_lands(page, studio, artefacts):
+    page.get_by_role("button", name="Land cam2").click()
+    wait_until(lambda: "set land: applied by cam2: landed" in studio.director_log(), 40, "cam2 landed")
+    page.get_by_text(re.compile(r"applied by cam2: landed")).first.wait_for(timeout=5000)
+    shoot(page, artefacts, "director-landed.png")
 
 
 def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp_path, artefacts):
