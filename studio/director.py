@@ -670,6 +670,11 @@ class Director:
         for name, d in drones.items():
             if name not in self._drone_folders:
                 self._drone_gui(name)
+            subject = self._gui[f"{name}/subject"]
+            if d.framing and tuple(subject.options) != tuple(d.framing):   # goals learnt from the agent's traces
+                keep = subject.value if subject.value in d.framing else next(iter(d.framing))
+                subject.options = tuple(d.framing)
+                subject.value = keep
             if name not in dirty and not views:
                 continue
             self._draw_drone(d, views)

@@ -222,6 +222,16 @@ def drag(page, start, end, steps: int = 10) -> None:
     page.mouse.up()
 
 
+def test_a_rail_point_added_in_the_page_is_flown(page, studio):
+    t0 = time.time()
+    page.get_by_role("button", name="cam2: add rail point").click()
+    wait_until(lambda: "set rail: applied by cam2: the new rail (3 points)" in studio.director_log(), 10,
+               "the studio's three-point rail applied")
+    flown = wait_until(lambda: [tr for tr in studio.traces("cam2", t0) if len(tr.rail) == 3], 10, "cam2 flying three points")
+    p0, p1, p2 = np.asarray(flown[-1].rail, float)   # no point of cam2 dragged yet: one segment on past the last
+    assert np.allclose([p0, p1], studio.shot.drones[1].rail) and np.allclose(p2 - p1, p1 - p0)
+
+
 def test_a_rail_the_agent_refuses_is_shown_with_its_reason(page, studio, artefacts):
     system = studio
     p1 = np.array(system.shot.drones[0].rail[1], float)          # cam1's second point, 4 m down: under the floor
