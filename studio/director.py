@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import io
 import logging
+import math
 import queue
 import threading
 import time
@@ -703,8 +704,6 @@ class Director:
         body = self._nodes.get(f"drone/{name}")
         if body is None:
             w, h, _fx, fy = self.intrinsics[:4]
-            import math
-
             inside = name in self._follow.values()
             self._nodes[f"drone/{name}"] = scene.add_icosphere(f"/drones/{name}/body", radius=0.25, color=color,
                                                                position=p, visible=not inside)

@@ -60,3 +60,20 @@ def test_a_test_that_hangs_fails_at_its_timeout_and_the_run_goes_on(tmp_path):
                        cwd=tmp_path)
     assert r.returncode == 1, r.stdout[-2000:]
     assert "Timeout" in r.stdout and "1 failed, 1 passed" in r.stdout, r.stdout[-2000:]
+
+
+def test_the_director_says_where_it_serves_and_stops_with_exit_0_on_sigterm(router_ep):
+    port = free_port()
+    with _spawn("director", "demo", "--port", str(port), "--connect", router_ep) as proc:
+        try:
+            lines = [_first_line(proc)]
+            while "studio on" not in lines[-1]:   # viser's own banner comes first
+                lines.append(_first_line(proc))
+            assert lines[-1].strip() == (f"skyrail director: studio on http://127.0.0.1:{port} (open it in a browser); "
+                                         "ctrl-C to stop")
+            proc.send_signal(signal.SIGTERM)
+            wait_until(lambda: proc.poll() is not None, 20, "skyrail director to exit after SIGTERM")
+            assert proc.returncode == 0, proc.stderr.read()[-2000:]
+            assert proc.stdout.read().strip().endswith("skyrail director: stopped")
+        finally:
+            proc.kill()
