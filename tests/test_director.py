@@ -296,6 +296,12 @@ def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp
 
     page.get_by_role("combobox").first.click()   # the Mode dropdown
     page.get_by_role("option", name="author").click()
+    opened = text_input(page, "Shot file")                  # a shipped shot, opened in the page
+    opened.fill("fig4-crossing")
+    opened.press("Enter")
+    page.get_by_role("button", name="Open").click()
+    page.get_by_text("opened fig4-crossing").wait_for(timeout=10000)
+    page.get_by_text(re.compile(r"'crossing rails': drones cam1, cam2; actors alice, bob")).wait_for(timeout=10000)
     page.get_by_role("button", name="New shot").click()
     page.get_by_label("Duration s").fill("0.5")
     page.get_by_label("Duration s").press("Enter")
