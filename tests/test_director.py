@@ -1,0 +1,346 @@
+"""``skyrail director`` in a real browser: headless Chromium driven by Playwright, on a shot flown by real processes.
+
+The module flies ``skyrail demo SHOT --director --secure`` (real time, a secured studio: mutual
+TLS, the router enforcing the shot's access control; router, scene, coordinator, an agent
+process per drone of the demo shot's two, and the studio as a process of its own, on the
+operator's identity) with a :class:`test_distributed_support.Watcher` (the observer) on its router. The browser loads the page while the
+shot flies, drags a rail control point's gizmo and the agent flies the new
+rail; it looks through a camera, clicks on that camera's picture, and the agent applies the
+framing goal; it authors a two-drone shot and saves it, and ``skyrail sim`` flies the file.
+Screenshots are kept as test artefacts: in pytest's tmp folder, and in ``$SKYRAIL_SCREENSHOTS``
+when that names a folder. Playwright's own browser download is not reachable here: the
+system's ``chromium`` is used (``$SKYRAIL_CHROMIUM`` names another); the tests skip, saying
+so, where none is installed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_distributed_support import Watcher, short_shot, write_shot
+
+from helpers import wait_until
+from studio.launcher import free_port
+
+VIEWPORT = {"width": 1400, "height": 900}
+HOME = ((-9.0, -11.0, 9.0), (0.0, 0.0, 1.0), 0.9)   # studio.director.HOME_VIEW (checked below)
+
+
+def _chromium() -> str | None:
+    for name in (os.environ.get("SKYRAIL_CHROMIUM"), "chromium", "chromium-browser", "google-chrome"):
+        if name and (path := shutil.which(name) or (name if os.path.isfile(name) else None)):
+            return path
+    return None
+
+
+CHROMIUM = _chromium()
+pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="no chromium installed (apt-get install chromium, "
+                                                          "or set SKYRAIL_CHROMIUM to a Chromium binary)")
+
+
+def screen_of(point, viewport=VIEWPORT, home=HOME) -> tuple[float, float]:
+    """Where a world point appears on the page for the studio's home view (three.js lookAt, up +z, vertical fov)."""
+    pos, target, fov = (np.asarray(home[0], float), np.asarray(home[1], float), home[2])
+    f = target - pos
+    f /= np.linalg.norm(f)
+    r = np.cross(f, [0.0, 0.0, 1.0])
+    r /= np.linalg.norm(r)
+    u = np.cross(r, f)
+    d = np.asarray(point, float) - pos
+    t = math.tan(fov / 2)
+    aspect = viewport["width"] / viewport["height"]
+    x_ndc = (d @ r) / (d @ f) / (t * aspect)
+    y_ndc = (d @ u) / (d @ f) / t
+    return (x_ndc + 1) / 2 * viewport["width"], (1 - y_ndc) / 2 * viewport["height"]
+
+
+@pytest.fixture(scope="module")
+def artefacts(tmp_path_factory) -> list[Path]:
+    folders = [tmp_path_factory.mktemp("screenshots")]
+    if os.environ.get("SKYRAIL_SCREENSHOTS"):
+        folders.append(Path(os.environ["SKYRAIL_SCREENSHOTS"]))
+        folders[-1].mkdir(parents=True, exist_ok=True)
+    return folders
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader",
+                                                               "--enable-unsafe-swiftshader"])
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+class Studio:
+    """``skyrail demo SHOT --director`` running (real time), and a Watcher on its router."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.shot = short_shot(300.0, events=False)
+        self.shot_path = write_shot(tmp / "shot.toml", self.shot)
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.out = tmp / "out"
+        self.demo_log = tmp / "demo.log"
+        self.log_path = self.out / "logs" / "director.log"    # the studio's own output
+        self.watcher: Watcher | None = None
+        with open(self.demo_log, "w") as log:
+            self.demo = subprocess.Popen([sys.executable, "-m", "studio.cli", "demo", str(self.shot_path), "--director",
+                                          "--director-port", str(self.port), "--secure", "--out", str(self.out)],
+                                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def log(self) -> str:
+        return self.demo_log.read_text(errors="replace")
+
+    def director_log(self) -> str:
+        return self.log_path.read_text(errors="replace") if self.log_path.exists() else ""
+
+    def start(self) -> None:
+        found = wait_until(lambda: self._running() and re.search(r"router on (tls/\S+),", self.log()), 60, "the demo's router")
+        self.watcher = wait_until(lambda: self._running() and self._watch(found.group(1)), 20, "a Watcher on the router")
+        wait_until(lambda: self._running() and "studio on" in self.director_log(), 60, "the demo's studio")
+        w = self.watcher
+        wait_until(lambda: self._running() and {"cam1", "cam2"} <= {tr.drone for _, tr in w.snapshot("traces")}, 90,
+                   "both drones planning")
+
+    def _watch(self, endpoint: str) -> Watcher | None:
+        import zenoh
+
+        try:
+            return Watcher(endpoint, self.shot, secure=self.out / "certs", identity="observer")
+        except zenoh.ZError:   # the router is not listening yet
+            time.sleep(0.1)
+            return None
+
+    def _running(self) -> bool:
+        if self.demo.poll() is not None:
+            raise AssertionError(f"skyrail demo exited with {self.demo.returncode}:\n{self.log()[-3000:]}")
+        return True
+
+    def traces(self, drone: str, since: float) -> list:
+        return [tr for t, tr in self.watcher.snapshot("traces") if tr.drone == drone and t > since]
+
+    def close(self) -> None:
+        if self.watcher is not None:
+            self.watcher.close()
+        if self.demo.poll() is None:   # ctrl-C, as a director would: the demo stops every child
+            self.demo.send_signal(signal.SIGINT)
+        try:
+            self.demo.wait(30)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.demo.pid, signal.SIGKILL)
+            self.demo.wait(5)
+
+
+@pytest.fixture(scope="module")
+def studio(tmp_path_factory):
+    s = Studio(tmp_path_factory.mktemp("director"))
+    try:
+        s.start()
+        yield s
+    finally:
+        s.close()
+
+
+@pytest.fixture(scope="module")
+def page(browser, studio):
+    pg = browser.new_page(viewport=VIEWPORT)
+    pg.goto(studio.url)
+    pg.get_by_text("Land all").wait_for(timeout=30000)
+    yield pg
+    pg.close()
+
+
+def text_input(page, label: str):
+    """The text box of a labelled row of the panel (viser's text inputs are not tied to their labels)."""
+    return page.locator("label", has_text=label).locator("xpath=ancestor::div[.//input][1]//input[not(@type='hidden')]")
+
+
+def shoot(page, artefacts, name: str) -> None:
+    notice = page.locator("#webgl-software-rendering button")   # chromium without a GPU says so, over the scene
+    if notice.count():
+        notice.first.click()
+        time.sleep(0.3)
+    for folder in artefacts:
+        page.screenshot(path=str(folder / name))
+
+
+def test_the_home_view_the_test_projects_with_is_the_studios():
+    from studio.director import HOME_VIEW
+
+    assert HOME_VIEW == HOME
+
+
+def test_the_page_shows_the_live_shot(page, studio, artefacts):
+    status = page.get_by_text(re.compile(r"token:"))
+    status.wait_for(timeout=20000)
+    page.get_by_text("cam2 camera").first.wait_for(timeout=20000)
+    wait_until(lambda: page.get_by_role("cell", name="cam1").count() + page.get_by_role("cell", name="cam1 (token)").count(),
+               20, "cam1 in the status table")
+    time.sleep(1.0)   # a few camera pictures
+    shoot(page, artefacts, "director-live.png")
+
+
+def test_dragging_a_rail_point_sets_the_rail_the_agent_flies(page, studio, artefacts):
+    system = studio
+    p0 = np.array(system.shot.drones[0].rail[0], float)          # cam1's first rail point
+    grab = screen_of(p0 + [0.35, 0.0, 0.0])                       # on the gizmo's x arrow (scale 0.6 m)
+    drop = screen_of(p0 + [0.35 + 1.0, 0.0, 0.0])
+    t0 = time.time()
+    drag(page, grab, drop)
+    shoot(page, artefacts, "director-rail-dragged.png")
+    wait_until(lambda: "set rail: applied by cam1" in system.director_log(), 10, "the studio's set rail applied")
+    flown = wait_until(lambda: [tr for tr in system.traces("cam1", t0) if tr.rail_version >= 1], 10,
+                       "cam1 flying a new rail")
+    new = np.asarray(flown[-1].rail, float)
+    assert len(new) == 2
+    assert abs(new[0, 0] - (p0[0] + 1.0)) < 0.3 and abs(new[0, 1] - p0[1]) < 0.05 and abs(new[0, 2] - p0[2]) < 0.05, new
+    assert np.allclose(new[1], system.shot.drones[0].rail[1])
+
+
+def drag(page, start, end, steps: int = 10) -> None:
+    page.mouse.move(*start)
+    page.mouse.down()
+    for k in range(1, steps + 1):
+        page.mouse.move(start[0] + (end[0] - start[0]) * k / steps, start[1] + (end[1] - start[1]) * k / steps)
+        time.sleep(0.03)
+    page.mouse.up()
+
+
+def test_a_rail_point_added_in_the_page_is_flown(page, studio):
+    t0 = time.time()
+    page.get_by_role("button", name="cam2: add rail point").click()
+    wait_until(lambda: "set rail: applied by cam2: the new rail (3 points)" in studio.director_log(), 10,
+               "the studio's three-point rail applied")
+    flown = wait_until(lambda: [tr for tr in studio.traces("cam2", t0) if len(tr.rail) == 3], 10, "cam2 flying three points")
+    p0, p1, p2 = np.asarray(flown[-1].rail, float)   # no point of cam2 dragged yet: one segment on past the last
+    assert np.allclose([p0, p1], studio.shot.drones[1].rail) and np.allclose(p2 - p1, p1 - p0)
+
+
+def test_a_rail_the_agent_refuses_is_shown_with_its_reason(page, studio, artefacts):
+    system = studio
+    p1 = np.array(system.shot.drones[0].rail[1], float)          # cam1's second point, 4 m down: under the floor
+    drag(page, screen_of(p1 + [0.0, 0.0, 0.35]), screen_of(p1 + [0.0, 0.0, 0.35 - 4.0]))
+    wait_until(lambda: "set rail: refused by cam1" in system.director_log(), 10, "the studio's set rail refused")
+    page.get_by_text(re.compile(r"NOT applied.*refused by cam1.*flight volume")).first.wait_for(timeout=10000)
+    shoot(page, artefacts, "director-rail-refused.png")
+
+
+def test_clicking_a_camera_picture_sets_the_framing_the_agent_applies(page, studio, artefacts):
+    system = studio
+    page.get_by_role("button", name="Look through cam2").click()
+    time.sleep(1.5)   # the view follows cam2's camera
+    shoot(page, artefacts, "director-look-through-cam2.png")
+    # the picture fills 1/1.25 of the page's height, centred; its width follows the camera's aspect
+    cam = system.shot.camera
+    h_px = VIEWPORT["height"] / 1.25
+    w_px = h_px * (cam.width / cam.fx) / (cam.height / cam.fy)
+    want = (0.3, 0.62)
+    x = VIEWPORT["width"] / 2 + (want[0] - 0.5) * w_px
+    y = VIEWPORT["height"] / 2 + (want[1] - 0.5) * h_px
+    t0 = time.time()
+    page.mouse.click(x, y)
+    wait_until(lambda: "set framing: applied by cam2: the framing of alice" in system.director_log(), 10,
+               "the studio's set framing applied")
+
+    def applied():
+        for tr in system.traces("cam2", t0):
+            goal = {f[0]: f for f in tr.framing}["alice"]
+            if abs(goal[1] - want[0]) < 0.06 and abs(goal[2] - want[1]) < 0.06:
+                return goal
+        return None
+
+    wait_until(applied, 10, "cam2 framing alice where the picture was clicked")
+    time.sleep(1.0)
+    shoot(page, artefacts, "director-framed.png")
+    page.get_by_role("button", name="Free view").first.click()
+
+
+def test_the_distance_slider_sets_the_framing_distance(page, studio):
+    t0 = time.time()
+    box = text_input(page, "cam1 distance m")
+    box.fill("5.2")
+    box.press("Enter")
+    wait_until(lambda: "set framing: applied by cam1: the framing of alice" in studio.director_log(), 10,
+               "the studio's set framing (distance) applied")
+    wait_until(lambda: [tr for tr in studio.traces("cam1", t0) if {f[0]: f for f in tr.framing}["alice"][3] == 5.2], 10,
+               "cam1 framing alice from 5.2 m")
+
+
+def test_a_drone_landed_from_the_page_lands(page, studio, artefacts):
+    page.get_by_role("button", name="Land cam2").click()
+    wait_until(lambda: "set land: applied by cam2: landed" in studio.director_log(), 40, "cam2 landed")
+    page.get_by_text(re.compile(r"applied by cam2: landed")).first.wait_for(timeout=5000)
+    shoot(page, artefacts, "director-landed.png")
+
+
+def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp_path, artefacts):
+    from agent.mpcc.camera import intrinsics_of
+    from protocol.shot import Camera, load_shot
+    from studio import director_core as core
+
+    page.get_by_role("combobox").first.click()   # the Mode dropdown
+    page.get_by_role("option", name="author").click()
+    opened = text_input(page, "Shot file")                  # a shipped shot, opened in the page
+    opened.fill("fig4-crossing")
+    opened.press("Enter")
+    page.get_by_role("button", name="Open").click()
+    page.get_by_text("opened fig4-crossing").wait_for(timeout=10000)
+    page.get_by_text(re.compile(r"'crossing rails': drones cam1, cam2; actors alice, bob")).wait_for(timeout=10000)
+    page.get_by_role("button", name="New shot").click()
+    page.get_by_label("Duration s").fill("0.5")
+    page.get_by_label("Duration s").press("Enter")
+    page.get_by_label("Compiled solver").uncheck()
+    page.get_by_role("button", name="Add drone").click()
+    page.get_by_role("button", name="Add drone").click()
+    page.get_by_text("drones cam1, cam2").wait_for(timeout=10000)
+    # cam1's picture hangs where the draft's own functions put it: click 30 % across, 40 % down
+    draft = core.new_draft()
+    core.add_drone(draft)
+    core.add_drone(draft)
+    panel = core.camera_panel(core.start_state(draft["drones"][0]), intrinsics_of(Camera()), 1.5)
+    axes = core._rotation(panel.wxyz)
+    page.mouse.click(*screen_of(np.asarray(panel.position) + axes @ [-0.2 * panel.width_m, -0.1 * panel.height_m, 0.0]))
+    page.get_by_text("cam1 frames actor1 at").wait_for(timeout=10000)
+    target = tmp_path / "authored.toml"
+    shoot(page, artefacts, "director-authoring.png")
+    save_to = text_input(page, "Save to")
+    save_to.fill(str(target))
+    save_to.press("Enter")
+    page.get_by_role("button", name="Save").click()
+    wait_until(target.exists, 10, "the saved shot file")
+    shot = load_shot(target)
+    assert [d.name for d in shot.drones] == ["cam1", "cam2"] and shot.duration == 0.5
+    assert shot.drones[0].framing[0].subject == "actor1"
+    assert shot.drones[0].framing[0].screen == pytest.approx((0.3, 0.4), abs=0.03)
+    out = tmp_path / "out"
+    sim = subprocess.Popen([sys.executable, "-m", "studio.cli", "sim", str(target), "--out", str(out)],
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        page.get_by_role("button", name="Fly it").click()     # meanwhile, the same shot flown in the studio
+        page.get_by_text(re.compile(r"^safety: subject clearance")).wait_for(timeout=60000)
+        page.get_by_text("contact sheet").wait_for(timeout=10000)
+        page.get_by_text("contact sheet").scroll_into_view_if_needed()
+        shoot(page, artefacts, "director-flown.png")
+        text, _ = sim.communicate(timeout=180)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+    assert sim.returncode == 0, text[-3000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["drones"] == ["cam1", "cam2"] and metrics["ticks"] == 10
