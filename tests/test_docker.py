@@ -7,14 +7,19 @@ is reachable.
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 COMPOSE = ROOT / "deploy" / "docker-compose.yml"
+SECURE = ROOT / "deploy" / "docker-compose.secure.yml"
+CERTS = ROOT / "deploy" / "certs"
+IMAGE_UID = 10001   # the image's user, who reads the keys (mode 0600)
 PROJECT = "skyrail-test"
 
 pytestmark = pytest.mark.docker
@@ -33,21 +38,39 @@ def _engine() -> str | None:
     return None
 
 
+def _make_certs() -> None:
+    """The secured studio's certificates in deploy/certs, as deploy/README.md (6) issues them, readable by the image's user."""
+    r = subprocess.run([sys.executable, "-m", "studio.cli", "certs", str(CERTS), "--shot", "shots/demo.toml", "--host", "router",
+                        "--force"], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    for path in [CERTS, *CERTS.iterdir()]:
+        os.chown(path, IMAGE_UID, -1)
+
+
 @pytest.mark.timeout(2400)
-def test_the_compose_demo_flies_the_demo_shot_to_its_end_in_containers():
+@pytest.mark.parametrize("secure", [False, True], ids=["plain", "secure"])
+def test_the_compose_demo_flies_the_demo_shot_to_its_end_in_containers(secure):
     why = _engine()
     if why is not None:
         pytest.skip(why)
+    if secure and os.geteuid() != 0:
+        pytest.skip("the secured compose demo hands the keys to the image's user (uid 10001): needs root to chown them")
     build = subprocess.run(["docker", "build", "--network", "host", "-f", "deploy/Dockerfile", "-t", "skyrail:latest",
                             "."], cwd=ROOT, capture_output=True, text=True, timeout=1800)
     assert build.returncode == 0, build.stdout[-3000:] + build.stderr[-3000:]
-    compose = ["docker", "compose", "-p", PROJECT, "-f", str(COMPOSE)]
+    compose = ["docker", "compose", "-p", PROJECT, "-f", str(COMPOSE), *(["-f", str(SECURE)] if secure else [])]
     try:
+        if secure:
+            _make_certs()
         up = subprocess.run([*compose, "up", "--exit-code-from", "coordinator"], cwd=ROOT, capture_output=True,
                             text=True, timeout=900)
         out = up.stdout + up.stderr
         assert up.returncode == 0, out[-4000:]
         assert "shot complete: 400 tick(s), 0 missed deadline(s); planned: cam1 400, cam2 400" in out, out[-4000:]
         assert "agent-cam1-1 exited with code 0" in out and "agent-cam2-1 exited with code 0" in out, out[-4000:]
+        if secure:
+            assert "listening on tls/0.0.0.0:7447, access control for shot" in out, out[-4000:]
     finally:
         subprocess.run([*compose, "down", "-v"], cwd=ROOT, capture_output=True, timeout=300)
+        if secure:
+            shutil.rmtree(CERTS, ignore_errors=True)
