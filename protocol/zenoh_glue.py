@@ -64,6 +64,7 @@ __all__ = [
     "ZenohConfig",
     "ZenohSession",
     "blocking_publisher",
+    "undeclare_all",
     "BoundedInbox",
     "DEFAULT_ENDPOINT",
     "SECURE_ENDPOINT",
@@ -636,12 +637,7 @@ class AsyncBridge:
         self._closed = True
         for task in list(self._tasks):
             task.cancel()
-        while self._declared:
-            obj = self._declared.pop()
-            try:
-                obj.undeclare()
-            except Exception as exc:  # noqa: BLE001 - e.g. the session is already closed
-                log.debug("undeclare %r: %s", obj, exc)
+        undeclare_all(self._declared)
 
     @property
     def closed(self) -> bool:
@@ -721,6 +717,17 @@ def feed_queue(session: zenoh.Session, key_expr: str, inbox: Any, what: str) -> 
 
     return [session.declare_subscriber(key_expr, on_sample),
             session.liveliness().declare_subscriber(key_expr, on_token, history=True)]
+
+
+def undeclare_all(declared: list[Any]) -> None:
+    """Undeclare every subscriber, publisher, queryable or token in `declared`, newest first, emptying the list;
+    one that fails (e.g. its session already closed) is logged and skipped."""
+    while declared:
+        obj = declared.pop()
+        try:
+            obj.undeclare()
+        except Exception as exc:  # noqa: BLE001 - e.g. the session is already closed
+            log.debug("undeclare %r: %s", obj, exc)
 
 
 def blocking_publisher(session: zenoh.Session, key: str) -> zenoh.Publisher:

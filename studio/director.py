@@ -23,6 +23,7 @@ import queue
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +34,7 @@ from protocol.cliargs import port
 from protocol.keys import ROOT, ShotKeys
 from protocol.runtime import TraceMsg, decode_ext
 from protocol.shot import Camera, Shot, ShotError, resolve_shot
-from protocol.zenoh_glue import ZenohSession, add_zenoh_arguments, feed_queue
+from protocol.zenoh_glue import ZenohSession, add_zenoh_arguments, feed_queue, undeclare_all
 from studio import director_core as core
 from studio.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR, kind_of_key
 
@@ -127,12 +128,7 @@ class Director:
         return self
 
     def stop(self) -> None:
-        while self._declared:
-            obj = self._declared.pop()
-            try:
-                obj.undeclare()
-            except Exception as exc:  # noqa: BLE001
-                log.debug("undeclare %r: %s", obj, exc)
+        undeclare_all(self._declared)
         self._stop.set()
         if self._worker is not None:
             self._worker.join(5.0)
@@ -835,17 +831,9 @@ class Director:
         for d in self.draft.get("drones", []):
             color = self._color(d["name"])
             self._draw_rail(d["name"], d["rail"], bool(d.get("closed", False)), color, live=False)
-            g = scene.add_transform_controls(f"/draft/{d['name']}/start", scale=0.5, disable_rotations=True,
-                                             position=tuple(float(c) for c in d["start"]))
+            self._draft_gizmo(f"/draft/{d['name']}/start", d["start"], lambda p, d=d: d.__setitem__("start", p))
             self._mode_nodes.append(scene.add_icosphere(f"/draft/{d['name']}/start/body", radius=0.25, color=color))
             self._mode_nodes.append(scene.add_label(f"/draft/{d['name']}/start/label", d["name"], position=(0, 0, 0.4)))
-
-            def on_start(e: Any, d: dict = d) -> None:
-                if e.phase == "end":
-                    d["start"] = [float(c) for c in e.target.position]
-                    self._build_scene()
-            g.on_update(on_start)
-            self._mode_nodes.append(g)
             try:
                 panel = core.camera_panel(core.start_state(d), intrinsics, PANEL_DEPTH_M)
                 picture = self._draft_picture(d, intrinsics)
@@ -864,32 +852,29 @@ class Director:
                                                                 np.stack([pts[:-1], pts[1:]], axis=1), color,
                                                                 thickness=0.03))
             for j, w in enumerate(s["path"]):
-                g = scene.add_transform_controls(f"/draft/actors/{s['name']}/w{j}", scale=0.5, disable_rotations=True,
-                                                 position=tuple(float(c) for c in w[1:]))
+                self._draft_gizmo(f"/draft/actors/{s['name']}/w{j}", w[1:],
+                                  lambda p, s=s, j=j: s["path"].__setitem__(j, [s["path"][j][0], *p]))
                 self._mode_nodes.append(scene.add_icosphere(f"/draft/actors/{s['name']}/w{j}/body", radius=1.0,
                                                             color=color, scale=tuple(s.get("radii", (0.6, 0.6, 1.0))),
                                                             opacity=0.5 if j else 0.8))
-
-                def on_waypoint(e: Any, s: dict = s, j: int = j) -> None:
-                    if e.phase == "end":
-                        s["path"][j] = [s["path"][j][0], *(float(c) for c in e.target.position)]
-                        self._build_scene()
-                g.on_update(on_waypoint)
-                self._mode_nodes.append(g)
             self._mode_nodes.append(scene.add_label(f"/draft/actors/{s['name']}/label", s["name"],
                                                     position=tuple(float(c) for c in s["path"][0][1:])))
         obstacles = self.draft.get("obstacles", [])
         self._draw_obstacles(obstacles)
         for k, o in enumerate(obstacles):
-            g = scene.add_transform_controls(f"/draft/obstacles/{k}", scale=0.5, disable_rotations=True,
-                                             position=tuple(float(c) for c in o["center"]))
+            self._draft_gizmo(f"/draft/obstacles/{k}", o["center"], lambda p, o=o: o.__setitem__("center", p))
 
-            def on_obstacle(e: Any, o: dict = o) -> None:
-                if e.phase == "end":
-                    o["center"] = [float(c) for c in e.target.position]
-                    self._build_scene()
-            g.on_update(on_obstacle)
-            self._mode_nodes.append(g)
+    def _draft_gizmo(self, path: str, position, moved: Callable[[list[float]], None]) -> None:
+        """A gizmo on a point of the draft: where it is let go, ``moved(new position)`` and the scene drawn again."""
+        g = self.server.scene.add_transform_controls(path, scale=0.5, disable_rotations=True,
+                                                     position=tuple(float(c) for c in position))
+
+        def on_update(e: Any) -> None:
+            if e.phase == "end":
+                moved([float(c) for c in e.target.position])
+                self._build_scene()
+        g.on_update(on_update)
+        self._mode_nodes.append(g)
 
 
 def serve(session: ZenohSession | None, shot: Shot | None, *, host: str, port: int, out_dir: Path,

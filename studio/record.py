@@ -50,7 +50,16 @@ from foxglove import Context, open_mcap
 from protocol import messages as m
 from protocol.keys import ROOT, ShotKeys
 from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
-from protocol.zenoh_glue import BoundedInbox, SessionError, ZenohConfig, ZenohSession, add_zenoh_arguments, feed_queue, open_session
+from protocol.zenoh_glue import (
+    BoundedInbox,
+    SessionError,
+    ZenohConfig,
+    ZenohSession,
+    add_zenoh_arguments,
+    feed_queue,
+    open_session,
+    undeclare_all,
+)
 from studio.foxglove_scene import FoxgloveSink, SceneInfo
 
 __all__ = ["RecordSummary", "Recorder", "add_arguments", "record", "run", "write_shotlog_mcap"]
@@ -192,9 +201,7 @@ def record(session_or_args: ZenohSession | argparse.Namespace | ZenohConfig, pat
                     continue
                 _write(rec, item)
                 rec.flush_due()
-            for obj in reversed(declared):  # stop the inflow, then write what already arrived
-                _undeclare(obj)
-            declared.clear()
+            undeclare_all(declared)  # stop the inflow, then write what already arrived
             while True:
                 try:
                     _write(rec, inbox.get_nowait())
@@ -202,8 +209,7 @@ def record(session_or_args: ZenohSession | argparse.Namespace | ZenohConfig, pat
                     break
         return dataclasses.replace(rec.summary(), dropped=inbox.dropped)
     finally:
-        for obj in reversed(declared):
-            _undeclare(obj)
+        undeclare_all(declared)
         if own:
             session.close()
 
@@ -217,13 +223,6 @@ def _write(rec: Recorder, item: tuple[str, str, Any, int]) -> None:
             rec.liveliness(key, value, t_ns)
     except Exception:  # noqa: BLE001 - one bad sample must not end a recording
         log.exception("record: could not write a sample on %s", key)
-
-
-def _undeclare(obj: Any) -> None:
-    try:
-        obj.undeclare()
-    except Exception as exc:  # noqa: BLE001 - e.g. the session is already closed
-        log.debug("undeclare %r: %s", obj, exc)
 
 
 # --------------------------------------------------------------------------- an in-process run

@@ -36,7 +36,16 @@ from mcap.stream_reader import StreamReader
 
 from protocol.cliargs import positive
 from protocol.shell import EXIT_BAD_INPUT
-from protocol.zenoh_glue import LivelinessToken, Publisher, ZenohConfig, ZenohSession, add_zenoh_arguments, blocking_publisher, open_session
+from protocol.zenoh_glue import (
+    LivelinessToken,
+    Publisher,
+    ZenohConfig,
+    ZenohSession,
+    add_zenoh_arguments,
+    blocking_publisher,
+    open_session,
+    undeclare_all,
+)
 from studio.record import run_tool
 
 __all__ = ["ReplaySummary", "add_arguments", "read_skyrail", "replay", "run", "skyrail_channels"]
@@ -201,11 +210,7 @@ def replay(session_or_args: ZenohSession | argparse.Namespace | ZenohConfig, pat
         summary.duration_s = time.perf_counter() - t_start
         return summary
     finally:
-        for obj in [*tokens.values(), *publishers.values()]:
-            try:
-                obj.undeclare()
-            except Exception as exc:  # noqa: BLE001
-                log.debug("undeclare %r: %s", obj, exc)
+        undeclare_all([*publishers.values(), *tokens.values()])   # from the end: the tokens, then the publishers
         if own:
             session.close()
 

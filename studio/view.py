@@ -23,7 +23,7 @@ from foxglove import Context
 
 from protocol.cliargs import port
 from protocol.keys import ROOT
-from protocol.zenoh_glue import ZenohConfig, ZenohSession, add_zenoh_arguments, feed_queue, open_session
+from protocol.zenoh_glue import ZenohConfig, ZenohSession, add_zenoh_arguments, feed_queue, open_session, undeclare_all
 from studio.foxglove_scene import FoxgloveSink, SceneInfo
 
 __all__ = ["DEFAULT_PORT", "LiveView", "add_arguments", "run", "serve"]
@@ -106,12 +106,7 @@ class LiveView:
 
     def stop(self) -> None:
         """Undeclare the subscriptions, finish the worker, stop the server; idempotent."""
-        while self._declared:
-            obj = self._declared.pop()
-            try:
-                obj.undeclare()
-            except Exception as exc:  # noqa: BLE001
-                log.debug("undeclare %r: %s", obj, exc)
+        undeclare_all(self._declared)
         if self._worker is not None:
             self._inbox.put(None)
             self._worker.join(5.0)
