@@ -298,34 +298,21 @@ def build_parser() -> argparse.ArgumentParser:
     monitor.add_arguments(mo)
     mo.set_defaults(func=cmd_monitor)
 
-    from coordinator import router
-
-    r = sub.add_parser("router", help="a Zenoh router: the meeting point of processes on several machines")
-    router.add_arguments(r)
-    r.set_defaults(func=router.run)
-
     from bebop_bridge import emulator, pilot
-
-    e = sub.add_parser("bebop-emulator", help="a simulated Bebop 2 speaking ARSDK3 on UDP/TCP")
-    emulator.add_arguments(e)
-    e.set_defaults(func=emulator.run)
-    pl = sub.add_parser("pilot", help="pre-flight tool for one drone: take off, hover, land, status")
-    pilot.add_arguments(pl)
-    pl.set_defaults(func=pilot.run)
-
+    from coordinator import router
     from studio import certs, director, identify, record, replay, view
 
-    ce = sub.add_parser("certs", help="a CA and a key and certificate per identity of a secured studio (mutual TLS)")
-    certs.add_arguments(ce)
-    ce.set_defaults(func=certs.run)
-    idf = sub.add_parser("identify", help="fly excitation manoeuvres on a plant and fit the planner model's [vehicle] parameters")
-    identify.add_arguments(idf)
-    idf.set_defaults(func=identify.run)
-
-    for name, mod, text in (("record", record, "record every skyrail message on Zenoh to an MCAP file"),
-                            ("replay", replay, "publish an MCAP recording back on Zenoh with its timing"),
-                            ("view", view, "a live Foxglove WebSocket view of the scene, fed from Zenoh"),
-                            ("director", director, "the director's web studio: watch and steer a shot, author and fly one")):
+    # the commands whose module gives its own flags (add_arguments) and runs them (run)
+    for name, mod, text in (
+            ("router", router, "a Zenoh router: the meeting point of processes on several machines"),
+            ("bebop-emulator", emulator, "a simulated Bebop 2 speaking ARSDK3 on UDP/TCP"),
+            ("pilot", pilot, "pre-flight tool for one drone: take off, hover, land, status"),
+            ("certs", certs, "a CA and a key and certificate per identity of a secured studio (mutual TLS)"),
+            ("identify", identify, "fly excitation manoeuvres on a plant and fit the planner model's [vehicle] parameters"),
+            ("record", record, "record every skyrail message on Zenoh to an MCAP file"),
+            ("replay", replay, "publish an MCAP recording back on Zenoh with its timing"),
+            ("view", view, "a live Foxglove WebSocket view of the scene, fed from Zenoh"),
+            ("director", director, "the director's web studio: watch and steer a shot, author and fly one")):
         sp = sub.add_parser(name, help=text)
         mod.add_arguments(sp)
         sp.set_defaults(func=mod.run)
