@@ -7,9 +7,9 @@ operator commands the scene service would send; the scripted actors are "measure
 capture; every drone takes its turn in the shot's order against the others' newest plans
 (consensus, priority or none); then every link is simulated to the end of the tick.
 
-``plant`` flies the drones on another physics than the planner's (:mod:`bebop_bridge.plant`);
-``noise_std`` and ``latency_s`` spoil what the agents measure, their own state (through the link)
-and the actors' positions (through motion capture) alike. Metrics stay on the true states.
+``mismatch`` (:class:`bebop_bridge.plant.Mismatch`) flies the drones on another physics than the
+planner's, and its noise and latency spoil what the agents measure, their own state (through
+the link) and the actors' positions (through motion capture) alike. Metrics stay on the true states.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from agent.mpcc.planner import Plan
 from agent.records import DroneTrace, ShotLog
 from agent.step import DroneLoop
 from bebop_bridge.fake import FakeLink
-from bebop_bridge.plant import PlantSpec
+from bebop_bridge.plant import Mismatch
 from protocol.messages import event_commands
 
 __all__ = ["MotionCapture", "run_shot"]
@@ -55,11 +55,13 @@ class MotionCapture:
 
 
 def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], None] | None = None,
-             on_compile=None, noise_std: float = 0.0, seed: int = 0, plant: PlantSpec | None = None,
-             latency_s: float = 0.0) -> ShotLog:
-    """Fly a whole shot in one process and return its log, measured on the drones' true states."""
+             on_compile=None, seed: int = 0, mismatch: Mismatch | None = None) -> ShotLog:
+    """Fly a whole shot in one process and return its log, measured on the drones' true states.
+
+    ``seed``: of the measurement noise and the gusts (each drone its own)."""
     dt = shot.dt
-    plant = plant if plant is not None else PlantSpec()
+    mismatch = mismatch if mismatch is not None else Mismatch()
+    plant, noise_std, latency_s = mismatch.plant, mismatch.noise, mismatch.latency_ms / 1e3
     order = [d.name for d in shot.drones]
     loops: dict[str, DroneLoop] = {}
     for i, d in enumerate(shot.drones):
@@ -69,7 +71,7 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
         loops[d.name] = DroneLoop(shot, d.name, link, solver_kind=solver_kind, on_compile=on_compile)
     measure = MotionCapture(shot.subjects, noise_std=noise_std, latency_s=latency_s, seed=seed + 104729)
     log_ = ShotLog(shot.name, dt)
-    log_.plant = plant.metrics(noise=noise_std, latency_ms=latency_s * 1e3)
+    log_.plant = mismatch.metrics()
     traces: dict[str, DroneTrace] = {}
     for d in shot.drones:
         tr = DroneTrace(d.name, d.radius)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from bebop_bridge.link import LinkUriError, opt_bool, opt_float
+from protocol.cliargs import finite
 
 __all__ = [
     "MAX_LATENCY_MS", "MAX_WIND_MPS", "PLANTS", "PLANT_URI_OPTIONS", "Mismatch", "PlantSpec", "add_arguments", "from_args",
@@ -162,32 +163,22 @@ class Mismatch:
         return "&".join(parts)
 
 
-def _finite(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
-    return v
-
-
 def add_arguments(parser: argparse.ArgumentParser, *, measurements: bool = True) -> None:
     """``--plant``, ``--wind``, ``--wind-dir``, ``--gusts``, ``--lag`` (and ``--noise``, ``--latency-ms``)."""
     g = parser.add_argument_group("plant (what flies the simulated drones)")
     g.add_argument("--plant", choices=PLANTS, default="ideal",
                    help="ideal: the planner's own model (default); rotorpy: an independent multirotor physics with a "
                         "Bebop-like autopilot")
-    g.add_argument("--wind", type=_finite, default=0.0, metavar="MPS", help=f"mean wind, m/s (0-{MAX_WIND_MPS:g}; rotorpy)")
-    g.add_argument("--wind-dir", type=_finite, default=0.0, metavar="DEG",
+    g.add_argument("--wind", type=finite, default=0.0, metavar="MPS", help=f"mean wind, m/s (0-{MAX_WIND_MPS:g}; rotorpy)")
+    g.add_argument("--wind-dir", type=finite, default=0.0, metavar="DEG",
                    help="the direction the wind blows towards, degrees counter-clockwise from +x (default 0)")
     g.add_argument("--gusts", action="store_true", help="turbulence on top of the mean wind (rotorpy)")
-    g.add_argument("--lag", type=_finite, default=1.0, metavar="SCALE",
+    g.add_argument("--lag", type=finite, default=1.0, metavar="SCALE",
                    help="scale the autopilot's attitude time constant: an attitude-lag mismatch (rotorpy; default 1)")
     if measurements:
-        g.add_argument("--noise", type=_finite, default=0.0, metavar="SIGMA",
+        g.add_argument("--noise", type=finite, default=0.0, metavar="SIGMA",
                        help="std of the noise on measured positions (m) and velocities (m/s), own and actors' (default 0)")
-        g.add_argument("--latency-ms", type=_finite, default=0.0, metavar="MS",
+        g.add_argument("--latency-ms", type=finite, default=0.0, metavar="MS",
                        help="age of every measurement when the agent gets it, and delay of its inputs (default 0)")
 
 

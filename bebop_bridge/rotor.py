@@ -229,14 +229,6 @@ class RotorpyDrone:
     def state(self) -> np.ndarray:
         return self._x.copy()
 
-    @property
-    def vz(self) -> float:
-        return float(self._s["v"][2])
-
-    @property
-    def wind_now(self) -> np.ndarray:
-        return np.array(self._s["wind"], dtype=float)
-
     # ------------------------------------------------------------------ flight
     def apply(self, u, dt_s: float) -> np.ndarray:
         """Fly input u for dt_s seconds through the autopilot and rotorpy; non-finite inputs hover."""

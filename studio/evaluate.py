@@ -170,7 +170,7 @@ def run_case(family: str, seed: int, out_dir: str | None, *, compiled: bool = Tr
             continue
         t0 = time.perf_counter()
         shot, text = _load(apply_overrides(case.variant(v), overrides), f"{family}/{seed:03d}/{v.name}.toml", compiled)
-        log = run_shot(shot, **_flown_by(mismatch, seed))
+        log = run_shot(shot, mismatch=mismatch, seed=1000 * seed)
         run = {"scores": score_run(shot, log), "wall_s": round(time.perf_counter() - t0, 2)}
         if folder is not None:
             (folder / f"{v.name}.toml").write_text(text, encoding="utf-8")
@@ -181,12 +181,6 @@ def run_case(family: str, seed: int, out_dir: str | None, *, compiled: bool = Tr
         record["runs"][v.name] = run
     record["verdict"] = judge(record)
     return record
-
-
-def _flown_by(mismatch, seed: int) -> dict:
-    if mismatch is None:
-        return {}
-    return {"plant": mismatch.plant, "noise_std": mismatch.noise, "latency_s": mismatch.latency_ms / 1e3, "seed": 1000 * seed}
 
 
 # --------------------------------------------------------------------------- judging

@@ -33,7 +33,6 @@ __all__ = ["Fit", "excitation", "fit_first_order", "fit_drag", "identify", "add_
 DT_S = 0.05
 TILT_AMPLITUDE = 0.12       # rad: steps well inside a Bebop 2's tilt limit
 HOLD_S = (0.3, 1.2)         # each step held this long (uniform)
-FIELDS = ("tau_roll", "tau_pitch", "gain_roll", "gain_pitch", "drag_x", "drag_y")
 
 
 @dataclass(frozen=True)

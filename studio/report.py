@@ -69,7 +69,5 @@ def run_and_report(shot, out: Path, *, mode: str, stream=None, mismatch=None, se
 
     ``mismatch`` (:class:`bebop_bridge.plant.Mismatch`): the plant and the measurements' noise and latency."""
     bar = ProgressBar(f"{mode} {shot.name!r}", shot.ticks)
-    flown = {} if mismatch is None else {"plant": mismatch.plant, "noise_std": mismatch.noise,
-                                         "latency_s": mismatch.latency_ms / 1e3, "seed": seed}
-    log = run_shot(shot, progress=bar, on_compile=compile_notice(), **flown)
+    log = run_shot(shot, progress=bar, on_compile=compile_notice(), mismatch=mismatch, seed=seed)
     return write_report(shot, log, out, stream=stream, mcap_from_log=True)

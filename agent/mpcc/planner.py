@@ -692,13 +692,12 @@ class Planner:
         """The QP iterations of one tick (several warm-up ones on a first plan); ``relax_stages``: the speed
         limit lifted on stages 1..relax_stages (a recovery solve). Returns the last result and the time spent."""
         lbw, ubw, lbg, ubg = prep.bounds
-        if relax_stages:
+        w = prep.w
+        if relax_stages:  # the horizontal velocity of stages 1..relax_stages unbounded (w is stage by stage)
+            ns = self._nw_stage
+            at = [k * ns + i for k in range(1, relax_stages + 1) for i in (model.VX, model.VY)]
             lbw, ubw = lbw.copy(), ubw.copy()
-            Xl, Xu = self._stage_view(lbw)["x"], self._stage_view(ubw)["x"]
-            Xl[1:relax_stages + 1, model.VX:model.VY + 1] = -np.inf
-            Xu[1:relax_stages + 1, model.VX:model.VY + 1] = np.inf
-            lbw, ubw = self._pack(Xl, self._stage_view(lbw)["u"]), self._pack(Xu, self._stage_view(ubw)["u"])
-        w = prep.w if not relax_stages else np.clip(prep.w, lbw, ubw)
+            lbw[at], ubw[at] = -np.inf, np.inf
         own = prep.own
         total_s = 0.0
         res = None
