@@ -8,8 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.estimation import DroneFilter, SubjectFilter
+from agent.codegen import SolverCache
+from agent.delay import MARGIN_QUANTILE, MAX_MARGIN_M, PredictionErrors, RunningQuantiles
+from agent.estimation import DroneEstimator, SubjectFilter
+from agent.mpcc import model
 from agent.mpcc.planner import Neighbour, Plan, Planner, Prepared, SubjectPrediction
+from bebop_bridge.safety import SafetyMonitor
 from protocol.messages import PlanMsg
 
 
@@ -19,6 +23,7 @@ def plan_from_msg(msg: PlanMsg) -> Plan:
         drone=msg.drone, t0=msg.t0, states=msg.states_array(), inputs=msg.inputs_array(),
         theta=np.asarray(msg.theta, dtype=float), radius_m=msg.radius_m, status=msg.status,
         slack_max=msg.slack_max, solve_ms=msg.solve_ms,
+        margin_m=float(np.clip(msg.margin_m, 0.0, MAX_MARGIN_M)) if np.isfinite(msg.margin_m) else MAX_MARGIN_M,
     )
 
 
@@ -43,51 +48,110 @@ def select_neighbours(mode: str, order: list[str], me: str, newest: dict[str, Pl
     return out
 
 
-class DroneBrain:
-    """Estimator (filterpy Kalman filters) -> MPCC for one drone of a shot."""
+FRESHEST_QUANTILE = 0.1
+"""The quantile of the drone state's measured age taken for the link's delay."""
 
-    def __init__(self, shot, name: str, *, solver_kind: str = "rti", on_compile=None):
+
+class DroneBrain:
+    """Estimator -> delay compensation -> MPCC for one drone of a shot.
+
+    Every measurement comes with its age (s). The drone's estimate (:class:`DroneEstimator`)
+    describes the time of its newest measurement; each plan starts at the moment its first
+    input takes effect, ``t + input_delay_s``, from the estimate flown on to then through the
+    inputs already sent, and the subjects are predicted from their measurements' times to the
+    same moments. ``assume_latency_s``: the command link's delay as an operator states it;
+    None takes the measured age of the drone's state (a link as late both ways).
+    """
+
+    def __init__(self, shot, name: str, *, solver_kind: str = "rti", on_compile=None,
+                 assume_latency_s: float | None = None):
         self.shot = shot
         self.name = name
-        from agent.codegen import SolverCache
-
+        self.dt = float(shot.dt)
         self.planner = Planner.for_shot(shot, name, solver_kind=solver_kind,
                                         compiler=SolverCache(shot.solver.cache_dir, on_compile))
         d = self.planner.drone
-        from agent.mpcc import model
-
-        self.filter = DroneFilter(shot.dt, model.hover_state(d.start, d.yaw, d.gimbal_tilt))
+        self.filter = DroneEstimator(shot.dt, model.hover_state(d.start, d.yaw, d.gimbal_tilt),
+                                     model.model_params(shot.vehicle))
         self.subject_filters: dict[str, SubjectFilter] = {}
+        self.subject_t: dict[str, float] = {}
+        self.subject_errors: dict[str, PredictionErrors] = {}
         self.radii = {s.name: tuple(s.radii) for s in shot.subjects}
-        from bebop_bridge.safety import SafetyMonitor
-
         self.safety = SafetyMonitor()
+        self.assume_latency_s = None if assume_latency_s is None else float(assume_latency_s)
+        self.ages = RunningQuantiles()            # the measured age of the drone's state (s)
+        self.tracking = PredictionErrors(shot.dt)  # its plans against where it then was
+        self.margin_m = 0.0
 
-    def observe_subject(self, name: str, position) -> bool:
-        """A motion-capture measurement of a subject; False if unknown or not finite."""
+    # ----- measurements -------------------------------------------------------------
+    def observe_subject(self, name: str, position, t_meas: float | None = None) -> bool:
+        """A motion-capture measurement of a subject (of time ``t_meas``); False if unknown, not finite or not newer."""
         if name not in self.radii:
             return False
         f = self.subject_filters.get(name)
+        p = np.asarray(position, dtype=float).reshape(-1) if position is not None else None
         if f is None:
-            p = np.asarray(position, dtype=float).reshape(-1)
-            if p.shape != (3,) or not np.all(np.isfinite(p)):
+            if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
                 return False
-            self.subject_filters[name] = SubjectFilter(self.shot.dt, p)
+            self.subject_filters[name] = SubjectFilter(self.dt, p)
+            self.subject_t[name] = 0.0 if t_meas is None else float(t_meas)
+            self.subject_errors[name] = PredictionErrors(self.dt)
             return True
+        if t_meas is not None:
+            h = float(t_meas) - self.subject_t[name]
+            if not (h > 1e-9):
+                return False   # no newer than what the filter holds
+            f.predict(h)
+            self.subject_t[name] = float(t_meas)
+            if p is not None and p.shape == (3,) and np.all(np.isfinite(p)):
+                self.subject_errors[name].measured(float(t_meas), p)
         return f.update(position)
 
-    def observe_self(self, x_meas) -> bool:
-        return self.filter.update(x_meas)
+    def observe_self(self, x_meas, t_meas: float | None = None, age_s: float = 0.0) -> bool:
+        """The drone's measured state, of time ``t_meas`` (``age_s`` old when it came)."""
+        if t_meas is None:   # untimed: one tick after the estimate
+            t_meas = (self.filter.t + self.dt) if self.filter.t is not None else 0.0
+        ok = self.filter.update(x_meas, t_meas)
+        if ok:
+            self.ages.add(max(0.0, float(age_s)))
+            self.tracking.measured(float(t_meas), self.filter.x[model.PX:model.PZ + 1])
+        return ok
 
     def predict(self) -> None:
-        """Advance every filter by one tick (call once per tick, after planning)."""
-        self.filter.predict()
-        for f in self.subject_filters.values():
-            f.predict()
+        """Without time stamps: every filter one tick on (the estimator keeps its own time)."""
+        for name, f in self.subject_filters.items():
+            f.predict(self.dt)
+            self.subject_t[name] += self.dt
 
-    def subject_predictions(self) -> list[SubjectPrediction]:
+    # ----- what the delays measure --------------------------------------------------
+    @property
+    def input_delay_s(self) -> float:
+        """How long after it is sent an input takes effect: as assumed, else the drone state's measured age at its
+        freshest (its low quantile: a link that reports less often than the agent plans also hands over reports
+        that waited, and that wait is not the link's delay)."""
+        if self.assume_latency_s is not None:
+            return self.assume_latency_s
+        return self.ages.quantile(FRESHEST_QUANTILE)
+
+    def latency_ms(self) -> dict[str, float]:
+        """The measured age of the drone's state: median and p99, ms."""
+        return {"median": 1e3 * self.ages.median(), "p99": 1e3 * self.ages.quantile(0.99)}
+
+    def _margin(self) -> float:
+        return float(min(MAX_MARGIN_M, self.tracking.errors.quantile(MARGIN_QUANTILE)))
+
+    # ----- planning -----------------------------------------------------------------
+    def subject_predictions(self, t_plan: float | None = None) -> list[SubjectPrediction]:
+        """Each subject's positions at ``t_plan + k dt`` (k = 0..N), from its filter's time on."""
         N = self.shot.horizon
-        return [SubjectPrediction(n, f.predict_positions(N), self.radii[n]) for n, f in self.subject_filters.items()]
+        out = []
+        for n, f in self.subject_filters.items():
+            lead = 0.0 if t_plan is None else max(0.0, t_plan - self.subject_t[n])
+            pos = f.predict_positions(N, self.dt) + lead * f.velocity[None, :]
+            if t_plan is not None:
+                self.subject_errors[n].predicted(t_plan, pos)
+            out.append(SubjectPrediction(n, pos, self.radii[n]))
+        return out
 
     def plan(self, t: float, neighbours: dict[str, Neighbour]) -> Plan:
         """Plan this tick; the bridge's safety policy lands the drone on large collision slack or repeated failures."""
@@ -95,11 +159,21 @@ class DroneBrain:
 
     def prepare(self, t: float) -> Prepared:
         """The planning step up to the other drones' plans (after this tick's observations); see :meth:`finish`."""
-        return self.planner.prepare(t, self.filter.state, self.subject_predictions())
+        t_plan = t + self.input_delay_s
+        x0 = self.filter.state_at(t_plan)
+        planner = self.planner
+        planner.disturbance = self.filter.d.copy()
+        self.margin_m = self._margin()
+        planner.margin_m = self.margin_m
+        planner.subject_margins = {n: float(min(MAX_MARGIN_M, e.errors.quantile(MARGIN_QUANTILE)))
+                                   for n, e in self.subject_errors.items()}
+        return planner.prepare(t_plan, x0, self.subject_predictions(t_plan))
 
     def finish(self, prep: Prepared, neighbours: dict[str, Neighbour]) -> Plan:
         """Finish a prepared step with the other drones' plans: ``finish(prepare(t), nb)`` is ``plan(t, nb)``."""
         plan = self.planner.finish(prep, neighbours)
         if plan.status != "landing" and self.safety.update(plan.slack_near, plan.status == "ok") == "land":
             self.planner.land()
+        self.filter.inputs.add(plan.t0, plan.u0)
+        self.tracking.predicted(plan.t0, plan.positions)
         return plan

@@ -11,7 +11,7 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
-from protocol.messages import FramingCmd, LandCmd, RailCmd
+from protocol.messages import PLAN_MARGIN_MAX_M, FramingCmd, LandCmd, RailCmd
 from protocol.shot import MAX_RAIL_POINTS, rail_outside
 
 __all__ = ["check_command", "check_plan", "apply_command", "command_kind"]
@@ -100,4 +100,6 @@ def check_plan(msg: Any, shot: Any, nx: int, nu: int) -> str | None:
         return f"a plan with radius {msg.radius_m!r} m, the shot gives {msg.drone} {radius!r} m"
     if not (finite([msg.t0]) and finite(msg.states) and finite(msg.inputs) and finite(msg.theta)):
         return "a plan with a value that is not finite"
+    if not (finite([msg.margin_m]) and 0.0 <= msg.margin_m <= PLAN_MARGIN_MAX_M):
+        return f"a plan with a tracking margin of {msg.margin_m!r} m (0 to {PLAN_MARGIN_MAX_M:g} m)"
     return None

@@ -3,9 +3,9 @@
 - :class:`SubjectFilter`: a constant-velocity Kalman filter on a subject's ``[p(3), v(3)]`` from
   position measurements (paper Sec. 3.1); its estimate is extrapolated linearly over the horizon
   to give the planner the subject's predicted positions.
-- :class:`DroneFilter`: the drone's model state (``agent.mpcc.model`` layout) from its measured
-  state: a constant-velocity Kalman filter on ``[px, py, pz, vx, vy, vz]`` measuring position and
-  horizontal velocity; attitude and gimbal angles are passed through from the latest measurement.
+- :class:`DroneEstimator`: the drone's model state (``agent.mpcc.model`` layout) and a slowly
+  varying disturbance from its time-stamped measured state and the inputs it was sent, flown
+  forward through the planner's own model (offset-free estimation and delay compensation).
 
 Both tolerate missed updates (call :meth:`predict` alone) and ignore non-finite measurements,
 counting them in ``.rejected``.
@@ -13,13 +13,16 @@ counting them in ``.rejected``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
-from agent.mpcc.model import NX, PX, PZ, ROLL, VX, VY
+from agent.delay import InputHistory, propagate
+from agent.mpcc.model import NDIST, NMP, NX, PX, PY, PZ, ROLL, VX, VY, YAW
 
-__all__ = ["SubjectFilter", "DroneFilter"]
+__all__ = ["SubjectFilter", "DroneEstimator"]
 
 # initial standard deviation of an unobserved velocity (m/s)
 _SIGMA_V0 = 2.0
@@ -102,47 +105,101 @@ class SubjectFilter(_CVFilter):
         return self.position[None, :] + k * dt * self.velocity[None, :]
 
 
-class DroneFilter(_CVFilter):
-    """The drone's model state from its measured state (position and horizontal velocity filtered)."""
+class DroneEstimator:
+    """The drone's model state and a slowly varying disturbance, from time-stamped measurements and the inputs sent.
 
-    def __init__(self, dt_s: float, x0, sigma_pos: float = 0.01, sigma_vel: float = 0.05, sigma_accel: float = 3.0):
+    Offset-free: between two measurements the estimate is flown forward through the planner's
+    own model (:func:`agent.delay.propagate`) with the inputs in effect (``inputs``, an
+    :class:`~agent.delay.InputHistory` the agent fills as it sends them) and the estimated
+    disturbance ``d = (ax, ay, vz_bias)``; the measured position and horizontal velocity then
+    correct position, velocity and disturbance by a Kalman gain, axis by axis (``[p, v, d]``
+    horizontally, ``[pz, vz_bias]`` vertically; the covariance on the linearised double
+    integrator). The attitude and gimbal angles are taken as measured. A measurement no newer
+    than the estimate (a link that reports the same state again, or out of order) is skipped.
+
+    :meth:`state_at` is the delay compensation: the estimate flown on to any later time.
+    Each fused measurement's innovation (measured minus predicted position) is ``last_innovation_m``.
+    """
+
+    def __init__(self, dt_s: float, x0, mp, *, sigma_pos: float = 0.02, sigma_vel: float = 0.05,
+                 sigma_accel: float = 1.0, sigma_dist: float = 0.5, sigma_climb: float = 0.2,
+                 sigma_climb_bias: float = 0.05, max_dist=(4.0, 4.0, 0.5)) -> None:
+        self.dt_s = _check_dt(dt_s)
         x0 = np.asarray(x0, dtype=float).reshape(-1)
         if x0.shape != (NX,) or not np.all(np.isfinite(x0)):
             raise ValueError(f"x0 must be a finite state of length {NX}")
-        self.sigma_accel = float(sigma_accel)
-        self.kf = KalmanFilter(dim_x=6, dim_z=5)
-        self._set_dt(dt_s)
-        self.kf.H = np.eye(5, 6)  # measures px, py, pz, vx, vy
-        self.kf.R = np.diag([sigma_pos ** 2] * 3 + [sigma_vel ** 2] * 2).astype(float)
-        self.kf.x = np.concatenate([x0[PX:PZ + 1], x0[VX:VY + 1], [0.0]]).reshape(6, 1)
-        self.kf.P = np.diag([sigma_pos ** 2] * 3 + [sigma_vel ** 2] * 2 + [_SIGMA_V0 ** 2]).astype(float)
-        self._angles = x0[ROLL:].copy()
+        self.mp = np.asarray(mp, dtype=float).reshape(NMP)
+        self.x = x0.copy()
+        self.d = np.zeros(NDIST)
+        self.t: float | None = None   # the time the estimate describes (None: no measurement yet)
+        self.inputs = InputHistory()
+        self.R_xy = np.diag([sigma_pos ** 2, sigma_vel ** 2])
+        self.R_z = sigma_pos ** 2
+        self.sigma_accel, self.sigma_dist = float(sigma_accel), float(sigma_dist)
+        self.sigma_climb, self.sigma_climb_bias = float(sigma_climb), float(sigma_climb_bias)
+        self.max_dist = np.asarray(max_dist, dtype=float).reshape(NDIST)
+        self.P_xy = [np.diag([sigma_pos ** 2, sigma_vel ** 2, 1.0]) for _ in range(2)]
+        self.P_z = np.diag([sigma_pos ** 2, 0.1 ** 2])
+        self.last_innovation_m = 0.0
         self.rejected = 0
         self.updates = 0
+        self.skipped = 0
 
-    def update(self, x_meas) -> bool:
-        """Fuse a measured state (NX,); None is a missed update, non-finite is rejected. True if fused."""
+    def update(self, x_meas, t_meas: float) -> bool:
+        """Fuse a measured state (NX,) of time ``t_meas``; None is a missed update, non-finite is rejected. True if fused."""
         if x_meas is None:
             return False
-        x = np.asarray(x_meas, dtype=float).reshape(-1)
-        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+        z = np.asarray(x_meas, dtype=float).reshape(-1)
+        if z.shape != (NX,) or not np.all(np.isfinite(z)) or not math.isfinite(t_meas):
             self.rejected += 1
             return False
-        self.kf.update(np.concatenate([x[PX:PZ + 1], x[VX:VY + 1]]).reshape(5, 1))
-        self._angles = x[ROLL:].copy()
+        if self.t is None:
+            self.x, self.t = z.copy(), float(t_meas)
+            self.updates += 1
+            return True
+        h = float(t_meas) - self.t
+        if h <= 1e-9:
+            self.skipped += 1
+            return False
+        xp = propagate(self.x, self.t, float(t_meas), self.inputs, self.mp, self.d)
+        self.last_innovation_m = float(np.linalg.norm(z[PX:PZ + 1] - xp[PX:PZ + 1]))
+        F = np.array([[1.0, h, 0.5 * h * h], [0.0, 1.0, h], [0.0, 0.0, 1.0]])
+        qa, qd = self.sigma_accel ** 2, self.sigma_dist ** 2
+        Q = np.array([[h ** 3 / 3 * qa, h * h / 2 * qa, 0.0], [h * h / 2 * qa, h * qa, 0.0], [0.0, 0.0, h * qd]])
+        H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+        x = xp.copy()
+        for axis, (ip, iv) in enumerate(((PX, VX), (PY, VY))):
+            P = F @ self.P_xy[axis] @ F.T + Q
+            S = H @ P @ H.T + self.R_xy
+            K = P @ H.T @ np.linalg.inv(S)
+            r = np.array([z[ip] - xp[ip], z[iv] - xp[iv]])
+            dx = K @ r
+            x[ip] += dx[0]
+            x[iv] += dx[1]
+            self.d[axis] += dx[2]
+            self.P_xy[axis] = (np.eye(3) - K @ H) @ P
+        Fz = np.array([[1.0, h], [0.0, 1.0]])
+        Pz = Fz @ self.P_z @ Fz.T + np.diag([h * self.sigma_climb ** 2, h * self.sigma_climb_bias ** 2])
+        Hz = np.array([[1.0, 0.0]])
+        Kz = Pz @ Hz.T / float((Hz @ Pz @ Hz.T)[0, 0] + self.R_z)
+        dz = Kz[:, 0] * (z[PZ] - xp[PZ])
+        x[PZ] += dz[0]
+        self.d[2] += dz[1]
+        self.P_z = (np.eye(2) - Kz @ Hz) @ Pz
+        self.d = np.clip(self.d, -self.max_dist, self.max_dist)
+        x[ROLL:] = z[ROLL:]
+        x[YAW] = xp[YAW] + (z[YAW] - xp[YAW] + math.pi) % (2 * math.pi) - math.pi   # unwrapped onto the estimate's turn
+        self.x, self.t = x, float(t_meas)
         self.updates += 1
         return True
 
-    @property
-    def vz(self) -> float:
-        """Estimated vertical velocity (m/s), not part of the model state."""
-        return float(self.kf.x[5, 0])
+    def state_at(self, t: float) -> np.ndarray:
+        """The estimate flown on to time ``t`` through the inputs in effect (the estimate itself if ``t`` is not later)."""
+        if self.t is None:
+            return self.x.copy()
+        return propagate(self.x, self.t, float(t), self.inputs, self.mp, self.d)
 
     @property
     def state(self) -> np.ndarray:
-        """The estimated state (NX,) in the model's layout."""
-        x = np.empty(NX)
-        x[PX:PZ + 1] = self.kf.x[0:3, 0]
-        x[VX:VY + 1] = self.kf.x[3:5, 0]
-        x[ROLL:] = self._angles
-        return x
+        """The estimated state (NX,) at :attr:`t`, in the model's layout."""
+        return self.x.copy()

@@ -32,6 +32,8 @@ class TurnRecord:
     the tick (sample ``tick + 1``); both None for a real drone. ``u``: the input flown,
     ``u_commanded``: as the solver gave it (before clipping). ``plan``: the planned positions
     (N+1, 3). ``plan_ms``: the whole planning step; ``turn_ms``: token to hand-back (0 in one process).
+    ``age_ms``: how old the drone's measured state was when it came; ``margin_m``: the margin the plan
+    added to the collision radii for the tracking error the drone measured.
     """
 
     drone: str
@@ -58,6 +60,8 @@ class TurnRecord:
     mocap_seen: tuple[str, ...] = ()
     token_at: float = 0.0
     done_at: float = 0.0
+    age_ms: float = 0.0      # the age of the drone's state the tick planned from (NaN: not planned)
+    margin_m: float = 0.0    # the collision margin the plan added for the drone's tracking error
 
 
 @dataclass
@@ -79,6 +83,8 @@ class DroneTrace:
     commanded: list[np.ndarray] = field(default_factory=list)     # T: the first input as planned, before clipping
     qp_converged: list[bool] = field(default_factory=list)        # T: the QP solver met its tolerances
     rails_closed: list[bool] = field(default_factory=list)        # per entry of ``rails``: a loop (default open)
+    age_ms: list[float] = field(default_factory=list)             # T: age of the measured state tick i planned from
+    margin_m: list[float] = field(default_factory=list)           # T: collision margin of the plan of tick i
 
     def start(self, x0: Any, rail: Iterable[Sequence[float]], closed: bool) -> None:
         """The first sample: the state at time 0 and the rail the shot gives the drone."""
@@ -110,6 +116,8 @@ class DroneTrace:
             plan = rec.plan if rec.plan is not None else self.plans[-1]
         self.plans.append(plan)
         self.cost.append(float(rec.cost))
+        self.age_ms.append(float(rec.age_ms))
+        self.margin_m.append(float(rec.margin_m))
         self.states.append(np.asarray(x_next, dtype=float))
 
     def rail_closed(self, k: int) -> bool:

@@ -64,6 +64,7 @@ from agent.mpcc import model
 from agent.records import TurnRecord
 from agent.relay import Prepare, TokenRelay, Turn
 from agent.step import DroneLoop, Observation, Setpoints
+from protocol.cliargs import finite as finite_number
 from protocol.cliargs import percent, positive
 from protocol.keys import COMMAND_VERBS, ShotKeys
 from protocol.messages import (
@@ -103,6 +104,8 @@ log = logging.getLogger(__name__)
 WATCHDOG_S = 0.2
 """No token or tick for this long while flying: hover."""
 HEARTBEAT_S = 0.2
+MAX_ASSUMED_LATENCY_MS = 1000.0
+"""The longest command latency an operator may state (``--assume-latency-ms``)."""
 PREPARE_DELAY_S = 0.0003
 """How long a drone further down the chain lets the holder start before preparing its own step: on two
 cores the process the token wakes should not have to wait for work that can wait."""
@@ -142,6 +145,7 @@ class AgentConfig:
     land_on_exit: bool = False   # stopped (SIGTERM, SIGINT): land the drone first; else it is left hovering
     land_after_s: float = LAND_AFTER_S   # hovering this long without a token or tick: land
     land_below_pct: float | None = None  # the battery below this percentage: land
+    assume_latency_s: float | None = None  # the command latency as stated; None: measured from the state's age
 
 
 @dataclass
@@ -193,7 +197,7 @@ class Agent:
         self.dt = float(shot.dt)
         self.relay = TokenRelay(self.keys.shot, self.order, self.name)
         self.loop: DroneLoop | None = None   # the closed-loop step, once the link is open
-        self._brain = DroneBrain(shot, self.name, on_compile=compile_notice())
+        self._brain = DroneBrain(shot, self.name, on_compile=compile_notice(), assume_latency_s=cfg.assume_latency_s)
         self.x0 = model.hover_state(self.drone.start, self.drone.yaw, self.drone.gimbal_tilt)
         self.incarnation = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
         self.counters = _Counters()
@@ -232,8 +236,12 @@ class Agent:
         return self.relay.handed
 
     def _health_counters(self) -> dict[str, int]:
-        """The counters every health message carries: the agent's own and its token relay's."""
-        return {**self.counters.as_dict(), "stale_tokens": self.relay.stale, "duplicate_tokens": self.relay.duplicates}
+        """The counters every health message carries: the agent's own, its token relay's, and what the delays measure
+        (the drone state's age, ms, median and p99; the collision margin for the tracking error, mm)."""
+        lat = self.brain.latency_ms()
+        return {**self.counters.as_dict(), "stale_tokens": self.relay.stale, "duplicate_tokens": self.relay.duplicates,
+                "latency_ms_median": round(lat["median"]), "latency_ms_p99": round(lat["p99"]),
+                "margin_mm": round(1e3 * self.brain.margin_m)}
 
     # ------------------------------------------------------------------ link
     def _open_link(self, x0) -> Any:
@@ -521,7 +529,8 @@ class Agent:
             return self._observed
         seen = self._gather(t, plans=False, scene=scene)
         self._apply_position_fix()
-        self._observed = self.loop.observe(tick, {s: m.position for s, m in seen.items()})
+        self._observed = self.loop.observe(tick, {s: m.position for s, m in seen.items()},
+                                           {s: max(0.0, t - m.t) for s, m in seen.items()})
         return self._observed
 
     def _prepare(self, tick: int, t: float, scene: bool) -> None:
@@ -771,6 +780,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="land when the drone's battery is below PCT percent (default: no floor)")
     parser.add_argument("--land-on-exit", action="store_true",
                         help="stopped by SIGTERM or SIGINT: land the drone first (default: leave it hovering)")
+    parser.add_argument("--assume-latency-ms", type=finite_number, default=None, metavar="MS",
+                        help="the command link's latency, where the link's state has no time stamps to measure it by "
+                             f"(0-{MAX_ASSUMED_LATENCY_MS:g}; default: the measured age of the drone's state)")
     add_zenoh_arguments(parser)
 
 
@@ -783,9 +795,13 @@ def config_from_args(args: argparse.Namespace, shot) -> AgentConfig:
         raise ValueError(f"--drone: unknown drone {args.drone!r} (the shot has {', '.join(names)})")
     parse_link_uri(args.link)  # LinkUriError (a ValueError) with one line
     zcfg = config_from_flags(args, default_identity=args.drone)
+    assume = getattr(args, "assume_latency_ms", None)
+    if assume is not None and not (0 <= assume <= MAX_ASSUMED_LATENCY_MS):
+        raise ValueError(f"--assume-latency-ms: milliseconds from 0 to {MAX_ASSUMED_LATENCY_MS:g}, got {assume:g}")
     return AgentConfig(shot=shot, drone=args.drone, zenoh=zcfg, link_uri=args.link, resume=not args.no_resume,
                        land_on_exit=bool(args.land_on_exit), land_after_s=float(args.land_after),
-                       land_below_pct=args.land_below)
+                       land_below_pct=args.land_below,
+                       assume_latency_s=None if assume is None else assume / 1e3)
 
 
 def main(cfg: AgentConfig) -> int:

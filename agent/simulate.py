@@ -43,6 +43,10 @@ class MotionCapture:
         self.latency_s = float(latency_s)
         self._rng = np.random.default_rng(seed)
 
+    def ages(self) -> dict:
+        """How old each measurement is when it arrives (s): the motion capture's time stamps."""
+        return {s.name: self.latency_s for s in self.subjects}
+
     def __call__(self, t: float) -> dict:
         seen = max(0.0, t - self.latency_s)
         out = {}
@@ -68,7 +72,8 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
         link = FakeLink(shot.vehicle, dt_s=dt, x0=model.hover_state(d.start, d.yaw, d.gimbal_tilt),
                         noise_std=noise_std, latency_s=latency_s, seed=seed + i, plant=plant)
         link.connect()
-        loops[d.name] = DroneLoop(shot, d.name, link, solver_kind=solver_kind, on_compile=on_compile)
+        loops[d.name] = DroneLoop(shot, d.name, link, solver_kind=solver_kind, on_compile=on_compile,
+                                  assume_latency_s=mismatch.assume_latency_s)
     measure = MotionCapture(shot.subjects, noise_std=noise_std, latency_s=latency_s, seed=seed + 104729)
     log_ = ShotLog(shot.name, dt)
     log_.plant = mismatch.metrics()
@@ -96,13 +101,14 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
                         log.warning("event at %.2f s: %s refused the %s command: %s", ev.at, ev.drone, verb, reason)
                 next_event += 1
             mocap = measure(t)
+            ages = {name: min(age, t) for name, age in measure.ages().items()}
             t_round = time.perf_counter()
             turns = {}
             for name in order:
                 lp = loops[name]
                 nb = select_neighbours(shot.options.coordination, order, name, newest,
                                        mutual_visibility=shot.options.mutual_visibility)
-                obs, plan, plan_ms = lp.step(i, t, mocap, nb)
+                obs, plan, plan_ms = lp.step(i, t, mocap, nb, ages)
                 lp.fly(plan)
                 newest[name] = plan
                 turns[name] = (obs, plan, plan_ms, lp.setpoints(), lp.cost(obs, plan))

@@ -6,12 +6,12 @@ link it was given. Both call the same methods in the same order, so ``skyrail si
 ``skyrail demo`` make the same decisions by construction:
 
 1. :meth:`DroneLoop.observe`: this tick's subject measurements (in the shot's order) and the
-   link's state into the filters (predicted on to this tick first if ticks went by without a turn);
+   link's state into the filters, each at its time stamp (this tick less its age);
 2. :meth:`DroneLoop.prepare`: every planning step but the other drones' plans;
 3. :meth:`DroneLoop.finish`: the others' newest plans in, the plan out (the landing policy may land);
 4. :meth:`DroneLoop.fly`: the first input to the link;
 5. :meth:`DroneLoop.advance`: a lockstep link simulated to the end of the tick (a real one flies on);
-6. :meth:`DroneLoop.predict`: the filters one tick on;
+6. :meth:`DroneLoop.predict`: the tick done (the filters keep their measurements' times);
 7. :meth:`DroneLoop.record`: the tick as a :class:`~agent.records.TurnRecord` for the report.
 
 Operator edits go through :meth:`DroneLoop.apply` (checked, then applied, between two steps).
@@ -31,10 +31,7 @@ from agent.edits import apply_command, check_command, command_kind
 from agent.mpcc.planner import Neighbour, Plan, Prepared
 from agent.records import FramingSetpoint, TurnRecord
 
-__all__ = ["DroneLoop", "Observation", "Setpoints", "MAX_CATCH_UP_TICKS"]
-
-MAX_CATCH_UP_TICKS = 40
-"""At most this many ticks of filter prediction to catch up with the shot clock after ticks without a turn."""
+__all__ = ["DroneLoop", "Observation", "Setpoints"]
 
 
 def _vec3(p: Any) -> tuple[float, float, float]:
@@ -71,18 +68,18 @@ class DroneLoop:
     """One drone's brain (filters and MPCC) flying through a :class:`~bebop_bridge.link.DroneLink` (see the module docstring)."""
 
     def __init__(self, shot: Any, name: str, link: Any, *, brain: DroneBrain | None = None, solver_kind: str = "rti",
-                 on_compile: Any = None) -> None:
+                 on_compile: Any = None, assume_latency_s: float | None = None) -> None:
         self.shot = shot
         self.name = name
         self.link = link
         self.dt = float(shot.dt)
         self.brain = brain if brain is not None else DroneBrain(shot, name, solver_kind=solver_kind,
-                                                                on_compile=on_compile)
+                                                                on_compile=on_compile, assume_latency_s=assume_latency_s)
         self.subjects = [s.name for s in shot.subjects]
         self.volume = shot.flight_volume()   # where an operator's rail may go
         drone = shot.drone(name)
         self.rail_points: tuple[tuple[float, float, float], ...] = tuple(_vec3(p) for p in drone.rail)
-        self.filter_tick: int | None = None   # the tick the filters are predicted to
+        self.filter_tick: int | None = None   # the newest tick observed
         self.twin_tick: int | None = None     # the tick a lockstep link has been simulated to
 
     @property
@@ -104,22 +101,21 @@ class DroneLoop:
         return None
 
     # ------------------------------------------------------------------ the step
-    def observe(self, tick: int, seen: Mapping[str, Any]) -> Observation:
-        """This tick's measurements into the filters: the subjects in `seen` (name -> position), then the link's state."""
+    def observe(self, tick: int, seen: Mapping[str, Any], ages: Mapping[str, float] | None = None) -> Observation:
+        """This tick's measurements into the filters: the subjects in `seen` (name -> position, ``ages[name]`` s
+        old), then the link's state, each at its own time stamp on the shot clock."""
         brain = self.brain
-        if self.filter_tick is not None and tick > self.filter_tick:
-            # ticks went by without a turn (a late round in real time, or this drone was skipped):
-            # keep the filters on the shot clock, as a drone planning every tick predicts them
-            for _ in range(min(tick - self.filter_tick, MAX_CATCH_UP_TICKS)):
-                brain.predict()
-            self.filter_tick = tick
+        t = tick * self.dt
+        ages = ages or {}
+        self.filter_tick = tick
         for s in self.subjects:   # the shot's order, whatever order the measurements came in
             p = seen.get(s)
             if p is not None:
-                brain.observe_subject(s, p)
+                brain.observe_subject(s, p, t - max(0.0, float(ages.get(s, 0.0))))
         ls = self.link.state()
         x_true = self.link.true_state()
-        brain.observe_self(ls.x)
+        age = ls.age_s
+        brain.observe_self(ls.x, t - age, age)
         return Observation(tick, dict(seen), ls, None if x_true is None else np.asarray(x_true, dtype=float))
 
     def prepare(self, t: float) -> Prepared:
@@ -156,8 +152,7 @@ class DroneLoop:
         return None if x is None else np.asarray(x, dtype=float)
 
     def predict(self, tick: int) -> None:
-        """The filters one tick on, to ``tick + 1``."""
-        self.brain.predict()
+        """Done with ``tick``: the filters keep their own time (each measurement's), so nothing is predicted here."""
         self.filter_tick = tick + 1
 
     def record(self, obs: Observation, t: float, plan: Plan, setpoints: Setpoints, *, x_next: Any, plan_ms: float,
@@ -172,12 +167,13 @@ class DroneLoop:
             cost=float(cost), framing=setpoints.framing, rail_version=setpoints.rail_version, rail=setpoints.rail,
             rail_closed=setpoints.rail_closed, qp_converged=bool(plan.qp_converged), plan=plan.positions.copy(),
             turn_ms=float(turn_ms), neighbour_ticks=dict(neighbour_ticks or {}), mocap_seen=tuple(sorted(obs.seen)),
-            token_at=float(token_at), done_at=float(done_at))
+            token_at=float(token_at), done_at=float(done_at), age_ms=1e3 * float(obs.link_state.age_s),
+            margin_m=float(plan.margin_m))
 
-    def step(self, tick: int, t: float, seen: Mapping[str, Any],
-             neighbours: Mapping[str, Neighbour]) -> tuple[Observation, Plan, float]:
+    def step(self, tick: int, t: float, seen: Mapping[str, Any], neighbours: Mapping[str, Neighbour],
+             ages: Mapping[str, float] | None = None) -> tuple[Observation, Plan, float]:
         """Observe, prepare and finish in one go (no other drone plans in between); the plan and what the record needs."""
-        obs = self.observe(tick, seen)
+        obs = self.observe(tick, seen, ages)
         t0 = time.perf_counter()
         plan = self.finish(self.prepare(t), neighbours)
         return obs, plan, (time.perf_counter() - t0) * 1e3

@@ -247,6 +247,12 @@ class DroneTelemetry:
         self._calibrate_z = False
 
     # ------------------------------------------------------------------ outputs
+    def reported_at(self, now_s: float) -> float:
+        """The time of the newest speed report (or of a position fix since), ``now_s`` before the first or on the ground."""
+        if self._t_speed is None or self.flying_state == "landed":
+            return now_s
+        return min(self._t_speed, now_s)
+
     def estimate(self, now_s: float) -> np.ndarray:
         """The state estimate at ``now_s``: the position extrapolated (at most 0.3 s) from the last fixes with the last velocity."""
         x = self._x.copy()
@@ -732,13 +738,17 @@ class BebopLink(DroneLink):
             self._watchdog.feed(u, time.monotonic())
 
     def state(self) -> LinkState:
+        """The drone's state as of its newest speed report (``t_meas``: when that came; the agent flies it on from
+        there through the inputs it sent), or now on the ground."""
         now = time.monotonic()
         with self._cond:
             tel = self._telemetry
             s = self._settings()
+            t_ref = tel.reported_at(now)
             return LinkState(
                 t=now - self._t0,
-                x=tel.estimate(now),
+                x=tel.estimate(t_ref),
+                t_meas=t_ref - self._t0,
                 flying_state=tel.flying_state,
                 battery_percent=tel.battery_percent,
                 link_ok=self._connected and self._link_ok,

@@ -6,8 +6,10 @@ TCP for the discovery handshake, UDP for commands and events.
 integrates :class:`bebop_bridge.flight.FlightSim` from PCMD percents mapped back through
 :func:`bebop_bridge.mapping.pcmd_to_inputs` (so a BebopLink flying it makes a real round trip),
 hovers when PCMD stops, and emits what a Bebop 2 emits: flying states, settings with
-current/min/max, battery and alerts (acked, buffer 126), attitude/speed/altitude (10 Hz) and
-camera orientation (5 Hz) on buffer 127, pings every second. :class:`BebopEmulator` is its
+current/min/max, battery and alerts (acked, buffer 126), attitude/speed/altitude and camera
+orientation on buffer 127 (as a Bebop 2 sends them: at most 5 Hz, and only what changed),
+pings every second. ``latency_ms`` makes it as late as a drone over WiFi: the commands it
+receives act that much later, and the state it reports is that old. :class:`BebopEmulator` is its
 socket shell (threads; port 0 = ephemeral), and ``add_arguments``/``run`` are
 ``skyrail bebop-emulator``.
 """
@@ -50,11 +52,11 @@ from bebop_bridge.mapping import (
     world_to_ned_attitude,
     world_to_ned_velocity,
 )
-from bebop_bridge.plant import PLANT_URI_OPTIONS, PlantSpec, plant_from_options
+from bebop_bridge.plant import MAX_LATENCY_MS, PLANT_URI_OPTIONS, PlantSpec, plant_from_options
 from bebop_bridge.plant import add_arguments as plant_arguments
 from bebop_bridge.plant import from_args as plant_from_args
 from bebop_bridge.session import ArsdkEndpoint
-from protocol.cliargs import port, positive
+from protocol.cliargs import finite, port, positive
 from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
 
 __all__ = ["EmulatorCore", "BebopEmulator", "EmulatedBebopLink", "open_emulated_link", "add_arguments", "run"]
@@ -99,8 +101,9 @@ class EmulatorCore:
         geofence: Geofence = DEFAULT_GEOFENCE,
         seed: int = 0,
         noise_std: float = 0.0,
-        telemetry_hz: float = 10.0,
+        telemetry_hz: float = 5.0,
         camera_hz: float = 5.0,
+        latency_ms: float = 0.0,
         ping_period_s: float = 1.0,
         pcmd_hold_s: float = PCMD_HOLD_S,
         physics_dt_s: float = 0.01,
@@ -117,6 +120,12 @@ class EmulatorCore:
             vehicle = Vehicle()
         if not (telemetry_hz > 0 and camera_hz > 0 and ping_period_s > 0 and physics_dt_s > 0):
             raise ValueError("rates and periods must be positive")
+        if not (math.isfinite(latency_ms) and 0 <= latency_ms <= MAX_LATENCY_MS):
+            raise ValueError(f"latency_ms: from 0 to {MAX_LATENCY_MS:g}, got {latency_ms!r}")
+        self.latency_s = float(latency_ms) / 1e3
+        self._late_commands: deque[tuple[float, Frame]] = deque()   # (when it acts, the command) with a latency
+        self._past: deque[tuple[float, np.ndarray, float]] = deque()   # (t, measured state, vz): what is reported late
+        self._sent: dict[type, Event] = {}   # the newest telemetry event of each kind sent (on change only)
         self.base_vehicle = vehicle
         self.settings = settings or settings_from_vehicle(vehicle)
         self.geofence = geofence   # reported with the settings; not enforced on the simulated flight
@@ -191,6 +200,8 @@ class EmulatorCore:
         self._pcmd_t = -math.inf
         self._cam_t = -math.inf
         self._reported_fs = self.flight.flying_state  # the AllStates dump reports it
+        self._sent.clear()
+        self._late_commands.clear()
         self._next_ping = now_s + self.ping_period_s
         self._next_telemetry = now_s
         self._next_camera = now_s
@@ -210,7 +221,10 @@ class EmulatorCore:
                 self._controller_lost = False
         out = list(r.replies)
         for f in r.data:
-            out += self._command(f, now_s)
+            if self.latency_s > 0:
+                self._late_commands.append((now_s + self.latency_s, f))
+            else:
+                out += self._command(f, now_s)
         return out
 
     def _command(self, frame: Frame, now_s: float) -> list[Frame]:
@@ -301,9 +315,21 @@ class EmulatorCore:
             arsdk.WifiSignalChanged(-40),
         )
 
+    def _changed(self, events: tuple[Event, ...]) -> list[Event]:
+        """Of periodic events, those whose values differ from the last of their kind sent (a Bebop reports on change)."""
+        out = []
+        for e in events:
+            if self._sent.get(type(e)) != e:
+                self._sent[type(e)] = e
+                out.append(e)
+        return out
+
     def _telemetry_events(self) -> tuple[Event, ...]:
-        x = self.flight.measure()
-        vn, ve, vd = world_to_ned_velocity(x[model.VX], x[model.VY], self.flight.vz, self.north_yaw_rad)
+        if self.latency_s > 0 and self._past:
+            _, x, vz = self._past[0]   # the drone as it was latency_s ago
+        else:
+            x, vz = self.flight.measure(), self.flight.vz
+        vn, ve, vd = world_to_ned_velocity(x[model.VX], x[model.VY], vz, self.north_yaw_rad)
         roll, pitch, yaw = world_to_ned_attitude(x[model.ROLL], x[model.PITCH], x[model.YAW], self.north_yaw_rad)
         return (
             arsdk.AttitudeChanged(roll, pitch, yaw),
@@ -330,9 +356,15 @@ class EmulatorCore:
             h = min(self.physics_dt_s, now_s - self._t)
             self._step(self._t, h)
             self._t += h
+            if self.latency_s > 0:
+                self._past.append((self._t, self.flight.measure(), self.flight.vz))
+                while len(self._past) > 1 and self._past[1][0] <= self._t - self.latency_s:
+                    self._past.popleft()
+        out: list[Frame] = []
+        while self._late_commands and self._late_commands[0][0] <= now_s + 1e-9:
+            out += self._command(self._late_commands.popleft()[1], now_s)
         if not self._session:
             return []
-        out: list[Frame] = []
         if self.flight.flying_state != self._reported_fs:
             # fresh attitude/speed/altitude first, so the state change never comes with stale telemetry
             self._reported_fs = self.flight.flying_state
@@ -349,10 +381,10 @@ class EmulatorCore:
                 self._reported_alert = alert
                 out.append(self._event(arsdk.AlertStateChanged(alert), now_s))
         if now_s >= self._next_telemetry:
-            out += [self._event(e, now_s) for e in self._telemetry_events()]
+            out += [self._event(e, now_s) for e in self._changed(self._telemetry_events())]
             self._next_telemetry = max(self._next_telemetry + self.telemetry_period_s, now_s)
         if now_s >= self._next_camera:
-            out += [self._event(e, now_s) for e in self._camera_events()]
+            out += [self._event(e, now_s) for e in self._changed(self._camera_events())]
             self._next_camera = max(self._next_camera + self.camera_period_s, now_s)
         if now_s >= self._next_ping:
             out.append(self.endpoint.ping(now_s))
@@ -618,7 +650,7 @@ class BebopEmulator:
 
 # ------------------------------------------------------------------------------ agent-facing helper
 
-_EMULATOR_KWARGS = frozenset({"telemetry_hz", "camera_hz", "seed", "noise_std", "takeoff_height_m", "settings",
+_EMULATOR_KWARGS = frozenset({"telemetry_hz", "camera_hz", "latency_ms", "seed", "noise_std", "takeoff_height_m", "settings",
                               "ping_period_s", "pcmd_hold_s", "physics_dt_s", "battery_percent", "ground_z",
                               "geofence", "plant"})
 
@@ -674,6 +706,7 @@ register_driver(LinkDriver(
     scheme="bebop-emulator",
     options={
         "telemetry_hz": ("telemetry_hz", opt_float(positive=True)),
+        "latency_ms": ("latency_ms", opt_float(minimum=0.0)),
         "seed": ("seed", opt_int(0, 2**32 - 1)),
         "noise": ("noise_std", opt_float(minimum=0.0)),
         "takeoff_height": ("takeoff_height_m", opt_float(positive=True)),
@@ -708,7 +741,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start", type=_vec3, default=(0.0, 0.0, 0.0), metavar="X,Y,Z",
                         help="start position in the planner's world, m (above the ground: starts hovering)")
     parser.add_argument("--yaw", type=float, default=0.0, help="start yaw in the planner's world, rad (CCW from +x)")
-    parser.add_argument("--telemetry-hz", type=positive, default=10.0, help="attitude/speed/altitude rate (default 10)")
+    parser.add_argument("--telemetry-hz", type=positive, default=5.0,
+                        help="the most often attitude/speed/altitude are sent, each only when it changed (default 5, "
+                             "a Bebop 2's rate)")
+    parser.add_argument("--latency-ms", type=finite, default=0.0, metavar="MS",
+                        help=f"commands act MS later and the state is reported MS old (0-{MAX_LATENCY_MS:g}; default 0)")
     parser.add_argument("--noise", type=float, default=0.0, help="std of the noise on reported speeds, m/s")
     parser.add_argument("--seed", type=int, default=0, help="noise seed")
     plant_arguments(parser, measurements=False)
@@ -719,6 +756,9 @@ def run(args: argparse.Namespace) -> int:
     if not math.isfinite(args.yaw) or not (math.isfinite(args.noise) and args.noise >= 0):
         print("skyrail bebop-emulator: --yaw must be finite and --noise >= 0", file=sys.stderr)
         return EXIT_BAD_INPUT
+    if not 0 <= args.latency_ms <= MAX_LATENCY_MS:
+        print(f"skyrail bebop-emulator: --latency-ms must be from 0 to {MAX_LATENCY_MS:g}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         plant = plant_from_args(args).plant
     except ValueError as exc:
@@ -726,7 +766,8 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_BAD_INPUT
     x0 = model.hover_state(args.start, args.yaw)
     emu = BebopEmulator(None, x0, host=args.host, port=args.port, c2d_port=args.c2d_port,
-                        telemetry_hz=args.telemetry_hz, noise_std=args.noise, seed=args.seed, plant=plant)
+                        telemetry_hz=args.telemetry_hz, noise_std=args.noise, seed=args.seed, plant=plant,
+                        latency_ms=args.latency_ms)
     try:
         emu.start()
     except OSError as exc:

@@ -202,6 +202,7 @@ class FakeLink(DroneLink):
                 link_ok=self._connected,
                 settings=self._settings_dict,
                 inputs_stale=self._watchdog.stale(self._t),
+                t_meas=t_meas,
             )
 
     def true_state(self) -> np.ndarray:

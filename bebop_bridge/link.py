@@ -78,7 +78,9 @@ class LinkState:
     None until reported; ``link_ok``: False before connection, after close and on link loss;
     ``settings``: ``name -> Setting(current, min, max)`` (see :meth:`DroneSettings.as_dict`);
     ``alert``: the drone's alert state name (``"none"`` normally); ``inputs_stale``: the
-    watchdog is hovering the drone because no input arrived recently.
+    watchdog is hovering the drone because no input arrived recently; ``t_meas``: the link time
+    that ``x`` describes (a measurement's time stamp: ``t - t_meas`` is its age), None when the
+    link cannot tell (then ``x`` is taken as of ``t``).
     """
 
     t: float
@@ -89,6 +91,7 @@ class LinkState:
     settings: Mapping[str, Setting] = field(default_factory=dict)
     alert: str = "none"
     inputs_stale: bool = False
+    t_meas: float | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x", _freeze(self.x))
@@ -102,6 +105,11 @@ class LinkState:
     @property
     def position(self) -> np.ndarray:
         return self.x[model.PX:model.PZ + 1]
+
+    @property
+    def age_s(self) -> float:
+        """How old ``x`` is (s): 0 when the link gives no time stamp."""
+        return 0.0 if self.t_meas is None else max(0.0, self.t - self.t_meas)
 
 
 class DroneLink(abc.ABC):

@@ -127,20 +127,34 @@ def make_plant(spec: PlantSpec, x0, vehicle, *, noise_std: float = 0.0, seed: in
 @dataclass(frozen=True)
 class Mismatch:
     """A plant and what spoils the agents' measurements: ``noise`` (std of positions, m, and velocities, m/s,
-    the drones' own and the actors') and ``latency_ms`` (their age when they arrive)."""
+    the drones' own and the actors') and ``latency_ms`` (their age when they arrive, and the delay of the inputs).
+
+    ``assume_latency_ms``: the command latency the agents are told (an operator's statement where the
+    link has no time stamps); None, the default: each agent measures it from its measurements' ages."""
 
     plant: PlantSpec = PlantSpec()
     noise: float = 0.0
     latency_ms: float = 0.0
+    assume_latency_ms: float | None = None
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.noise) and 0 <= self.noise <= MAX_NOISE):
             raise ValueError(f"noise: a standard deviation from 0 to {MAX_NOISE:g}, got {self.noise!r}")
         if not (math.isfinite(self.latency_ms) and 0 <= self.latency_ms <= MAX_LATENCY_MS):
             raise ValueError(f"latency: milliseconds from 0 to {MAX_LATENCY_MS:g}, got {self.latency_ms!r}")
+        a = self.assume_latency_ms
+        if a is not None and not (math.isfinite(a) and 0 <= a <= MAX_LATENCY_MS):
+            raise ValueError(f"assumed latency: milliseconds from 0 to {MAX_LATENCY_MS:g}, got {a!r}")
+
+    @property
+    def assume_latency_s(self) -> float | None:
+        return None if self.assume_latency_ms is None else self.assume_latency_ms / 1e3
 
     def metrics(self) -> dict:
-        return self.plant.metrics(noise=self.noise, latency_ms=self.latency_ms)
+        out = self.plant.metrics(noise=self.noise, latency_ms=self.latency_ms)
+        if self.assume_latency_ms is not None:
+            out["assume_latency_ms"] = float(self.assume_latency_ms)
+        return out
 
     def link_query(self) -> str:
         """The ``fake://`` options that fly this (empty for the ideal twin without noise or latency)."""
@@ -180,9 +194,13 @@ def add_arguments(parser: argparse.ArgumentParser, *, measurements: bool = True)
                        help="std of the noise on measured positions (m) and velocities (m/s), own and actors' (default 0)")
         g.add_argument("--latency-ms", type=finite, default=0.0, metavar="MS",
                        help="age of every measurement when the agent gets it, and delay of its inputs (default 0)")
+        g.add_argument("--assume-latency-ms", type=finite, default=None, metavar="MS",
+                       help="tell the agents the command latency instead of letting them measure it from the "
+                            "measurements' ages (default: measured)")
 
 
 def from_args(args: argparse.Namespace) -> Mismatch:
     """The :class:`Mismatch` the flags of :func:`add_arguments` ask for; ValueError saying which flag is wrong."""
     plant = PlantSpec(args.plant, wind_mps=args.wind, wind_dir_deg=args.wind_dir, gusts=bool(args.gusts), lag=args.lag)
-    return Mismatch(plant, noise=getattr(args, "noise", 0.0), latency_ms=getattr(args, "latency_ms", 0.0))
+    return Mismatch(plant, noise=getattr(args, "noise", 0.0), latency_ms=getattr(args, "latency_ms", 0.0),
+                    assume_latency_ms=getattr(args, "assume_latency_ms", None))

@@ -70,6 +70,8 @@ SCHEMA_VERSION = 1
 """The schema version this build writes."""
 
 SUPPORTED_VERSIONS = frozenset({1})
+PLAN_MARGIN_MAX_M = 0.3
+"""The largest tracking margin a plan may carry (m); a plan with more is refused (see ``agent.edits.check_plan``)."""
 """The schema versions this build reads; any other ``v`` is dropped and counted."""
 
 Vec3 = tuple[float, float, float]
@@ -105,7 +107,9 @@ class PlanMsg(_Message, tag="plan", kw_only=True):
     ``states`` is (n+1) x nx, ``inputs`` is n x nu, ``theta`` (rail progress, m) is n+1.
     The state order is the vehicle model's ``[px, py, pz, vx, vy, roll, pitch, yaw, tilt, pan]``
     (nx = 10), the input order ``[vz, roll_cmd, pitch_cmd, yaw_rate, tilt_rate, pan_rate]``
-    (nu = 6). ``t0`` is the time (s, shot clock) of ``states[0]``, ``dt`` the step (s).
+    (nu = 6). ``t0`` is the time (s, shot clock) of ``states[0]`` (the moment its first input takes
+effect at the drone), ``dt`` the step (s); ``margin_m`` what the drone adds to its collision
+radius for its measured tracking error (those who plan against it add it as well).
     A PlanMsg whose lists do not match its shape raises ValueError when built, and is dropped
     when decoded. About 2 KB for n = 20.
     """
@@ -124,6 +128,7 @@ class PlanMsg(_Message, tag="plan", kw_only=True):
     status: str = "ok"
     slack_max: float = 0.0
     solve_ms: float = 0.0
+    margin_m: float = 0.0   # what the drone adds to its radius for its measured tracking error (neighbours add it too)
 
     def __post_init__(self) -> None:
         if self.n < 1 or self.nx < 1 or self.nu < 1:
@@ -149,6 +154,7 @@ class PlanMsg(_Message, tag="plan", kw_only=True):
             states=states.ravel().tolist(), inputs=inputs.ravel().tolist(), theta=theta.tolist(),
             radius_m=float(plan.radius_m), status=str(plan.status),
             slack_max=float(plan.slack_max), solve_ms=float(plan.solve_ms),
+            margin_m=float(getattr(plan, "margin_m", 0.0)),
         )
 
     def states_array(self):

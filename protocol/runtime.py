@@ -113,6 +113,8 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
     u_commanded: list[float] | None = None   # the first input before clipping (None: as ``u``)
     qp_converged: bool = True
     rail_closed: bool = False
+    age_ms: float = 0.0      # how old the drone's measured state was when the turn planned from it
+    margin_m: float = 0.0    # the collision margin the plan added for the drone's tracking error
 
     @classmethod
     def from_record(cls, rec: Any, incarnation: str) -> TraceMsg:
@@ -130,7 +132,8 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
                      for f in rec.framing],
             rail_version=int(rec.rail_version), rail=[tuple(map(float, p)) for p in rec.rail],
             neighbour_ticks=dict(rec.neighbour_ticks), mocap_seen=list(rec.mocap_seen),
-            u_commanded=vec(rec.u_commanded), qp_converged=bool(rec.qp_converged), rail_closed=bool(rec.rail_closed))
+            u_commanded=vec(rec.u_commanded), qp_converged=bool(rec.qp_converged), rail_closed=bool(rec.rail_closed),
+            age_ms=float(rec.age_ms), margin_m=float(rec.margin_m))
 
 
 class CommandEventMsg(_Ext, tag="command", kw_only=True):

@@ -124,6 +124,20 @@ def cmd_eval(args) -> int:
         _compare_plants(*args.compare)
         return 0
     mismatch = _mismatch(args)
+    if args.sweep:
+        from studio.sweep import conditions, parse_sweep
+        from studio.sweep import main as sweep_main
+
+        if args.baseline:
+            raise BadInput("--sweep: not with --baseline (the sweep's first condition is its reference)")
+        try:
+            axes = parse_sweep(args.sweep)
+            conditions(mismatch, axes)   # a value out of range is said before the run
+        except ValueError as exc:
+            raise BadInput(str(exc)) from None
+        sweep_main(families=args.families, seeds=list(args.seeds), jobs=args.jobs, out=Path(args.out), base=mismatch,
+                   axes=axes, compiled=not args.uncompiled, overrides=args.set)
+        return 0
     if args.baseline:
         _eval_json(args.baseline)   # a wrong baseline is said before the run, not after it
     eval_main(families=args.families, seeds=list(args.seeds), jobs=args.jobs, out=Path(args.out),
@@ -148,9 +162,9 @@ def cmd_demo(args) -> int:
     from studio.launcher import main as demo_main
 
     mismatch = _mismatch(args)
-    if args.bebop_emulators and (mismatch.noise or mismatch.latency_ms):
-        raise BadInput("--noise and --latency-ms: not with --bebop-emulators (the emulated drones take --plant, --wind, "
-                       "--gusts and --lag)")
+    if args.bebop_emulators and mismatch.latency_ms and mismatch.assume_latency_ms is None:
+        print("skyrail demo: --bebop-emulators --latency-ms: a Bebop's reports carry no time stamp, so the agents "
+              "cannot measure that latency; state it with --assume-latency-ms as on a real drone", flush=True)
     shot = resolve_shot(args.shot)
     link, realtime = "fake://", args.realtime
     if args.bebop_emulators:
@@ -171,6 +185,8 @@ def cmd_demo(args) -> int:
         realtime = True
     cfg = DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime, link=link,
                      plant=mismatch.metrics(), secure=args.secure,
+                     agent_args=[] if mismatch.assume_latency_ms is None
+                     else ["--assume-latency-ms", f"{mismatch.assume_latency_ms:g}"],
                      director_port=(args.director_port or free_port()) if args.director else None)
     return demo_main(cfg)
 
@@ -274,6 +290,10 @@ def build_parser() -> argparse.ArgumentParser:
                          "framing, contour (compare.json)")
     ev.add_argument("--compare", nargs=2, default=None, metavar=("BASE", "OTHER"),
                     help="fly nothing: hold OTHER/eval.json against BASE/eval.json and print the comparison")
+    ev.add_argument("--sweep", nargs="+", default=None, metavar="KEY=V1,V2",
+                    help="fly the cases under every combination of the values (keys: latency ms, wind m/s, noise m, "
+                         "assume ms or none) and print, per condition, the safe runs, framed cameras and cameras on "
+                         "contour (against the first condition); writes sweep.json and sweep.png")
     ev.add_argument("--uncompiled", action="store_true",
                     help="CasADi's own function evaluation instead of compiled C (no gcc, no compile step; slower)")
     ev.set_defaults(func=cmd_eval)

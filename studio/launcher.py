@@ -353,7 +353,7 @@ def _record_of(tm):
         framing=tuple(FramingSetpoint(s, (sx, sy), dist, w) for s, sx, sy, dist, w in tm.framing),
         rail_version=tm.rail_version, rail=tuple(tuple(map(float, p)) for p in tm.rail), rail_closed=tm.rail_closed,
         qp_converged=tm.qp_converged, turn_ms=tm.turn_ms, neighbour_ticks=dict(tm.neighbour_ticks),
-        mocap_seen=tuple(tm.mocap_seen), token_at=tm.token_at, done_at=tm.done_at)
+        mocap_seen=tuple(tm.mocap_seen), token_at=tm.token_at, done_at=tm.done_at, age_ms=tm.age_ms, margin_m=tm.margin_m)
 
 
 def _skipped(drone: str, tick: int, trace, framing):
@@ -366,7 +366,7 @@ def _skipped(drone: str, tick: int, trace, framing):
     return TurnRecord(drone=drone, tick=tick, t=0.0, x_meas=x, x_true=x, x_next=x, u=zero, u_commanded=zero,
                       status="skipped", slack_max=0.0, solve_ms=math.nan, plan_ms=math.nan, cost=0.0,
                       framing=tuple(framing), rail_version=-1, rail=tuple(map(tuple, trace.rails[-1])),
-                      rail_closed=trace.rail_closed(len(trace.rails) - 1))
+                      rail_closed=trace.rail_closed(len(trace.rails) - 1), age_ms=math.nan, margin_m=math.nan)
 
 
 # --------------------------------------------------------------------------- the run
@@ -388,6 +388,7 @@ class DemoConfig:
     secure: bool = False
     """Mutual TLS: certificates made in ``OUT/certs``, every process on its own identity, the router enforcing the ACL."""
     director_port: int | None = None   # also run `skyrail director` on the shot, serving on this port
+    agent_args: list[str] = field(default_factory=list)   # more flags for every agent (e.g. --assume-latency-ms)
 
 
 @dataclass
@@ -466,7 +467,8 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
             col = Collector(shot, bridge, plans=cfg.report and cfg.pictures)
             cluster.start("scene", ["scene", "--shot", cfg.shot_arg])
             for name in order:
-                cluster.start(f"agent-{name}", ["agent", "--drone", name, "--shot", cfg.shot_arg, "--link", cfg.link])
+                cluster.start(f"agent-{name}", ["agent", "--drone", name, "--shot", cfg.shot_arg, "--link", cfg.link,
+                                                *cfg.agent_args])
             end = time.monotonic() + START_TIMEOUT_S
             while not (col.alive >= set(order) and col.scene_alive):
                 await asyncio.sleep(0.05)

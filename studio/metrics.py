@@ -326,6 +326,17 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
         "qp_not_converged": int(sum(1 for d in drones for ok in d.qp_converged if not ok)),
     }
 
+    # --- what the delays were and what the drones added for them
+    latency: dict[str, dict[str, float | None]] = {}
+    margin: dict[str, dict[str, float | None]] = {}
+    for d in drones:
+        ages = np.asarray([a for a in d.age_ms if math.isfinite(a)], dtype=float)
+        latency[d.name] = {"median": _num(np.median(ages)) if ages.size else None,
+                           "p99": _num(np.percentile(ages, 99)) if ages.size else None}
+        margins = np.asarray([m for m in d.margin_m if math.isfinite(m)], dtype=float)
+        margin[d.name] = {"median": _num(np.median(margins)) if margins.size else None,
+                          "max": _num(np.max(margins)) if margins.size else None}
+
     return {
         "shot": log.shot_name or getattr(shot, "name", ""),
         "ticks": int(log.ticks),
@@ -338,6 +349,8 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
         "rails": rails,
         "visibility": {"other_drone_in_view_fraction": visible_fraction},
         "timing": timing,
+        "latency_ms": latency,
+        "margin_m": margin,
     }
 
 

@@ -171,14 +171,41 @@ def test_pcmd_hold_then_hover() -> None:
 
 
 def test_event_rates_and_pings() -> None:
+    """As a Bebop 2: telemetry at most 5 Hz and only what changed (a drone at rest says it once), pings every second."""
     c = Controller(EmulatorCore(VEHICLE))
     c.run(2.0)
     counts = Counter(type(e).__name__ for e in c.events())
-    assert 18 <= counts["AttitudeChanged"] <= 22  # 10 Hz
-    assert 18 <= counts["SpeedChanged"] <= 22
-    assert 8 <= counts["CameraOrientationV2"] <= 12  # 5 Hz
+    assert counts["AttitudeChanged"] == counts["SpeedChanged"] == counts["CameraOrientationV2"] == 1
     pings = [f for f in c.out if f.buffer_id == BufferId.PING]
     assert len(pings) == 2 and all(len(p.payload) == 8 for p in pings)
+    # flying forward, everything changes: 5 Hz
+    c = Controller(EmulatorCore(VEHICLE, model.hover_state((0.0, 0.0, 2.0))))
+    c.run(2.0, pcmd_msg(pitch=30))
+    counts = Counter(type(e).__name__ for e in c.events())
+    assert 9 <= counts["AttitudeChanged"] <= 11
+    assert 9 <= counts["SpeedChanged"] <= 11
+    assert counts["CameraOrientationV2"] == 1   # the gimbal did not move
+
+
+def test_latency_delays_commands_and_ages_the_reported_state() -> None:
+    """``latency_ms``: a command acts that much later, and what is reported is the drone as it was that long ago."""
+    late = EmulatorCore(VEHICLE, model.hover_state((0.0, 0.0, 2.0)), telemetry_hz=50, latency_ms=100)
+    c = Controller(late)
+    c.run(0.08, pcmd_msg(pitch=100))
+    assert np.all(late.applied == 0)               # not yet
+    c.run(0.05, pcmd_msg(pitch=100))
+    assert late.applied[model.U_PITCH] > 0         # from 100 ms on
+    c.run(0.6, pcmd_msg(pitch=100))
+    speeds = c.events(arsdk.SpeedChanged)
+    true_vx = late.true_state[model.VX]
+    assert speeds[-1].speed_x < true_vx - 0.05     # accelerating: the report lags behind
+    # the same drone without latency reports what it flies
+    prompt = EmulatorCore(VEHICLE, model.hover_state((0.0, 0.0, 2.0)), telemetry_hz=50)
+    c = Controller(prompt)
+    c.run(0.73, pcmd_msg(pitch=100))
+    assert c.events(arsdk.SpeedChanged)[-1].speed_x == pytest.approx(prompt.true_state[model.VX], abs=0.03)
+    with pytest.raises(ValueError, match="latency"):
+        EmulatorCore(VEHICLE, latency_ms=-1)
 
 
 def test_unacked_events_are_retried_five_times() -> None:

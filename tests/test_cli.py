@@ -9,7 +9,7 @@ import sys
 import pytest
 
 CONTRACT_KEYS = {"shot", "ticks", "dt", "drones", "safety", "plant", "smoothness", "framing", "rails", "visibility",
-                 "timing"}
+                 "timing", "latency_ms", "margin_m"}
 
 
 def skyrail(*args, timeout=600):

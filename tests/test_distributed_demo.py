@@ -185,3 +185,25 @@ def test_demo_with_bebop_emulators_on_rotorpy_in_wind_keeps_the_safety_figures(t
     assert s["min_subject_clearance"] >= 1.0 and s["min_drone_separation_m"] >= 0.8
     assert s["input_bound_violations"] == 0 and s["slack_max"] <= 0.05
     assert "applied rail command" in (out / "logs" / "agent-cam1.log").read_text()
+
+
+def test_demo_with_bebop_emulators_at_a_bebops_timing_and_100ms_latency_stays_safe(tmp_path):
+    """Emulated Bebops as late as a real one over WiFi: telemetry at 5 Hz on change, commands acting and the state
+    reported 100 ms late (no time stamps: the operator states the latency). The agents plan from their model flown
+    on over the delay, and the shot stays safe."""
+    path = write_shot(tmp_path / "shot.toml", short_shot(4.0, events=False))
+    out = tmp_path / "o"
+    r = skyrail("demo", str(path), "--out", str(out), "--bebop-emulators", "--latency-ms", "100",
+                "--assume-latency-ms", "100")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "bebop-emulator://?latency_ms=100 links" in r.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["plant"]["latency_ms"] == 100.0 and m["plant"]["assume_latency_ms"] == 100.0
+    s = m["safety"]
+    assert m["ticks"] == 80 and m["timing"]["solver_failures"] == 0
+    assert s["min_subject_clearance"] >= 1.0 and s["min_drone_separation_m"] >= 0.8
+    assert s["input_bound_violations"] == 0 and s["slack_max"] <= 0.05
+    for d in m["drones"]:
+        # the reports come at 5 Hz: the state planned from is up to 200 ms old at a 20 Hz tick
+        assert 20.0 <= m["latency_ms"][d]["median"] <= 200.0
+        assert m["framing"][d]["p90_px"] < 120.0

@@ -1,12 +1,13 @@
-"""The subject and drone Kalman filters of agent.estimation."""
+"""The subject filter and the drone estimator of agent.estimation."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from agent.estimation import DroneFilter, SubjectFilter
-from agent.mpcc.model import NX, PAN, PITCH, PX, PY, PZ, ROLL, TILT, VX, VY, YAW
+from agent.estimation import DroneEstimator, SubjectFilter
+from agent.mpcc import dynamics, model
+from agent.mpcc.model import NU, NX, PAN, PITCH, PX, PY, PZ, ROLL, TILT, U_VZ, U_YAW_RATE, VX, VY, YAW
 
 DT = 0.05
 
@@ -81,68 +82,156 @@ def test_subject_rejects_bad_measurement(bad):
     assert f.update([1.0, 1.0, 1.0])
 
 
-def _drone_states(n, v=(0.8, -0.4), vz=0.2):
-    """Exact states of a drone flying at constant velocity with fixed attitude and gimbal."""
-    xs = []
-    for k in range(n):
-        x = np.zeros(NX)
-        x[PX:PZ + 1] = [1.0 + k * DT * v[0], 2.0 + k * DT * v[1], 1.5 + k * DT * vz]
-        x[VX], x[VY] = v
-        x[ROLL], x[PITCH], x[YAW], x[TILT], x[PAN] = 0.01 * k, -0.02, 0.3 + 0.01 * k, -0.2, 0.05
-        xs.append(x)
-    return xs
+# a drone with the default vehicle's model parameters (drag 0.25/0.3 1/s)
+MP = np.array([0.2, 0.2, 1.0, 1.0, 0.25, 0.3])
 
 
-def test_drone_filter_exact_measurements():
-    xs = _drone_states(12)
-    f = DroneFilter(DT, xs[0])
-    assert np.allclose(f.state, xs[0])
-    for x in xs[1:]:
-        f.predict()
-        f.update(x)
-    assert f.state.shape == (NX,)
-    assert np.allclose(f.state, xs[-1], atol=1e-3)
-    assert f.vz == pytest.approx(0.2, abs=0.05)
+def _hover_input(vz=0.0, yaw_rate=0.0):
+    u = np.zeros(NU)
+    u[U_VZ], u[U_YAW_RATE] = vz, yaw_rate
+    return u
 
 
-def test_drone_filter_converges_from_a_wrong_start():
-    xs = _drone_states(30)
-    x0 = xs[0].copy()
-    x0[PX] += 0.05
-    x0[VY] += 0.2
-    f = DroneFilter(DT, x0)
-    for x in xs[1:]:
-        f.predict()
-        f.update(x)
-    assert np.allclose(f.state, xs[-1], atol=1e-3)
+def _fly(x, u, seconds, dist=None, h=0.01):
+    """The planner's own model flown on finely: the true drone of these tests."""
+    for _ in range(int(round(seconds / h))):
+        x = dynamics.step(x, u, MP, h, dist)
+    return np.asarray(x, dtype=float).reshape(NX)
 
 
-def test_drone_filter_angles_from_latest_measurement_and_missed_update():
-    xs = _drone_states(6)
-    f = DroneFilter(DT, xs[0])
-    for x in xs[1:]:
-        f.predict()
-        f.update(x)
-    f.predict()  # missed update: position coasts, angles stay at the last measurement
+def _start(v=(0.8, -0.4)):
+    x = model.hover_state((1.0, 2.0, 1.5), yaw=0.0, tilt=-0.2)
+    x[VX], x[VY] = v
+    return x
+
+
+def test_first_measurement_is_taken_as_it_is():
+    x = _start()
+    f = DroneEstimator(DT, model.hover_state((0, 0, 1)), MP)
+    assert f.t is None
+    assert f.update(x, 0.3)
+    assert f.t == 0.3
+    assert np.array_equal(f.state, x)
+    assert np.array_equal(f.d, np.zeros(3))
+
+
+def test_state_at_matches_the_closed_form_over_a_delay():
+    """Level, yaw 0, hover input with a climb rate and a yaw rate: vx decays as exp(-c t)."""
+    x0 = _start()
+    f = DroneEstimator(DT, x0, MP)
+    f.update(x0, 1.0)
+    f.inputs.add(1.0, _hover_input(vz=0.3, yaw_rate=0.0))
+    for delay in (0.05, 0.1, 0.2, 0.35):
+        s = f.state_at(1.0 + delay)
+        cx, cy = MP[4], MP[5]
+        assert s[PX] == pytest.approx(1.0 + 0.8 * (1 - np.exp(-cx * delay)) / cx, abs=1e-5)
+        assert s[PY] == pytest.approx(2.0 - 0.4 * (1 - np.exp(-cy * delay)) / cy, abs=1e-5)
+        assert s[VX] == pytest.approx(0.8 * np.exp(-cx * delay), abs=1e-5)
+        assert s[PZ] == pytest.approx(1.5 + 0.3 * delay, abs=1e-9)
+    assert np.array_equal(f.state, x0)          # the estimate itself is not moved
+    assert np.array_equal(f.state_at(0.9), x0)  # nor flown backwards
+
+
+def test_state_at_follows_the_inputs_in_effect_piece_by_piece():
+    x0 = model.hover_state((0.0, 0.0, 1.0))
+    f = DroneEstimator(DT, x0, MP)
+    f.update(x0, 0.0)
+    u1 = _hover_input(vz=0.5)
+    u2 = _hover_input(vz=-0.2, yaw_rate=0.4)
+    f.inputs.add(0.02, u1)
+    f.inputs.add(0.12, u2)
+    s = f.state_at(0.3)
+    assert s[PZ] == pytest.approx(1.0 + 0.5 * 0.10 - 0.2 * 0.18, abs=1e-9)
+    assert s[YAW] == pytest.approx(0.4 * 0.18, abs=1e-9)
+
+
+def test_exact_measurements_of_the_model_keep_it_exact():
+    x = _start()
+    u = _hover_input(vz=0.2, yaw_rate=0.1)
+    f = DroneEstimator(DT, x, MP)
+    f.update(x, 0.0)
+    f.inputs.add(0.0, u)
+    for k in range(1, 40):
+        x = _fly(x, u, DT)
+        assert f.update(x, k * DT)
+    assert np.allclose(f.state, x, atol=1e-3)
+    assert np.all(np.abs(f.d) < 0.05)
+    assert f.last_innovation_m < 1e-3
+
+
+@pytest.mark.parametrize("wind", [(1.2, 0.0, 0.0), (-0.8, 0.6, 0.15)])
+def test_disturbance_converges_on_a_steady_push(wind):
+    """A steady acceleration (wind) and climb bias the model does not know: the estimator finds them."""
+    wind = np.asarray(wind)
+    x = model.hover_state((0.0, 0.0, 2.0))
+    u = _hover_input()
+    f = DroneEstimator(DT, x, MP)
+    f.update(x, 0.0)
+    f.inputs.add(0.0, u)
+    for k in range(1, 200):   # 10 s
+        x = _fly(x, u, DT, dist=wind)
+        f.update(x, k * DT)
+    assert np.allclose(f.d, wind, atol=0.05)
+    # and so predicts where the pushed drone will be 0.2 s on
+    truth = _fly(x, u, 0.2, dist=wind)
+    assert np.linalg.norm(f.state_at(f.t + 0.2)[PX:PZ + 1] - truth[PX:PZ + 1]) < 0.01
+
+
+def test_converges_from_a_wrong_start_and_under_noise():
+    rng = np.random.default_rng(3)
+    x = _start()
+    u = _hover_input(vz=0.1)
+    x0 = x.copy()
+    x0[PX] += 0.3
+    x0[VY] += 0.5
+    f = DroneEstimator(DT, x0, MP)
+    f.inputs.add(0.0, u)
+    f.update(x0, 0.0)
+    errs = []
+    for k in range(1, 120):
+        x = _fly(x, u, DT)
+        z = x.copy()
+        z[PX:PZ + 1] += rng.normal(0, 0.02, 3)
+        z[VX:VY + 1] += rng.normal(0, 0.05, 2)
+        f.update(z, k * DT)
+        errs.append(np.linalg.norm(f.state[PX:PZ + 1] - x[PX:PZ + 1]))
+    assert np.mean(errs[-40:]) < 0.025
+    assert np.all(np.abs(f.d) < 0.6)
+
+
+def test_angles_are_measured_and_yaw_unwrapped():
+    x = _start()
+    x[YAW] = np.pi - 0.01
+    f = DroneEstimator(DT, x, MP)
+    f.update(x, 0.0)
+    z = x.copy()
+    z[YAW] = -np.pi + 0.01          # the same heading, wrapped
+    z[ROLL], z[PITCH], z[TILT], z[PAN] = 0.02, -0.03, -0.3, 0.1
+    f.update(z, DT)
     s = f.state
-    assert np.allclose(s[ROLL:], xs[-1][ROLL:])
-    assert s[PX] == pytest.approx(xs[-1][PX] + DT * 0.8, abs=1e-3)
-    assert s[PY] == pytest.approx(xs[-1][PY] - DT * 0.4, abs=1e-3)
+    assert s[YAW] == pytest.approx(np.pi + 0.01, abs=1e-9)
+    assert np.array_equal(s[[ROLL, PITCH, TILT, PAN]], z[[ROLL, PITCH, TILT, PAN]])
 
 
-def test_drone_filter_rejects_non_finite():
-    xs = _drone_states(3)
-    f = DroneFilter(DT, xs[0])
-    f.predict()
-    f.update(xs[1])
-    s = f.state
-    bad = xs[2].copy()
+def test_stale_bad_and_missing_measurements_change_nothing():
+    x = _start()
+    f = DroneEstimator(DT, x, MP)
+    f.update(x, 1.0)
+    s, t = f.state, f.t
+    assert not f.update(x + 0.1, 1.0)     # the same time again
+    assert not f.update(x + 0.1, 0.5)     # older
+    assert f.skipped == 2
+    bad = x.copy()
     bad[YAW] = np.nan
-    assert not f.update(bad)
-    assert not f.update(np.zeros(NX - 1))
-    assert f.rejected == 2
-    assert np.array_equal(f.state, s)
-    assert np.all(np.isfinite(f.state))
+    assert not f.update(bad, 2.0)
+    assert not f.update(np.zeros(NX - 1), 2.0)
+    assert not f.update(x, float("nan"))
+    assert not f.update(None, 2.0)
+    assert f.rejected == 3
+    assert np.array_equal(f.state, s) and f.t == t
+    # a non-finite input is flown as hover
+    f.inputs.add(1.0, np.full(NU, np.nan))
+    assert np.all(np.isfinite(f.state_at(1.3)))
 
 
 def test_bad_construction():
@@ -151,4 +240,6 @@ def test_bad_construction():
     with pytest.raises(ValueError):
         SubjectFilter(DT, [np.nan, 0.0, 0.0])
     with pytest.raises(ValueError):
-        DroneFilter(DT, np.zeros(3))
+        DroneEstimator(DT, np.zeros(3), MP)
+    with pytest.raises(ValueError):
+        DroneEstimator(-1.0, np.zeros(NX), MP)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+from types import SimpleNamespace
 
 import msgspec
 import numpy as np
@@ -121,16 +122,37 @@ def test_plan_conversion_from_and_to_planner_plan():
 
     rng = np.random.default_rng(1)
     plan = Plan(drone="cam1", t0=1.25, states=rng.normal(size=(N + 1, 10)), inputs=rng.normal(size=(N, 6)),
-                theta=np.linspace(0.0, 2.0, N + 1), radius_m=0.4, status="slack", slack_max=0.2, solve_ms=3.0)
+                theta=np.linspace(0.0, 2.0, N + 1), radius_m=0.4, status="slack", slack_max=0.2, solve_ms=3.0,
+                margin_m=0.07)
     msg = PlanMsg.from_plan(plan, tick=25, dt=0.05)
+    assert msg.margin_m == 0.07
     assert (msg.n, msg.nx, msg.nu, msg.tick, msg.dt) == (N, 10, 6, 25, 0.05)
     back = plan_from_msg(decode(encode(msg), PlanMsg, "k", DecodeStats()))
     assert isinstance(back, Plan)
     np.testing.assert_array_equal(back.states, plan.states)  # float64 on the wire: bit-exact
     np.testing.assert_array_equal(back.inputs, plan.inputs)
     np.testing.assert_array_equal(back.theta, plan.theta)
-    assert (back.drone, back.t0, back.radius_m, back.status, back.slack_max, back.solve_ms) == \
-        (plan.drone, plan.t0, plan.radius_m, plan.status, plan.slack_max, plan.solve_ms)
+    assert (back.drone, back.t0, back.radius_m, back.status, back.slack_max, back.solve_ms, back.margin_m) == \
+        (plan.drone, plan.t0, plan.radius_m, plan.status, plan.slack_max, plan.solve_ms, plan.margin_m)
+
+
+def test_a_plans_tracking_margin_is_checked_and_bounded():
+    """A neighbour's margin widens the gap kept to it: an insane one is refused by the check, and one that got
+    through anyway is read as at most the bound (never negative, never NaN)."""
+    from agent.core import plan_from_msg
+    from agent.delay import MAX_MARGIN_M
+    from agent.edits import check_plan
+    from agent.mpcc.planner import Plan
+
+    plan = Plan(drone="cam1", t0=0.0, states=np.zeros((N + 1, 10)), inputs=np.zeros((N, 6)), theta=np.zeros(N + 1),
+                radius_m=0.4, status="ok", slack_max=0.0, solve_ms=1.0)
+    shot = SimpleNamespace(drones=[SimpleNamespace(name="cam1", radius=0.4)], horizon=N)
+    old = decode(encode(PlanMsg.from_plan(plan, tick=0, dt=0.05)), PlanMsg, "k", DecodeStats())
+    assert old.margin_m == 0.0 and check_plan(old, shot, 10, 6) is None   # a plan from an agent that does not measure one
+    for bad, read in ((-0.1, 0.0), (5.0, MAX_MARGIN_M), (float("nan"), MAX_MARGIN_M)):
+        msg = msgspec.structs.replace(old, margin_m=bad)
+        assert "tracking margin" in (check_plan(msg, shot, 10, 6) or "")
+        assert plan_from_msg(msg).margin_m == read
 
 
 def test_numpy_values_encode():

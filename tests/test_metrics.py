@@ -72,7 +72,7 @@ def test_contract_keys_and_json_safe(tmp_path):
     shot = make_shot()
     m = compute_metrics(shot, make_log([make_trace("cam1", still((0.0, 0.0, 1.0)))]))
     assert list(m) == ["shot", "ticks", "dt", "drones", "safety", "plant", "smoothness", "framing", "rails",
-                       "visibility", "timing"]
+                       "visibility", "timing", "latency_ms", "margin_m"]
     assert list(m["safety"]) == ["min_subject_clearance", "min_obstacle_clearance", "min_drone_separation_m",
                                  "slack_max", "input_bound_violations", "state_bound_violations"]
     assert m["plant"] == {"name": "ideal", "noise": 0.0, "latency_ms": 0.0}
@@ -88,8 +88,22 @@ def test_contract_keys_and_json_safe(tmp_path):
     assert m["visibility"]["other_drone_in_view_fraction"] == 0.0
     assert m["timing"]["round_ms"] == {"median": 2.0, "p90": 2.0, "p99": 2.0, "max": 2.0}
     assert m["timing"]["solve_ms"]["max"] == 4.0 and m["timing"]["solve_ms"]["median"] == 2.5
+    # a trace without the figures (an old log) reports none
+    assert m["latency_ms"] == {"cam1": {"median": None, "p99": None}}
+    assert m["margin_m"] == {"cam1": {"median": None, "max": None}}
     path = write_metrics(tmp_path / "out" / "metrics.json", m)
     assert json.loads(path.read_text()) == m
+
+
+def test_latency_and_margin_per_drone_skip_ticks_not_planned():
+    shot = make_shot()
+    tr = make_trace("cam1", still((0.0, 0.0, 1.0)))
+    tr.age_ms = [100.0, 120.0, float("nan"), 80.0]
+    tr.margin_m = [0.05, 0.2, float("nan"), 0.1]
+    m = compute_metrics(shot, make_log([tr]))
+    assert m["latency_ms"]["cam1"]["median"] == pytest.approx(100.0)
+    assert m["latency_ms"]["cam1"]["p99"] == pytest.approx(np.percentile([100.0, 120.0, 80.0], 99))
+    assert m["margin_m"]["cam1"] == {"median": pytest.approx(0.1), "max": pytest.approx(0.2)}
 
 
 def test_subject_clearance_exact():

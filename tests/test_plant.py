@@ -162,6 +162,12 @@ def test_mismatch_says_what_flew_it_and_round_trips_through_a_link_uri():
     assert Mismatch().metrics() == {"name": "ideal", "noise": 0.0, "latency_ms": 0.0}
     with pytest.raises(ValueError, match="latency"):
         Mismatch(latency_ms=-5)
+    # an assumed latency is said in the report; a wrong one refused
+    assert Mismatch(latency_ms=100.0, assume_latency_ms=150.0).metrics()["assume_latency_ms"] == 150.0
+    assert Mismatch(assume_latency_ms=50.0).assume_latency_s == pytest.approx(0.05)
+    for bad in (-1.0, float("nan"), 5000.0):
+        with pytest.raises(ValueError, match="assumed latency"):
+            Mismatch(assume_latency_ms=bad)
 
 
 def test_a_shot_flown_by_rotorpy_in_wind_stays_safe_and_reports_its_plant(tmp_path):
@@ -173,6 +179,10 @@ def test_a_shot_flown_by_rotorpy_in_wind_stays_safe_and_reports_its_plant(tmp_pa
     m = json.loads((out / "metrics.json").read_text())
     assert m["plant"]["name"] == "rotorpy" and m["plant"]["wind_mps"] == 3.0 and m["plant"]["gusts"] is True
     assert m["plant"]["noise"] == 0.01 and m["plant"]["latency_ms"] == 50.0
+    # the agents measured the latency from their state's time stamps, and sized a margin from their tracking
+    for d in m["drones"]:
+        assert 40.0 <= m["latency_ms"][d]["median"] <= 60.0
+        assert 0.0 < m["margin_m"][d]["max"] <= 0.3
     s = m["safety"]
     assert s["min_subject_clearance"] >= 1.0 and s["min_drone_separation_m"] >= 0.8
     assert s["state_bound_violations"] == 0

@@ -91,3 +91,38 @@ def test_an_operators_rail_stays_in_the_flight_volume(shot):
     assert "at most 1000 points" in lp.apply(many)
     assert lp.setpoints().rail_version == 0
     lp.link.close()
+
+
+def _fly_ticks(lp, shot, ticks, start, shove=None, rng=None):
+    """``ticks`` closed-loop turns from tick ``start``; ``shove`` (m): each tick the true drone is pushed that far in a
+    random horizontal direction (a plant worse than the model: what it cannot predict)."""
+    order = [d.name for d in shot.drones]
+    margins = []
+    for k in range(start, start + ticks):
+        t = k * shot.dt
+        lp.observe(k, {s.name: s.position(t) for s in shot.subjects})
+        plan = lp.finish(lp.prepare(t), select_neighbours("consensus", order, lp.name, {}))
+        lp.fly(plan)
+        lp.advance(k)
+        lp.predict(k)
+        if shove:
+            a = rng.uniform(0, 2 * np.pi)
+            lp.link.flight.twin.x[model.PX:model.PY + 1] += shove * np.array([np.cos(a), np.sin(a)])
+        margins.append(plan.margin_m)
+    return margins
+
+
+def test_the_margin_grows_with_a_worse_plant_and_shrinks_back(shot):
+    """The collision margin is the measured tracking error's quantile: about nothing on the planner's own model,
+    grown while the drone is pushed about, and back once the pushing stops; always within its bound."""
+    from agent.delay import MAX_MARGIN_M
+
+    lp = _loop(shot)
+    rng = np.random.default_rng(7)
+    calm = _fly_ticks(lp, shot, 40, 0)
+    pushed = _fly_ticks(lp, shot, 100, 40, shove=0.1, rng=rng)
+    after = _fly_ticks(lp, shot, 120, 140)
+    assert max(calm[5:]) < 0.01
+    assert pushed[-1] > 0.04 and max(pushed) <= MAX_MARGIN_M
+    assert after[-1] < 0.01
+    lp.link.close()

@@ -24,6 +24,8 @@ import numpy as np
 NX = 10
 NU = 6
 NMP = 6
+NDIST = 3
+"""The disturbance the estimator finds and the planner carries: world-frame ``(ax, ay)`` m/s^2 and a climb-rate bias m/s."""
 GRAVITY = 9.81
 
 # state indices

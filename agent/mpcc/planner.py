@@ -64,6 +64,7 @@ class Plan:
     u0_commanded: np.ndarray | None = None   # the first input as the solver gave it, before clipping
     qp_converged: bool = True
     slack_near: float = 0.0                  # the largest collision slack of the first NEAR_STAGES stages
+    margin_m: float = 0.0                    # what the drone adds to its radius for its measured tracking error
 
     @property
     def positions(self) -> np.ndarray:
@@ -319,6 +320,11 @@ class Planner:
         self._bounds_for: int | None = None   # rail version the cached bounds were built for
         self._bounds_template: tuple = ()
         self._last_stage0: np.ndarray | None = None
+        # what the agent's estimator measured (set before each prepare): the disturbance the model carries over
+        # the horizon, and the margins for this drone's tracking error and for each subject's prediction error
+        self.disturbance = np.zeros(model.NDIST)
+        self.margin_m = 0.0
+        self.subject_margins: dict[str, float] = {}
 
     # ----- operator edits -------------------------------------------------------------
     def set_rail(self, points, closed: bool = False) -> None:
@@ -418,7 +424,8 @@ class Planner:
             pred = by_name.get(name)
             if pred is not None:
                 P[:, L[f"subject{i}.pos"]] = pred.positions[: N + 1]
-                P[:, L[f"subject{i}.radii"]] = pred.radii
+                P[:, L[f"subject{i}.radii"]] = (np.asarray(pred.radii, dtype=float) + self.margin_m
+                                                + self.subject_margins.get(name, 0.0))
                 P[:, L[f"subject{i}.active"]] = 1.0
             else:  # not seen yet: no constraint, no framing
                 P[:, L[f"subject{i}.radii"]] = 1.0
@@ -432,7 +439,7 @@ class Planner:
                 P[:, L[f"framing{i}.distance"]] = 1.0
         for i, ob in enumerate(self.config.obstacles):
             P[:, L[f"obstacle{i}.center"]] = ob.center
-            P[:, L[f"obstacle{i}.radii"]] = ob.radii
+            P[:, L[f"obstacle{i}.radii"]] = np.asarray(ob.radii, dtype=float) + self.margin_m
             P[:, L[f"obstacle{i}.active"]] = 1.0
         tangent = s1 / np.maximum(np.linalg.norm(s1, axis=1, keepdims=True), 1e-9)
         return _OwnParams(P, s0, s1, s2, theta_bar, tangent)
@@ -450,12 +457,16 @@ class Planner:
                 P[:, L[f"neighbour{j}.pos"]] = (1e3 * (j + 1), 1e3, 1e3)
                 P[:, L[f"neighbour{j}.radius"]] = 0.1
                 continue
-            offset = int(round((t - nb.plan.t0) / self.dt))
+            exact = (t - nb.plan.t0) / self.dt
+            offset = int(round(exact))
             idx = np.clip(np.arange(N + 1) + offset, 0, len(nb.plan.states) - 1)
             P[:, L[f"neighbour{j}.pos"]] = nb.plan.positions[idx]
             P[:, L[f"neighbour{j}.heading"]] = nb.plan.headings[idx][:, None]
             P[:, L[f"neighbour{j}.tilt"]] = nb.plan.tilts[idx][:, None]
             radius_j = nb.plan.radius_m * (1.0 if nb.reciprocal else 1.0 + UNYIELDING_MARGIN)
+            # both drones' tracking margins, and the relative speed over what rounding the plans' times leaves
+            v_rel = np.hypot(*(x_guess[0, model.VX:model.VY + 1] - nb.plan.states[idx[0], model.VX:model.VY + 1]))
+            radius_j += self.margin_m + nb.plan.margin_m + v_rel * abs(exact - offset) * self.dt
             P[:, L[f"neighbour{j}.radius"]] = radius_j
             P[:, L[f"neighbour{j}.collide"]] = 1.0 if nb.collide else 0.0
             engaged = np.zeros(N + 1)
@@ -480,7 +491,8 @@ class Planner:
             if P[0, L.index(f"subject{i}.active")] > 0:
                 s0 = detour(s0, tangent, P[:, L[f"subject{i}.pos"]], P[0, L[f"subject{i}.radii"]], clearance)
         for ob in self.config.obstacles:
-            s0 = detour(s0, tangent, np.broadcast_to(np.asarray(ob.center, dtype=float), s0.shape), ob.radii, clearance)
+            s0 = detour(s0, tangent, np.broadcast_to(np.asarray(ob.center, dtype=float), s0.shape),
+                        np.asarray(ob.radii, dtype=float) + self.margin_m, clearance)
         # flying round an obstacle or an actor on the rail comes first: the drone may be seen meanwhile (a camera
         # held back in front of a pillar by another's picture would stop its move)
         rounding = np.clip(np.linalg.norm(s0 - before, axis=1) / DETOUR_ENGAGED_M, 0.0, 1.0)
@@ -617,6 +629,7 @@ class Planner:
         # skipped in real time): start from hover; a plan a few ticks old is moved on by as many
         k = 1 if self.prev is None else max(1, int(round((t - self.prev.t0) / self.dt)))
         first = self._w is None or self.prev is None or k > MAX_WARM_SHIFT
+        self._globals[GLOBAL["disturbance"]] = self.disturbance
         u_prev = np.clip(self.u_applied, self.lbu, self.ubu)
         w0 = self._initial_guess(np.concatenate([x_m, [0.0], u_prev])) if first else self._shifted(self._w, k)
         W0 = self._stage_view(w0)
@@ -681,7 +694,7 @@ class Planner:
                     self.drone.radius, "landing" if self.descending else "ok", float(slack.max()) if nc else 0.0,
                     total_s * 1e3,
                     u0_commanded=np.array(u0, dtype=float), qp_converged=True,
-                    slack_near=float(slack[:NEAR_STAGES].max()) if nc else 0.0)
+                    slack_near=float(slack[:NEAR_STAGES].max()) if nc else 0.0, margin_m=self.margin_m)
         plan.inputs[0] = np.clip(plan.inputs[0], self.lbu, self.ubu)
         self._w = res.w
         self.prev = plan
@@ -763,7 +776,7 @@ class Planner:
         inputs = np.clip(np.nan_to_num(inputs), self.lbu, self.ubu)
         plan = Plan(self.name, t, states, inputs, theta, self.drone.radius, status,
                     prev.slack_max if prev is not None else 0.0, solve_s * 1e3, u0_commanded=commanded,
-                    slack_near=prev.slack_near if prev is not None else 0.0)
+                    slack_near=prev.slack_near if prev is not None else 0.0, margin_m=self.margin_m)
         self.u_applied = plan.inputs[0].copy()
         return plan
 
@@ -777,7 +790,8 @@ class Planner:
         u[:, model.U_VZ] = -self.descent_mps
         states = np.tile(x_m, (N + 1, 1))
         theta = np.full(N + 1, self.prev.theta[0] if self.prev is not None else 0.0)
-        plan = Plan(self.name, t, states, np.clip(u, self.lbu, self.ubu), theta, self.drone.radius, "landing")
+        plan = Plan(self.name, t, states, np.clip(u, self.lbu, self.ubu), theta, self.drone.radius, "landing",
+                    margin_m=self.margin_m)
         plan.u0_commanded = plan.inputs[0].copy()
         self.u_applied = plan.inputs[0].copy()
         return plan

@@ -40,11 +40,12 @@ GLOBAL = Layout([
     ("w_in", model.NU), ("w_du", model.NU),
     ("w_slack_lin", 1), ("w_slack_quad", 1), ("w_vis", 1), ("margin", 1),
     ("tan_half_fov_x", 1), ("tan_half_fov_y", 1),
-    ("mp", model.NMP), ("dt", 1), ("keep_right_m", 1), ("radius_m", 1), ("max_speed", 1), ("max_tilt", 1),
+    ("mp", model.NMP), ("disturbance", model.NDIST), ("dt", 1), ("keep_right_m", 1), ("radius_m", 1), ("max_speed", 1), ("max_tilt", 1),
 ])
 """Parameters shared by every stage. ``w_theta_dot``/``theta_dot_ref``: the progress term
 ``w (theta_dot - ref)^2`` (the paper's ``-beta theta_dot`` plus a rate penalty, as a square);
-``contour_tol_m``/``w_contour_out``: a contour error beyond the tolerance costs this much more."""
+``contour_tol_m``/``w_contour_out``: a contour error beyond the tolerance costs this much more;
+``disturbance``: the estimator's disturbance (see :func:`agent.mpcc.dynamics.ode`), held over the horizon."""
 
 
 @dataclass(frozen=True)
@@ -263,13 +264,14 @@ def build(shape: Shape) -> dict:
     g = P[:GLOBAL.size]
     stage = [P[GLOBAL.size + k * L.size: GLOBAL.size + (k + 1) * L.size] for k in range(N + 1)]
     mp = g[GLOBAL["mp"]]
+    dist = g[GLOBAL["disturbance"]]
     dt = g[GLOBAL["dt"]]
     w, cons, res = [], [], []
     f_lin = 0
     for k in range(N):
         x, u, pk = xs[k], us[k], stage[k]
         w += [x, u]
-        x_next = ca.vertcat(dynamics.rk4(x[:model.NX], u[:model.NU], mp, dt), x[THETA] + dt * u[THETA_DOT], u[:model.NU])
+        x_next = ca.vertcat(dynamics.rk4(x[:model.NX], u[:model.NU], mp, dt, dist), x[THETA] + dt * u[THETA_DOT], u[:model.NU])
         cons.append(xs[k + 1] - x_next)
         res += _stage_residuals(shape, L, x, u, pk, g)
         rows = _collision_rows(shape, L, x, pk, g)

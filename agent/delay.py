@@ -1,0 +1,155 @@
+"""Delay compensation without I/O: the inputs an agent sent, the model run forward over them, and what the delays measure.
+
+A drone's state reaches its agent late (the link's and the motion capture's latency) and the
+input planned from it acts later still (the command link's latency). The agent therefore
+plans for the moment its input takes effect: :class:`InputHistory` keeps each input it sent
+with the time it takes effect at the drone, and :func:`propagate` runs the planner's own model
+(:func:`agent.mpcc.dynamics.step`, with the estimated disturbance) from the estimate's time to
+that moment through the inputs in effect meanwhile. :class:`RunningQuantiles` keeps a window
+of measured figures (ages, tracking errors) for the health report and the margins.
+
+Times are the agent's shot clock in seconds; an input sent at ``t`` with an input delay ``D``
+acts from ``t + D`` until the next one acts.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from agent.mpcc import dynamics, model
+from protocol.messages import PLAN_MARGIN_MAX_M
+
+__all__ = ["MARGIN_QUANTILE", "MAX_MARGIN_M", "InputHistory", "PredictionErrors", "RunningQuantiles", "propagate", "MAX_PREDICT_S"]
+
+MAX_PREDICT_S = 1.0
+"""The longest prediction the agent makes (s): a state older than this is treated as this old (a stalled link is
+the failsafes' business, not the predictor's)."""
+
+MAX_MARGIN_M = PLAN_MARGIN_MAX_M
+"""The most a drone adds to its collision radius for its tracking error (m): beyond that the failsafes act."""
+MARGIN_QUANTILE = 0.9
+"""A margin covers this quantile of the measured tracking error."""
+
+_EPS = 1e-9
+
+
+class InputHistory:
+    """The inputs sent, each with the time it takes effect; the zero input (hover) before the first."""
+
+    def __init__(self, keep_s: float = 3.0) -> None:
+        self.keep_s = float(keep_s)
+        self._items: deque[tuple[float, np.ndarray]] = deque()
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def add(self, t_effect: float, u) -> None:
+        """An input that acts from ``t_effect`` on (a later one that acts earlier replaces what it overtakes)."""
+        u = np.asarray(u, dtype=float).reshape(model.NU).copy()
+        if not np.all(np.isfinite(u)):
+            u = np.zeros(model.NU)   # what the drone flies for a non-finite input: hover
+        while self._items and self._items[-1][0] >= t_effect - _EPS:
+            self._items.pop()
+        self._items.append((float(t_effect), u))
+        # forget what no prediction reaches back to, but keep the input in effect then
+        while len(self._items) > 1 and self._items[1][0] <= t_effect - self.keep_s:
+            self._items.popleft()
+
+    def at(self, t: float) -> np.ndarray:
+        """The input in effect at time ``t``."""
+        u = np.zeros(model.NU)
+        for t_eff, ui in self._items:
+            if t_eff <= t + _EPS:
+                u = ui
+            else:
+                break
+        return u
+
+    def pieces(self, t_a: float, t_b: float) -> list[tuple[float, float, np.ndarray]]:
+        """``[(start, end, u), ...]``: the inputs in effect over ``[t_a, t_b]``, piece by piece."""
+        out: list[tuple[float, float, np.ndarray]] = []
+        if t_b <= t_a + _EPS:
+            return out
+        start, u = t_a, self.at(t_a)
+        for t_eff, ui in self._items:
+            if t_eff <= t_a + _EPS:
+                continue
+            if t_eff >= t_b - _EPS:
+                break
+            out.append((start, t_eff, u))
+            start, u = t_eff, ui
+        out.append((start, t_b, u))
+        return out
+
+
+def propagate(x, t_a: float, t_b: float, inputs: InputHistory, mp, dist=None, max_step_s: float = 0.05) -> np.ndarray:
+    """The model state at ``t_b`` from ``x`` at ``t_a``, flown through the inputs in effect (steps of at most
+    ``max_step_s``); ``x`` itself when ``t_b <= t_a``."""
+    x = np.asarray(x, dtype=float).reshape(model.NX).copy()
+    t_b = min(t_b, t_a + MAX_PREDICT_S)
+    for start, end, u in inputs.pieces(t_a, t_b):
+        span = end - start
+        n = max(1, int(math.ceil(span / max_step_s - 1e-6)))
+        h = span / n
+        for _ in range(n):
+            x = dynamics.step(x, u, mp, h, dist)
+    return x
+
+
+class RunningQuantiles:
+    """The last ``size`` values of a measured figure, and their quantiles (0 before the first)."""
+
+    def __init__(self, size: int = 200) -> None:
+        self._values: deque[float] = deque(maxlen=int(size))
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def add(self, value: float) -> None:
+        if math.isfinite(value):
+            self._values.append(float(value))
+
+    def quantile(self, q: float) -> float:
+        if not self._values:
+            return 0.0
+        return float(np.quantile(np.fromiter(self._values, dtype=float), q))
+
+    def median(self) -> float:
+        return self.quantile(0.5)
+
+
+class PredictionErrors:
+    """How far what was predicted misses what is measured later: the tracking error a margin is sized from.
+
+    :meth:`predicted` keeps a predicted trajectory (positions at ``t0 + k dt``, k = 0..);
+    :meth:`measured` scores a measurement of time ``t`` against every kept trajectory that
+    reaches ``t`` within its first ``stages`` stages, and keeps the worst miss (m) in a window.
+    """
+
+    def __init__(self, dt_s: float, *, stages: int = 2, keep: int = 8, window: int = 100) -> None:
+        self.dt_s = float(dt_s)
+        self.stages = int(stages)
+        self._plans: deque[tuple[float, np.ndarray]] = deque(maxlen=int(keep))
+        self.errors = RunningQuantiles(window)
+
+    def predicted(self, t0: float, positions) -> None:
+        p = np.asarray(positions, dtype=float).reshape(-1, 3)
+        if np.all(np.isfinite(p)) and math.isfinite(t0):
+            self._plans.append((float(t0), p[: self.stages + 1].copy()))
+
+    def measured(self, t: float, position) -> float | None:
+        """The worst miss of this measurement (m), or None when no kept trajectory reaches it."""
+        p = np.asarray(position, dtype=float).reshape(3)
+        worst = None
+        for t0, traj in self._plans:
+            k = (t - t0) / self.dt_s
+            j = int(round(k))
+            if 0 <= j < len(traj) and abs(k - j) < 0.25:
+                e = float(np.linalg.norm(p - traj[j]))
+                worst = e if worst is None else max(worst, e)
+        if worst is not None:
+            self.errors.add(worst)
+        return worst

@@ -1,0 +1,83 @@
+"""agent.delay: the inputs sent, the model flown over them, and the measured figures margins come from."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from agent.delay import MAX_PREDICT_S, InputHistory, PredictionErrors, RunningQuantiles, propagate
+from agent.mpcc import model
+from agent.mpcc.model import NU, PZ, U_VZ
+
+MP = np.array([0.2, 0.2, 1.0, 1.0, 0.25, 0.3])
+
+
+def _u(vz):
+    u = np.zeros(NU)
+    u[U_VZ] = vz
+    return u
+
+
+def test_input_history_pieces_and_hover_before_the_first():
+    h = InputHistory()
+    assert np.array_equal(h.at(5.0), np.zeros(NU))
+    h.add(1.0, _u(0.1))
+    h.add(1.5, _u(0.2))
+    assert h.at(0.99)[U_VZ] == 0.0
+    assert h.at(1.0)[U_VZ] == 0.1
+    assert h.at(1.7)[U_VZ] == 0.2
+    pieces = [(a, b, u[U_VZ]) for a, b, u in h.pieces(0.5, 2.0)]
+    assert pieces == [(0.5, 1.0, 0.0), (1.0, 1.5, 0.1), (1.5, 2.0, 0.2)]
+    assert h.pieces(2.0, 2.0) == []
+
+
+def test_a_later_input_that_acts_earlier_replaces_what_it_overtakes():
+    h = InputHistory()
+    h.add(1.0, _u(0.1))
+    h.add(1.4, _u(0.2))
+    h.add(1.2, _u(0.3))   # the assumed delay shrank: this one overtakes the last
+    assert len(h) == 2
+    assert h.at(1.5)[U_VZ] == 0.3
+
+
+def test_input_history_forgets_what_no_prediction_reaches():
+    h = InputHistory(keep_s=1.0)
+    for k in range(100):
+        h.add(0.05 * k, _u(k))
+    assert len(h) <= 22
+    assert h.at(4.0)[U_VZ] == 80   # the input in effect at the oldest time kept is still there
+
+
+def test_propagate_is_exact_on_a_climb_and_bounded():
+    h = InputHistory()
+    h.add(0.0, _u(0.5))
+    x = model.hover_state((0, 0, 1))
+    assert propagate(x, 0.0, 0.4, h, MP)[PZ] == pytest.approx(1.2)
+    # a long gap is flown at most MAX_PREDICT_S
+    assert propagate(x, 0.0, 10.0, h, MP)[PZ] == pytest.approx(1.0 + 0.5 * MAX_PREDICT_S)
+    assert np.array_equal(propagate(x, 1.0, 0.5, h, MP), x)
+    # the disturbance's climb bias adds to the commanded rate
+    assert propagate(x, 0.0, 0.4, h, MP, np.array([0, 0, -0.1]))[PZ] == pytest.approx(1.16)
+
+
+def test_running_quantiles_window_and_non_finite():
+    q = RunningQuantiles(size=10)
+    assert q.median() == 0.0
+    for v in range(100):
+        q.add(float(v))
+    q.add(float("nan"))
+    assert len(q) == 10
+    assert q.quantile(0.0) == 90.0 and q.quantile(1.0) == 99.0
+
+
+def test_prediction_errors_score_the_worst_miss_within_the_stages():
+    dt = 0.05
+    e = PredictionErrors(dt, stages=2)
+    line = np.array([[0.1 * k, 0.0, 1.0] for k in range(10)])
+    e.predicted(0.0, line)
+    e.predicted(dt, line + np.array([0.2, 0.0, 0.0]))
+    assert e.measured(0.033, np.zeros(3)) is None           # between stages
+    miss = e.measured(dt, np.array([0.1, 0.0, 1.0]))       # stage 1 of the first, 0 of the second
+    assert miss == pytest.approx(0.1)                        # 0 against the first, 0.1 against the second
+    assert e.measured(10 * dt, np.zeros(3)) is None          # beyond every kept trajectory's stages
+    assert len(e.errors) == 1
