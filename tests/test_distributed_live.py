@@ -119,7 +119,7 @@ def test_every_operator_command_is_published_as_an_event_a_recorder_keeps(live, 
 
     ext = live.watcher.ext
     path = tmp_path / "commands.mcap"
-    rec = subprocess.Popen([sys.executable, "-m", "studio.cli", "record", str(path), "--duration", "6",
+    rec = subprocess.Popen([sys.executable, "-m", "studio.cli", "record", str(path), "--duration", "12",
                             "--shot", str(live.shot_path), "--connect", live.endpoint],
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     with rec:
