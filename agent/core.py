@@ -79,7 +79,8 @@ class DroneBrain:
         self.radii = {s.name: tuple(s.radii) for s in shot.subjects}
         self.safety = SafetyMonitor()
         self.assume_latency_s = None if assume_latency_s is None else float(assume_latency_s)
-        self.ages = RunningQuantiles()            # the measured age of the drone's state (s)
+        self.ages = RunningQuantiles()            # the age of each new report of the drone's state as it came (s)
+        self.planned_ages = RunningQuantiles()    # the age of the state each tick planned from (s)
         self.tracking = PredictionErrors(shot.dt)  # its plans against where it then was
         self.margin_m = 0.0
 
@@ -89,7 +90,10 @@ class DroneBrain:
         if name not in self.radii:
             return False
         f = self.subject_filters.get(name)
-        p = np.asarray(position, dtype=float).reshape(-1) if position is not None else None
+        try:
+            p = np.asarray(position, dtype=float).reshape(-1) if position is not None else None
+        except (TypeError, ValueError):
+            p = None
         if f is None:
             if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
                 return False
@@ -97,14 +101,15 @@ class DroneBrain:
             self.subject_t[name] = 0.0 if t_meas is None else float(t_meas)
             self.subject_errors[name] = PredictionErrors(self.dt)
             return True
-        if t_meas is not None:
-            h = float(t_meas) - self.subject_t[name]
-            if not (h > 1e-9):
-                return False   # no newer than what the filter holds
-            f.predict(h)
-            self.subject_t[name] = float(t_meas)
-            if p is not None and p.shape == (3,) and np.all(np.isfinite(p)):
-                self.subject_errors[name].measured(float(t_meas), p)
+        if t_meas is None:   # untimed: one tick after the filter's time
+            t_meas = self.subject_t[name] + self.dt
+        h = float(t_meas) - self.subject_t[name]
+        if not (h > 1e-9):
+            return False   # no newer than what the filter holds (or not a time)
+        f.predict(h)
+        self.subject_t[name] = float(t_meas)
+        if p is not None and p.shape == (3,) and np.all(np.isfinite(p)):
+            self.subject_errors[name].measured(float(t_meas), p)
         return f.update(position)
 
     def observe_self(self, x_meas, t_meas: float | None = None, age_s: float = 0.0) -> bool:
@@ -112,16 +117,12 @@ class DroneBrain:
         if t_meas is None:   # untimed: one tick after the estimate
             t_meas = (self.filter.t + self.dt) if self.filter.t is not None else 0.0
         ok = self.filter.update(x_meas, t_meas)
+        if ok or self.filter.t == t_meas:   # a new report, or the newest one again
+            self.planned_ages.add(max(0.0, float(age_s)))
         if ok:
             self.ages.add(max(0.0, float(age_s)))
             self.tracking.measured(float(t_meas), self.filter.x[model.PX:model.PZ + 1])
         return ok
-
-    def predict(self) -> None:
-        """Without time stamps: every filter one tick on (the estimator keeps its own time)."""
-        for name, f in self.subject_filters.items():
-            f.predict(self.dt)
-            self.subject_t[name] += self.dt
 
     # ----- what the delays measure --------------------------------------------------
     @property
@@ -134,8 +135,8 @@ class DroneBrain:
         return self.ages.quantile(FRESHEST_QUANTILE)
 
     def latency_ms(self) -> dict[str, float]:
-        """The measured age of the drone's state: median and p99, ms."""
-        return {"median": 1e3 * self.ages.median(), "p99": 1e3 * self.ages.quantile(0.99)}
+        """The measured age of the drone's state the ticks planned from: median and p99, ms."""
+        return {"median": 1e3 * self.planned_ages.median(), "p99": 1e3 * self.planned_ages.quantile(0.99)}
 
     def _margin(self) -> float:
         return float(min(MAX_MARGIN_M, self.tracking.errors.quantile(MARGIN_QUANTILE)))

@@ -526,3 +526,31 @@ def test_the_drones_geofence_is_read_and_a_shot_beyond_it_refused() -> None:
     inside = Geofence(Setting(20.0, 0.5, 150.0), Setting(15.0, 10.0, 2000.0), False)  # distance not enforced
     assert geofence_violations(inside, volume, (0.0, 0.0, 0.0)) == []
     assert geofence_violations(inside, volume, (0.0, 0.0, -9.0)) != []  # home 9 m below: the top is 21 m above it
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.05])
+def test_without_motion_capture_the_link_dead_reckons_at_5hz_and_reports_its_drift(noise: float) -> None:
+    """No position fix: the Bebop link integrates the speeds a Bebop 2 sends (5 Hz, on change) while the drone weaves
+    and turns for 6 s. Its position, flown on over the report's age, stays within a few centimetres of the true one
+    (the emulator's speeds are exact or white-noisy; a real drone's optical flow has a bias this cannot show)."""
+    x0 = model.hover_state((0.0, 0.0, 2.0))
+    with open_link(f"bebop-emulator://?noise={noise}&seed=3", VEHICLE, dt_s=0.05, x0=x0) as link:
+        t0 = time.monotonic()
+        drift, ages = [], []
+        while (t := time.monotonic() - t0) < 6.0:
+            u = np.zeros(model.NU)
+            u[model.U_PITCH] = 0.6 * VEHICLE.max_tilt * math.sin(1.3 * t)
+            u[model.U_ROLL] = 0.5 * VEHICLE.max_tilt * math.cos(0.9 * t)
+            u[model.U_YAW_RATE] = 0.3
+            link.send_inputs(u)
+            s = link.state()
+            p = s.x[model.PX:model.PY + 1] + s.x[model.VX:model.VY + 1] * s.age_s
+            drift.append(float(np.linalg.norm(p - link.true_state()[model.PX:model.PY + 1])))
+            ages.append(s.age_s)
+            time.sleep(0.05)
+        moved = float(np.linalg.norm(link.true_state()[model.PX:model.PY + 1] - x0[model.PX:model.PY + 1]))
+    print(f"dead reckoning at 5 Hz, speed noise {noise} m/s: drift after 6 s {drift[-1]:.3f} m (max {max(drift):.3f}), "
+          f"the drone {moved:.1f} m from its start; state age median {1e3 * float(np.median(ages)):.0f} ms")
+    assert moved > 0.5                      # it flew
+    assert 0.02 < float(np.median(ages)) < 0.2   # reports at 5 Hz: a state up to 200 ms old
+    assert max(drift) < 0.15

@@ -126,3 +126,38 @@ def test_the_margin_grows_with_a_worse_plant_and_shrinks_back(shot):
     assert pushed[-1] > 0.04 and max(pushed) <= MAX_MARGIN_M
     assert after[-1] < 0.01
     lp.link.close()
+
+
+def test_subjects_are_predicted_over_their_measurements_age_to_the_plans_moments(shot):
+    """An actor walking at constant velocity, measured 120 ms late: its predicted positions are where it will be at
+    the plan's moments (this tick plus the input delay, then every dt), not where it was measured."""
+    from agent.core import DroneBrain
+
+    brain = DroneBrain(shot, "cam1", assume_latency_s=0.1)
+    name = shot.subjects[0].name
+    p0, v = np.array([1.0, -2.0, 1.0]), np.array([0.8, 0.3, 0.0])
+    age = 0.12
+    for k in range(60):
+        t = k * shot.dt
+        assert brain.observe_subject(name, p0 + v * (t - age), t - age)
+    assert not brain.observe_subject(name, p0, t - age)           # not newer: refused
+    t_plan = t + brain.input_delay_s
+    pred = next(s for s in brain.subject_predictions(t_plan) if s.name == name)
+    want = np.array([p0 + v * (t_plan + j * shot.dt) for j in range(shot.horizon + 1)])
+    np.testing.assert_allclose(pred.positions, want, atol=0.02)
+
+
+def test_the_input_delay_is_the_assumed_one_or_the_states_age_at_its_freshest(shot):
+    """Reports at 5 Hz planned from at 20 Hz are 0-150 ms old though the link adds nothing: the input delay is their
+    low quantile, not their median; an assumed latency is taken as it is."""
+    from agent.core import DroneBrain
+
+    brain = DroneBrain(shot, "cam1")
+    x = model.hover_state(shot.drone("cam1").start)
+    for k in range(80):
+        t = k * shot.dt
+        t_report = (k // 4) * 4 * shot.dt            # a report every 4 ticks
+        brain.observe_self(x, t_report, age_s=t - t_report + 0.02)
+    assert brain.input_delay_s == pytest.approx(0.02, abs=0.005)
+    assert brain.latency_ms()["median"] > 40.0
+    assert DroneBrain(shot, "cam1", assume_latency_s=0.15).input_delay_s == 0.15
