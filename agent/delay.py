@@ -14,6 +14,7 @@ acts from ``t + D`` until the next one acts.
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections import deque
 
@@ -100,22 +101,34 @@ def propagate(x, t_a: float, t_b: float, inputs: InputHistory, mp, dist=None, ma
 
 
 class RunningQuantiles:
-    """The last ``size`` values of a measured figure, and their quantiles (0 before the first)."""
+    """The last ``size`` values of a measured figure, and their quantiles (0 before the first; interpolated
+    linearly between order statistics, as ``numpy.quantile`` does). Kept sorted as they come: a quantile is a
+    look-up, asked every tick."""
 
     def __init__(self, size: int = 200) -> None:
         self._values: deque[float] = deque(maxlen=int(size))
+        self._sorted: list[float] = []
 
     def __len__(self) -> int:
         return len(self._values)
 
     def add(self, value: float) -> None:
-        if math.isfinite(value):
-            self._values.append(float(value))
+        if not math.isfinite(value):
+            return
+        value = float(value)
+        if len(self._values) == self._values.maxlen:
+            del self._sorted[bisect.bisect_left(self._sorted, self._values[0])]
+        self._values.append(value)
+        bisect.insort(self._sorted, value)
 
     def quantile(self, q: float) -> float:
-        if not self._values:
+        s = self._sorted
+        if not s:
             return 0.0
-        return float(np.quantile(np.fromiter(self._values, dtype=float), q))
+        pos = min(max(float(q), 0.0), 1.0) * (len(s) - 1)
+        lo = int(math.floor(pos))
+        hi = min(lo + 1, len(s) - 1)
+        return s[lo] + (s[hi] - s[lo]) * (pos - lo)
 
     def median(self) -> float:
         return self.quantile(0.5)

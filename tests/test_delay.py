@@ -81,3 +81,14 @@ def test_prediction_errors_score_the_worst_miss_within_the_stages():
     assert miss == pytest.approx(0.1)                        # 0 against the first, 0.1 against the second
     assert e.measured(10 * dt, np.zeros(3)) is None          # beyond every kept trajectory's stages
     assert len(e.errors) == 1
+
+
+def test_running_quantiles_agree_with_numpy_as_the_window_slides():
+    rng = np.random.default_rng(5)
+    q = RunningQuantiles(size=50)
+    values = rng.normal(size=300).round(2)   # repeats too
+    for i, v in enumerate(values):
+        q.add(float(v))
+        window = values[max(0, i - 49): i + 1]
+        for p in (0.0, 0.1, 0.5, 0.9, 0.99, 1.0):
+            assert q.quantile(p) == pytest.approx(float(np.quantile(window, p)), abs=1e-12)
