@@ -528,11 +528,11 @@ def test_the_drones_geofence_is_read_and_a_shot_beyond_it_refused() -> None:
     assert geofence_violations(inside, volume, (0.0, 0.0, -9.0)) != []  # home 9 m below: the top is 21 m above it
 
 
-@pytest.mark.parametrize("noise", [0.0, 0.05])
-def test_without_motion_capture_the_link_dead_reckons_at_5hz_and_reports_its_drift(noise: float) -> None:
+def test_without_motion_capture_the_link_dead_reckons_at_5hz_and_reports_its_drift() -> None:
     """No position fix: the Bebop link integrates the speeds a Bebop 2 sends (5 Hz, on change) while the drone weaves
     and turns for 6 s. Its position, flown on over the report's age, stays within a few centimetres of the true one
-    (the emulator's speeds are exact or white-noisy; a real drone's optical flow has a bias this cannot show)."""
+    (the emulator's speeds are white-noisy, 5 cm/s here; a real drone's optical flow has a bias this cannot show)."""
+    noise = 0.05
     x0 = model.hover_state((0.0, 0.0, 2.0))
     with open_link(f"bebop-emulator://?noise={noise}&seed=3", VEHICLE, dt_s=0.05, x0=x0) as link:
         t0 = time.monotonic()

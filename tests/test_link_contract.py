@@ -195,9 +195,15 @@ def test_signs_of_every_input_in_the_planner_frame(make_link: LinkFactory) -> No
     link.takeoff(5.0)
     tilt = VEHICLE.max_tilt
 
+    def now(s: LinkState) -> np.ndarray:
+        """The reported state with its position flown on over its age (a Bebop's report is up to 200 ms old)."""
+        x = s.x.copy()
+        x[model.PX:model.PY + 1] += s.x[model.VX:model.VY + 1] * s.age_s
+        return x
+
     def delta(u: np.ndarray, seconds: float = 0.35) -> tuple[np.ndarray, np.ndarray | None]:
-        before, true_before = link.state().x, truth(link)
-        after = fly(link, u, seconds).x
+        before, true_before = now(link.state()), truth(link)
+        after = now(fly(link, u, seconds))
         true_after = truth(link)
         settle(link, 0.1)
         return after - before, (None if true_before is None else true_after - true_before)
