@@ -138,8 +138,10 @@ class DroneBrain:
         """The measured age of the drone's state the ticks planned from: median and p99, ms."""
         return {"median": 1e3 * self.planned_ages.median(), "p99": 1e3 * self.planned_ages.quantile(0.99)}
 
-    def _margin(self) -> float:
-        return float(min(MAX_MARGIN_M, self.tracking.errors.quantile(MARGIN_QUANTILE)))
+    @staticmethod
+    def _margin_of(errors: PredictionErrors) -> float:
+        """The margin a measured prediction error asks for: its quantile, bounded."""
+        return float(min(MAX_MARGIN_M, errors.errors.quantile(MARGIN_QUANTILE)))
 
     # ----- planning -----------------------------------------------------------------
     def subject_predictions(self, t_plan: float | None = None) -> list[SubjectPrediction]:
@@ -164,10 +166,9 @@ class DroneBrain:
         x0 = self.filter.state_at(t_plan)
         planner = self.planner
         planner.disturbance = self.filter.d.copy()
-        self.margin_m = self._margin()
+        self.margin_m = self._margin_of(self.tracking)
         planner.margin_m = self.margin_m
-        planner.subject_margins = {n: float(min(MAX_MARGIN_M, e.errors.quantile(MARGIN_QUANTILE)))
-                                   for n, e in self.subject_errors.items()}
+        planner.subject_margins = {n: self._margin_of(e) for n, e in self.subject_errors.items()}
         return planner.prepare(t_plan, x0, self.subject_predictions(t_plan))
 
     def finish(self, prep: Prepared, neighbours: dict[str, Neighbour]) -> Plan:

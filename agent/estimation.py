@@ -21,6 +21,7 @@ from filterpy.kalman import KalmanFilter
 
 from agent.delay import InputHistory, propagate
 from agent.mpcc.model import NDIST, NMP, NX, PX, PY, PZ, ROLL, VX, VY, YAW
+from bebop_bridge.mapping import unwrap_near
 
 __all__ = ["SubjectFilter", "DroneEstimator"]
 
@@ -188,7 +189,7 @@ class DroneEstimator:
         self.P_z = (np.eye(2) - Kz @ Hz) @ Pz
         self.d = np.clip(self.d, -self.max_dist, self.max_dist)
         x[ROLL:] = z[ROLL:]
-        x[YAW] = xp[YAW] + (z[YAW] - xp[YAW] + math.pi) % (2 * math.pi) - math.pi   # unwrapped onto the estimate's turn
+        x[YAW] = unwrap_near(z[YAW], xp[YAW])   # onto the estimate's turn
         self.x, self.t = x, float(t_meas)
         self.updates += 1
         return True

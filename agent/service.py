@@ -64,6 +64,7 @@ from agent.mpcc import model
 from agent.records import TurnRecord
 from agent.relay import Prepare, TokenRelay, Turn
 from agent.step import DroneLoop, Observation, Setpoints
+from bebop_bridge.plant import MAX_LATENCY_MS
 from protocol.cliargs import finite as finite_number
 from protocol.cliargs import percent, positive
 from protocol.keys import COMMAND_VERBS, ShotKeys
@@ -104,8 +105,6 @@ log = logging.getLogger(__name__)
 WATCHDOG_S = 0.2
 """No token or tick for this long while flying: hover."""
 HEARTBEAT_S = 0.2
-MAX_ASSUMED_LATENCY_MS = 1000.0
-"""The longest command latency an operator may state (``--assume-latency-ms``)."""
 PREPARE_DELAY_S = 0.0003
 """How long a drone further down the chain lets the holder start before preparing its own step: on two
 cores the process the token wakes should not have to wait for work that can wait."""
@@ -782,7 +781,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stopped by SIGTERM or SIGINT: land the drone first (default: leave it hovering)")
     parser.add_argument("--assume-latency-ms", type=finite_number, default=None, metavar="MS",
                         help="the command link's latency, where the link's state has no time stamps to measure it by "
-                             f"(0-{MAX_ASSUMED_LATENCY_MS:g}; default: the measured age of the drone's state)")
+                             f"(0-{MAX_LATENCY_MS:g}; default: the measured age of the drone's state)")
     add_zenoh_arguments(parser)
 
 
@@ -796,8 +795,8 @@ def config_from_args(args: argparse.Namespace, shot) -> AgentConfig:
     parse_link_uri(args.link)  # LinkUriError (a ValueError) with one line
     zcfg = config_from_flags(args, default_identity=args.drone)
     assume = getattr(args, "assume_latency_ms", None)
-    if assume is not None and not (0 <= assume <= MAX_ASSUMED_LATENCY_MS):
-        raise ValueError(f"--assume-latency-ms: milliseconds from 0 to {MAX_ASSUMED_LATENCY_MS:g}, got {assume:g}")
+    if assume is not None and not (0 <= assume <= MAX_LATENCY_MS):
+        raise ValueError(f"--assume-latency-ms: milliseconds from 0 to {MAX_LATENCY_MS:g}, got {assume:g}")
     return AgentConfig(shot=shot, drone=args.drone, zenoh=zcfg, link_uri=args.link, resume=not args.no_resume,
                        land_on_exit=bool(args.land_on_exit), land_after_s=float(args.land_after),
                        land_below_pct=args.land_below,
