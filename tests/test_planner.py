@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from agent.mpcc import camera, model
-from agent.mpcc.planner import Planner, SubjectPrediction
+from agent.mpcc.planner import NEAR_STAGES, Planner, SubjectPrediction
 from agent.mpcc.rail import Rail
 from bebop_bridge.twin import SimulatedDrone
 from helpers import shot_from_toml
@@ -323,3 +323,29 @@ def test_a_drone_at_its_speed_limit_and_still_tilted_is_planned_not_dropped(monk
     monkeypatch.setattr(planner_module, "RECOVER_SPEED_FRACTION", np.inf)       # without the recovery: a fallback
     fresh = Planner.for_shot(shot, "cam")
     assert fresh.plan(0.0, x, predictions(shot)).status != "ok" and fresh.failures == 1
+
+
+# --------------------------------------------------------------------------- measured margins
+def test_the_landing_slack_is_judged_against_the_shots_radii_not_the_measured_margins():
+    """A drone 1.1 m from an actor whose keep-out is 1 m (times the weights' margin): with 0.3 m of measured
+    tracking margin its plan needs collision slack, but against the actor's own radius it needs next to none.
+    ``slack_near`` (what the safety policy lands on) is the slack the plan's positions need against the radius
+    alone, computed here from the geometry."""
+    text = HOVER_SHOT.replace('path = [[0.0, 0.0, 0.0, 1.5]]', 'path = [[0.0, 0.0, 0.0, 1.5]]\nradii = [1.0, 1.0, 1.0]')
+    text = text.replace("start = [0.0, -4.0, 1.5]", "start = [0.0, -1.2, 1.5]")
+    shot = shot_from_toml(text)
+    x0 = model.hover_state((0.0, -1.2, 1.5), yaw=np.pi / 2)
+    for margin in (0.0, 0.3):
+        planner = Planner.for_shot(shot, "cam")
+        planner.margin_m = margin
+        plan = planner.plan(0.0, x0, predictions(shot))
+        assert plan.status == "ok"
+        d = np.linalg.norm(plan.positions[:NEAR_STAGES] - np.array([0.0, 0.0, 1.5]), axis=1)
+        need = np.maximum(0.0, 1.0 - (d / (1.0 * (1 + shot.weights.margin))) ** 2)
+        assert plan.slack_near == pytest.approx(float(need.max()), abs=0.02)
+        if margin:
+            assert plan.slack_max > 0.2                   # the margin asks for room the drone cannot make at once
+            assert plan.slack_near < 0.5 * plan.slack_max
+        else:
+            assert plan.slack_near <= plan.slack_max + 1e-9
+

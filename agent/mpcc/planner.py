@@ -63,7 +63,8 @@ class Plan:
     solve_ms: float = 0.0
     u0_commanded: np.ndarray | None = None   # the first input as the solver gave it, before clipping
     qp_converged: bool = True
-    slack_near: float = 0.0                  # the largest collision slack of the first NEAR_STAGES stages
+    slack_near: float = 0.0                  # the largest collision slack of the first NEAR_STAGES stages, against
+                                             # the shot's keep-out radii (without the measured margins)
     margin_m: float = 0.0                    # what the drone adds to its radius for its measured tracking error
 
     @property
@@ -325,6 +326,7 @@ class Planner:
         self.disturbance = np.zeros(model.NDIST)
         self.margin_m = 0.0
         self.subject_margins: dict[str, float] = {}
+        self._inflation: np.ndarray | None = None   # per collision row: its keep-out with the margins / without
 
     # ----- operator edits -------------------------------------------------------------
     def set_rail(self, points, closed: bool = False) -> None:
@@ -451,6 +453,7 @@ class Planner:
         P = own.P.copy()
         s0 = own.s0
         passing = []
+        pair_margins = np.zeros(len(self.others))
         for j, name in enumerate(self.others):
             nb = neighbours.get(name)
             if nb is None:
@@ -466,7 +469,9 @@ class Planner:
             radius_j = nb.plan.radius_m * (1.0 if nb.reciprocal else 1.0 + UNYIELDING_MARGIN)
             # both drones' tracking margins, and the relative speed over what rounding the plans' times leaves
             v_rel = np.hypot(*(x_guess[0, model.VX:model.VY + 1] - nb.plan.states[idx[0], model.VX:model.VY + 1]))
-            radius_j += self.margin_m + nb.plan.margin_m + v_rel * abs(exact - offset) * self.dt
+            pm = self.margin_m + nb.plan.margin_m
+            pair_margins[j] = pm
+            radius_j += pm + v_rel * abs(exact - offset) * self.dt
             P[:, L[f"neighbour{j}.radius"]] = radius_j
             P[:, L[f"neighbour{j}.collide"]] = 1.0 if nb.collide else 0.0
             engaged = np.zeros(N + 1)
@@ -500,11 +505,37 @@ class Planner:
             for j in range(len(self.others)):
                 for col in (f"neighbour{j}.vis_theirs", f"neighbour{j}.vis_mine"):
                     P[:, L[col]] *= (1.0 - rounding)[:, None]
+        self._inflation = self._row_inflation(P, pair_margins)
         P[:, L["rail.s0"]] = s0
         P[:, L["rail.s1"]] = own.s1
         P[:, L["rail.s2"]] = own.s2
         P[:, L["rail.theta_bar"]] = own.theta_bar[:, None]
         return P
+
+    def _row_inflation(self, P: np.ndarray, pair_margins: np.ndarray) -> np.ndarray:
+        """Per collision row (subjects, obstacles, neighbours): how much the measured margins enlarge its keep-out
+        (the smallest ratio of the radius with them to the radius without, over the axes)."""
+        L = self.layout
+        out = []
+        for i, name in enumerate(self.subject_names):
+            R = P[0, L[f"subject{i}.radii"]]
+            m = self.margin_m + self.subject_margins.get(name, 0.0)
+            out.append(float(np.min(R / np.maximum(R - m, 1e-3))))
+        for ob in self.config.obstacles:
+            r = np.maximum(np.asarray(ob.radii, dtype=float), 1e-3)
+            out.append(float(np.min((r + self.margin_m) / r)))
+        for j in range(len(self.others)):
+            R = self.drone.radius + float(P[0, L.index(f"neighbour{j}.radius")])
+            out.append(R / max(R - float(pair_margins[j]), 1e-3))
+        return np.asarray(out, dtype=float)
+
+    def _true_slack(self, slack: np.ndarray) -> np.ndarray:
+        """The slack each row would need against the shot's own keep-out (without the measured margins): a row
+        ``(d / R)^2 - 1 + s >= 0`` at ``d^2 = R^2 (1 - s)`` is ``max(0, 1 - (1 - s) (R / r)^2)`` against radius r."""
+        q = self._inflation
+        if q is None or q.shape != (slack.shape[1],):
+            return slack
+        return np.maximum(0.0, 1.0 - (1.0 - slack) * q[None, :] ** 2)
 
     def _clear_candidates(self, theta: float) -> np.ndarray:
         """Where this drone could be to clear a picture: along its rail within reach of theta, across it within the
@@ -694,7 +725,8 @@ class Planner:
                     self.drone.radius, "landing" if self.descending else "ok", float(slack.max()) if nc else 0.0,
                     total_s * 1e3,
                     u0_commanded=np.array(u0, dtype=float), qp_converged=True,
-                    slack_near=float(slack[:NEAR_STAGES].max()) if nc else 0.0, margin_m=self.margin_m)
+                    slack_near=float(self._true_slack(slack[:NEAR_STAGES]).max()) if nc else 0.0,
+                    margin_m=self.margin_m)
         plan.inputs[0] = np.clip(plan.inputs[0], self.lbu, self.ubu)
         self._w = res.w
         self.prev = plan
