@@ -57,7 +57,7 @@ class _CVFilter:
 
     def predict(self, dt_s: float | None = None) -> None:
         """Advance the estimate by one period (dt_s, default the filter's own period)."""
-        if dt_s is not None and float(dt_s) != self.dt_s:
+        if dt_s is not None and abs(float(dt_s) - self.dt_s) > 1e-9 * max(1.0, self.dt_s):   # not rounding
             self._set_dt(dt_s)
         self.kf.predict()
 

@@ -113,3 +113,21 @@ def test_closed_is_read_from_the_shot_and_checked():
     with pytest.raises(ShotError, match=r"events\[0\]\.closed: closed = true needs the event's rail"):
         loads_shot(base.replace('start = [4.0, 0.0, 2.0]\n', 'start = [4.0, 0.0, 2.0]\nrail = [[4.0, 0.0, 2.0], [0.0, 4.0, 2.0]]\n')
                    + '[[events]]\nat = 1.0\ndrone = "c"\nclosed = true\nland = true\n')
+
+
+@pytest.mark.parametrize("closed", [False, True])
+def test_places_around_a_rail_lie_on_it_and_on_two_rings_across_it(closed):
+    """Rail.around: for each sample along the rail within reach, the rail point itself, then eight places at half
+    the band and eight at the whole band across it (perpendicular to the tangent)."""
+    rail = Rail([[0, 0, 1], [3, 1, 1.5], [6, 0, 2], [8, 3, 2]], closed=closed)
+    theta, reach, band = 4.0, 2.0, 0.6
+    places = rail.around(theta, reach, band).reshape(17, -1, 3)
+    n = places.shape[1]
+    thetas = np.linspace(theta - reach, theta + reach, n)
+    centres = rail.position(thetas)
+    np.testing.assert_allclose(places[0], centres, atol=1e-12)
+    tangents = rail.tangent(thetas)
+    for ring, radius in ((places[1:9], 0.5 * band), (places[9:], band)):
+        off = ring - centres[None]
+        np.testing.assert_allclose(np.linalg.norm(off, axis=2), radius, atol=1e-9)
+        np.testing.assert_allclose(np.einsum("knj,nj->kn", off, tangents), 0.0, atol=1e-9)

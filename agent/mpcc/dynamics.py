@@ -7,6 +7,8 @@ integrate the very same expressions (:data:`F_RK4`). The state and input layout 
 
 from __future__ import annotations
 
+import threading
+
 import casadi as ca
 import numpy as np
 
@@ -95,8 +97,44 @@ F_RK4 = _make_step_function()
 F_RK4_D = _make_disturbed_step_function()
 
 
+class NumericCall:
+    """A CasADi function of dense vector arguments evaluated on NumPy arrays through its buffer interface: the
+    same numbers as calling it, without converting every argument to a CasADi matrix (about 5 us a call against
+    about 150 us; the twin and the estimator call the model several times a tick). Its first output is returned
+    as a new flat array. Each thread has its own buffers."""
+
+    def __init__(self, f: ca.Function) -> None:
+        self.f = f
+        self._local = threading.local()
+
+    def _buffers(self):
+        st = getattr(self._local, "st", None)
+        if st is None:
+            buf, trigger = self.f.buffer()
+            args = [np.zeros(self.f.nnz_in(i)) for i in range(self.f.n_in())]
+            out = np.zeros(self.f.nnz_out(0))
+            for i, a in enumerate(args):
+                buf.set_arg(i, memoryview(a))
+            buf.set_res(0, memoryview(out))
+            st = self._local.st = (buf, trigger, args, out)
+        return st
+
+    def __call__(self, *values) -> np.ndarray:
+        _buf, trigger, args, out = self._buffers()
+        if len(values) != len(args):
+            raise TypeError(f"{self.f.name()} takes {len(args)} arguments, got {len(values)}")
+        for a, v in zip(args, values):
+            a[:] = np.asarray(v, dtype=float).reshape(-1)
+        trigger()
+        return out.copy()
+
+
+_STEP = NumericCall(F_RK4)
+_STEP_D = NumericCall(F_RK4_D)
+
+
 def step(x: np.ndarray, u: np.ndarray, mp: np.ndarray, dt_s: float, dist: np.ndarray | None = None) -> np.ndarray:
     """Advance a numeric state by dt_s seconds under input u (and a disturbance): the twin's and the estimator's integrator."""
     if dist is None:
-        return np.asarray(F_RK4(x, u, mp, dt_s)).reshape(NX)
-    return np.asarray(F_RK4_D(x, u, mp, dist, dt_s)).reshape(NX)
+        return _STEP(x, u, mp, dt_s)
+    return _STEP_D(x, u, mp, dist, dt_s)

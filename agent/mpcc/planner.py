@@ -13,7 +13,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from agent.mpcc import camera, model, problem
+from agent.mpcc import camera, dynamics, model, problem
 from agent.mpcc.problem import GLOBAL, NU_BASE, NXA, THETA, THETA_DOT, Shape
 from agent.mpcc.rail import Rail
 from agent.mpcc.solver import get_solver
@@ -315,7 +315,7 @@ class Planner:
         self._w: np.ndarray | None = None
         self._globals = self._global_params()
         self._nw_stage = NXA + self.shape.nua
-        self._stage_cost = problem.stage_cost_function(self.shape)
+        self._stage_cost = dynamics.NumericCall(problem.stage_cost_function(self.shape))
         self.passing = PassingRule()
         self._clear_gate: dict[tuple[str, str], float] = {}   # (other drone, "theirs" | "mine") -> [0, 1]
         self._bounds_for: int | None = None   # rail version the cached bounds were built for
@@ -327,6 +327,7 @@ class Planner:
         self.margin_m = 0.0
         self.subject_margins: dict[str, float] = {}
         self._inflation: np.ndarray | None = None   # per collision row: its keep-out with the margins / without
+        self._candidates: tuple | None = None   # (theta, rail version, places to clear a picture from) of this tick
 
     # ----- operator edits -------------------------------------------------------------
     def set_rail(self, points, closed: bool = False) -> None:
@@ -557,7 +558,10 @@ class Planner:
         drone's reach (a place within reach, at the horizon's end, out of the picture), easing to 0 where it cannot:
         a camera that cannot get out of a picture keeps to its framing instead of straining against a rail's end."""
         tx, ty = camera.half_fov_tans(self.intrinsics)
-        cand = self._clear_candidates(float(x_guess[-1, THETA]))
+        theta = float(x_guess[-1, THETA])
+        if self._candidates is None or self._candidates[:2] != (theta, self.rail_version):
+            self._candidates = (theta, self.rail_version, self._clear_candidates(theta))   # the same for every drone
+        cand = self._candidates[2]
         pj = other[-1, model.PX:model.PZ + 1]
         heading_j, tilt_j = other[-1, model.YAW] + other[-1, model.PAN], other[-1, model.TILT]
         seen = camera.in_pyramid(pj, heading_j, tilt_j, cand, self.drone.radius, tx, ty)
@@ -565,7 +569,7 @@ class Planner:
         gate_mine = 1.0
         if mine:
             heading, tilt = x_guess[-1, model.YAW] + x_guess[-1, model.PAN], x_guess[-1, model.TILT]
-            sees = np.array([camera.in_pyramid(c, heading, tilt, pj, other_radius, tx, ty)[0] for c in cand])
+            sees = camera.in_pyramid(cand, heading, tilt, pj, other_radius, tx, ty)   # from each place in turn
             gate_mine = self._clear_gate_for(name, "mine", not bool(np.all(sees)))
         return theirs, gate_mine
 
@@ -785,7 +789,7 @@ class Planner:
         ua[:model.NU] = u_applied
         ua[THETA_DOT] = self.prev.theta[1] - self.prev.theta[0] if self.prev is not None else 0.0
         ua[THETA_DOT] /= self.dt
-        return float(self._stage_cost(xa, ua, self._globals, self._last_stage0))
+        return float(self._stage_cost(xa, ua, self._globals, self._last_stage0)[0])
 
     def _fallback(self, t: float, x_m: np.ndarray, why: str, solve_s: float = 0.0) -> Plan:
         """The shifted previous plan when there is one, else hover; never NaN, never out of bounds."""

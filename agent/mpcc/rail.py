@@ -53,6 +53,12 @@ def _catmull_rom(pts: np.ndarray, per_segment: int, closed: bool = False) -> np.
     return np.vstack(out)
 
 
+
+# the offsets across a rail that Rail.around samples: the rail itself, then rings of eight at half and all the band
+_RING_ANGLES = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+_RING_F = np.repeat([0.5, 1.0], 8)
+_RING_COS, _RING_SIN = np.tile(np.cos(_RING_ANGLES), 2), np.tile(np.sin(_RING_ANGLES), 2)
+
 class Rail:
     """A smooth, arc-length-parametrised 3D path s(theta); 0 <= theta <= length_m, or periodic when closed."""
 
@@ -250,9 +256,9 @@ class Rail:
         side = np.stack([-t[:, 1], t[:, 0], np.zeros(len(t))], axis=1)
         side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
         up = np.cross(t, side)
-        rings = [(0.0, 0.0)] + [(f * band_m * np.cos(a), f * band_m * np.sin(a))
-                                for f in (0.5, 1.0) for a in np.linspace(0, 2 * np.pi, 8, endpoint=False)]
-        return np.vstack([pts + a * side + b * up for a, b in rings])
+        f = _RING_F * band_m   # the rail itself, then the two rings
+        a, b = np.concatenate([[0.0], f * _RING_COS]), np.concatenate([[0.0], f * _RING_SIN])
+        return (pts[None] + a[:, None, None] * side[None] + b[:, None, None] * up[None]).reshape(-1, 3)
 
     def sample(self, n: int = 200) -> np.ndarray:
         """n points along the rail, for pictures (a closed rail's last sample is its first again)."""
