@@ -53,11 +53,11 @@ def _catmull_rom(pts: np.ndarray, per_segment: int, closed: bool = False) -> np.
     return np.vstack(out)
 
 
-
 # the offsets across a rail that Rail.around samples: the rail itself, then rings of eight at half and all the band
 _RING_ANGLES = np.linspace(0, 2 * np.pi, 8, endpoint=False)
 _RING_F = np.repeat([0.5, 1.0], 8)
 _RING_COS, _RING_SIN = np.tile(np.cos(_RING_ANGLES), 2), np.tile(np.sin(_RING_ANGLES), 2)
+
 
 class Rail:
     """A smooth, arc-length-parametrised 3D path s(theta); 0 <= theta <= length_m, or periodic when closed."""
