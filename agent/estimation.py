@@ -123,7 +123,7 @@ class DroneEstimator:
     """
 
     def __init__(self, dt_s: float, x0, mp, *, sigma_pos: float = 0.02, sigma_vel: float = 0.05,
-                 sigma_accel: float = 1.0, sigma_dist: float = 0.5, sigma_climb: float = 0.2,
+                 sigma_accel: float = 0.5, sigma_dist: float = 0.5, sigma_climb: float = 0.2,
                  sigma_climb_bias: float = 0.05, max_dist=(4.0, 4.0, 0.5)) -> None:
         self.dt_s = _check_dt(dt_s)
         x0 = np.asarray(x0, dtype=float).reshape(-1)

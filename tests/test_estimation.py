@@ -177,6 +177,27 @@ def test_disturbance_converges_on_a_steady_push(wind):
     assert np.linalg.norm(f.state_at(f.t + 0.2)[PX:PZ + 1] - truth[PX:PZ + 1]) < 0.01
 
 
+def test_a_steady_push_is_found_within_a_second_and_a_half_under_noise():
+    """What a shot starting in a wind pays: the drone drifts until the estimate has found the push (90 % of a
+    steady 1.7 m/s^2 within 1.5 s, 2 cm and 2 cm/s noise), and the estimate then stays put (std < 0.03 m/s^2)."""
+    rng = np.random.default_rng(11)
+    wind = np.array([1.7, 0.0, 0.0])
+    x = model.hover_state((0.0, 0.0, 2.0))
+    u = _hover_input()
+    f = DroneEstimator(DT, x, MP)
+    f.inputs.add(0.0, u)
+    found = []
+    for k in range(200):
+        z = x.copy()
+        z[PX:VY + 1] += rng.normal(0, 0.02, 5)
+        f.update(z, k * DT)
+        found.append(f.d[0])
+        x = _fly(x, u, DT, dist=wind)
+    found = np.array(found)
+    assert np.argmax(found > 0.9 * wind[0]) * DT <= 1.5
+    assert found[100:].std() < 0.03 and abs(found[100:].mean() - wind[0]) < 0.05
+
+
 def test_converges_from_a_wrong_start_and_under_noise():
     rng = np.random.default_rng(3)
     x = _start()
