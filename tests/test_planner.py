@@ -349,3 +349,31 @@ def test_the_landing_slack_is_judged_against_the_shots_radii_not_the_measured_ma
         else:
             assert plan.slack_near <= plan.slack_max + 1e-9
 
+
+
+def test_one_iteration_moves_a_turn_rate_by_at_most_a_third_of_its_limit_and_the_camera_still_turns_back():
+    """The trust region on the turn rates: a drone yanked 1.2 rad off its subject plans, on each tick, yaw, tilt and pan
+    rates no further than a third of their limits from the tick before's (moved on by a tick), and still has its
+    subject back in the middle of the picture within two seconds."""
+    shot = shot_from_toml(HOVER_SHOT)
+    x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
+    planner = Planner.for_shot(shot, "cam")
+    drone, plans = fly(shot, planner, x0, 10)
+    drone.x[model.YAW] += 1.2   # a yank the model did not see coming
+    turns = [model.U_YAW_RATE, model.U_TILT_RATE, model.U_PAN_RATE]
+    _, ub = model.input_bounds(shot.vehicle)
+    step = ub[turns] / 3
+    K = camera.intrinsics_of(shot.camera)
+    moved, errors = [], []
+    prev = plans[-1]
+    for i in range(10, 50):
+        plan = planner.plan(i * shot.dt, drone.measure(), predictions(shot, i * shot.dt))
+        guess = np.vstack([prev.inputs[1:], prev.inputs[-1:]])[:, turns]
+        change = np.abs(plan.inputs[:, turns] - guess)
+        assert np.all(change <= step + 1e-6), change.max(axis=0)
+        moved.append(change.max())
+        drone.apply(plan.u0, shot.dt)
+        errors.append(camera.pixel_error(drone.state, (0.0, 0.0, 1.5), (0.5, 0.5), K))
+        prev = plan
+    assert max(moved) > 0.9 * step.min()   # the region did bound a step (the yank asked for a larger one)
+    assert errors[0] > 200 and max(errors[-10:]) < 10

@@ -33,6 +33,10 @@ UNYIELDING_MARGIN = 0.3   # a drone that does not plan against me (priority) is 
                           # of its radius): it will not swerve, so I swerve earlier
 TOUCHDOWN_M = 0.15  # a landing drone this close above its lowest flying height goes straight down to the ground
 MAX_WARM_SHIFT = 3
+RATE_STEP_FRACTION = 1 / 3   # one SQP iteration moves a turn rate (yaw, gimbal tilt and pan) by at most this fraction
+# of its limit at any stage (yaw 0.52 rad/s of 1.57): a trust region. Without it a late drone's real-time iteration can flip its whole
+# horizon of yaw rate from one limit to the other every tick (a guess swung far off is linearised badly, the step
+# swings it as far back), the camera shaking on the spot instead of turning to its subject
 RECOVER_SPEED_FRACTION = 0.9   # a failed solve at this fraction of the speed limit or more is tried again, relaxed:
 # the speed limit lifted for the stages within the attitude lag (a drone already at its limit and still tilted
 # cannot stop accelerating at once: a model that is not the drone's, or a gust, leaves it there)
@@ -315,6 +319,7 @@ class Planner:
         self._w: np.ndarray | None = None
         self._globals = self._global_params()
         self._nw_stage = NXA + self.shape.nua
+        self._rate_cache: tuple[np.ndarray, np.ndarray] | None = None
         self._stage_cost = dynamics.NumericCall(problem.stage_cost_function(self.shape))
         self.passing = PassingRule()
         self._clear_gate: dict[tuple[str, str], float] = {}   # (other drone, "theirs" | "mine") -> [0, 1]
@@ -750,7 +755,11 @@ class Planner:
         own = prep.own
         total_s = 0.0
         res = None
+        rates, step = self._rate_steps()
         for _ in range(WARMUP_ITERATIONS if prep.first else 1):
+            lbw_i, ubw_i = lbw.copy(), ubw.copy()
+            lbw_i[rates] = np.maximum(lbw[rates], w[rates] - step)
+            ubw_i[rates] = np.minimum(ubw[rates], w[rates] + step)
             x_guess = self._stage_view(w)["x"]
             if own is None:
                 own = self._own_params(x_guess, prep.subjects)
@@ -760,12 +769,22 @@ class Planner:
                 P[1:relax_stages + 1, self.layout["speed_row"]] = 0.0
             p = np.concatenate([self._globals, P.reshape(-1)])
             self._last_stage0 = P[0]
-            res = self.solver.solve(w, p, lbw, ubw, lbg, ubg)
+            res = self.solver.solve(w, p, lbw_i, ubw_i, lbg, ubg)
             total_s += res.solve_s
             if not res.ok:
                 break
             w = res.w
         return res, total_s
+
+    def _rate_steps(self) -> tuple[np.ndarray, np.ndarray]:
+        """(indices into w of every stage's turn-rate inputs, the largest step of each in one iteration)."""
+        if self._rate_cache is None:
+            turns = (model.U_YAW_RATE, model.U_TILT_RATE, model.U_PAN_RATE)
+            ns = self._nw_stage
+            idx = np.array([k * ns + NXA + i for k in range(self.N) for i in turns])
+            limit = np.tile([self.ubu[i] for i in turns], self.N)
+            self._rate_cache = (idx, RATE_STEP_FRACTION * limit)
+        return self._rate_cache
 
     def _near_speed_limit(self, x_m: np.ndarray) -> bool:
         return bool(np.hypot(x_m[model.VX], x_m[model.VY]) >= RECOVER_SPEED_FRACTION * self.config.vehicle.max_speed)
