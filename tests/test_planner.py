@@ -350,7 +350,6 @@ def test_the_landing_slack_is_judged_against_the_shots_radii_not_the_measured_ma
             assert plan.slack_near <= plan.slack_max + 1e-9
 
 
-
 def test_one_iteration_moves_a_turn_rate_by_at_most_a_third_of_its_limit_and_the_camera_still_turns_back():
     """The trust region on the turn rates: a drone yanked 1.2 rad off its subject plans, on each tick, yaw, tilt and pan
     rates no further than a third of their limits from the tick before's (moved on by a tick), and still has its

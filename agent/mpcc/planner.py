@@ -34,9 +34,9 @@ UNYIELDING_MARGIN = 0.3   # a drone that does not plan against me (priority) is 
 TOUCHDOWN_M = 0.15  # a landing drone this close above its lowest flying height goes straight down to the ground
 MAX_WARM_SHIFT = 3
 RATE_STEP_FRACTION = 1 / 3   # one SQP iteration moves a turn rate (yaw, gimbal tilt and pan) by at most this fraction
-# of its limit at any stage (yaw 0.52 rad/s of 1.57): a trust region. Without it a late drone's real-time iteration can flip its whole
-# horizon of yaw rate from one limit to the other every tick (a guess swung far off is linearised badly, the step
-# swings it as far back), the camera shaking on the spot instead of turning to its subject
+# of its limit at any stage (yaw 0.52 rad/s of 1.57): a trust region. Without it a late drone's real-time iteration
+# can flip its whole horizon of yaw rate from one limit to the other every tick (a guess swung far off is linearised
+# badly, the step swings it as far back), the camera shaking on the spot instead of turning to its subject
 RECOVER_SPEED_FRACTION = 0.9   # a failed solve at this fraction of the speed limit or more is tried again, relaxed:
 # the speed limit lifted for the stages within the attitude lag (a drone already at its limit and still tilted
 # cannot stop accelerating at once: a model that is not the drone's, or a gust, leaves it there)
@@ -319,7 +319,10 @@ class Planner:
         self._w: np.ndarray | None = None
         self._globals = self._global_params()
         self._nw_stage = NXA + self.shape.nua
-        self._rate_cache: tuple[np.ndarray, np.ndarray] | None = None
+        # the turn-rate inputs of every stage (indices into w) and the trust region's largest step of each
+        turns = (model.U_YAW_RATE, model.U_TILT_RATE, model.U_PAN_RATE)
+        self._rate_idx = np.array([k * self._nw_stage + NXA + i for k in range(self.N) for i in turns])
+        self._rate_step = RATE_STEP_FRACTION * np.tile(self.ubu[list(turns)], self.N)
         self._stage_cost = dynamics.NumericCall(problem.stage_cost_function(self.shape))
         self.passing = PassingRule()
         self._clear_gate: dict[tuple[str, str], float] = {}   # (other drone, "theirs" | "mine") -> [0, 1]
@@ -755,7 +758,7 @@ class Planner:
         own = prep.own
         total_s = 0.0
         res = None
-        rates, step = self._rate_steps()
+        rates, step = self._rate_idx, self._rate_step
         for _ in range(WARMUP_ITERATIONS if prep.first else 1):
             lbw_i, ubw_i = lbw.copy(), ubw.copy()
             lbw_i[rates] = np.maximum(lbw[rates], w[rates] - step)
@@ -775,16 +778,6 @@ class Planner:
                 break
             w = res.w
         return res, total_s
-
-    def _rate_steps(self) -> tuple[np.ndarray, np.ndarray]:
-        """(indices into w of every stage's turn-rate inputs, the largest step of each in one iteration)."""
-        if self._rate_cache is None:
-            turns = (model.U_YAW_RATE, model.U_TILT_RATE, model.U_PAN_RATE)
-            ns = self._nw_stage
-            idx = np.array([k * ns + NXA + i for k in range(self.N) for i in turns])
-            limit = np.tile([self.ubu[i] for i in turns], self.N)
-            self._rate_cache = (idx, RATE_STEP_FRACTION * limit)
-        return self._rate_cache
 
     def _near_speed_limit(self, x_m: np.ndarray) -> bool:
         return bool(np.hypot(x_m[model.VX], x_m[model.VY]) >= RECOVER_SPEED_FRACTION * self.config.vehicle.max_speed)
