@@ -325,6 +325,23 @@ def test_a_drone_at_its_speed_limit_and_still_tilted_is_planned_not_dropped(monk
     assert fresh.plan(0.0, x, predictions(shot)).status != "ok" and fresh.failures == 1
 
 
+def test_a_drone_pushed_well_past_its_speed_limit_is_given_the_time_to_brake():
+    """A drone a gust has pushed 40 % past its speed limit (both horizontal components at the limit) cannot be back
+    under it within its attitude lag: the recovery solve lifts the limit for as long as braking at full tilt takes,
+    and the drone plans, braking, instead of falling back."""
+    shot = shot_from_toml(HOVER_SHOT)
+    v = shot.vehicle
+    x = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
+    x[model.VX] = x[model.VY] = v.max_speed
+    planner = Planner.for_shot(shot, "cam")
+    relax = planner._relax_stages(x)
+    assert relax > planner._lag_stages() + 3
+    plan = planner.plan(0.0, x, predictions(shot))
+    assert plan.status == "ok" and planner.recovered == 1 and planner.failures == 0
+    speeds = np.hypot(plan.states[:, model.VX], plan.states[:, model.VY])
+    assert speeds[relax] < speeds[0] and np.all(speeds[relax + 1:] <= v.max_speed * (1 + 1e-3))
+
+
 # --------------------------------------------------------------------------- measured margins
 def test_the_landing_slack_is_judged_against_the_shots_radii_not_the_measured_margins():
     """A drone 1.1 m from an actor whose keep-out is 1 m (times the weights' margin): with 0.3 m of measured
@@ -376,3 +393,21 @@ def test_one_iteration_moves_a_turn_rate_by_at_most_a_third_of_its_limit_and_the
         prev = plan
     assert max(moved) > 0.9 * step.min()   # the region did bound a step (the yank asked for a larger one)
     assert errors[0] > 200 and max(errors[-10:]) < 10
+
+
+def test_a_camera_at_its_pan_stop_whose_last_plan_panned_on_is_recovered_without_the_trust_region():
+    """The trust region is no excuse for a failed tick: a camera held at its pan stop by a plan that was still panning
+    outwards at full rate cannot be held there within a third of that rate (the stop would be crossed), so the tick
+    is solved again with the turn rates free, and the drone plans (no fallback)."""
+    shot = shot_from_toml(HOVER_SHOT)
+    x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
+    planner = Planner.for_shot(shot, "cam")
+    drone, _ = fly(shot, planner, x0, 10)
+    lb, ub = model.state_bounds(shot.vehicle)
+    _, ub_u = model.input_bounds(shot.vehicle)
+    drone.x[model.PAN] = lb[model.PAN]   # at its stop
+    planner._stage_view(planner._w)["u"][:, model.U_PAN_RATE] = -ub_u[model.U_PAN_RATE]   # and still panning on
+    recovered = planner.recovered
+    plan = planner.plan(10 * shot.dt, drone.measure(), predictions(shot, 10 * shot.dt))
+    assert plan.status == "ok" and planner.failures == 0 and planner.recovered == recovered + 1
+    assert np.all(plan.states[:, model.PAN] >= lb[model.PAN] - 1e-6)

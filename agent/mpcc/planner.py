@@ -37,9 +37,9 @@ RATE_STEP_FRACTION = 1 / 3   # one SQP iteration moves a turn rate (yaw, gimbal 
 # of its limit at any stage (yaw 0.52 rad/s of 1.57): a trust region. Without it a late drone's real-time iteration
 # can flip its whole horizon of yaw rate from one limit to the other every tick (a guess swung far off is linearised
 # badly, the step swings it as far back), the camera shaking on the spot instead of turning to its subject
-RECOVER_SPEED_FRACTION = 0.9   # a failed solve at this fraction of the speed limit or more is tried again, relaxed:
-# the speed limit lifted for the stages within the attitude lag (a drone already at its limit and still tilted
-# cannot stop accelerating at once: a model that is not the drone's, or a gust, leaves it there)
+RECOVER_SPEED_FRACTION = 0.9   # a failed solve is tried again without the trust region; from this fraction of the
+# speed limit up also relaxed: that limit lifted for the stages within the attitude lag (a drone already at its limit
+# and still tilted cannot stop accelerating at once: a model that is not the drone's, or a gust, leaves it there)
 """A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
 
 
@@ -312,7 +312,8 @@ class Planner:
         self.descending = False   # landing, and still planning: down a vertical rail, still clear of everything
         self.failures = 0
         self.solves = 0
-        self.recovered = 0   # failed solves that a recovery solve (speed limit lifted within the attitude lag) saved
+        self.recovered = 0   # failed solves that a recovery solve (no trust region; at the speed limit, that limit
+        # lifted within the attitude lag) saved
         self.qp_not_converged = 0
         self.prev: Plan | None = None
         self.u_applied = np.zeros(model.NU)   # the first input of the newest plan: what the drone flies now
@@ -708,8 +709,11 @@ class Planner:
         if prep.early == "landing":
             return self._landing_plan(t, x_m)
         res, total_s = self._solve(prep, neighbours)
-        if not (res.ok and res.qp_converged) and self._near_speed_limit(x_m):
-            again, spent = self._solve(prep, neighbours, relax_stages=self._lag_stages())
+        if not (res.ok and res.qp_converged):
+            # once more with the turn rates free of the trust region (a camera held at its pan or tilt stop may
+            # need a rate the region excludes) and, at the speed limit, that limit lifted within the attitude lag
+            relax = self._relax_stages(x_m) if self._near_speed_limit(x_m) else 0
+            again, spent = self._solve(prep, neighbours, relax_stages=relax, trust_region=False)
             total_s += spent
             if again.ok and again.qp_converged:
                 self.recovered += 1
@@ -745,9 +749,11 @@ class Planner:
         self.u_applied = plan.inputs[0].copy()
         return plan
 
-    def _solve(self, prep: Prepared, neighbours: dict[str, Neighbour], relax_stages: int = 0):
+    def _solve(self, prep: Prepared, neighbours: dict[str, Neighbour], relax_stages: int = 0,
+               trust_region: bool = True):
         """The QP iterations of one tick (several warm-up ones on a first plan); ``relax_stages``: the speed
-        limit lifted on stages 1..relax_stages (a recovery solve). Returns the last result and the time spent."""
+        limit lifted on stages 1..relax_stages, ``trust_region=False``: the turn rates free of the trust region
+        (a recovery solve). Returns the last result and the time spent."""
         lbw, ubw, lbg, ubg = prep.bounds
         w = prep.w
         if relax_stages:  # the horizontal velocity of stages 1..relax_stages unbounded (w is stage by stage)
@@ -758,7 +764,8 @@ class Planner:
         own = prep.own
         total_s = 0.0
         res = None
-        rates, step = self._rate_idx, self._rate_step
+        rates = self._rate_idx
+        step = self._rate_step if trust_region else np.inf
         for _ in range(WARMUP_ITERATIONS if prep.first else 1):
             lbw_i, ubw_i = lbw.copy(), ubw.copy()
             lbw_i[rates] = np.maximum(lbw[rates], w[rates] - step)
@@ -786,6 +793,15 @@ class Planner:
         """The stages within one attitude time constant: the drone cannot yet change its acceleration much."""
         v = self.config.vehicle
         return max(1, min(self.N - 1, int(np.ceil(max(v.tau_roll, v.tau_pitch) / self.dt))))
+
+    def _relax_stages(self, x_m: np.ndarray) -> int:
+        """The stages a recovery solve lifts the speed limit on: the attitude lag, and the time it takes to shed a
+        speed above the limit braking at full tilt (a gust or a plant that is not the model can push a drone past it;
+        measured 2.8 m/s on a 2 m/s limit on rotorpy in 2 m/s of wind)."""
+        v = self.config.vehicle
+        excess = max(0.0, float(np.hypot(x_m[model.VX], x_m[model.VY])) - v.max_speed)
+        braking = model.GRAVITY * np.tan(v.max_tilt)
+        return min(self.N - 1, self._lag_stages() + int(np.ceil(excess / braking / self.dt)))
 
     def stage_cost(self, x_true, u_applied) -> float:
         """The stage cost (no slack) of a true state and the input applied, under this tick's parameters.
