@@ -50,6 +50,10 @@ STATUS_PERIOD_S = 0.5    # the status table: twice a second at most
 PANEL_DEPTH_M = 1.5      # how far in front of each camera its picture hangs
 VIEW_WIDTH_PX = 320
 COMMAND_TIMEOUT_S = 2.0
+HOW_TO_GO_LIVE = ("start a shot with its studio (skyrail demo SHOT --realtime --director), or connect to a running "
+                  "one's router with --connect ENDPOINT (the demo prints it); author a shot on its own with --author")
+NOT_CONNECTED = ("**not connected to a studio** (the author mode on its own: no Zenoh session). To watch and steer "
+                 "a shot, start it with its studio: `skyrail demo SHOT --realtime --director`.")
 LAND_TIMEOUT_S = 30.0
 HOME_VIEW = ((-9.0, -11.0, 9.0), (0.0, 0.0, 1.0), 0.9)   # the page's first view: from the south-west, above
 
@@ -133,9 +137,10 @@ class Director:
         if self._worker is not None:
             self._worker.join(5.0)
             self._worker = None
-        if self.server is not None:
-            self.server.stop()
-            self.server = None
+        with self.lock:   # a page's callback under way (a save redrawing the scene) ends first
+            if self.server is not None:
+                self.server.stop()
+                self.server = None
 
     def __enter__(self) -> Director:
         return self.start()
@@ -259,7 +264,7 @@ class Director:
         self._live_folder = gui.add_folder("Live")
         self._author_folder = gui.add_folder("Author", visible=False)
         with self._live_folder:
-            self._gui["status"] = gui.add_markdown(self.live.status_markdown())
+            self._gui["status"] = gui.add_markdown(self._status_markdown())
             land_all = gui.add_button("Land all", color="red")
 
             @land_all.on_click
@@ -514,15 +519,18 @@ class Director:
 
     def draft_edited(self, text: str | None = None) -> None:
         """The draft changed: the summary, the drone and actor choices and (in the author mode) the scene follow."""
-        self._gui["a_info"].content = (f"{text}\n\n" if text else "") + self._draft_summary()
-        for key, what in (("a_drone", "drones"), ("a_subject", "subjects")):
-            handle, names = self._gui[key], self._draft_names(what)
-            if tuple(handle.options) != names:
-                keep = handle.value if handle.value in names else names[0]
-                handle.options = names
-                handle.value = keep
-        if self.mode == "author":
-            self._build_scene()
+        with self.lock:
+            if self.server is None:   # stopped meanwhile: nothing to show it on
+                return
+            self._gui["a_info"].content = (f"{text}\n\n" if text else "") + self._draft_summary()
+            for key, what in (("a_drone", "drones"), ("a_subject", "subjects")):
+                handle, names = self._gui[key], self._draft_names(what)
+                if tuple(handle.options) != names:
+                    keep = handle.value if handle.value in names else names[0]
+                    handle.options = names
+                    handle.value = keep
+            if self.mode == "author":
+                self._build_scene()
 
     def _draft_intrinsics(self) -> tuple[float, ...]:
         import msgspec
@@ -599,7 +607,9 @@ class Director:
         self._build_scene()
 
     def _clear_scene(self) -> None:
-        for node in list(self._nodes.values()) + self._mode_nodes:
+        # the deepest first: viser removes a node's children with it, and warns of each one removed again
+        nodes = sorted(list(self._nodes.values()) + self._mode_nodes, key=lambda n: -str(getattr(n, "name", "")).count("/"))
+        for node in nodes:
             try:
                 node.remove()
             except Exception:  # noqa: BLE001 - already gone
@@ -611,6 +621,8 @@ class Director:
 
     def _build_scene(self) -> None:
         with self.lock:
+            if self.server is None:   # stopped meanwhile
+                return
             self._clear_scene()
             if self.mode == "author":
                 self._draw_draft()
@@ -641,12 +653,15 @@ class Director:
                     return tuple(float(r) for r in s.radii)  # type: ignore[return-value]
         return (0.6, 0.6, 1.0)
 
+    def _status_markdown(self) -> str:
+        return self.live.status_markdown() if self.session is not None else NOT_CONNECTED
+
     def _update_live(self, views: bool) -> None:
         with self.lock:
             dirty, self._dirty = self._dirty, set()
             drones = {n: self.live.drones[n] for n in list(self.live.drones)}
             actors = dict(self.live.actors)
-            status = self.live.status_markdown()
+            status = self._status_markdown()
         now = time.monotonic()
         if status != self._status_shown and now - self._status_at >= STATUS_PERIOD_S:
             self._gui["status"].content = self._status_shown = status
@@ -903,13 +918,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     return parser
 
 
+def zenoh_asked(args: argparse.Namespace) -> bool:
+    """Whether any Zenoh flag was given (an author mode with none needs no router)."""
+    return any(getattr(args, k, None) is not None for k in ("mode", "connect", "listen", "config", "secure"))
+
+
 def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int:
-    """The CLI: serve until ctrl-C/SIGTERM; 0 on a clean stop, 2 on bad input, 1 if it cannot listen or reach Zenoh."""
+    """The CLI: serve until ctrl-C/SIGTERM; 0 on a clean stop, 2 on bad input, 1 if it cannot listen or reach Zenoh.
+
+    ``--author`` with no Zenoh flag opens no session: a shot is authored (and flown, in-process) with no router."""
     from studio.record import resolve_shot_arg, run_server_tool
 
     shot = resolve_shot_arg(args.shot)
+    offline = args.author and not zenoh_asked(args)
+
+    def ready(d: Director) -> str:
+        alone = " (author mode on its own: no Zenoh session; --connect ENDPOINT to watch a live shot too)" if offline else ""
+        return f"studio on {d.url} (open it in a browser){alone}; ctrl-C to stop"
+
     return run_server_tool("director", args, stop,
                            lambda session, stop, on_ready: serve(session, shot, host=args.host, port=args.port,
                                                                  out_dir=Path(args.out), stop_event=stop, on_ready=on_ready,
                                                                  mode="author" if args.author else None),
-                           lambda d: f"studio on {d.url} (open it in a browser); ctrl-C to stop")
+                           ready, offline=offline, hint=HOW_TO_GO_LIVE)

@@ -296,16 +296,21 @@ def resolve_shot_arg(arg: str | None) -> Any:
 
 
 def run_tool(name: str, args: argparse.Namespace, stop: threading.Event | None,
-             body: Callable[[ZenohSession, threading.Event], int]) -> int:
+             body: Callable[[ZenohSession | None, threading.Event], int], *, offline: bool = False,
+             hint: str | None = None) -> int:
     """The shell shared by ``record``, ``replay`` and ``view``: SIGINT/SIGTERM set `stop`, the Zenoh
     session is opened from the common flags (one line and exit 2 for a bad config, 1 when Zenoh
-    cannot be reached), ``body(session, stop)`` gives the exit code, and the session is closed."""
+    cannot be reached; `hint`, what to do then, on the same line), ``body(session, stop)`` gives the
+    exit code, and the session is closed. ``offline``: no session (``body`` gets None)."""
     stop = stop if stop is not None else threading.Event()
     with stop_on_signals(stop):
+        if offline:
+            return body(None, stop)
         try:
             session = open_session(args)
         except (SessionError, ValueError) as exc:
-            print(f"skyrail {name}: {exc}", file=sys.stderr)
+            told = f"; {hint}" if hint and isinstance(exc, SessionError) else ""
+            print(f"skyrail {name}: {exc}{told}", file=sys.stderr)
             return EXIT_BAD_INPUT if isinstance(exc, ValueError) else EXIT_FAILED
         try:
             return body(session, stop)
@@ -314,12 +319,12 @@ def run_tool(name: str, args: argparse.Namespace, stop: threading.Event | None,
 
 
 def run_server_tool(name: str, args: argparse.Namespace, stop: threading.Event | None,
-                    serve: Callable[[ZenohSession, threading.Event, Callable[[Any], None]], None],
-                    ready_line: Callable[[Any], str]) -> int:
+                    serve: Callable[[ZenohSession | None, threading.Event, Callable[[Any], None]], None],
+                    ready_line: Callable[[Any], str], *, offline: bool = False, hint: str | None = None) -> int:
     """:func:`run_tool` for a tool that serves until stopped (``view``, ``director``): ``serve(session, stop, on_ready)``
     blocks; `ready_line(server)` is printed once it listens; one line and exit 1 if it cannot (a RuntimeError)."""
 
-    def body(session: ZenohSession, stop: threading.Event) -> int:
+    def body(session: ZenohSession | None, stop: threading.Event) -> int:
         try:
             serve(session, stop, lambda server: print(f"skyrail {name}: {ready_line(server)}", flush=True))
         except RuntimeError as exc:
@@ -328,7 +333,7 @@ def run_server_tool(name: str, args: argparse.Namespace, stop: threading.Event |
         print(f"skyrail {name}: stopped", flush=True)
         return 0
 
-    return run_tool(name, args, stop, body)
+    return run_tool(name, args, stop, body, offline=offline, hint=hint)
 
 
 def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int:

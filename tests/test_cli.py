@@ -8,6 +8,8 @@ import sys
 
 import pytest
 
+from studio.launcher import free_port
+
 CONTRACT_KEYS = {"shot", "ticks", "dt", "drones", "safety", "plant", "smoothness", "framing", "rails", "visibility",
                  "timing", "latency_ms", "margin_m"}
 
@@ -119,3 +121,13 @@ def test_eval_settings_apply_to_every_case(tmp_path):
     shot = apply_overrides({"name": "x", "weights": {"image": 3.0}}, [key, parse_override("options.mutual_visibility=false")])
     assert shot["weights"] == {"image": 3.0, "input_rate": [0, 0, 0, 0, 0, 0]}
     assert shot["options"] == {"mutual_visibility": False}
+
+
+def test_the_live_mode_with_no_router_says_in_one_line_how_to_start_one(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "studio.cli", "director", "fig4-crossing", "--port", str(free_port()),
+                        "--connect", f"tcp/127.0.0.1:{free_port()}", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "cannot open a Zenoh session" in lines[0], r.stderr
+    assert "skyrail demo SHOT --realtime --director" in lines[0] and "--author" in lines[0]

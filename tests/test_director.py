@@ -171,6 +171,20 @@ def text_input(page, label: str):
     return page.locator("label", has_text=label).locator("xpath=ancestor::div[.//input][1]//input[not(@type='hidden')]")
 
 
+def save_draft(page, target: Path) -> None:
+    """Save the page's draft to `target` and wait for the file."""
+    save_to = text_input(page, "Save to")
+    save_to.fill(str(target))
+    save_to.press("Enter")
+    page.get_by_role("button", name="Save").click()
+    wait_until(target.exists, 10, "the saved shot file")
+
+
+def choose_mode(page, mode: str) -> None:
+    page.get_by_role("combobox").first.click()   # the Mode dropdown
+    page.get_by_role("option", name=mode).click()
+
+
 def shoot(page, artefacts, name: str) -> None:
     notice = page.locator("#webgl-software-rendering button")   # chromium without a GPU says so, over the scene
     if notice.count():
@@ -294,8 +308,7 @@ def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp
     from protocol.shot import Camera, load_shot
     from studio import director_core as core
 
-    page.get_by_role("combobox").first.click()   # the Mode dropdown
-    page.get_by_role("option", name="author").click()
+    choose_mode(page, "author")
     opened = text_input(page, "Shot file")                  # a shipped shot, opened in the page
     opened.fill("fig4-crossing")
     opened.press("Enter")
@@ -319,11 +332,7 @@ def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp
     page.get_by_text("cam1 frames actor1 at").wait_for(timeout=10000)
     target = tmp_path / "authored.toml"
     shoot(page, artefacts, "director-authoring.png")
-    save_to = text_input(page, "Save to")
-    save_to.fill(str(target))
-    save_to.press("Enter")
-    page.get_by_role("button", name="Save").click()
-    wait_until(target.exists, 10, "the saved shot file")
+    save_draft(page, target)
     shot = load_shot(target)
     assert [d.name for d in shot.drones] == ["cam1", "cam2"] and shot.duration == 0.5
     assert shot.drones[0].framing[0].subject == "actor1"
@@ -344,3 +353,45 @@ def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp
     assert sim.returncode == 0, text[-3000:]
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["drones"] == ["cam1", "cam2"] and metrics["ticks"] == 10
+
+
+def test_the_author_mode_opens_with_no_router_says_so_and_saves_a_shot_without_a_warning(browser, tmp_path, artefacts):
+    """``skyrail director SHOT --author`` with no Zenoh flag needs no router (none runs here): it opens no session and
+    says so, the live panel says how to go live, a shot opened, edited and saved loads; the terminal stays free of
+    warnings (viser's "already removed node" ones came from removing a gizmo before the nodes under it)."""
+    from protocol.shot import load_shot
+
+    port = free_port()
+    out = tmp_path / "o"
+    proc = subprocess.Popen([sys.executable, "-m", "studio.cli", "director", "fig4-crossing", "--author", "--port",
+                             str(port), "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        first = proc.stdout.readline()
+        while first and "studio on" not in first:   # viser's own banner comes first
+            first = proc.stdout.readline()
+        assert "no Zenoh session" in first, first + proc.stderr.read() if proc.poll() is not None else first
+        pg = browser.new_page(viewport=VIEWPORT)
+        try:
+            pg.goto(f"http://127.0.0.1:{port}")
+            pg.get_by_text(re.compile(r"'crossing rails': drones cam1, cam2")).wait_for(timeout=30000)
+            choose_mode(pg, "live")   # it says it is not connected, and how to go live
+            pg.get_by_text("not connected to a studio").wait_for(timeout=10000)
+            shoot(pg, artefacts, "director-alone-live.png")
+            choose_mode(pg, "author")
+            pg.get_by_label("Duration s").fill("3.5")
+            pg.get_by_label("Duration s").press("Enter")
+            target = tmp_path / "edited.toml"
+            save_draft(pg, target)
+            shot = load_shot(target)
+            assert shot.duration == 3.5 and [d.name for d in shot.drones] == ["cam1", "cam2"]
+        finally:
+            pg.close()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert "Warning" not in err and "Traceback" not in err, err
+
