@@ -23,14 +23,17 @@ from pathlib import Path
 import casadi as ca
 
 import agent.mpcc
+import vehicle
 
 log = logging.getLogger(__name__)
 
 __all__ = ["CFLAGS", "Compiled", "SolverCache", "build_key", "default_cache_dir"]
 
 CFLAGS = ("-O1", "-fPIC", "-shared")
-SOURCES = ("model.py", "dynamics.py", "camera.py", "layout.py", "problem.py", "solver.py")
-"""The planner core's modules a compiled solver is built from (a change to any of them is a new build)."""
+SOURCES = (("vehicle", "model.py"), ("vehicle", "dynamics.py"), ("vehicle", "camera.py"),
+           ("agent.mpcc", "layout.py"), ("agent.mpcc", "problem.py"), ("agent.mpcc", "solver.py"))
+"""The modules a compiled solver is built from, (package, file): the vehicle's and the planner core's (a change to
+any of them is a new build)."""
 
 
 def default_cache_dir() -> Path:
@@ -46,9 +49,9 @@ def build_key(shape, kind: str) -> str:
     """Hash of what a compiled solver is built from."""
     h = hashlib.sha256()
     h.update(json.dumps({"shape": shape.as_dict(), "kind": kind, "casadi": ca.__version__, "cflags": CFLAGS}).encode())
-    here = Path(agent.mpcc.__file__).parent
-    for name in SOURCES:
-        h.update((here / name).read_bytes())
+    folders = {"vehicle": Path(vehicle.__file__).parent, "agent.mpcc": Path(agent.mpcc.__file__).parent}
+    for package, name in SOURCES:
+        h.update((folders[package] / name).read_bytes())
     return h.hexdigest()[:20]
 
 

@@ -11,10 +11,10 @@ import numpy as np
 from agent.codegen import SolverCache
 from agent.delay import MARGIN_QUANTILE, MAX_MARGIN_M, PredictionErrors, RunningQuantiles
 from agent.estimation import DroneEstimator, SubjectFilter
-from agent.mpcc import model
+from agent.landing import SafetyMonitor
 from agent.mpcc.planner import Neighbour, Plan, Planner, Prepared, SubjectPrediction
-from bebop_bridge.safety import SafetyMonitor
 from protocol.messages import PlanMsg
+from vehicle import model
 
 
 def plan_from_msg(msg: PlanMsg) -> Plan:

@@ -4,7 +4,7 @@ A drone's state reaches its agent late (the link's and the motion capture's late
 input planned from it acts later still (the command link's latency). The agent therefore
 plans for the moment its input takes effect: :class:`InputHistory` keeps each input it sent
 with the time it takes effect at the drone, and :func:`propagate` runs the planner's own model
-(:func:`agent.mpcc.dynamics.step`, with the estimated disturbance) from the estimate's time to
+(:func:`vehicle.dynamics.step`, with the estimated disturbance) from the estimate's time to
 that moment through the inputs in effect meanwhile. :class:`RunningQuantiles` keeps a window
 of measured figures (ages, tracking errors) for the health report and the margins.
 
@@ -20,8 +20,8 @@ from collections import deque
 
 import numpy as np
 
-from agent.mpcc import dynamics, model
 from protocol.messages import PLAN_MARGIN_MAX_M
+from vehicle import dynamics, model
 
 __all__ = ["MARGIN_QUANTILE", "MAX_MARGIN_M", "InputHistory", "PredictionErrors", "RunningQuantiles", "propagate", "MAX_PREDICT_S"]
 

@@ -3,7 +3,7 @@
 - :class:`SubjectFilter`: a constant-velocity Kalman filter on a subject's ``[p(3), v(3)]`` from
   position measurements (paper Sec. 3.1); its estimate is extrapolated linearly over the horizon
   to give the planner the subject's predicted positions.
-- :class:`DroneEstimator`: the drone's model state (``agent.mpcc.model`` layout) and a slowly
+- :class:`DroneEstimator`: the drone's model state (``vehicle.model`` layout) and a slowly
   varying disturbance from its time-stamped measured state and the inputs it was sent, flown
   forward through the planner's own model (offset-free estimation and delay compensation).
 
@@ -20,8 +20,8 @@ from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
 from agent.delay import InputHistory, propagate
-from agent.mpcc.model import NDIST, NMP, NX, PX, PY, PZ, ROLL, VX, VY, YAW
 from bebop_bridge.mapping import unwrap_near
+from vehicle.model import NDIST, NMP, NX, PX, PY, PZ, ROLL, VX, VY, YAW
 
 __all__ = ["SubjectFilter", "DroneEstimator"]
 

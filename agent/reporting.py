@@ -12,10 +12,10 @@ from typing import Any
 
 import numpy as np
 
-from agent.mpcc import camera, model
 from agent.records import TurnRecord
 from agent.step import Observation, Setpoints
 from protocol.messages import DroneStateMsg, SolveStatsMsg
+from vehicle import camera, model
 
 __all__ = ["state_msg", "stats_msg", "heartbeat"]
 

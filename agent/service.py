@@ -60,7 +60,6 @@ import numpy as np
 from agent import reporting
 from agent.core import DroneBrain
 from agent.edits import check_command, check_plan, command_kind, finite
-from agent.mpcc import model
 from agent.records import TurnRecord
 from agent.relay import Prepare, TokenRelay, Turn
 from agent.step import DroneLoop, Observation, Setpoints
@@ -97,6 +96,7 @@ from protocol.runtime import (
     run_service,
 )
 from protocol.zenoh_glue import AsyncBridge, Request, ZenohConfig
+from vehicle import model
 
 __all__ = ["AgentConfig", "Agent", "check_command", "main", "WATCHDOG_S"]
 

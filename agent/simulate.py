@@ -21,13 +21,13 @@ from collections.abc import Callable
 import numpy as np
 
 from agent.core import select_neighbours
-from agent.mpcc import model
 from agent.mpcc.planner import Plan
 from agent.records import DroneTrace, ShotLog
 from agent.step import DroneLoop
 from bebop_bridge.fake import FakeLink
 from bebop_bridge.plant import Mismatch
 from protocol.messages import event_commands
+from vehicle import model
 
 __all__ = ["MotionCapture", "run_shot"]
 

@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 
-from agent.mpcc import model
 from bebop_bridge import arsdk
 from bebop_bridge.arsdk import (
     AlertState,
@@ -65,6 +64,7 @@ from bebop_bridge.mapping import (
 )
 from bebop_bridge.safety import STALE_INPUT_S, InputWatchdog, sanitize_inputs
 from bebop_bridge.session import ACK_TIMEOUT_S, MAX_RETRIES, ArsdkEndpoint, ping_time
+from vehicle import model
 
 __all__ = [
     "LINK_TIMEOUT_S",

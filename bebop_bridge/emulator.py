@@ -32,7 +32,6 @@ from typing import Any
 import msgspec
 import numpy as np
 
-from agent.mpcc import model
 from bebop_bridge import arsdk
 from bebop_bridge.arsdk import AlertState, ArsdkDecodeError, ArsdkUnknownMessage, Event, FlyingState, Frame
 from bebop_bridge.bebop import BebopLink
@@ -58,6 +57,7 @@ from bebop_bridge.plant import from_args as plant_from_args
 from bebop_bridge.session import ArsdkEndpoint
 from protocol.cliargs import finite, port, positive
 from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
+from vehicle import model
 
 __all__ = ["EmulatorCore", "BebopEmulator", "EmulatedBebopLink", "open_emulated_link", "add_arguments", "run"]
 

@@ -24,12 +24,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from agent.mpcc import model
 from bebop_bridge.arsdk import FlyingState
 from bebop_bridge.link import DroneLink, LinkDriver, LinkError, LinkState, opt_bool, opt_float, opt_int, register_driver
 from bebop_bridge.mapping import settings_from_vehicle
 from bebop_bridge.plant import PLANT_URI_OPTIONS, PlantSpec, plant_from_options
 from bebop_bridge.safety import STALE_INPUT_S, InputWatchdog, sanitize_inputs
+from vehicle import model
 
 __all__ = ["FakeLink", "BATTERY_DRAIN_PER_S"]
 

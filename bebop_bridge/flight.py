@@ -11,10 +11,10 @@ import math
 
 import numpy as np
 
-from agent.mpcc import model
 from bebop_bridge.arsdk import FlyingState
 from bebop_bridge.plant import PlantSpec, make_plant
 from bebop_bridge.safety import sanitize_inputs
+from vehicle import model
 
 __all__ = ["FlightSim", "AIRBORNE", "GROUND_EPS_M"]
 

@@ -28,8 +28,8 @@ from urllib.parse import parse_qsl, urlsplit
 
 import numpy as np
 
-from agent.mpcc import model
 from bebop_bridge.mapping import Setting
+from vehicle import model
 
 __all__ = [
     "AIRBORNE_STATES",

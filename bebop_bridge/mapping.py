@@ -3,7 +3,7 @@
 Frame conventions, written down once
 ====================================
 
-The planner's world (see :mod:`agent.mpcc.model`) is **z-up, right-handed**, yaw measured
+The planner's world (see :mod:`vehicle.model`) is **z-up, right-handed**, yaw measured
 **counter-clockwise** from +x; ``roll`` > 0 banks right, ``pitch`` > 0 is nose down (forward),
 camera ``tilt`` > 0 is up, camera ``pan`` > 0 is left (counter-clockwise, like yaw).
 
@@ -50,8 +50,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from agent.mpcc import model
 from bebop_bridge.safety import sanitize_inputs
+from vehicle import model
 
 __all__ = [
     "CAMERA_TILT_RANGE_DEG",

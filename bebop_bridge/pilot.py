@@ -18,8 +18,8 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
-from agent.mpcc import model
 from bebop_bridge.link import AIRBORNE_STATES, DroneLink, LinkError, LinkState, LinkUriError, open_link
+from vehicle import model
 
 __all__ = ["add_arguments", "run", "describe"]
 

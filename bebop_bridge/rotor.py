@@ -29,8 +29,8 @@ import math
 
 import numpy as np
 
-from agent.mpcc import model
 from bebop_bridge.safety import sanitize_inputs
+from vehicle import model
 
 __all__ = ["BEBOP2", "ATTITUDE_TAU_S", "VZ_GAIN", "VZ_INTEGRAL_GAIN", "GIMBAL_TAU_S", "SUBSTEP_S", "Autopilot", "Gusts", "RotorpyDrone",
            "euler_to_quat", "quat_to_euler"]

@@ -2,7 +2,7 @@
 
 This is the fake drone behind ``fake://`` links and the in-process simulator. It knows nothing
 of the planner: it takes inputs, clips them to the vehicle's limits as the real drone does,
-integrates :data:`agent.mpcc.dynamics.F_RK4`, stops at the ground, and reports its state
+integrates :data:`vehicle.dynamics.F_RK4`, stops at the ground, and reports its state
 (optionally with measurement noise).
 """
 
@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from agent.mpcc import dynamics, model
 from bebop_bridge.safety import sanitize_inputs
+from vehicle import dynamics, model
 
 
 class SimulatedDrone:

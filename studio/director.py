@@ -73,7 +73,7 @@ class Director:
         self.out_dir = Path(out_dir)
         self.keys = ShotKeys.for_shot(shot) if shot is not None else ShotKeys.any()
         cam = shot.camera if shot is not None else Camera()
-        from agent.mpcc.camera import intrinsics_of
+        from vehicle.camera import intrinsics_of
 
         self.intrinsics = intrinsics_of(cam)
         self.live = core.LiveScene(shot)
@@ -535,7 +535,7 @@ class Director:
     def _draft_intrinsics(self) -> tuple[float, ...]:
         import msgspec
 
-        from agent.mpcc.camera import intrinsics_of
+        from vehicle.camera import intrinsics_of
 
         try:
             return intrinsics_of(msgspec.convert(self.draft.get("camera", {}), Camera))
@@ -787,7 +787,7 @@ class Director:
         for k in [k for k in self._nodes if k.startswith(f"rail/{name}/")]:
             self._nodes.pop(k).remove()
         try:
-            from agent.mpcc.rail import Rail
+            from vehicle.rail import Rail
 
             smooth = Rail(points, closed=closed).sample(100) if live or len(points) >= 2 else np.asarray(points)
         except (ValueError, TypeError):

@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from agent.mpcc.camera import camera_axes, camera_pose
-from agent.mpcc.model import PX, PZ
 from protocol.messages import FramingCmd, LandCmd, RailCmd
 from protocol.shot import Shot, ShotError, shot_from_dict
 from protocol.shot_toml import dumps, shot_to_dict
+from vehicle.camera import camera_axes, camera_pose
+from vehicle.model import PX, PZ
 
 __all__ = [
     "DirectorError", "DroneLive", "LiveScene", "Panel", "actor_position", "add_drone", "add_obstacle", "add_subject",
@@ -379,7 +379,7 @@ def set_goal(draft: dict[str, Any], drone: str, subject: str, *, screen: Sequenc
 
 def start_state(drone: dict[str, Any]) -> np.ndarray:
     """The state a draft drone starts the shot in (hovering at its start, its yaw and gimbal tilt): what its camera sees first."""
-    from agent.mpcc.model import hover_state
+    from vehicle.model import hover_state
 
     return hover_state(_vec3(drone["start"]), float(drone.get("yaw", 0.0)), float(drone.get("gimbal_tilt", 0.0)))
 

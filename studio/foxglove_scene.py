@@ -69,11 +69,11 @@ from foxglove.messages import (
     Vector3,
 )
 
-from agent.mpcc.camera import camera_axes, camera_pose, intrinsics_of
-from agent.mpcc.model import PITCH, PX, PZ, ROLL, YAW
 from protocol import keys as keys_mod
 from protocol import messages as m
 from protocol.shot import Camera, Subject
+from vehicle.camera import camera_axes, camera_pose, intrinsics_of
+from vehicle.model import PITCH, PX, PZ, ROLL, YAW
 
 __all__ = [
     "ACTOR_COLORS",
@@ -420,7 +420,7 @@ class SceneModel:
         key = tuple(tuple(p) for p in points)
         pts = self._smoothed.get(key)
         if pts is None:
-            from agent.mpcc.rail import Rail  # scipy: only when a rail is drawn
+            from vehicle.rail import Rail  # scipy: only when a rail is drawn
             try:
                 pts = Rail(points).sample(100)
             except ValueError:

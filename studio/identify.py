@@ -1,6 +1,6 @@
 """``skyrail identify``: fly excitation manoeuvres on a plant and fit the planner model's parameters by least squares.
 
-The planner's model (paper Appendix B, :mod:`agent.mpcc.dynamics`) has six parameters a shot's
+The planner's model (paper Appendix B, :mod:`vehicle.dynamics`) has six parameters a shot's
 ``[vehicle]`` table sets: the first-order attitude response ``d roll/dt = (gain * roll_cmd - roll) / tau``
 (and pitch), and body-frame linear drag ``a = g tan(pitch) - drag_x * v`` (and roll, y). This
 command flies a seeded pseudo-random sequence of tilt steps (with yaw turns and climbs, so that
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agent.mpcc import model
+from vehicle import model
 
 __all__ = ["Fit", "excitation", "fit_first_order", "fit_drag", "identify", "add_arguments", "run"]
 

@@ -297,8 +297,8 @@ class Collector:
 
     def build_log(self, ticks: int):
         """The ShotLog of ticks ``0..ticks-1`` (a drone that did not plan in a tick holds its state, flies hover there)."""
-        from agent.mpcc import model
         from agent.records import DroneTrace, FramingSetpoint, ShotLog
+        from vehicle import model
 
         shot, dt = self.shot, float(self.shot.dt)
         lg = ShotLog(shot.name, dt)
@@ -358,8 +358,8 @@ def _record_of(tm):
 
 def _skipped(drone: str, tick: int, trace, framing):
     """The record of a tick a drone did not plan in: no input, the setpoints and the rail it had."""
-    from agent.mpcc import model
     from agent.records import TurnRecord
+    from vehicle import model
 
     zero = np.zeros(model.NU)
     x = np.asarray(trace.states[-1], dtype=float)

@@ -1,8 +1,8 @@
 """The report's numbers: metrics.json measured on the true states of a :class:`~agent.records.ShotLog`.
 
 Every figure is computed from the simulated (or recorded) true states, never from the planner's
-predictions, and through the same geometry the planner uses (:mod:`agent.mpcc.camera`,
-:mod:`agent.mpcc.rail`). See ARCHITECTURE.md, "Report (contract)", for the keys.
+predictions, and through the same geometry the planner uses (:mod:`vehicle.camera`,
+:mod:`vehicle.rail`). See ARCHITECTURE.md, "Report (contract)", for the keys.
 
 Sample conventions (a shot of T ticks, samples i = 0..T, tick i runs from sample i to i+1):
 
@@ -22,10 +22,10 @@ from typing import Any
 
 import numpy as np
 
-from agent.mpcc.camera import camera_axes, intrinsics_of, pixel_error, project, sphere_in_frustum
-from agent.mpcc.model import PAN, PITCH, PX, PZ, ROLL, TILT, VX, VY, YAW, input_bounds
-from agent.mpcc.rail import Rail
 from agent.records import DroneTrace, ShotLog
+from vehicle.camera import camera_axes, intrinsics_of, pixel_error, project, sphere_in_frustum
+from vehicle.model import PAN, PITCH, PX, PZ, ROLL, TILT, VX, VY, YAW, input_bounds
+from vehicle.rail import Rail
 
 __all__ = [
     "compute_metrics",

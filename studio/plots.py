@@ -14,11 +14,11 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 
-from agent.mpcc.camera import intrinsics_of
-from agent.mpcc.model import PX, PZ
-from agent.mpcc.rail import Rail
 from agent.records import ShotLog
 from studio.metrics import framing_errors, subject_positions
+from vehicle.camera import intrinsics_of
+from vehicle.model import PX, PZ
+from vehicle.rail import Rail
 
 __all__ = ["write_pictures", "write_top_view"]
 

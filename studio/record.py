@@ -236,8 +236,8 @@ def write_shotlog_mcap(shot: Any, shot_log: Any, path: str | os.PathLike, *, sta
     of this file feeds ``monitor`` and ``view``; plus the scene, with each tick's planned
     horizon from the log. `start_ns` defaults to now.
     """
-    from agent.mpcc.camera import intrinsics_of
     from studio.metrics import framing_errors, subject_positions
+    from vehicle.camera import intrinsics_of
 
     path = pathlib.Path(path)
     keys = ShotKeys.for_shot(shot)

@@ -173,7 +173,7 @@ def _position(path, t: float) -> np.ndarray:
 
 
 def _rail_samples(d: dict, n: int = 120) -> np.ndarray:
-    from agent.mpcc.rail import Rail
+    from vehicle.rail import Rail
 
     return Rail(d["rail"], closed=d.get("closed", False)).sample(n)
 
@@ -242,7 +242,7 @@ def check(shot: dict) -> list[str]:
 def _expected_positions(d: dict, times: np.ndarray, subjects: dict) -> np.ndarray:
     """Where a drone is expected at each time: moving at its speed along its rail, or (speed 0) at the rail point
     nearest to its first subject's framing distance."""
-    from agent.mpcc.rail import Rail
+    from vehicle.rail import Rail
 
     rail = Rail(d["rail"], closed=d.get("closed", False))
     if d.get("speed", 0.0) > 0:
@@ -262,7 +262,7 @@ def _expected_positions(d: dict, times: np.ndarray, subjects: dict) -> np.ndarra
 def _two_shot_attainable(d: dict, subjects: dict, duration: float) -> list[str]:
     """A camera framing two subjects: the angle between them, seen from where it will be, must match the angle
     between their screen targets (else no heading frames both)."""
-    from agent.mpcc.camera import desired_ray
+    from vehicle.camera import desired_ray
 
     intr = (WIDTH, HEIGHT, FX, FY, CX, CY)
     times = np.linspace(2.0, duration, 15)
@@ -498,7 +498,7 @@ def _obstacles(rng):
             rail = [[-length / 2, y, h], [0.0, y + bend, h], [length / 2, y, h]]
         if rng.random() < 0.5:
             rail = rail[::-1]
-        from agent.mpcc.rail import Rail
+        from vehicle.rail import Rail
 
         r = Rail(rail)
         speed = rng.uniform(0.6, 1.1)
@@ -523,8 +523,8 @@ def _two_shot(rng, cam, a, b):
     """Screen targets for a and b seen from cam, consistent with the geometry (the camera aimed between them)."""
     mid = 0.5 * (a + b)
     yaw, tilt = look_at(cam, mid)
-    from agent.mpcc.camera import project
-    from agent.mpcc.model import hover_state
+    from vehicle.camera import project
+    from vehicle.model import hover_state
 
     x = hover_state(cam, yaw, tilt)
     intr = (WIDTH, HEIGHT, FX, FY, CX, CY)
@@ -622,7 +622,7 @@ def _mixed(rng):
                              speed))
     if rng.random() < 0.4:
         d = drones[int(rng.integers(0, len(drones)))]
-        from agent.mpcc.rail import Rail
+        from vehicle.rail import Rail
 
         r = Rail(d["rail"])
         c = r.position(rng.uniform(0.35, 0.65) * r.length_m)

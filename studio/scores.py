@@ -15,11 +15,11 @@ import math
 
 import numpy as np
 
-from agent.mpcc.camera import camera_axes, intrinsics_of, pixel_error, sphere_in_frustum
-from agent.mpcc.model import PAN, PX, PZ, TILT, YAW
-from agent.mpcc.rail import Rail
 from agent.records import ShotLog
 from studio.metrics import contour_errors, ellipsoid_clearance, rail_track, smoothness, subject_positions
+from vehicle.camera import camera_axes, intrinsics_of, pixel_error, sphere_in_frustum
+from vehicle.model import PAN, PX, PZ, TILT, YAW
+from vehicle.rail import Rail
 
 SETTLE_S = 2.0          # framing, visibility and smoothness are judged after this (a camera may start facing away)
 STALL_S = 2.0           # a camera on a rail with a speed stopped longer than this has stalled
@@ -71,7 +71,7 @@ def safety_violations(shot, log: ShotLog) -> dict[str, int]:
 
 
 def spheres_in_frustum(x: np.ndarray, centers: np.ndarray, radius_m: float, intrinsics) -> np.ndarray:
-    """Vectorised :func:`agent.mpcc.camera.sphere_in_frustum`: which of many spheres (K, 3) reach into the picture."""
+    """Vectorised :func:`vehicle.camera.sphere_in_frustum`: which of many spheres (K, 3) reach into the picture."""
     width, height, fx, fy, cx, cy = intrinsics
     right, down, forward = (np.asarray(a, dtype=float).reshape(3) for a in camera_axes(x[YAW] + x[PAN], x[TILT]))
     r = np.asarray(centers, dtype=float) - x[PX:PZ + 1]

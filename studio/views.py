@@ -1,6 +1,6 @@
 """What each camera saw: views rendered from the true drone and gimbal states, a contact sheet, and the report's visual part.
 
-Every view is ray-cast through the pinhole model of :mod:`agent.mpcc.camera`: the camera's
+Every view is ray-cast through the pinhole model of :mod:`vehicle.camera`: the camera's
 axes come from ``camera_axes`` (via ``camera_pose``), each pixel's ray is
 ``xc * right + yc * down + forward`` with ``(xc, yc) = ((u - cx) / fx, (v - cy) / fy)`` at the
 pixel's centre, and the marks (each framed subject's centre, the framing target's crosshair)
@@ -28,11 +28,11 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from agent.mpcc.camera import camera_axes, camera_pose, intrinsics_of, pixel_error, project
-from agent.mpcc.model import PX, PZ
 from agent.records import ShotLog
 from studio.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR
 from studio.metrics import subject_positions
+from vehicle.camera import camera_axes, camera_pose, intrinsics_of, pixel_error, project
+from vehicle.model import PX, PZ
 
 __all__ = [
     "CameraRenderer",

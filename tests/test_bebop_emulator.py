@@ -19,7 +19,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.mpcc import model
 from bebop_bridge import arsdk
 from bebop_bridge.arsdk import (
     EVENT_TYPES,
@@ -38,6 +37,7 @@ from bebop_bridge.mapping import Setting
 from bebop_bridge.session import SeqCounters, ack_frame_for, frame_for
 from helpers import wait_until
 from protocol.shot import Vehicle
+from vehicle import model
 
 VEHICLE = Vehicle()
 DT = 0.01

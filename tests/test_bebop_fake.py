@@ -7,12 +7,12 @@ import time
 import numpy as np
 import pytest
 
-from agent.mpcc import model
 from bebop_bridge.fake import FakeLink
 from bebop_bridge.flight import FlightSim
 from bebop_bridge.link import LinkError, open_link
 from bebop_bridge.twin import SimulatedDrone
 from protocol.shot import Vehicle
+from vehicle import model
 
 VEHICLE = Vehicle()
 DT = 0.05

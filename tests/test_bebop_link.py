@@ -20,7 +20,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.mpcc import model
 from bebop_bridge import arsdk
 from bebop_bridge.arsdk import (
     EVENT_TYPES,
@@ -41,6 +40,7 @@ from bebop_bridge.safety import STALE_INPUT_S
 from bebop_bridge.session import Deduplicator, SeqCounters, ack_frame_for, frame_for, pong_for
 from helpers import wait_until
 from protocol.shot import Vehicle
+from vehicle import model
 
 VEHICLE = Vehicle()
 TILT = VEHICLE.max_tilt

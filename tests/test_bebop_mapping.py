@@ -9,7 +9,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.mpcc import model
 from bebop_bridge import arsdk
 from bebop_bridge.arsdk import encode_frame
 from bebop_bridge.bebop import CameraVelocityRepeater, DroneTelemetry
@@ -33,6 +32,7 @@ from bebop_bridge.mapping import (
 )
 from bebop_bridge.session import SeqCounters, frame_for
 from protocol.shot import Vehicle
+from vehicle import model
 
 VEHICLE = Vehicle()
 S = settings_from_vehicle(VEHICLE)  # max tilt 12 deg, 1 m/s, 90 deg/s, camera 45 deg/s

@@ -7,8 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from agent.mpcc import model
-from bebop_bridge.safety import InputWatchdog, SafetyMonitor, SafetyPolicy, sanitize_inputs
+from agent.landing import SafetyMonitor, SafetyPolicy
+from bebop_bridge.safety import InputWatchdog, sanitize_inputs
+from vehicle import model
 
 
 def test_sanitize_inputs() -> None:

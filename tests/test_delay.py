@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from agent.delay import MAX_PREDICT_S, InputHistory, PredictionErrors, RunningQuantiles, propagate
-from agent.mpcc import model
-from agent.mpcc.model import NU, PZ, U_VZ
+from vehicle import model
+from vehicle.model import NU, PZ, U_VZ
 
 MP = np.array([0.2, 0.2, 1.0, 1.0, 0.25, 0.3])
 

@@ -795,7 +795,7 @@ def test_compose_services_fly_the_demo_shot_as_local_processes(tmp_path):
     """Each compose service's command line, run as a local process (router endpoint on a free loopback port,
     nothing else changed), flies the demo shot to its end, and the safety figures hold on the true states."""
     assert_the_cli_runs()
-    from bebop_bridge.safety import SafetyPolicy
+    from agent.landing import SafetyPolicy
     from studio.launcher import prebuild_solver
     from studio.metrics import compute_metrics
 

@@ -11,12 +11,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.mpcc.camera import camera_axes, camera_pose, intrinsics_of, project
-from agent.mpcc.model import hover_state
 from protocol import messages as m
 from protocol.runtime import TraceMsg
 from protocol.shot import Camera, builtin_shot_names, loads_shot, resolve_shot
 from studio import director_core as core
+from vehicle.camera import camera_axes, camera_pose, intrinsics_of, project
+from vehicle.model import hover_state
 
 INTR = intrinsics_of(Camera())
 

@@ -13,9 +13,9 @@ from collections.abc import Iterator
 import pytest
 from test_distributed_support import System, short_shot
 
-from agent.mpcc import model
 from bebop_bridge.emulator import BebopEmulator
 from helpers import wait_until
+from vehicle import model
 
 
 @contextlib.contextmanager

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from agent.estimation import DroneEstimator, SubjectFilter
-from agent.mpcc import dynamics, model
-from agent.mpcc.model import NU, NX, PAN, PITCH, PX, PY, PZ, ROLL, TILT, U_VZ, U_YAW_RATE, VX, VY, YAW
+from vehicle import dynamics, model
+from vehicle.model import NU, NX, PAN, PITCH, PX, PY, PZ, ROLL, TILT, U_VZ, U_YAW_RATE, VX, VY, YAW
 
 DT = 0.05
 

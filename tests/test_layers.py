@@ -3,17 +3,17 @@ CasADi only where a solver is built, and the linters (ruff, mypy on the pure cor
 
 from __future__ import annotations
 
+import os
 import pathlib
 import re
 import shutil
 import subprocess
 import sys
 
-import grimp
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-PACKAGES = ("protocol", "agent", "coordinator", "bebop_bridge", "studio", "benchmarks")
+PACKAGES = ("vehicle", "protocol", "agent", "coordinator", "bebop_bridge", "studio", "benchmarks")
 
 
 def _run(*cmd: str, timeout: float = 600) -> subprocess.CompletedProcess:
@@ -34,49 +34,51 @@ def test_the_import_contracts_hold():
     assert "0 broken" in r.stdout
 
 
-def _layer(module: str) -> str:
-    """A module's layer: its top-level package, the planner core (agent.mpcc) counted as a package of its own."""
-    return "agent.mpcc" if module == "agent.mpcc" or module.startswith("agent.mpcc.") else module.split(".")[0]
+def _contract(config: str, name: str) -> str:
+    """The text of one contract section of .importlinter."""
+    m = re.search(rf"^\[importlinter:contract:{name}\]\n(.*?)(?=^\[|\Z)", config, re.S | re.M)
+    assert m, f"no contract {name!r} in .importlinter"
+    return m[1]
 
 
-def test_no_cycle_between_packages_with_the_planner_core_a_layer_of_its_own():
-    graph = grimp.build_graph(*PACKAGES, cache_dir=None)
-    edges: dict[str, set[str]] = {}
-    for module in graph.modules:
-        for imported in graph.find_modules_directly_imported_by(module):
-            a, b = _layer(module), _layer(imported)
-            if a != b and b in (*PACKAGES, "agent.mpcc"):
-                edges.setdefault(a, set()).add(b)
-    # a depth-first search for a cycle, naming it if there is one
-    state: dict[str, int] = {}
+def test_the_layers_contract_covers_every_package_in_one_order():
+    """Every package of the project is a root package and sits in the layers contract, so that a new one cannot
+    escape the order (import-linter checks only what it is told about)."""
+    config = (ROOT / ".importlinter").read_text()
+    packages = sorted(p.parent.name for p in ROOT.glob("*/__init__.py") if p.parent.name not in ("tests", "shots"))
+    roots = re.search(r"root_packages =\n((?:[ \t]+\S+\n)+)", config)[1].split()
+    assert sorted(roots) == packages
+    layers = re.search(r"layers =\n((?:[ \t]+.+\n)+)", _contract(config, "layers"))[1]
+    named = sorted(x.strip() for line in layers.splitlines() for x in re.split(r"[|:]", line) if x.strip())
+    assert named == packages
+    assert "exhaustive = true" in _contract(config, "agent")   # every module of the agent in its inner order
 
-    def visit(node: str, path: list[str]) -> None:
-        state[node] = 1
-        for nxt in sorted(edges.get(node, ())):
-            if state.get(nxt) == 1:
-                raise AssertionError("a cycle between packages: " + " -> ".join([*path, node, nxt]))
-            if nxt not in state:
-                visit(nxt, [*path, node])
-        state[node] = 2
 
-    for node in sorted(edges):
-        if node not in state:
-            visit(node, [])
-    # and the order the README draws: each layer imports only those below it
-    order = ["studio", "benchmarks", "agent", "coordinator", "bebop_bridge", "agent.mpcc", "protocol"]
-    for a, targets in edges.items():
-        for b in targets:
-            assert order.index(b) > order.index(a) or {a, b} == {"agent", "coordinator"}, f"{a} imports {b}"
+def test_the_layers_contract_fails_on_an_upward_import(tmp_path):
+    """The contract can fail: the vehicle (the bottom layer) importing the planner breaks it."""
+    import shutil as sh
+
+    copy = tmp_path / "repo"
+    for name in (*PACKAGES, ".importlinter"):
+        src = ROOT / name
+        (sh.copytree(src, copy / name, ignore=sh.ignore_patterns("__pycache__")) if src.is_dir()
+         else sh.copy(src, copy / name))
+    model = copy / "vehicle" / "model.py"
+    model.write_text(model.read_text() + "\nimport agent.mpcc.planner  # noqa: E402,F401\n")
+    r = subprocess.run([_script("lint-imports"), "--config", str(copy / ".importlinter"), "--no-cache"], cwd=copy,
+                       capture_output=True, text=True, timeout=600, env={**os.environ, "PYTHONPATH": str(copy)})
+    assert r.returncode != 0 and "BROKEN" in r.stdout and "vehicle.model -> agent.mpcc.planner" in r.stdout, r.stdout[-3000:]
 
 
 _IO = re.compile(r"\bos\.(environ|getenv|chdir|system)|\bsubprocess\b|\bsocket\b|\bopen\(|\bprint\(|\bzenoh\b|"
                  r"\bPath\(|\btime\.sleep\b")
 
 
-def test_the_planner_core_does_no_io():
-    found = [f"{p.name}:{i}: {line.strip()}" for p in sorted((ROOT / "agent" / "mpcc").glob("*.py"))
+def test_the_planner_core_and_the_vehicle_do_no_io():
+    found = [f"{p.parent.name}/{p.name}:{i}: {line.strip()}"
+             for p in sorted([*(ROOT / "agent" / "mpcc").glob("*.py"), *(ROOT / "vehicle").glob("*.py")])
              for i, line in enumerate(p.read_text().splitlines(), 1) if _IO.search(line)]
-    assert not found, "I/O in the planner core (agent/mpcc):\n" + "\n".join(found)
+    assert not found, "I/O in the planner core (agent/mpcc) or the vehicle:\n" + "\n".join(found)
 
 
 def test_links_messages_shots_and_the_relay_need_no_casadi_at_run_time():

@@ -8,10 +8,10 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from agent.mpcc import model
 from bebop_bridge.emulator import BebopEmulator
 from bebop_bridge.link import DroneLink, LinkError, LinkState, open_link
 from protocol.shot import Vehicle
+from vehicle import model
 
 VEHICLE = Vehicle()
 DT = 0.05

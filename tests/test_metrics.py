@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from agent.mpcc.model import NU, hover_state, input_bounds
 from agent.records import DroneTrace, FramingSetpoint, ShotLog
 from protocol.shot import Camera, Drone, Framing, Obstacle, Shot, Subject, Vehicle
 from studio.metrics import compute_metrics, write_metrics
 from studio.plots import write_pictures
+from vehicle.model import NU, hover_state, input_bounds
 
 CAM = Camera()
 CENTRE = (CAM.cx / CAM.width, CAM.cy / CAM.height)  # the screen point of the optical axis
@@ -340,7 +340,7 @@ def test_smoothness_steady_turn_has_no_jerk_and_a_step_has():
 def test_closed_rail_progress_counts_laps():
     # a square loop flown once and a half round
     loop = [(0.0, 0.0, 1.0), (4.0, 0.0, 1.0), (4.0, 4.0, 1.0), (0.0, 4.0, 1.0)]
-    from agent.mpcc.rail import Rail
+    from vehicle.rail import Rail
 
     rail = Rail(loop, closed=True)
     theta = np.linspace(0.0, 1.5 * rail.length_m, 61)

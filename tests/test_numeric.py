@@ -8,7 +8,7 @@ import threading
 import numpy as np
 import pytest
 
-from agent.mpcc import camera, dynamics, model
+from vehicle import camera, dynamics, model
 
 
 def test_the_buffered_step_gives_the_casadi_functions_numbers_bit_for_bit():

@@ -7,11 +7,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from agent.mpcc import camera, model
 from agent.mpcc.planner import NEAR_STAGES, Planner, SubjectPrediction
-from agent.mpcc.rail import Rail
 from bebop_bridge.twin import SimulatedDrone
 from helpers import shot_from_toml
+from vehicle import camera, model
+from vehicle.rail import Rail
 
 # One drone 4 m south of a standing actor, at the actor's height, looking north at her, on a
 # straight east-west rail through its own position.

@@ -10,11 +10,11 @@ import sys
 import numpy as np
 import pytest
 
-from agent.mpcc import model
 from bebop_bridge.link import LinkUriError, open_link
 from bebop_bridge.plant import Mismatch, PlantSpec, make_plant
 from bebop_bridge.rotor import Autopilot, euler_to_quat, quat_to_euler
 from protocol.shot import Vehicle
+from vehicle import model
 
 DT = 0.05
 V = Vehicle()

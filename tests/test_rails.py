@@ -7,11 +7,11 @@ import math
 import numpy as np
 import pytest
 
-from agent.mpcc.rail import Rail
 from agent.simulate import run_shot
 from helpers import shot_from_toml
 from protocol.shot import ShotError, loads_shot
 from studio.metrics import compute_metrics
+from vehicle.rail import Rail
 
 
 def circle(n=8, r=4.0, z=2.0, sweep=2 * math.pi, closed=True):

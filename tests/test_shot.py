@@ -11,7 +11,6 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from agent.mpcc.rail import Rail
 from protocol.shot import (
     Camera,
     Framing,
@@ -28,6 +27,7 @@ from protocol.shot import (
     loads_shot,
     shot_from_dict,
 )
+from vehicle.rail import Rail
 
 MINIMAL = """
 name = "minimal"

@@ -6,11 +6,11 @@ import numpy as np
 from test_planner import HOVER_SHOT, predictions
 
 from agent.codegen import SolverCache, build_key
-from agent.mpcc import model
 from agent.mpcc.planner import Planner
 from agent.mpcc.problem import Shape
 from agent.mpcc.solver import RtiSolver
 from helpers import shot_from_toml
+from vehicle import model
 
 
 def test_cache_key_follows_what_the_solver_is_built_from():

@@ -7,11 +7,11 @@ import pytest
 
 from agent import reporting
 from agent.core import select_neighbours
-from agent.mpcc import model
 from agent.step import DroneLoop
 from bebop_bridge.link import open_link
 from helpers import shipped
 from protocol.messages import FramingCmd, LandCmd, RailCmd
+from vehicle import model
 
 
 @pytest.fixture(scope="module")

@@ -280,9 +280,9 @@ def test_view_cli_says_so_when_the_port_is_taken(router_ep, capsys):
 
 
 def test_scene_frusta_and_camera_frames_follow_the_pinhole_model():
-    from agent.mpcc.camera import camera_axes, intrinsics_of, project
-    from agent.mpcc.model import hover_state
     from studio.foxglove_scene import camera_quaternion, frustum_points
+    from vehicle.camera import camera_axes, intrinsics_of, project
+    from vehicle.model import hover_state
 
     intr = intrinsics_of(SHOT.camera)
     x = hover_state([1.0, -2.0, 2.5], 0.7, -0.3)

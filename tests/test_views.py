@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from agent.mpcc.camera import intrinsics_of, pixel_error, project
-from agent.mpcc.model import hover_state
 from agent.simulate import run_shot
 from studio.metrics import compute_metrics, framing_errors, subject_positions, write_metrics
 from studio.video import tile, video_info
 from studio.views import MARKER_COLOR, TARGET_COLOR, CameraRenderer, Ellipsoid, render_shot, write_visual_report
 from tests.helpers import shot_from_toml
+from vehicle.camera import intrinsics_of, pixel_error, project
+from vehicle.model import hover_state
 
 SHOT = shot_from_toml("""
 name = "views test"

@@ -1,1 +1,2 @@
-"""The per-drone MPCC of Nägeli et al. 2017: model, rails, camera, problem and solver. No I/O, no Zenoh."""
+"""The per-drone MPCC of Nägeli et al. 2017 on the vehicle (``vehicle``: model, dynamics, camera, rails): the named
+parameter layout, the problem, the solver and the planner. No I/O, no Zenoh."""

@@ -13,10 +13,11 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from agent.mpcc import camera, dynamics, model, problem
+from agent.mpcc import problem
 from agent.mpcc.problem import GLOBAL, NU_BASE, NXA, THETA, THETA_DOT, Shape
-from agent.mpcc.rail import Rail
 from agent.mpcc.solver import get_solver
+from vehicle import camera, dynamics, model
+from vehicle.rail import Rail
 
 log = logging.getLogger(__name__)
 

@@ -23,8 +23,8 @@ from dataclasses import asdict, dataclass
 
 import casadi as ca
 
-from agent.mpcc import camera, dynamics, model
 from agent.mpcc.layout import Layout
+from vehicle import camera, dynamics, model
 
 THETA = model.NX            # index of theta in the augmented state
 U_PREV = model.NX + 1       # first index of the previous input in the augmented state
@@ -45,7 +45,7 @@ GLOBAL = Layout([
 """Parameters shared by every stage. ``w_theta_dot``/``theta_dot_ref``: the progress term
 ``w (theta_dot - ref)^2`` (the paper's ``-beta theta_dot`` plus a rate penalty, as a square);
 ``contour_tol_m``/``w_contour_out``: a contour error beyond the tolerance costs this much more;
-``disturbance``: the estimator's disturbance (see :func:`agent.mpcc.dynamics.ode`), held over the horizon."""
+``disturbance``: the estimator's disturbance (see :func:`vehicle.dynamics.ode`), held over the horizon."""
 
 
 @dataclass(frozen=True)

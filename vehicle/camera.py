@@ -12,7 +12,7 @@ import math
 import casadi as ca
 import numpy as np
 
-from agent.mpcc.model import NX, PAN, PX, PZ, TILT, YAW
+from vehicle.model import NX, PAN, PX, PZ, TILT, YAW
 
 
 def camera_axes(heading, tilt):

@@ -14,7 +14,7 @@ Frames and signs (the planner's world is z-up, yaw counter-clockwise from +x):
   Bebop 2, and body-frame linear drag in 1/s).
 
 CasADi-free, so that a link, a message or a report can be handled without the solver: the
-dynamics themselves (paper Appendix B) are in :mod:`agent.mpcc.dynamics`.
+dynamics themselves (paper Appendix B) are in :mod:`vehicle.dynamics`.
 """
 
 from __future__ import annotations

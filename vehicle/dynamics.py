@@ -2,7 +2,7 @@
 
 Every function here accepts CasADi symbols as well as numbers, so the MPCC and the fake drone
 integrate the very same expressions (:data:`F_RK4`). The state and input layout is
-:mod:`agent.mpcc.model`'s.
+:mod:`vehicle.model`'s.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import threading
 import casadi as ca
 import numpy as np
 
-from agent.mpcc.model import (
+from vehicle.model import (
     GRAVITY,
     NDIST,
     NMP,
