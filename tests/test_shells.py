@@ -3,6 +3,8 @@ cleanly with exit 0, after they said they were serving."""
 
 from __future__ import annotations
 
+import pathlib
+import re
 import signal
 import subprocess
 import sys
@@ -11,6 +13,8 @@ import pytest
 
 from helpers import wait_until
 from studio.launcher import free_port
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 def _spawn(*args: str) -> subprocess.Popen:
@@ -52,11 +56,18 @@ def test_servers_stop_with_exit_0_on_sigterm(args):
 
 
 def test_a_test_that_hangs_fails_at_its_timeout_and_the_run_goes_on(tmp_path):
-    """pytest-timeout is wired (pyproject's [tool.pytest.ini_options] timeout): a hang is a failure, not a stuck CI."""
+    """pytest-timeout is wired by the project's own configuration (pyproject's [tool.pytest.ini_options]): a run under
+    it reports a per-test timeout of at most 15 minutes with the signal method (without the setting there is none, and
+    this fails), and a hang under that configuration, its timeout only shortened, is a failure, not a stuck CI."""
+    config = str(ROOT / "pyproject.toml")
     (tmp_path / "test_hang.py").write_text("import time\n\ndef test_hangs():\n    time.sleep(60)\n\n"
                                            "def test_after():\n    assert True\n")
-    r = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--timeout", "2",
-                        "-o", "timeout_method=signal", str(tmp_path)], capture_output=True, text=True, timeout=120,
+    base = [sys.executable, "-m", "pytest", "-c", config, "--rootdir", str(tmp_path), "-p", "no:cacheprovider"]
+    header = subprocess.run([*base, "--co", str(tmp_path)], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    configured = re.search(r"^timeout: ([0-9.]+)s$", header.stdout, re.M)
+    assert configured and 0 < float(configured[1]) <= 900, header.stdout[-2000:]
+    assert re.search(r"^timeout method: signal$", header.stdout, re.M), header.stdout[-2000:]
+    r = subprocess.run([*base, "-q", "-o", "timeout=2", str(tmp_path)], capture_output=True, text=True, timeout=120,
                        cwd=tmp_path)
     assert r.returncode == 1, r.stdout[-2000:]
     assert "Timeout" in r.stdout and "1 failed, 1 passed" in r.stdout, r.stdout[-2000:]
