@@ -60,7 +60,8 @@ def test_a_killed_agent_is_dropped_the_other_plans_around_it_and_it_rejoins(syst
     # cam1 keeps planning around cam2's last plan: its separation is measured against that plan
     seps = [st.min_drone_separation_m for _, st in s.watcher.snapshot("stats") if st.tick > k_drop and st.drone == "cam1"
             and st.status == "ok"]
-    assert seps and all(v is not None for v in seps)
+    need = sum(d.radius for d in s.shot.drones)   # the two drones' radii: the separation the safety check asks for
+    assert seps and all(v is not None and v >= need for v in seps), (need, seps)
     assert "cam2 left" in s.log_text("coordinator")
     t_back = time.time()
     s.start_agent("cam2")
