@@ -145,10 +145,12 @@ def test_a_drone_publishes_only_its_own_plan_and_token(studio):
     cam2.put(K.token, b"forged token")                 # denied: only the coordinator
     forged = cam2.liveliness().declare_token(K.agent("cam1"))   # denied: another drone's token
     cam1.put(K.plan("cam1"), b"cam1's own")                     # allowed
-    own = cam2.liveliness().declare_token(K.agent("cam2"))      # allowed
-    wait_until(lambda: plans and alive, WAIT, "the legitimate plan and token")
-    time.sleep(0.3)  # room for a forged one to arrive, were it let through
-    assert plans == [(K.plan("cam1"), b"cam1's own")]
+    # the positive controls: allowed messages from the forger itself, on the same path after the forged ones (a
+    # session's messages arrive in order: a forged one let through would be here before its control)
+    cam2.put(K.plan("cam2"), b"cam2's own")
+    own = cam2.liveliness().declare_token(K.agent("cam2"))
+    wait_until(lambda: len(plans) >= 2 and alive, WAIT, "the legitimate plans and token")
+    assert sorted(plans) == [(K.plan("cam1"), b"cam1's own"), (K.plan("cam2"), b"cam2's own")]
     assert alive == [(K.agent("cam2"), True)]
     del forged, own
 
@@ -163,10 +165,10 @@ def test_only_the_coordinator_ticks_and_only_the_scene_sends_motion_capture(stud
         who.put(K.tick, b"forged tick")
     operator.put(K.mocap("alice"), b"forged fix")
     coord.put(K.mocap("alice"), b"forged fix")
-    coord.put(K.tick, b"tick")
-    scene.put(K.mocap("alice"), b"fix")
+    coord.put(K.tick, b"tick")            # the coordinator's positive control, after its forged fix
+    scene.put(K.mocap("alice"), b"fix")   # the scene's, after its forged tick
     wait_until(lambda: len(got) >= 2, WAIT, "the tick and the fix")
-    time.sleep(0.3)
+    time.sleep(0.3)   # the operator may put nothing at all (it only queries commands): for it a wait is all there is
     assert sorted(got) == sorted([(K.tick, b"tick"), (K.mocap("alice"), b"fix")])
 
 
@@ -258,9 +260,8 @@ def test_router_command_enforces_the_shots_acl(certs, capsys):
         got = collect(obs, K.all_plans)
         time.sleep(0.2)
         cam1.put(K.plan("cam2"), b"forged")
-        cam1.put(K.plan("cam1"), b"own")
+        cam1.put(K.plan("cam1"), b"own")   # the positive control: after the forged plan, from the same session
         wait_until(lambda: got, WAIT, "cam1's own plan through a router on 127.0.0.1")
-        time.sleep(0.2)
         assert got == [(K.plan("cam1"), b"own")]
         cam1.close()
         obs.close()
