@@ -192,6 +192,8 @@ def cmd_demo(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    if args.distributed and args.profile:
+        raise BadInput("--profile: in one process only (not with --distributed)")
     if args.distributed:
         from benchmarks.distributed import main as dist_main
         from studio.launcher import fly_for_bench
@@ -200,6 +202,10 @@ def cmd_bench(args) -> int:
                          realtime=args.realtime)
     if args.realtime:
         raise BadInput("--realtime: only with --distributed")
+    if args.profile:
+        from benchmarks.turn_profile import main as profile_main
+
+        return profile_main(drones=args.drones, horizon=args.horizon, ticks=args.ticks)
     from benchmarks.solve_time import main as bench_main
 
     return bench_main(drones=args.drones, horizon=args.horizon, json_path=args.json, ticks=args.ticks)
@@ -270,6 +276,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--distributed", action="store_true",
                    help="real processes over Zenoh: per-round time, token hand-over per hop and solve time")
     b.add_argument("--realtime", action="store_true", help="with --distributed: tick in wall-clock time")
+    b.add_argument("--profile", action="store_true",
+                   help="where a turn's time goes (filters, preparation, the others' plans, the solver), in one process")
     b.set_defaults(func=cmd_bench)
 
     from studio.evaluate import default_jobs
