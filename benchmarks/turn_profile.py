@@ -92,11 +92,11 @@ def profile(drones: int, horizon: int, ticks: int) -> dict:
         med, p99 = _ms(per_turn)
         parts[label.strip()] = {"median_ms": round(med, 3), "p99_ms": round(p99, 3),
                                 "share": round(sum(per_turn) / rounds_s, 3) if rounds_s else None}
-    solves = [ms for d in log.drones for ms in d.solve_ms[1:]]
+    solve_med = float(np.median([ms for d in log.drones for ms in d.solve_ms[1:]]))
     round_med = float(np.median(log.round_ms[1:]))
     return {"drones": drones, "ticks": ticks, "round_ms_median": round(round_med, 3),
-            "solve_ms_median": round(float(np.median(solves)), 3),
-            "round_over_solves": round(round_med / (drones * float(np.median(solves))), 3), "parts": parts}
+            "solve_ms_median": round(solve_med, 3), "round_over_solves": round(round_med / (drones * solve_med), 3),
+            "parts": parts}
 
 
 def main(drones=(4,), horizon: int = 20, ticks: int = 200, stream=None) -> int:

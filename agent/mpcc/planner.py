@@ -34,6 +34,7 @@ UNYIELDING_MARGIN = 0.3   # a drone that does not plan against me (priority) is 
                           # of its radius): it will not swerve, so I swerve earlier
 TOUCHDOWN_M = 0.15  # a landing drone this close above its lowest flying height goes straight down to the ground
 MAX_WARM_SHIFT = 3
+"""A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
 RATE_STEP_FRACTION = 1 / 3   # one SQP iteration moves a turn rate (yaw, gimbal tilt and pan) by at most this fraction
 # of its limit at any stage (yaw 0.52 rad/s of 1.57): a trust region. Without it a late drone's real-time iteration
 # can flip its whole horizon of yaw rate from one limit to the other every tick (a guess swung far off is linearised
@@ -41,7 +42,6 @@ RATE_STEP_FRACTION = 1 / 3   # one SQP iteration moves a turn rate (yaw, gimbal 
 RECOVER_SPEED_FRACTION = 0.9   # a failed solve is tried again without the trust region; from this fraction of the
 # speed limit up also relaxed: that limit lifted for the stages within the attitude lag (a drone already at its limit
 # and still tilted cannot stop accelerating at once: a model that is not the drone's, or a gust, leaves it there)
-"""A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
 
 
 @dataclass
