@@ -81,7 +81,8 @@ class DroneTrace:
     plans: list[np.ndarray] = field(default_factory=list)         # T planned positions (N+1, 3) of tick i
     cost: list[float] = field(default_factory=list)               # T: stage cost of the true state and applied input
     commanded: list[np.ndarray] = field(default_factory=list)     # T: the first input as planned, before clipping
-    qp_converged: list[bool] = field(default_factory=list)        # T: the QP solver met its tolerances
+    qp_converged: list[bool] = field(default_factory=list)        # T: HPIPM returned success: in its speed_abs mode
+    # that is the complementarity gap under the tolerance (the residuals are not computed; a failed landing's QP counts)
     rails_closed: list[bool] = field(default_factory=list)        # per entry of ``rails``: a loop (default open)
     age_ms: list[float] = field(default_factory=list)             # T: age of the measured state tick i planned from
     margin_m: list[float] = field(default_factory=list)           # T: collision margin of the plan of tick i

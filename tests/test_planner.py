@@ -179,6 +179,31 @@ def test_landing_descends_and_stays_in_bounds():
     assert plan.status == "landing" and plan.u0[model.U_VZ] < 0
 
 
+def test_a_landing_whose_qp_does_not_converge_goes_straight_down_and_says_so():
+    """A descending drone whose QP stops short (HPIPM's max-iterations) flies straight down, and its plan records the
+    QP as not converged (it used to say converged: a landing's failures were missing from ``qp_not_converged``)."""
+    from agent.mpcc.solver import SolveResult
+
+    class StoppedShort:
+        def __init__(self, real):
+            self.real = real
+
+        def solve(self, w0, p, lbw, ubw, lbg, ubg):
+            res = self.real.solve(w0, p, lbw, ubw, lbg, ubg)
+            return SolveResult(res.w, True, "max-iterations", res.solve_s, False, 50)
+
+    shot = shot_from_toml(HOVER_SHOT)
+    planner = Planner.for_shot(shot, "cam")
+    x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
+    planner.plan(0.0, x0, predictions(shot))
+    planner.land()
+    assert planner.plan(0.05, x0, predictions(shot)).qp_converged   # a landing planned as usual
+    planner.solver = StoppedShort(planner.solver)
+    plan = planner.plan(0.10, x0, predictions(shot))
+    assert plan.status == "landing" and not plan.qp_converged
+    assert plan.u0[model.U_VZ] == pytest.approx(-planner.descent_mps)
+
+
 def test_framing_edit_moves_the_subject_on_screen():
     shot = shot_from_toml(HOVER_SHOT)
     planner = Planner.for_shot(shot, "cam")

@@ -730,7 +730,9 @@ class Planner:
         in_bounds = np.all(u0 >= self.lbu - 1e-6) and np.all(u0 <= self.ubu + 1e-6)
         if not (res.ok and res.qp_converged and in_bounds and np.all(np.isfinite(res.w))) and self.descending:
             self.failures += 1   # a landing that cannot be planned goes straight down
-            return self._landing_plan(t, x_m)
+            plan = self._landing_plan(t, x_m)
+            plan.qp_converged = bool(res.qp_converged)   # the record says the QP failed, as a fallback's does
+            return plan
         if not (res.ok and res.qp_converged and in_bounds and np.all(np.isfinite(res.w))):
             why = res.status if res.ok else f"{res.status}"
             if res.ok and res.qp_converged and not in_bounds:
