@@ -1,4 +1,4 @@
-"""State estimation for one agent: the subjects it films and its own drone (filterpy Kalman filters).
+"""State estimation for one agent: the subjects it films and its own drone (Kalman filters written out).
 
 - :class:`SubjectFilter`: a constant-velocity Kalman filter on a subject's ``[p(3), v(3)]`` from
   position measurements (paper Sec. 3.1); its estimate is extrapolated linearly over the horizon
@@ -16,8 +16,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from filterpy.common import Q_discrete_white_noise
-from filterpy.kalman import KalmanFilter
 
 from agent.delay import InputHistory, propagate
 from bebop_bridge.mapping import unwrap_near
@@ -29,14 +27,6 @@ __all__ = ["SubjectFilter", "DroneEstimator"]
 _SIGMA_V0 = 2.0
 
 
-def _cv_matrices(dt_s: float, sigma_accel: float) -> tuple[np.ndarray, np.ndarray]:
-    """(F, Q) of a 3D constant-velocity model on [p(3), v(3)] with white-noise acceleration."""
-    F = np.eye(6)
-    F[0:3, 3:6] = dt_s * np.eye(3)
-    Q = Q_discrete_white_noise(dim=2, dt=dt_s, var=sigma_accel ** 2, block_size=3, order_by_dim=False)
-    return F, np.asarray(Q, dtype=float)
-
-
 def _check_dt(dt_s: float) -> float:
     dt_s = float(dt_s)
     if not (np.isfinite(dt_s) and dt_s > 0):
@@ -44,40 +34,41 @@ def _check_dt(dt_s: float) -> float:
     return dt_s
 
 
-class _CVFilter:
-    """Shared predict logic of the two filters (the KF lives in ``self.kf``)."""
+class SubjectFilter:
+    """Constant-velocity Kalman filter on a subject's position and velocity, with white-noise acceleration.
 
-    kf: KalmanFilter
-    dt_s: float
-    sigma_accel: float
-
-    def _set_dt(self, dt_s: float) -> None:
-        self.dt_s = _check_dt(dt_s)
-        self.kf.F, self.kf.Q = _cv_matrices(self.dt_s, self.sigma_accel)
-
-    def predict(self, dt_s: float | None = None) -> None:
-        """Advance the estimate by one period (dt_s, default the filter's own period)."""
-        if dt_s is not None and abs(float(dt_s) - self.dt_s) > 1e-9 * max(1.0, self.dt_s):   # not rounding
-            self._set_dt(dt_s)
-        self.kf.predict()
-
-
-class SubjectFilter(_CVFilter):
-    """Constant-velocity Kalman filter on a subject's position and velocity."""
+    The three axes share one model, one measurement noise and one start, so they share one
+    covariance: the filter keeps the state as ``x`` (2, 3) (positions over velocities, a column
+    per axis) and one 2x2 ``P`` (position, velocity) of every axis, and runs the textbook
+    predict and update (Joseph form) on it: the six-state filter's numbers (a test holds it
+    against one) at a fraction of its cost.
+    """
 
     def __init__(self, dt_s: float, position, sigma_meas_m: float = 0.02, sigma_accel: float = 1.0):
         p0 = np.asarray(position, dtype=float).reshape(3)
         if not np.all(np.isfinite(p0)):
             raise ValueError("initial subject position is not finite")
         self.sigma_accel = float(sigma_accel)
-        self.kf = KalmanFilter(dim_x=6, dim_z=3)
+        self.r = float(sigma_meas_m) ** 2
+        self.x = np.stack([p0, np.zeros(3)])
+        self.P = np.diag([self.r, _SIGMA_V0 ** 2])
         self._set_dt(dt_s)
-        self.kf.H = np.hstack([np.eye(3), np.zeros((3, 3))])
-        self.kf.R = float(sigma_meas_m) ** 2 * np.eye(3)
-        self.kf.x = np.concatenate([p0, np.zeros(3)]).reshape(6, 1)
-        self.kf.P = np.diag([sigma_meas_m ** 2] * 3 + [_SIGMA_V0 ** 2] * 3).astype(float)
         self.rejected = 0
         self.updates = 0
+
+    def _set_dt(self, dt_s: float) -> None:
+        self.dt_s = h = _check_dt(dt_s)
+        q = self.sigma_accel ** 2
+        self.F = np.array([[1.0, h], [0.0, 1.0]])
+        self.Q = q * np.array([[0.25 * h ** 4, 0.5 * h ** 3], [0.5 * h ** 3, h * h]])
+
+    def predict(self, dt_s: float | None = None) -> None:
+        """Advance the estimate by one period (dt_s, default the filter's own period)."""
+        if dt_s is not None and abs(float(dt_s) - self.dt_s) > 1e-9 * max(1.0, self.dt_s):   # not rounding
+            self._set_dt(dt_s)
+        F = self.F
+        self.x = F @ self.x
+        self.P = F @ self.P @ F.T + self.Q
 
     def update(self, z_position) -> bool:
         """Fuse a position measurement; None is a missed update, non-finite is rejected. True if fused."""
@@ -87,23 +78,27 @@ class SubjectFilter(_CVFilter):
         if z.shape != (3,) or not np.all(np.isfinite(z)):
             self.rejected += 1
             return False
-        self.kf.update(z.reshape(3, 1))
+        P = self.P
+        K = P[:, 0] / (P[0, 0] + self.r)            # the gain of every axis (H = [1, 0])
+        self.x = self.x + K[:, None] * (z - self.x[0])[None, :]
+        A = np.array([[1.0 - K[0], 0.0], [-K[1], 1.0]])   # I - K H
+        self.P = A @ P @ A.T + self.r * np.outer(K, K)
         self.updates += 1
         return True
 
     @property
     def position(self) -> np.ndarray:
-        return self.kf.x[0:3, 0].copy()
+        return self.x[0].copy()
 
     @property
     def velocity(self) -> np.ndarray:
-        return self.kf.x[3:6, 0].copy()
+        return self.x[1].copy()
 
     def predict_positions(self, n_steps: int, dt_s: float | None = None) -> np.ndarray:
         """(n_steps+1, 3) positions p + k*dt*v, k = 0..n_steps, from the current estimate (filter unchanged)."""
         dt = self.dt_s if dt_s is None else _check_dt(dt_s)
         k = np.arange(int(n_steps) + 1, dtype=float)[:, None]
-        return self.position[None, :] + k * dt * self.velocity[None, :]
+        return self.x[0][None, :] + k * dt * self.x[1][None, :]
 
 
 class DroneEstimator:
@@ -114,8 +109,8 @@ class DroneEstimator:
     :class:`~agent.delay.InputHistory` the agent fills as it sends them) and the estimated
     disturbance ``d = (ax, ay, vz_bias)``; the measured position and horizontal velocity then
     correct position, velocity and disturbance by a Kalman gain, axis by axis (``[p, v, d]``
-    horizontally, ``[pz, vz_bias]`` vertically; the covariance on the linearised double
-    integrator). The attitude and gimbal angles are taken as measured. A measurement no newer
+    horizontally, one covariance for x and y alike, ``[pz, vz_bias]`` vertically; the covariance on the
+    linearised double integrator). The attitude and gimbal angles are taken as measured. A measurement no newer
     than the estimate (a link that reports the same state again, or out of order) is skipped.
 
     :meth:`state_at` is the delay compensation: the estimate flown on to any later time.
@@ -139,7 +134,7 @@ class DroneEstimator:
         self.sigma_accel, self.sigma_dist = float(sigma_accel), float(sigma_dist)
         self.sigma_climb, self.sigma_climb_bias = float(sigma_climb), float(sigma_climb_bias)
         self.max_dist = np.asarray(max_dist, dtype=float).reshape(NDIST)
-        self.P_xy = [np.diag([sigma_pos ** 2, sigma_vel ** 2, 1.0]) for _ in range(2)]
+        self.P_xy = np.diag([sigma_pos ** 2, sigma_vel ** 2, 1.0])   # of x and of y alike: [p, v, d]
         self.P_z = np.diag([sigma_pos ** 2, 0.1 ** 2])
         self.last_innovation_m = 0.0
         self.rejected = 0
@@ -169,16 +164,15 @@ class DroneEstimator:
         Q = np.array([[h ** 3 / 3 * qa, h * h / 2 * qa, 0.0], [h * h / 2 * qa, h * qa, 0.0], [0.0, 0.0, h * qd]])
         H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         x = xp.copy()
-        for axis, (ip, iv) in enumerate(((PX, VX), (PY, VY))):
-            P = F @ self.P_xy[axis] @ F.T + Q
-            S = H @ P @ H.T + self.R_xy
-            K = P @ H.T @ np.linalg.inv(S)
-            r = np.array([z[ip] - xp[ip], z[iv] - xp[iv]])
-            dx = K @ r
-            x[ip] += dx[0]
-            x[iv] += dx[1]
-            self.d[axis] += dx[2]
-            self.P_xy[axis] = (np.eye(3) - K @ H) @ P
+        # x and y share their model, noise and start, hence their covariance and gain: one for both
+        P = F @ self.P_xy @ F.T + Q
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + self.R_xy)
+        r = np.array([[z[PX] - xp[PX], z[VX] - xp[VX]], [z[PY] - xp[PY], z[VY] - xp[VY]]])
+        dx = r @ K.T   # (axis, [p, v, d])
+        x[[PX, PY]] += dx[:, 0]
+        x[[VX, VY]] += dx[:, 1]
+        self.d[:2] += dx[:, 2]
+        self.P_xy = (np.eye(3) - K @ H) @ P
         Fz = np.array([[1.0, h], [0.0, 1.0]])
         Pz = Fz @ self.P_z @ Fz.T + np.diag([h * self.sigma_climb ** 2, h * self.sigma_climb_bias ** 2])
         Hz = np.array([[1.0, 0.0]])

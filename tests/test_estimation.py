@@ -24,6 +24,39 @@ def test_subject_constant_velocity_tracked():
     assert f.rejected == 0 and f.updates == 40
 
 
+def test_the_subject_filter_is_the_six_state_kalman_filter():
+    """The axis-by-axis filter against the textbook six-state constant-velocity filter on [p(3), v(3)] (written out
+    here: F, Q of white-noise acceleration, H = [I 0], Joseph-form update), over noisy measurements, missed ones and a
+    changed period: the same estimate and covariance to rounding."""
+    rng = np.random.default_rng(11)
+    sigma_m, sigma_a = 0.02, 1.0
+    f = SubjectFilter(DT, [1.0, -2.0, 1.5], sigma_meas_m=sigma_m, sigma_accel=sigma_a)
+    x = np.array([1.0, -2.0, 1.5, 0.0, 0.0, 0.0])
+    P = np.diag([sigma_m ** 2] * 3 + [4.0] * 3)
+    H = np.hstack([np.eye(3), np.zeros((3, 3))])
+    R = sigma_m ** 2 * np.eye(3)
+    for k in range(1, 120):
+        h = DT if k % 17 else 0.08   # now and then a longer gap
+        F = np.eye(6)
+        F[:3, 3:] = h * np.eye(3)
+        G = np.vstack([0.5 * h * h * np.eye(3), h * np.eye(3)])
+        x, P = F @ x, F @ P @ F.T + sigma_a ** 2 * G @ G.T
+        f.predict(h)
+        if k % 5 == 0:
+            continue   # a missed measurement
+        z = np.array([1.0, -2.0, 1.5]) + k * DT * np.array([0.8, 0.3, -0.1]) + rng.normal(0.0, sigma_m, 3)
+        K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)
+        x = x + K @ (z - H @ x)
+        A = np.eye(6) - K @ H
+        P = A @ P @ A.T + K @ R @ K.T
+        assert f.update(z)
+    np.testing.assert_allclose(f.position, x[:3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(f.velocity, x[3:], rtol=0, atol=1e-11)
+    for axis in range(3):
+        block = P[np.ix_([axis, axis + 3], [axis, axis + 3])]
+        np.testing.assert_allclose(f.P, block, rtol=1e-10, atol=1e-15)
+
+
 def test_subject_tracked_with_measurement_noise():
     rng = np.random.default_rng(3)
     v = np.array([1.5, 0.5, 0.0])
@@ -42,12 +75,12 @@ def test_subject_prediction_is_linear_and_leaves_filter_alone():
         f.predict()
         f.update(k * DT * v)
     p, vel = f.position, f.velocity
-    P = f.kf.P.copy()
+    P = f.P.copy()
     pred = f.predict_positions(10, 0.1)
     assert pred.shape == (11, 3)
     assert np.allclose(pred, p + np.arange(11)[:, None] * 0.1 * vel)
     assert np.allclose(np.diff(pred, axis=0), 0.1 * vel)
-    assert np.array_equal(f.position, p) and np.array_equal(f.velocity, vel) and np.array_equal(f.kf.P, P)
+    assert np.array_equal(f.position, p) and np.array_equal(f.velocity, vel) and np.array_equal(f.P, P)
     assert f.predict_positions(0, DT).shape == (1, 3)
     assert f.predict_positions(4).shape == (5, 3)  # default: the filter's own period
 
@@ -74,11 +107,11 @@ def test_subject_missed_updates_coast_on_velocity():
 def test_subject_rejects_bad_measurement(bad):
     f = SubjectFilter(DT, [1.0, 1.0, 1.0])
     f.predict()
-    before = f.kf.x.copy()
+    before = f.x.copy()
     assert not f.update(bad)
     assert f.rejected == 1
-    assert np.array_equal(f.kf.x, before)
-    assert np.all(np.isfinite(f.kf.P))
+    assert np.array_equal(f.x, before)
+    assert np.all(np.isfinite(f.P))
     assert f.update([1.0, 1.0, 1.0])
 
 

@@ -250,9 +250,10 @@ class Rail:
             lo, hi = theta - reach_m, theta + reach_m
         else:
             lo, hi = max(0.0, theta - reach_m), min(self.length_m, theta + reach_m)
-        thetas = np.linspace(lo, hi, max(3, int((hi - lo) / step_m) + 1))
-        pts = self.position(thetas)
-        t = self.tangent(thetas)
+        thetas = self.clamp(np.linspace(lo, hi, max(3, int((hi - lo) / step_m) + 1)))   # on the rail: no extension
+        pts = self._spline(thetas)
+        d = self._d1(thetas)
+        t = d / np.linalg.norm(d, axis=-1, keepdims=True)
         side = np.stack([-t[:, 1], t[:, 0], np.zeros(len(t))], axis=1)
         side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
         up = np.cross(t, side)
