@@ -27,7 +27,7 @@ import vehicle
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CFLAGS", "Compiled", "SolverCache", "build_key", "default_cache_dir"]
+__all__ = ["CFLAGS", "Compiled", "SolverCache", "build", "build_key", "default_cache_dir", "prebuild"]
 
 CFLAGS = ("-O1", "-fPIC", "-shared")
 SOURCES = (("vehicle", "model.py"), ("vehicle", "dynamics.py"), ("vehicle", "camera.py"),
@@ -123,3 +123,24 @@ def compile_into(folder: Path, functions) -> None:
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
+
+
+def build(shape, cache_dir: str | os.PathLike | None = None, on_compile=None) -> float:
+    """Build the real-time solver's compiled model for ``shape`` into ``cache_dir`` (the default if None) unless it is
+    there already; the seconds spent compiling (0 when it was cached)."""
+    from agent.mpcc.solver import RtiSolver
+
+    cache = SolverCache(cache_dir, on_compile)
+    if cache.has(shape, RtiSolver.kind, "qp_model"):
+        return 0.0
+    return RtiSolver(shape, compiler=cache).compile_s
+
+
+def prebuild(shot, on_compile=None) -> float:
+    """The compiled solver of a shot's problem, built where its agents will look for it (the shot's
+    ``[solver] cache_dir``) before they start: every pre-build (the demo's, the eval's) is this one."""
+    if not shot.solver.compiled:
+        return 0.0
+    from agent.mpcc.planner import PlannerConfig
+
+    return build(PlannerConfig.from_shot(shot, shot.drones[0].name).shape, shot.solver.cache_dir, on_compile)

@@ -380,49 +380,50 @@ def write_index(out: Path, summary: dict, records: list[dict], worst: int = 8) -
 
 
 # --------------------------------------------------------------------------- the command
-def _shapes(families: list[str], seeds: list[int]) -> list:
-    """The problem shapes the cases need (one compiled solver each)."""
-    from agent.mpcc.problem import Shape
-    from studio.scenarios import generate, shipped_names
+def _builds(families: list[str], seeds: list[int], overrides=()) -> list[tuple]:
+    """The compiled solvers the cases need, as (problem shape, cache folder): each case's shot as it will be flown
+    (its overrides applied: a horizon or a cache folder set with ``--set`` is the one built for)."""
+    from agent.mpcc.planner import PlannerConfig
+    from studio.scenarios import MAIN, generate, shipped_names
 
-    shapes = set()
+    builds = set()
     for fam in families:
         for seed in (range(len(shipped_names())) if fam == "shipped" else seeds):
-            shot = generate(fam, seed).shot
-            n = len(shot["drones"])
-            shapes.add(Shape(horizon=int(shot.get("horizon", 20)), subjects=len(shot.get("subjects", [])),
-                             obstacles=len(shot.get("obstacles", [])), neighbours=n - 1))
-    return sorted(shapes, key=lambda s: (s.horizon, s.subjects, s.obstacles, s.neighbours))
+            case = generate(fam, seed)
+            shot, _ = _load(apply_overrides(case.variant(MAIN), overrides), f"{fam}/{seed:03d}", True)
+            if shot.solver.compiled:
+                builds.add((PlannerConfig.from_shot(shot, shot.drones[0].name).shape, shot.solver.cache_dir or ""))
+    return sorted(builds, key=lambda b: (b[0].horizon, b[0].subjects, b[0].obstacles, b[0].neighbours, b[1]))
 
 
-def _compile_one(shape) -> float:
+def _compile_one(build: tuple) -> float:
+    from agent.codegen import build as build_solver
+
+    shape, cache_dir = build
+    return build_solver(shape, cache_dir or None)
+
+
+def _compile(builds, stream, jobs: int = 1) -> None:
+    """Build (or find in the cache) every compiled solver the cases need, `jobs` at a time, before the cases run."""
+    import multiprocessing
+
     from agent.codegen import SolverCache
     from agent.mpcc.solver import RtiSolver
 
-    return RtiSolver(shape, compiler=SolverCache()).compile_s
-
-
-def _compile(shapes, stream, jobs: int = 1) -> None:
-    """Build (or find in the cache) the compiled solver of every shape, `jobs` at a time, before the cases run."""
-    import multiprocessing
-
-    from agent.codegen import SolverCache, default_cache_dir
-    from agent.mpcc.solver import RtiSolver
-
-    cache = SolverCache()
-    missing = [s for s in shapes if not cache.has(s, RtiSolver.kind, "qp_model")]
+    missing = [b for b in builds if not SolverCache(b[1] or None).has(b[0], RtiSolver.kind, "qp_model")]
     if not missing:
         return
     print(f"compiling the MPCC solver for {len(missing)} problem shape(s), {jobs} at a time (first run only, "
           f"10-30 s each)...", file=stream, flush=True)
     t0 = time.perf_counter()
     if jobs <= 1:
-        for shape in missing:
-            _compile_one(shape)
+        for b in missing:
+            _compile_one(b)
     else:
         with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             list(pool.map(_compile_one, missing))
-    print(f"compiled in {time.perf_counter() - t0:.0f} s; cached in {default_cache_dir()}", file=stream, flush=True)
+    folders = sorted({str(SolverCache(b[1] or None).cache_dir) for b in missing})
+    print(f"compiled in {time.perf_counter() - t0:.0f} s; cached in {', '.join(folders)}", file=stream, flush=True)
 
 
 def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, seeds_text: str = "",
@@ -440,7 +441,7 @@ def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, seeds_t
     print(f"skyrail eval: {len(families)} famil{'y' if len(families) == 1 else 'ies'} x {len(seeds)} seed(s) = "
           f"{len(tasks)} case(s), {runs_total} run(s), {jobs} process(es); output in {out}", file=stream, flush=True)
     if compiled:
-        _compile(_shapes(families, seeds), sys.stderr, jobs)
+        _compile(_builds(families, seeds, overrides), sys.stderr, jobs)
     bar = progress or ProgressBar("eval", len(tasks), unit="cases")
     records: list[dict] = []
     t0 = time.perf_counter()

@@ -400,14 +400,11 @@ class RunResult:
 
 
 def prebuild_solver(shot, stream=None) -> None:
-    """Build (or load) the compiled solver of the shot's problem shape once, before the agents start."""
-    if not shot.solver.compiled:
-        return
-    from agent.codegen import SolverCache
-    from agent.mpcc.planner import Planner
+    """Build the compiled solver of the shot's problem shape once, before the agents start (a cached one is left)."""
+    from agent.codegen import prebuild
     from protocol.progress import compile_notice
 
-    Planner.for_shot(shot, shot.drones[0].name, compiler=SolverCache(shot.solver.cache_dir, compile_notice(stream)))
+    prebuild(shot, compile_notice(stream))
 
 
 async def _wait_router(endpoint: str, deadline: float, cluster: Cluster):

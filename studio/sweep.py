@@ -180,7 +180,7 @@ def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, base, a
          overrides=(), stream=None) -> dict:
     """Fly every case under every condition; print the table; write sweep.json and sweep.png into ``out``."""
     from protocol.progress import ProgressBar
-    from studio.evaluate import _compile, _shapes
+    from studio.evaluate import _builds, _compile
     from studio.scenarios import shipped_names
 
     stream = stream or sys.stdout
@@ -192,7 +192,7 @@ def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, base, a
     print(f"skyrail eval --sweep: {len(conds)} condition(s) x {len(cases)} case(s) = {len(tasks)} run(s), "
           f"{jobs} process(es); output in {out}", file=stream, flush=True)
     if compiled:
-        _compile(_shapes(families, seeds), sys.stderr, jobs)
+        _compile(_builds(families, seeds, overrides), sys.stderr, jobs)
     bar = ProgressBar("sweep", len(tasks), unit="runs")
     results: dict[int, list[dict]] = {i: [] for i in range(len(conds))}
     t0 = time.perf_counter()

@@ -123,6 +123,23 @@ def test_eval_settings_apply_to_every_case(tmp_path):
     assert shot["options"] == {"mutual_visibility": False}
 
 
+def test_eval_builds_its_solvers_where_the_cases_will_look_for_them(tmp_path):
+    """The eval's pre-build is the shots' own: a cache folder or a horizon set with --set is the one built for (it
+    built every shape into the default folder, from the family's file before the settings, and the cases then
+    compiled their own again)."""
+    from agent.codegen import default_cache_dir
+    from studio.evaluate import _builds, parse_override
+
+    plain = _builds(["occlusion", "crossing"], [0, 1])
+    assert plain and {folder for _, folder in plain} == {""}
+    assert len({shape.neighbours for shape, _ in plain}) >= 2   # the crossings fly 2-4 drones
+    moved = _builds(["occlusion"], [0], [parse_override(f'solver.cache_dir="{tmp_path}"'),
+                                        parse_override("horizon=15")])
+    assert [(shape.horizon, folder) for shape, folder in moved] == [(15, str(tmp_path))]
+    assert _builds(["occlusion"], [0], [parse_override("solver.compiled=false")]) == []
+    assert str(tmp_path) != str(default_cache_dir())
+
+
 def test_the_live_mode_with_no_router_says_in_one_line_how_to_start_one(tmp_path):
     r = subprocess.run([sys.executable, "-m", "studio.cli", "director", "fig4-crossing", "--port", str(free_port()),
                         "--connect", f"tcp/127.0.0.1:{free_port()}", "--out", str(tmp_path)],

@@ -260,6 +260,12 @@ class PlannerConfig:
     solver: Any                # compiled, qp_iter_max, qp_tol
     mutual_visibility: bool = True
 
+    @property
+    def shape(self) -> Shape:
+        """The problem's shape: what its compiled solver is built for."""
+        return Shape(horizon=self.horizon, subjects=len(self.subjects), obstacles=len(self.obstacles),
+                     neighbours=len(self.others))
+
     @classmethod
     def from_shot(cls, shot, drone_name: str) -> PlannerConfig:
         names = [d.name for d in shot.drones]
@@ -290,8 +296,7 @@ class Planner:
         self.name = config.drone.name
         self.others = list(config.others)
         self.subject_names = list(config.subjects)
-        self.shape = Shape(horizon=config.horizon, subjects=len(config.subjects), obstacles=len(config.obstacles),
-                           neighbours=len(self.others))
+        self.shape = config.shape
         self.layout = problem.stage_layout(self.shape)
         settings = config.solver
         if solver is None:
