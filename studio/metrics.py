@@ -18,6 +18,7 @@ import math
 import os
 import pathlib
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -71,6 +72,58 @@ def ellipsoid_clearance(p, center, radii) -> float:
     """sqrt(sum(((p - c) / a)^2)): 1 on the ellipsoid's surface, > 1 outside."""
     d = (np.asarray(p, dtype=float) - np.asarray(center, dtype=float)) / np.asarray(radii, dtype=float)
     return float(np.sqrt(np.sum(d * d)))
+
+
+@dataclass(frozen=True)
+class SafetySamples:
+    """Every sample's safety figures of a run, on the true states: the report takes their least, the eval counts
+    the samples past the bounds (one scorer for both).
+
+    ``subject``/``obstacle``: the clearance of each (drone, sample, actor or obstacle) pair (1 on the ellipsoid,
+    < 1 inside); ``pairs``: for each pair of drones, its separation per sample (m) and the sum of their radii.
+    """
+
+    subject: np.ndarray
+    obstacle: np.ndarray
+    pairs: tuple[tuple[str, str, np.ndarray, float], ...]
+
+    def violations(self) -> dict[str, int]:
+        """Samples inside an actor's or obstacle's ellipsoid, and samples of two drones closer than their radii."""
+        return {"subject": int(np.sum(self.subject < 1.0)), "obstacle": int(np.sum(self.obstacle < 1.0)),
+                "separation": int(sum(np.sum(sep < r) for _, _, sep, r in self.pairs))}
+
+
+def _clearances(P: np.ndarray, centers: np.ndarray, radii) -> np.ndarray:
+    d = (P - centers) / np.asarray(radii, dtype=float)
+    return np.sqrt(np.sum(d * d, axis=1))
+
+
+def safety_samples(shot, log: ShotLog) -> SafetySamples:
+    """The safety figures of every sample of a run (see :class:`SafetySamples`)."""
+    subjects = subject_positions(shot, log)
+    radii = _subject_radii(shot)
+    obstacles = list(getattr(shot, "obstacles", []) or [])
+    drones = list(log.drones)
+    pos = {d.name: np.array([_position(x) for x in d.states]).reshape(-1, 3) for d in drones}
+    subj, obst = [], []
+    for d in drones:
+        P = pos[d.name]
+        for name, r in radii.items():
+            path = subjects.get(name)
+            if path is not None:
+                n = min(len(P), len(path))
+                subj.append(_clearances(P[:n], np.array(path[:n], dtype=float).reshape(-1, 3), r))
+        for ob in obstacles:
+            obst.append(_clearances(P, np.asarray(ob.center, dtype=float), ob.radii))
+    pairs = []
+    for a in range(len(drones)):
+        for b in range(a + 1, len(drones)):
+            pa, pb = pos[drones[a].name], pos[drones[b].name]
+            n = min(len(pa), len(pb))
+            pairs.append((drones[a].name, drones[b].name, np.linalg.norm(pa[:n] - pb[:n], axis=1),
+                          float(drones[a].radius_m + drones[b].radius_m)))
+    flat = lambda parts: np.concatenate(parts) if parts else np.zeros(0)   # noqa: E731
+    return SafetySamples(flat(subj), flat(obst), tuple(pairs))
 
 
 def _samples(trace: DroneTrace) -> int:
@@ -246,37 +299,21 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
     """
     intr = intrinsics_of(shot.camera)
     subjects = subject_positions(shot, log)
-    radii = _subject_radii(shot)
     obstacles = list(getattr(shot, "obstacles", []) or [])
     drones = list(log.drones)
 
     # --- safety
-    subj_clear: list[float] = []
-    obst_clear: list[float] = []
-    for d in drones:
-        for i, x in enumerate(d.states):
-            p = _position(x)
-            for name, r in radii.items():
-                path = subjects.get(name)
-                if path is not None and i < len(path):
-                    subj_clear.append(ellipsoid_clearance(p, path[i], r))
-            for ob in obstacles:
-                obst_clear.append(ellipsoid_clearance(p, ob.center, ob.radii))
-    separation: list[float] = []
-    for a in range(len(drones)):
-        for b in range(a + 1, len(drones)):
-            n = min(len(drones[a].states), len(drones[b].states))
-            for i in range(n):
-                separation.append(float(np.linalg.norm(_position(drones[a].states[i]) - _position(drones[b].states[i]))))
+    samples = safety_samples(shot, log)
+    separation = [sep for _, _, sep, _ in samples.pairs]
     slacks = [float(s) for d in drones for s in d.slack_max]
     if slack_total is not None:
         slacks.append(float(slack_total))
     lb, ub = input_bounds(shot.vehicle)
     lb, ub = np.asarray(lb, dtype=float), np.asarray(ub, dtype=float)
     safety = {
-        "min_subject_clearance": _num(_min(subj_clear)),
-        "min_obstacle_clearance": _num(_min(obst_clear)) if obstacles else None,
-        "min_drone_separation_m": _num(_min(separation)) if len(drones) > 1 else None,
+        "min_subject_clearance": _num(_min(samples.subject)),
+        "min_obstacle_clearance": _num(_min(samples.obstacle)) if obstacles else None,
+        "min_drone_separation_m": _num(_min(np.concatenate(separation))) if separation else None,
         "slack_max": _num(max(slacks)) if slacks else 0.0,
         "input_bound_violations": int(sum(_count_input_violations(d, lb, ub) for d in drones)),
         "state_bound_violations": int(sum(state_bound_violations(d, shot.vehicle) for d in drones)),

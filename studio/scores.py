@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from agent.records import ShotLog
-from studio.metrics import contour_errors, ellipsoid_clearance, rail_track, smoothness, subject_positions
+from studio.metrics import contour_errors, rail_track, safety_samples, smoothness, subject_positions
 from vehicle.camera import camera_axes, intrinsics_of, pixel_error, sphere_in_frustum
 from vehicle.model import PAN, PX, PZ, TILT, YAW
 from vehicle.rail import Rail
@@ -46,28 +46,8 @@ def _tick_positions(log: ShotLog) -> dict[str, np.ndarray]:
 
 def safety_violations(shot, log: ShotLog) -> dict[str, int]:
     """Samples with a drone inside an actor's or obstacle's ellipsoid (clearance < 1), or two drones closer than
-    the sum of their radii."""
-    subjects = subject_positions(shot, log)
-    radii = {s.name: np.asarray(s.radii, dtype=float) for s in shot.subjects}
-    pos = _tick_positions(log)
-    out = {"subject": 0, "obstacle": 0, "separation": 0}
-    for d in log.drones:
-        for i, p in enumerate(pos[d.name]):
-            for name, r in radii.items():
-                path = subjects.get(name)
-                if path is not None and i < len(path) and ellipsoid_clearance(p, path[i], r) < 1.0:
-                    out["subject"] += 1
-            for ob in shot.obstacles:
-                if ellipsoid_clearance(p, ob.center, ob.radii) < 1.0:
-                    out["obstacle"] += 1
-    drones = log.drones
-    for a in range(len(drones)):
-        for b in range(a + 1, len(drones)):
-            pa, pb = pos[drones[a].name], pos[drones[b].name]
-            n = min(len(pa), len(pb))
-            sep = np.linalg.norm(pa[:n] - pb[:n], axis=1)
-            out["separation"] += int(np.sum(sep < drones[a].radius_m + drones[b].radius_m))
-    return out
+    the sum of their radii (the report's scorer, :func:`studio.metrics.safety_samples`, counted)."""
+    return safety_samples(shot, log).violations()
 
 
 def spheres_in_frustum(x: np.ndarray, centers: np.ndarray, radius_m: float, intrinsics) -> np.ndarray:

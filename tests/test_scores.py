@@ -33,6 +33,27 @@ def test_safety_counts_samples_inside_an_actor_and_drones_too_close():
     assert s["safety"]["separation"] == n + 1
 
 
+def test_the_report_and_the_eval_judge_safety_with_one_scorer():
+    """metrics.json's least clearance and separation and the eval's counts come from the same samples: a run is
+    counted unsafe exactly where its report shows a figure past its bound, and the figures are the samples' own."""
+    from studio.metrics import compute_metrics, safety_samples
+    from studio.scores import safety_violations
+
+    for gap in (0.5, 0.9):   # b alongside a: closer than their radii (0.8), then not
+        a = [(float(x), 0.0, 1.0) for x in np.linspace(-5, 5, 41)]
+        b = [(float(x), gap, 1.0) for x in np.linspace(-5, 5, 41)]
+        shot = shot_of([drone("a", [(-5, 0, 1), (5, 0, 1)]), drone("b", [(-5, gap, 1), (5, gap, 1)])], (0.0, 3.0, 1.0))
+        log = make_log([make_trace("a", a, rail=[(-5, 0, 1), (5, 0, 1)]),
+                        make_trace("b", b, rail=[(-5, gap, 1), (5, gap, 1)])], subject=(0.0, 3.0, 1.0))
+        samples = safety_samples(shot, log)
+        m = compute_metrics(shot, log)["safety"]
+        v = safety_violations(shot, log)
+        assert m["min_drone_separation_m"] == pytest.approx(gap, abs=1e-4)
+        assert (v["separation"] > 0) == (m["min_drone_separation_m"] < 0.8) and v["subject"] == 0
+        assert m["min_subject_clearance"] == pytest.approx(float(samples.subject.min()), abs=1e-4)
+        assert m["min_subject_clearance"] == pytest.approx(np.hypot(0.0, (3.0 - gap) / 0.5), abs=1e-3)
+
+
 def test_the_move_is_judged_against_the_speed_and_a_stop_is_a_stall():
     n = 200                                                              # 10 s
     rail = [(0.0, 0.0, 2.0), (20.0, 0.0, 2.0)]
