@@ -718,7 +718,7 @@ class Agent:
             self.pub_plan = reliable_publisher(bridge, k.plan(self.name), remote_only=True)
             self.pub_state = bridge.publisher(k.state(self.name), express=False)
             self.pub_stats = bridge.publisher(k.stats(self.name), express=False)
-            self.pub_done = reliable_publisher(bridge, k.token_done, remote_only=True)
+            self.pub_done = reliable_publisher(bridge, k.token_done(self.name), remote_only=True)
             self.pub_trace = reliable_publisher(bridge, self.ext.trace(self.name), express=False, record=True)
             self.pub_command = reliable_publisher(bridge, self.ext.command(self.name), express=False, record=True)
             x0 = await self._resume_x0(bridge)

@@ -7,7 +7,7 @@ For each tick ``i`` (shot time ``t = i * dt``):
 1. the coordinator publishes ``TickMsg(i, t, dt, mode)`` on ``tick``;
 2. the scene applies the ``[[events]]`` due at ``t`` (as operator-command queries to the agents,
    waiting for each ``CmdReply``), publishes a ``MocapMsg`` for every subject at ``t`` and then
-   says it is ready with ``TokenDoneMsg(holder="scene", tick=i, seq=-1)`` on ``token_done``.
+   says it is ready with ``TokenDoneMsg(holder="scene", tick=i, seq=-1)`` on ``token_done/scene``.
    The coordinator waits for that (at most ``scene_timeout_s``; not at all while no scene is
    alive, see the ``alive/scene`` token below);
 3. the ring hands the token round the live agents in the shot's drone order:
@@ -156,6 +156,7 @@ class Coordinator:
         self.ring = TokenRing(self.order, self.budget_s, seq_start=time.time_ns() // 1000, shared=cfg.realtime)
         self.scene_alive = False
         self.scene_timeouts = 0   # the scene was not ready in time (the ring started without it)
+        self.misaddressed_done = 0   # hand-backs naming a holder other than the key they came on (dropped)
         self.late_in_scene = 0    # real time: a tick came while the previous one still waited for the scene
         self.reported_tick = -1
         self.records: list[TickRecord] = []
@@ -170,6 +171,7 @@ class Coordinator:
     def counters(self) -> dict[str, int]:
         c = self.ring.counters()
         c["scene_timeouts"] = self.scene_timeouts
+        c["misaddressed_done"] = self.misaddressed_done
         c["late_rounds"] = self.ring.late_rounds + self.late_in_scene
         c["missed_deadlines"] = self.missed_deadlines
         return c
@@ -204,6 +206,14 @@ class Coordinator:
             return None
         msg = payload
         if not isinstance(msg, TokenDoneMsg):
+            return None
+        try:
+            sender = name_of(tag, "token_done")
+        except ValueError:
+            sender = None
+        if sender != msg.holder:   # each holder hands back on its own key (which a secured router checks)
+            self.misaddressed_done += 1
+            log.warning("a hand-back naming %s came on %s: dropped", msg.holder, tag)
             return None
         if msg.holder == SCENE:
             if self._phase == "scene" and msg.tick == self._tick:
@@ -259,7 +269,7 @@ class Coordinator:
     async def serve(self, stop: asyncio.Event) -> int:
         session, bridge = await open_service_bridge(self.cfg.zenoh)
         try:
-            inbox = bridge.subscribe(self.keys.token_done, TokenDoneMsg, stamped=True)
+            inbox = bridge.subscribe(self.keys.all_token_done, TokenDoneMsg, stamped=True)
             live = bridge.liveliness(self.keys.all_agents, history=True)
             scene = bridge.liveliness(self.ext.scene_alive, history=True)
             self._startup_bridge = AsyncBridge(session)  # the agents' states: only to resume, closed after start-up

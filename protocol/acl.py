@@ -9,10 +9,10 @@ common name, every message a client sends it (Zenoh's ``access_control``, ingres
 identity      may send (besides subscribing to the shot: every identity may subscribe, watch tokens)
 ============  ======================================================================================
 drone ``D``   put ``plan/D``, ``state/D``, ``stats/D``, ``trace/D``, ``command/D``, ``health/agent-D``
-              and ``token_done``; serve (and reply on) ``cmd/D/*``; the token ``agents/D``; query
+              and ``token_done/D``; serve (and reply on) ``cmd/D/*``; the token ``agents/D``; query
               ``state/D`` (its start state, from the scene)
 coordinator   put ``tick``, ``token``, ``round``, ``health/coordinator``; the token ``alive/coordinator``
-scene         put ``mocap/<subject>`` (the shot's subjects), ``token_done`` (its "ready"),
+scene         put ``mocap/<subject>`` (the shot's subjects), ``token_done/scene`` (its "ready"),
               ``health/scene``; serve ``state/*``; query ``cmd/*/*`` (the shot's scripted events);
               the token ``alive/scene``
 operator      query ``cmd/*/*`` (``skyrail set``)
@@ -27,11 +27,10 @@ nothing may be sent outside ``skyrail/<shot>/**``, so nothing else can arrive. A
 must name the shot (``skyrail set --shot SHOT``): one on ``skyrail/*/cmd/...`` is refused.
 ``router`` itself is not a client identity.
 
-What the key layout cannot enforce: ``token_done`` is one key for every drone (the order of
-``token`` and ``token_done`` is kept by one subscription, ``token$*``), so the router can only
-check that a hand-back comes from a drone or the scene, not that it comes from the holder the ring
-expects; the coordinator's ring checks the holder named in the message, and a drone's identity
-could still forge another drone's hand-back. The scene's own commands (the shot's events) are
+Each holder hands the token back on its own key (``token_done/D``, the scene's "ready" on
+``token_done/scene``), so the router lets a drone's identity end only its own turn; the coordinator
+drops a hand-back whose message names another holder than its key (``misaddressed_done``).
+The scene's own commands (the shot's events) are
 queries on ``cmd/*/*`` like the operator's, so the scene may query commands too.
 """
 
@@ -40,7 +39,7 @@ from __future__ import annotations
 from typing import Any
 
 from protocol.keys import ROOT, ShotKeys, check_name
-from protocol.runtime import ExtKeys, agent_process
+from protocol.runtime import SCENE, ExtKeys, agent_process
 
 __all__ = ["ROLES", "ALL_MESSAGES", "READ_MESSAGES", "acl_for_shot", "identities"]
 
@@ -104,7 +103,7 @@ def _acl(keys: ShotKeys, ext: ExtKeys, shot: Any, drones: list[str]) -> dict[str
         _rule("receive", ALL_MESSAGES, [keys.everything], flow="egress"),
         _rule("coordinator-put", ("put",), [keys.tick, keys.token, ext.round, ext.health("coordinator")]),
         _rule("coordinator-token", ("liveliness_token",), [ext.coordinator_alive]),
-        _rule("scene-put", ("put",), [*(keys.mocap(s.name) for s in shot.subjects), keys.token_done, ext.health("scene")]),
+        _rule("scene-put", ("put",), [*(keys.mocap(s.name) for s in shot.subjects), keys.token_done(SCENE), ext.health("scene")]),
         _rule("scene-serve", ("declare_queryable", "reply"), [keys.all_states]),
         _rule("scene-token", ("liveliness_token",), [ext.scene_alive]),
         _rule("command", ("query",), [keys.all_cmds]),
@@ -119,7 +118,7 @@ def _acl(keys: ShotKeys, ext: ExtKeys, shot: Any, drones: list[str]) -> dict[str
     for d in drones:
         rules += [
             _rule(f"{d}-put", ("put",), [keys.plan(d), keys.state(d), keys.stats(d), ext.trace(d), ext.command(d),
-                                         ext.health(agent_process(d)), keys.token_done]),
+                                         ext.health(agent_process(d)), keys.token_done(d)]),
             _rule(f"{d}-serve", ("declare_queryable", "reply"), [keys.cmds(d)]),
             _rule(f"{d}-token", ("liveliness_token",), [keys.agent(d)]),
             _rule(f"{d}-query", ("query",), [keys.state(d)]),

@@ -10,7 +10,7 @@ key                             how            what
 ``state/<drone>``               pub/sub        ``DroneStateMsg``
 ``stats/<drone>``               pub/sub        ``SolveStatsMsg``
 ``token``                       pub/sub        ``TokenMsg``: who may plan now
-``token_done``                  pub/sub        ``TokenDoneMsg``: the holder hands it back
+``token_done/<holder>``         pub/sub        ``TokenDoneMsg``: the holder hands it back (the scene: ready)
 ``tick``                        pub/sub        ``TickMsg``: the coordinator's clock
 ``mocap/<name>``                pub/sub        ``MocapMsg``: a subject's measurement
 ``cmd/<drone>/<verb>``          query/reply    ``FramingCmd`` / ``RailCmd`` / ``LandCmd``
@@ -47,8 +47,8 @@ __all__ = [
 
 ROOT = "skyrail"
 COMMAND_VERBS = ("framing", "rail", "land")
-NAMED_FAMILIES = ("agents", "plan", "state", "stats", "mocap")
-SINGLE_FAMILIES = ("token", "token_done", "tick")
+NAMED_FAMILIES = ("agents", "plan", "state", "stats", "mocap", "token_done")
+SINGLE_FAMILIES = ("token", "tick")
 FAMILIES = NAMED_FAMILIES + SINGLE_FAMILIES + ("cmd",)
 
 _SLUG = re.compile(r"^[a-z0-9](?:[a-z0-9-]*[a-z0-9])?$")
@@ -163,9 +163,15 @@ class ShotKeys:
     def token(self) -> str:
         return f"{self.prefix}/token"
 
+    def token_done(self, holder: str) -> str:
+        """Where `holder` (a drone, or the scene saying it is ready) hands the token back: a key of its own, so that
+        a secured router lets each identity send only its own hand-back."""
+        return self._named("token_done", holder, "holder name")
+
     @property
-    def token_done(self) -> str:
-        return f"{self.prefix}/token_done"
+    def all_token_done(self) -> str:
+        """Every holder's hand-back (the coordinator's subscription)."""
+        return f"{self.prefix}/token_done/*"
 
     @property
     def tick(self) -> str:
@@ -173,8 +179,8 @@ class ShotKeys:
 
     @property
     def token_traffic(self) -> str:
-        """``token`` and ``token_done`` in one subscription (so their order is kept): ``TokenTraffic``."""
-        return f"{self.prefix}/token$*"
+        """``token`` and every ``token_done/<holder>`` in one subscription (so their order is kept): ``TokenTraffic``."""
+        return f"{self.prefix}/token$*/**"
 
     # wildcards
     @property

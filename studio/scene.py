@@ -8,7 +8,7 @@ Protocol (see ``coordinator/service.py`` for the whole tick): on each ``TickMsg(
    ``CmdReply`` (a refusal or no answer is logged and counted);
 2. publishes ``MocapMsg(name, t, position, velocity)`` on ``mocap/<name>`` for every subject,
    from its scripted path;
-3. says it is ready: ``TokenDoneMsg(holder="scene", tick=i, seq=-1)`` on ``token_done``.
+3. says it is ready: ``TokenDoneMsg(holder="scene", tick=i, seq=-1)`` on ``token_done/scene``.
 
 When ticks were skipped (a late round in real time) the events of the skipped ticks are still
 sent, in order; the mocap is that of the newest tick. The scene declares ``alive/scene`` so the
@@ -103,7 +103,7 @@ class Scene:
 
     async def _ticks(self, bridge: AsyncBridge, q: asyncio.Queue) -> None:
         mocap = {s.name: reliable_publisher(bridge, self.keys.mocap(s.name)) for s in self.shot.subjects}
-        ready = reliable_publisher(bridge, self.keys.token_done)
+        ready = reliable_publisher(bridge, self.keys.token_done(SCENE))
         while True:
             _, tick = await q.get()
             while not q.empty():  # after a stall: the newest tick (the skipped ticks' events still go out)

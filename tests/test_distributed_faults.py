@@ -223,7 +223,7 @@ def test_garbage_truncated_and_wrong_version_payloads_on_every_key_are_counted_a
     valid = {
         k.tick: m.encode(m.TickMsg(tick=1, t=0.05, dt=0.05)),
         k.token: m.encode(m.TokenMsg(shot=k.shot, tick=1, holder="cam1", seq=1, deadline_s=0.1)),
-        k.token_done: m.encode(m.TokenDoneMsg(holder="cam1", tick=1, seq=1)),
+        k.token_done("cam1"): m.encode(m.TokenDoneMsg(holder="cam1", tick=1, seq=1)),
         k.plan("cam1"): m.encode(plan), k.plan("cam2"): m.encode(msgspec.structs.replace(plan, drone="cam2")),
         k.state("cam1"): m.encode(m.DroneStateMsg(drone="cam1", tick=1, t=0.0, x=[0.0] * 10)),
         k.stats("cam1"): m.encode(m.SolveStatsMsg(drone="cam1", tick=1, solve_ms=1.0)),

@@ -67,7 +67,8 @@ def test_keys_of_a_shot():
     assert k.stats("cam1") == f"{p}/stats/cam1"
     assert k.mocap("alice") == f"{p}/mocap/alice"
     assert k.token == f"{p}/token"
-    assert k.token_done == f"{p}/token_done"
+    assert k.token_done("cam1") == f"{p}/token_done/cam1" and k.all_token_done == f"{p}/token_done/*"
+    assert k.token_traffic == f"{p}/token$*/**"
     assert k.tick == f"{p}/tick"
     assert k.cmd("cam1", "rail") == f"{p}/cmd/cam1/rail"
     assert k.cmds("cam1") == f"{p}/cmd/cam1/*"
@@ -109,7 +110,7 @@ def test_parse():
     k = ShotKeys.for_shot("demo")
     assert parse(k.plan("cam1")) == KeyInfo("demo", "plan", "cam1")
     assert parse(zenoh.KeyExpr(k.agent("cam2"))) == KeyInfo("demo", "agents", "cam2")
-    assert parse(k.token_done) == KeyInfo("demo", "token_done")
+    assert parse(k.token_done("cam1")) == KeyInfo("demo", "token_done", "cam1")
     assert parse(k.cmd("cam1", "land")) == KeyInfo("demo", "cmd", "cam1", "land")
     assert name_of(k.plan("cam1"), "plan") == "cam1"
     assert name_of(k.mocap("alice"), "mocap") == "alice"

@@ -400,3 +400,21 @@ def test_lockstep_with_prompt_agents_every_live_member_plans_once_per_tick(lives
         assert isinstance(a, TickComplete)
         assert tuple(holders) == a.record.planned == tuple(n for n in SHOT_ORDER if n in live)
     assert r.missed_deadlines == 0 and r.stale_dones == 0
+
+
+def test_the_coordinator_drops_a_hand_back_that_came_on_another_holders_key():
+    """Each holder hands back on its own key; one naming another holder than its key is dropped and counted (the
+    router's check on the key is then the check on the sender), one on its own key reaches the ring."""
+    from coordinator.service import Coordinator, CoordinatorConfig
+    from protocol.messages import TokenDoneMsg
+    from protocol.shot import resolve_shot
+    from protocol.zenoh_glue import Stamped, zenoh_config
+
+    shot = resolve_shot("fig4-crossing")
+    c = Coordinator(CoordinatorConfig(shot, zenoh_config(mode="peer")))
+    first, second = c.order[:2]
+    done = TokenDoneMsg(holder=first, tick=0, seq=1)
+    assert c._handle_item(Stamped(c.keys.token_done(second), done, 0.0), 0.0) is None
+    assert c.misaddressed_done == 1 and c.ring.stale_dones == 0 and c.counters()["misaddressed_done"] == 1
+    assert c._handle_item(Stamped(c.keys.token_done(first), done, 0.0), 0.0) is None   # no token out: stale
+    assert c.misaddressed_done == 1 and c.ring.stale_dones == 1

@@ -81,7 +81,7 @@ def test_acl_names_every_identity_and_denies_by_default():
     assert all(k.startswith(K.prefix + "/") for r in acl["rules"] if r["id"] != "read" for k in r["key_exprs"])
     assert rules["read"]["key_exprs"] == ["skyrail/**"] and rules["read"]["flows"] == ["ingress"]
     assert rules["cam1-put"]["key_exprs"] == [K.plan("cam1"), K.state("cam1"), K.stats("cam1"), EXT.trace("cam1"),
-                                              EXT.command("cam1"), EXT.health("agent-cam1"), K.token_done]
+                                              EXT.command("cam1"), EXT.health("agent-cam1"), K.token_done("cam1")]
     assert rules["command"]["key_exprs"] == [K.all_cmds]
     allowed = {p["id"]: p["rules"] for p in acl["policies"]}
     assert "command" in allowed["operator"] and not any("command" in v for k, v in allowed.items() if k.startswith("cam"))
@@ -153,6 +153,21 @@ def test_a_drone_publishes_only_its_own_plan_and_token(studio):
     assert sorted(plans) == [(K.plan("cam1"), b"cam1's own"), (K.plan("cam2"), b"cam2's own")]
     assert alive == [(K.agent("cam2"), True)]
     del forged, own
+
+
+def test_a_drone_hands_back_only_its_own_turn(studio):
+    """Each holder's hand-back has its own key: a drone's identity cannot end another drone's turn, nor say the
+    scene is ready (the router drops both); its own hand-back goes through, after the forged ones."""
+    _, client = studio
+    obs = client("observer")
+    done = collect(obs, K.all_token_done)
+    cam2 = client("cam2")
+    time.sleep(0.2)
+    cam2.put(K.token_done("cam1"), b"cam1 is done, says cam2")   # denied: another drone's turn
+    cam2.put(K.token_done("scene"), b"the scene is ready, says cam2")   # denied: the scene's
+    cam2.put(K.token_done("cam2"), b"cam2 is done")   # the positive control, on the same path after the forged ones
+    wait_until(lambda: done, WAIT, "cam2's own hand-back")
+    assert done == [(K.token_done("cam2"), b"cam2 is done")]
 
 
 def test_only_the_coordinator_ticks_and_only_the_scene_sends_motion_capture(studio):
