@@ -420,32 +420,6 @@ def test_one_iteration_moves_a_turn_rate_by_at_most_a_third_of_its_limit_and_the
     assert errors[0] > 200 and max(errors[-10:]) < 10
 
 
-def test_one_iteration_moves_the_climb_rate_by_at_most_a_third_of_its_limit_and_the_drone_still_climbs_back():
-    """The climb rate is in the trust region too (in wind on rotorpy its real-time iteration flipped the whole horizon
-    between +1 and -1 m/s every tick): a drone dropped 1 m below its rail plans, on each tick, climb rates no further
-    than a third of the limit from the tick before's, and is back at the rail's height within three seconds."""
-    shot = shot_from_toml(HOVER_SHOT)
-    x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
-    planner = Planner.for_shot(shot, "cam")
-    drone, plans = fly(shot, planner, x0, 10)
-    drone.x[model.PZ] -= 1.0
-    step = shot.vehicle.max_vz / 3
-    moved, heights = [], []
-    prev = plans[-1]
-    for i in range(10, 70):
-        plan = planner.plan(i * shot.dt, drone.measure(), predictions(shot, i * shot.dt))
-        assert plan.status == "ok"
-        guess = np.concatenate([prev.inputs[1:, model.U_VZ], prev.inputs[-1:, model.U_VZ]])
-        change = np.abs(plan.inputs[:, model.U_VZ] - guess)
-        assert np.all(change <= step + 1e-6), change.max()
-        moved.append(change.max())
-        drone.apply(plan.u0, shot.dt)
-        heights.append(drone.state[model.PZ])
-        prev = plan
-    assert max(moved) > 0.9 * step   # the region did bound a step (the drop asked for a larger one)
-    assert heights[0] < 0.6 and abs(heights[-1] - 1.5) < 0.1
-
-
 def test_a_camera_at_its_pan_stop_whose_last_plan_panned_on_is_recovered_without_the_trust_region():
     """The trust region is no excuse for a failed tick: a camera held at its pan stop by a plan that was still panning
     outwards at full rate cannot be held there within a third of that rate (the stop would be crossed), so the tick

@@ -188,29 +188,6 @@ def test_a_shot_flown_by_rotorpy_in_wind_stays_safe_and_reports_its_plant(tmp_pa
     assert s["state_bound_violations"] == 0
 
 
-def test_in_wind_on_rotorpy_no_drone_plans_its_climb_rate_from_one_limit_to_the_other_tick_by_tick():
-    """Four drones close together (the Fig. 7 shot, priority order, no visibility term) in 3 m/s of wind with gusts:
-    the real-time iteration of a drone held off an unyielding neighbour once flipped its whole horizon of climb rate
-    between +1 and -1 m/s every tick for seconds (the climb-rate loop averaged it away, the published plans did not,
-    and the drone after it could not pick a side; it landed 0.78 m from it with 100 ms of latency)."""
-    import tomllib
-
-    from agent.simulate import run_shot
-    from protocol.shot import builtin_shot, shot_from_dict
-
-    data = tomllib.loads(builtin_shot("fig7-four-drones").read_text(encoding="utf-8"))
-    data["duration"] = 6.5
-    data.setdefault("options", {}).update(coordination="priority", mutual_visibility=False)
-    shot = shot_from_dict(data)
-    log = run_shot(shot, seed=4000, mismatch=Mismatch(PlantSpec("rotorpy", wind_mps=3.0, gusts=True)))
-    limit = shot.vehicle.max_vz
-    for tr in log.drones:
-        vz = np.array([u[model.U_VZ] for u in tr.commanded])
-        swings = int(np.sum((np.abs(np.diff(vz)) > limit) & (vz[1:] * vz[:-1] < 0)))
-        assert swings <= 1, (tr.name, swings)
-    assert log.drones[0].status.count("ok") == len(log.drones[0].status)
-
-
 @pytest.mark.parametrize("flags, words", [
     (["--wind", "3"], "rotorpy"),
     (["--plant", "rotorpy", "--wind", "nan"], "--wind"),

@@ -35,13 +35,10 @@ UNYIELDING_MARGIN = 0.3   # a drone that does not plan against me (priority) is 
 TOUCHDOWN_M = 0.15  # a landing drone this close above its lowest flying height goes straight down to the ground
 MAX_WARM_SHIFT = 3
 """A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
-RATE_STEP_FRACTION = 1 / 3   # one SQP iteration moves a rate input (the climb rate, yaw, gimbal tilt and pan) by at
-# most this fraction of its limit at any stage (yaw 0.52 rad/s of 1.57): a trust region. Without it a late drone's
-# real-time iteration can flip its whole horizon of yaw rate from one limit to the other every tick (a guess swung far
-# off is linearised badly, the step swings it as far back), the camera shaking on the spot instead of turning to its
-# subject; the climb rate did the same in wind on an independent physics (rotorpy, 3 m/s: the whole horizon at +1 m/s
-# one tick and -1 m/s the next, for seconds), which the drone's climb-rate loop averages away but the plans it
-# publishes do not: a drone planning against them saw its neighbour dive and climb by turns and could not pick a side
+RATE_STEP_FRACTION = 1 / 3   # one SQP iteration moves a turn rate (yaw, gimbal tilt and pan) by at most this fraction
+# of its limit at any stage (yaw 0.52 rad/s of 1.57): a trust region. Without it a late drone's real-time iteration
+# can flip its whole horizon of yaw rate from one limit to the other every tick (a guess swung far off is linearised
+# badly, the step swings it as far back), the camera shaking on the spot instead of turning to its subject
 RECOVER_SPEED_FRACTION = 0.9   # a failed solve is tried again without the trust region; from this fraction of the
 # speed limit up also relaxed: that limit lifted for the stages within the attitude lag (a drone already at its limit
 # and still tilted cannot stop accelerating at once: a model that is not the drone's, or a gust, leaves it there)
@@ -329,8 +326,8 @@ class Planner:
         self._w: np.ndarray | None = None
         self._globals = self._global_params()
         self._nw_stage = NXA + self.shape.nua
-        # the rate inputs of every stage (indices into w) and the trust region's largest step of each
-        turns = (model.U_VZ, model.U_YAW_RATE, model.U_TILT_RATE, model.U_PAN_RATE)
+        # the turn-rate inputs of every stage (indices into w) and the trust region's largest step of each
+        turns = (model.U_YAW_RATE, model.U_TILT_RATE, model.U_PAN_RATE)
         self._rate_idx = np.array([k * self._nw_stage + NXA + i for k in range(self.N) for i in turns])
         self._rate_step = RATE_STEP_FRACTION * np.tile(self.ubu[list(turns)], self.N)
         self._stage_cost = dynamics.NumericCall(problem.stage_cost_function(self.shape))
@@ -719,7 +716,7 @@ class Planner:
             return self._landing_plan(t, x_m)
         res, total_s = self._solve(prep, neighbours)
         if not (res.ok and res.qp_converged):
-            # once more with the rate inputs free of the trust region (a camera held at its pan or tilt stop may
+            # once more with the turn rates free of the trust region (a camera held at its pan or tilt stop may
             # need a rate the region excludes) and, at the speed limit, that limit lifted within the attitude lag
             relax = self._relax_stages(x_m) if self._near_speed_limit(x_m) else 0
             again, spent = self._solve(prep, neighbours, relax_stages=relax, trust_region=False)
@@ -763,7 +760,7 @@ class Planner:
     def _solve(self, prep: Prepared, neighbours: dict[str, Neighbour], relax_stages: int = 0,
                trust_region: bool = True):
         """The QP iterations of one tick (several warm-up ones on a first plan); ``relax_stages``: the speed
-        limit lifted on stages 1..relax_stages, ``trust_region=False``: the rate inputs free of the trust region
+        limit lifted on stages 1..relax_stages, ``trust_region=False``: the turn rates free of the trust region
         (a recovery solve). Returns the last result and the time spent."""
         lbw, ubw, lbg, ubg = prep.bounds
         w = prep.w
