@@ -24,6 +24,7 @@ def plan_from_msg(msg: PlanMsg) -> Plan:
         theta=np.asarray(msg.theta, dtype=float), radius_m=msg.radius_m, status=msg.status,
         slack_max=msg.slack_max, solve_ms=msg.solve_ms,
         margin_m=float(np.clip(msg.margin_m, 0.0, MAX_MARGIN_M)) if np.isfinite(msg.margin_m) else MAX_MARGIN_M,
+        slack_near=float(np.clip(msg.slack_near, 0.0, 1.0)) if np.isfinite(msg.slack_near) else 1.0,
     )
 
 
@@ -32,7 +33,9 @@ def select_neighbours(mode: str, order: list[str], me: str, newest: dict[str, Pl
     """Which other drones' plans a drone plans against (paper Algorithm 2 and Fig. 4).
 
     ``consensus``: every other drone's newest plan; ``priority``: only the drones before it in
-    the order; ``none``: nobody.
+    the order, and, for collision alone, a later one in distress (:func:`in_distress`: landing, or
+    needing collision slack in its near stages, so that it cannot get out of the way by itself);
+    ``none``: nobody.
     """
     if mode == "none":
         return {}
@@ -42,10 +45,22 @@ def select_neighbours(mode: str, order: list[str], me: str, newest: dict[str, Pl
         if name == me:
             continue
         if mode == "priority" and (name not in order or order.index(name) > mine):
+            if in_distress(plan):   # it cannot keep clear of me by itself: I make room too, as in consensus
+                out[name] = Neighbour(plan, collide=True, visibility=False, reciprocal=True)
             continue
         # in priority coordination the drones before me do not plan against me
         out[name] = Neighbour(plan, collide=True, visibility=mutual_visibility, reciprocal=mode == "consensus")
     return out
+
+
+DISTRESS_SLACK = 0.1
+"""A plan whose first stages need more collision slack than this (against the shot's radii) says its drone cannot
+keep clear alone: in priority coordination the drones before it then plan against it too."""
+
+
+def in_distress(plan: Plan) -> bool:
+    """The drone of `plan` cannot keep clear by itself: it is landing, or its near stages need collision slack."""
+    return plan.status == "landing" or not plan.slack_near <= DISTRESS_SLACK
 
 
 FRESHEST_QUANTILE = 0.1

@@ -102,4 +102,6 @@ def check_plan(msg: Any, shot: Any, nx: int, nu: int) -> str | None:
         return "a plan with a value that is not finite"
     if not (finite([msg.margin_m]) and 0.0 <= msg.margin_m <= PLAN_MARGIN_MAX_M):
         return f"a plan with a tracking margin of {msg.margin_m!r} m (0 to {PLAN_MARGIN_MAX_M:g} m)"
+    if not (finite([msg.slack_near]) and 0.0 <= msg.slack_near <= 1.0):
+        return f"a plan with a near collision slack of {msg.slack_near!r} (0 to 1)"
     return None

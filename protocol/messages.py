@@ -129,6 +129,8 @@ radius for its measured tracking error (those who plan against it add it as well
     slack_max: float = 0.0
     solve_ms: float = 0.0
     margin_m: float = 0.0   # what the drone adds to its radius for its measured tracking error (neighbours add it too)
+    slack_near: float = 0.0   # the collision slack its first stages need against the shot's radii: > 0, it cannot
+                              # keep clear by itself (drones it yields to help it then)
 
     def __post_init__(self) -> None:
         if self.n < 1 or self.nx < 1 or self.nu < 1:
@@ -154,7 +156,7 @@ radius for its measured tracking error (those who plan against it add it as well
             states=states.ravel().tolist(), inputs=inputs.ravel().tolist(), theta=theta.tolist(),
             radius_m=float(plan.radius_m), status=str(plan.status),
             slack_max=float(plan.slack_max), solve_ms=float(plan.solve_ms),
-            margin_m=float(getattr(plan, "margin_m", 0.0)),
+            margin_m=float(getattr(plan, "margin_m", 0.0)), slack_near=float(getattr(plan, "slack_near", 0.0)),
         )
 
     def states_array(self):

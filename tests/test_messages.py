@@ -123,17 +123,18 @@ def test_plan_conversion_from_and_to_planner_plan():
     rng = np.random.default_rng(1)
     plan = Plan(drone="cam1", t0=1.25, states=rng.normal(size=(N + 1, 10)), inputs=rng.normal(size=(N, 6)),
                 theta=np.linspace(0.0, 2.0, N + 1), radius_m=0.4, status="slack", slack_max=0.2, solve_ms=3.0,
-                margin_m=0.07)
+                margin_m=0.07, slack_near=0.15)
     msg = PlanMsg.from_plan(plan, tick=25, dt=0.05)
-    assert msg.margin_m == 0.07
+    assert msg.margin_m == 0.07 and msg.slack_near == 0.15
     assert (msg.n, msg.nx, msg.nu, msg.tick, msg.dt) == (N, 10, 6, 25, 0.05)
     back = plan_from_msg(decode(encode(msg), PlanMsg, "k", DecodeStats()))
     assert isinstance(back, Plan)
     np.testing.assert_array_equal(back.states, plan.states)  # float64 on the wire: bit-exact
     np.testing.assert_array_equal(back.inputs, plan.inputs)
     np.testing.assert_array_equal(back.theta, plan.theta)
-    assert (back.drone, back.t0, back.radius_m, back.status, back.slack_max, back.solve_ms, back.margin_m) == \
-        (plan.drone, plan.t0, plan.radius_m, plan.status, plan.slack_max, plan.solve_ms, plan.margin_m)
+    assert (back.drone, back.t0, back.radius_m, back.status, back.slack_max, back.solve_ms, back.margin_m,
+            back.slack_near) == (plan.drone, plan.t0, plan.radius_m, plan.status, plan.slack_max, plan.solve_ms,
+                                 plan.margin_m, plan.slack_near)
 
 
 def test_a_plans_tracking_margin_is_checked_and_bounded():
@@ -153,6 +154,12 @@ def test_a_plans_tracking_margin_is_checked_and_bounded():
         msg = msgspec.structs.replace(old, margin_m=bad)
         assert "tracking margin" in (check_plan(msg, shot, 10, 6) or "")
         assert plan_from_msg(msg).margin_m == read
+    # its near collision slack (what the drones before it in a priority order read as distress) likewise
+    assert old.slack_near == 0.0
+    for bad, read in ((-0.1, 0.0), (5.0, 1.0), (float("nan"), 1.0)):
+        msg = msgspec.structs.replace(old, slack_near=bad)
+        assert "near collision slack" in (check_plan(msg, shot, 10, 6) or "")
+        assert plan_from_msg(msg).slack_near == read
 
 
 def test_numpy_values_encode():

@@ -161,3 +161,29 @@ def test_the_input_delay_is_the_assumed_one_or_the_states_age_at_its_freshest(sh
     assert brain.input_delay_s == pytest.approx(0.02, abs=0.005)
     assert brain.latency_ms()["median"] > 40.0
     assert DroneBrain(shot, "cam1", assume_latency_s=0.15).input_delay_s == 0.15
+
+
+def test_in_priority_a_later_drone_in_distress_is_planned_against_for_collision():
+    """Priority coordination: a drone plans against the drones before it only, unless a later one cannot keep clear
+    by itself (landing, or its near stages needing collision slack): then it makes room for it too, as in consensus,
+    for the collision alone (no visibility term, the pass shared)."""
+    from agent.core import DISTRESS_SLACK
+    from agent.mpcc.planner import Plan
+
+    def plan(name, status="ok", slack_near=0.0):
+        return Plan(name, 0.0, np.zeros((3, model.NX)), np.zeros((2, model.NU)), np.zeros(3), 0.4, status,
+                    slack_near=slack_near)
+
+    order = ["cam1", "cam2", "cam3"]
+    calm = {"cam1": plan("cam1"), "cam3": plan("cam3", slack_near=0.5 * DISTRESS_SLACK)}
+    assert set(select_neighbours("priority", order, "cam2", calm)) == {"cam1"}
+    for later in (plan("cam3", slack_near=3 * DISTRESS_SLACK), plan("cam3", status="landing"),
+                  plan("cam3", slack_near=float("nan"))):
+        nb = select_neighbours("priority", order, "cam2", {"cam1": plan("cam1"), "cam3": later})
+        assert set(nb) == {"cam1", "cam3"}
+        assert nb["cam3"].collide and not nb["cam3"].visibility and nb["cam3"].reciprocal
+        assert not nb["cam1"].reciprocal   # the one before still does not yield to me
+    # consensus and none are as they were
+    busy = {"cam1": plan("cam1"), "cam3": plan("cam3", slack_near=1.0)}
+    assert set(select_neighbours("consensus", order, "cam2", busy)) == {"cam1", "cam3"}
+    assert select_neighbours("none", order, "cam2", busy) == {}
