@@ -113,7 +113,7 @@ class Rail:
         """theta inside the rail: clipped to [0, length] (open), wrapped onto [0, length) (closed)."""
         if self.closed:
             return np.mod(theta, self.length_m)
-        return np.clip(theta, 0.0, self.length_m)
+        return np.minimum(np.maximum(theta, 0.0), self.length_m)   # np.clip's numbers, without its overhead
 
     def position(self, theta) -> np.ndarray:
         """s(theta); beyond an open rail's ends the rail continues straight along its end tangent."""
@@ -256,7 +256,9 @@ class Rail:
         t = d / np.linalg.norm(d, axis=-1, keepdims=True)
         side = np.stack([-t[:, 1], t[:, 0], np.zeros(len(t))], axis=1)
         side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
-        up = np.cross(t, side)
+        # t x side, written out (np.cross's numbers, a tenth of its time); side has no height
+        up = np.stack([t[:, 1] * side[:, 2] - t[:, 2] * side[:, 1], t[:, 2] * side[:, 0] - t[:, 0] * side[:, 2],
+                       t[:, 0] * side[:, 1] - t[:, 1] * side[:, 0]], axis=1)
         f = _RING_F * band_m   # the rail itself, then the two rings
         a, b = np.concatenate([[0.0], f * _RING_COS]), np.concatenate([[0.0], f * _RING_SIN])
         return (pts[None] + a[:, None, None] * side[None] + b[:, None, None] * up[None]).reshape(-1, 3)

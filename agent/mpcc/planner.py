@@ -295,6 +295,7 @@ class Planner:
         self.subject_names = list(config.subjects)
         self.shape = config.shape
         self.layout = problem.stage_layout(self.shape)
+        self._stages = np.arange(config.horizon + 1)
         settings = config.solver
         if solver is None:
             kwargs = {}
@@ -478,7 +479,7 @@ class Planner:
                 continue
             exact = (t - nb.plan.t0) / self.dt
             offset = int(round(exact))
-            idx = np.clip(np.arange(N + 1) + offset, 0, len(nb.plan.states) - 1)
+            idx = np.minimum(np.maximum(self._stages + offset, 0), len(nb.plan.states) - 1)
             P[:, L[f"neighbour{j}.pos"]] = nb.plan.positions[idx]
             P[:, L[f"neighbour{j}.heading"]] = nb.plan.headings[idx][:, None]
             P[:, L[f"neighbour{j}.tilt"]] = nb.plan.tilts[idx][:, None]
@@ -495,7 +496,8 @@ class Planner:
                 radius_sum = (self.drone.radius + radius_j) * (1 + self.config.weights.margin)
                 offset, sense, engaged = self.passing.offsets(name, x_guess, nb.plan.states[idx], radius_sum,
                                                               share=0.5 if nb.reciprocal else 1.0)
-                passing.append(offset)
+                if sense:   # a pass not engaged adds nothing (its offset is zero)
+                    passing.append(offset)
                 P[:, L[f"neighbour{j}.sense"]] = sense
             if nb.visibility:
                 # two drones passing each other: getting through comes first, they may see each other meanwhile
@@ -516,7 +518,7 @@ class Planner:
                         np.asarray(ob.radii, dtype=float) + self.margin_m, clearance)
         # flying round an obstacle or an actor on the rail comes first: the drone may be seen meanwhile (a camera
         # held back in front of a pillar by another's picture would stop its move)
-        rounding = np.clip(np.linalg.norm(s0 - before, axis=1) / DETOUR_ENGAGED_M, 0.0, 1.0)
+        rounding = np.minimum(np.linalg.norm(s0 - before, axis=1) / DETOUR_ENGAGED_M, 1.0)
         if rounding.any():
             for j in range(len(self.others)):
                 for col in (f"neighbour{j}.vis_theirs", f"neighbour{j}.vis_mine"):
@@ -580,12 +582,12 @@ class Planner:
         pj = other[-1, model.PX:model.PZ + 1]
         heading_j, tilt_j = other[-1, model.YAW] + other[-1, model.PAN], other[-1, model.TILT]
         seen = camera.in_pyramid(pj, heading_j, tilt_j, cand, self.drone.radius, tx, ty)
-        theirs = self._clear_gate_for(name, "theirs", not bool(np.all(seen)))
+        theirs = self._clear_gate_for(name, "theirs", not bool(seen.all()))
         gate_mine = 1.0
         if mine:
             heading, tilt = x_guess[-1, model.YAW] + x_guess[-1, model.PAN], x_guess[-1, model.TILT]
             sees = camera.in_pyramid(cand, heading, tilt, pj, other_radius, tx, ty)   # from each place in turn
-            gate_mine = self._clear_gate_for(name, "mine", not bool(np.all(sees)))
+            gate_mine = self._clear_gate_for(name, "mine", not bool(sees.all()))
         return theirs, gate_mine
 
     # ----- decision-vector layout -----------------------------------------------------
