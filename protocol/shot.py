@@ -247,6 +247,12 @@ class SolverSettings(msgspec.Struct, **_BASE):
     cache_dir: str | None = None
 
 
+class CutSettings(msgspec.Struct, **_BASE):
+    """The cut's editing rules (``[cut]``): the least time a shot stays on air, s."""
+
+    min_hold_s: NonNegative = 1.5
+
+
 class Shot(msgspec.Struct, **_BASE):
     """A whole shot file."""
 
@@ -264,6 +270,7 @@ class Shot(msgspec.Struct, **_BASE):
     weights: Weights = msgspec.field(default_factory=Weights)
     solver: SolverSettings = msgspec.field(default_factory=SolverSettings)
     bounds: Bounds | None = None   # default: see flight_volume()
+    cut: CutSettings = msgspec.field(default_factory=CutSettings)
 
     @property
     def ticks(self) -> int:

@@ -288,6 +288,11 @@ def summarise(records: list[dict]) -> dict:
     solve_med = [s["solve_ms"]["median"] for s in mains]
     solve_p99 = [s["solve_ms"]["p99"] for s in mains]
     out["solve_ms"] = {"median": _median(solve_med), "p99": _max(solve_p99)}
+    cuts = [s for s in mains if s.get("cut_clean_share") is not None]
+    out["cut"] = {"at_least_best_single": sum(1 for s in cuts if s["cut_clean_share"] >= s["best_single_camera_clean_share"]
+                                              - 1e-9), "of": len(cuts),
+                  "clean_share": _median(s["cut_clean_share"] for s in cuts),
+                  "best_single_clean_share": _median(s["best_single_camera_clean_share"] for s in cuts)}
     out["failures"] = sum(s["failures"] for s in mains)
     out["qp_not_converged"] = sum(s["qp_not_converged"] for s in mains)
     return out

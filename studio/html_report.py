@@ -89,6 +89,17 @@ def _metrics_html(mx: dict[str, Any]) -> str:
     return "\n".join(parts)
 
 
+def _cut_html(mx: dict[str, Any]) -> str:
+    """The cut list: each shot on air, from when, and why; with the clean-picture shares."""
+    rows = "".join(f"<tr><td>{_fmt(e.get('t'), ' s', 2)}</td><td>{html.escape(str(e.get('camera')))}</td>"
+                   f"<td>{html.escape(str(e.get('reason', '')))}</td></tr>" for e in mx.get("cut") or [])
+    share = mx.get("cut_clean_share")
+    best = mx.get("best_single_camera_clean_share")
+    sub = (f"<p class='sub'>a clean picture on air {_fmt(100 * share if share is not None else None, ' %', 0)} "
+           f"of the shot; the best single camera's {_fmt(100 * best if best is not None else None, ' %', 0)}</p>")
+    return f"<h2>The cut</h2>{sub}<table><tr><th>from</th><th>camera</th><th>why</th></tr>{rows}</table>"
+
+
 def write_index(out_dir: str | os.PathLike, metrics: dict[str, Any] | None = None, *,
                 shot_name: str | None = None) -> pathlib.Path:
     """Write ``out_dir/index.html`` from `metrics` (or ``out_dir/metrics.json``) and the pictures present; returns its path."""
@@ -102,8 +113,14 @@ def write_index(out_dir: str | os.PathLike, metrics: dict[str, Any] | None = Non
         sub.append(f"{len(mx.get('drones', []))} drone(s): {', '.join(mx.get('drones', []))}; "
                    f"{mx.get('ticks', '?')} ticks of {_fmt((mx.get('dt') or 0) * 1e3, ' ms', 0)}")
     body = [f"<h1>{html.escape(str(name))}</h1>", f"<p class='sub'>{html.escape(' '.join(sub))}</p>"]
+    if (out / "program.mp4").is_file():
+        body.append("<h2>Program (the cut)</h2><figure><video src='program.mp4' controls loop muted playsinline "
+                    "preload='metadata'></video><figcaption>The camera on air at each moment, as the cut chose it"
+                    "</figcaption></figure>")
+    if mx.get("cut"):
+        body.append(_cut_html(mx))
     if (out / "cameras.mp4").is_file():
-        body.append("<h2>Real-time cut</h2><figure><video src='cameras.mp4' controls loop muted playsinline "
+        body.append("<h2>Every camera</h2><figure><video src='cameras.mp4' controls loop muted playsinline "
                     "preload='metadata'></video><figcaption>Every camera side by side, one frame per tick at the "
                     "shot's rate, rendered from the true drone and gimbal states</figcaption></figure>")
     if mx:

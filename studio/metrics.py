@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from agent.records import DroneTrace, ShotLog
+from studio.cut import Picture, clean_shares, cut_log
 from vehicle.camera import camera_axes, intrinsics_of, pixel_error, project, sphere_in_frustum
 from vehicle.model import PAN, PITCH, PX, PZ, ROLL, TILT, VX, VY, YAW, input_bounds
 from vehicle.rail import Rail
@@ -374,6 +375,12 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
         margin[d.name] = {"median": _num(np.median(margins)) if margins.size else None,
                           "max": _num(np.max(margins)) if margins.size else None}
 
+    # --- the cut: the camera on air at every moment, and how often its picture was clean
+    names = [d.name for d in drones]
+    pictures = pictures_of(shot, log) if drones else []
+    cut = cut_log(pictures, float(log.dt_s), names, min_hold_s=_min_hold(shot)) if names else []
+    cut_share, best_share = clean_shares(cut, pictures, float(log.dt_s), names)
+
     return {
         "shot": log.shot_name or getattr(shot, "name", ""),
         "ticks": int(log.ticks),
@@ -388,7 +395,15 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
         "timing": timing,
         "latency_ms": latency,
         "margin_m": margin,
+        "cut": [e.as_dict() for e in cut],
+        "cut_clean_share": _num(cut_share),
+        "best_single_camera_clean_share": _num(best_share),
     }
+
+
+def _min_hold(shot) -> float:
+    cut = getattr(shot, "cut", None)
+    return float(getattr(cut, "min_hold_s", 1.5))
 
 
 def write_metrics(path: str | os.PathLike, metrics: dict[str, Any]) -> pathlib.Path:
@@ -397,3 +412,59 @@ def write_metrics(path: str | os.PathLike, metrics: dict[str, Any]) -> pathlib.P
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n", encoding="utf-8")
     return path
+
+
+def spheres_in_frustum(x: np.ndarray, centers: np.ndarray, radius_m: float, intrinsics) -> np.ndarray:
+    """Vectorised :func:`vehicle.camera.sphere_in_frustum`: which of many spheres (K, 3) reach into the picture."""
+    width, height, fx, fy, cx, cy = intrinsics
+    right, down, forward = (np.asarray(a, dtype=float).reshape(3) for a in camera_axes(x[YAW] + x[PAN], x[TILT]))
+    r = np.asarray(centers, dtype=float) - x[PX:PZ + 1]
+    c = np.stack([r @ right, r @ down, r @ forward], axis=1)
+    inside = c[:, 2] + radius_m > 0
+    for n in (np.array([fx, 0.0, cx]), np.array([-fx, 0.0, width - cx]), np.array([0.0, fy, cy]),
+              np.array([0.0, -fy, height - cy])):
+        inside &= (c @ n) / np.linalg.norm(n) >= -radius_m
+    return inside
+
+
+def pictures_of(shot, log) -> list[dict[str, Picture]]:
+    """Every camera's picture at every tick of a flown shot, on the true states (tick k: the state at sample k+1)."""
+    intr = intrinsics_of(shot.camera)
+    subjects = subject_positions(shot, log)
+    drones = list(log.drones)
+    n = min([min(len(d.states) - 1, len(d.framing)) for d in drones] or [0])
+    errors = {d.name: framing_errors(d, subjects, intr) for d in drones}
+    obstacles = list(getattr(shot, "obstacles", []) or [])
+    out: list[dict[str, Picture]] = [{} for _ in range(n)]
+    for d in drones:
+        others = [e for e in drones if e is not d]
+        prev_uv: dict[str, tuple[float, float]] = {}
+        for k in range(n):
+            x = np.asarray(d.states[k + 1], dtype=float)
+            if not np.all(np.isfinite(x)):
+                out[k][d.name] = Picture(d.name, (math.inf,), len(others))
+                continue
+            seen = 0
+            if others:
+                centers = np.array([np.asarray(e.states[k + 1], dtype=float)[PX:PZ + 1] for e in others])
+                radius = max(e.radius_m for e in others)
+                seen = int(np.sum(spheres_in_frustum(x, centers, radius, intr)))
+            blocked = 0
+            for ob in obstacles:
+                blocked += int(spheres_in_frustum(x, np.asarray(ob.center, dtype=float)[None, :],
+                                                  float(max(ob.radii)), intr)[0])
+            speeds = []
+            for sp in d.framing[k]:
+                path = subjects.get(sp.subject)
+                if not sp.weight > 0 or path is None or k + 1 >= len(path):
+                    continue
+                u, v, depth = project(x, np.asarray(path[k + 1], dtype=float), intr)
+                if depth > 0 and sp.subject in prev_uv:
+                    pu, pv = prev_uv[sp.subject]
+                    speeds.append(math.hypot(u - pu, v - pv) / float(log.dt_s))
+                prev_uv[sp.subject] = (u, v) if depth > 0 else prev_uv.get(sp.subject, (u, v))
+            heading, tilt = float(x[YAW] + x[PAN]), float(x[TILT])
+            axis = (math.cos(tilt) * math.cos(heading), math.cos(tilt) * math.sin(heading), math.sin(tilt))
+            out[k][d.name] = Picture(d.name, tuple(float(e) for e in errors[d.name][k]), seen, blocked,
+                                     max(speeds) if speeds else 0.0, axis)
+    return out

@@ -34,6 +34,11 @@ def summary_lines(metrics: dict) -> list[str]:
     lines.append(f"other drone in view: {f(None if v is None else 100 * v, ' %')} of camera-ticks; "
                  f"solve median {t['solve_ms']['median']:.2f} ms, p99 {t['solve_ms']['p99']:.2f} ms; "
                  f"solver failures {t['solver_failures']}, missed deadlines {t['missed_deadlines']}")
+    if metrics.get("cut"):
+        c, b = metrics.get("cut_clean_share"), metrics.get("best_single_camera_clean_share")
+        lines.append(f"cut: {len(metrics['cut'])} shot(s) on air, a clean picture on air "
+                     f"{f(None if c is None else 100 * c, ' %')} of the shot (the best single camera "
+                     f"{f(None if b is None else 100 * b, ' %')})")
     return lines
 
 

@@ -16,9 +16,10 @@ import math
 import numpy as np
 
 from agent.records import ShotLog
-from studio.metrics import contour_errors, rail_track, safety_samples, smoothness, subject_positions
-from vehicle.camera import camera_axes, intrinsics_of, pixel_error, sphere_in_frustum
-from vehicle.model import PAN, PX, PZ, TILT, YAW
+from studio.cut import clean_shares, cut_log
+from studio.metrics import contour_errors, pictures_of, rail_track, safety_samples, smoothness, spheres_in_frustum, subject_positions
+from vehicle.camera import intrinsics_of, pixel_error, sphere_in_frustum
+from vehicle.model import PX, PZ
 from vehicle.rail import Rail
 
 SETTLE_S = 2.0          # framing, visibility and smoothness are judged after this (a camera may start facing away)
@@ -48,19 +49,6 @@ def safety_violations(shot, log: ShotLog) -> dict[str, int]:
     """Samples with a drone inside an actor's or obstacle's ellipsoid (clearance < 1), or two drones closer than
     the sum of their radii (the report's scorer, :func:`studio.metrics.safety_samples`, counted)."""
     return safety_samples(shot, log).violations()
-
-
-def spheres_in_frustum(x: np.ndarray, centers: np.ndarray, radius_m: float, intrinsics) -> np.ndarray:
-    """Vectorised :func:`vehicle.camera.sphere_in_frustum`: which of many spheres (K, 3) reach into the picture."""
-    width, height, fx, fy, cx, cy = intrinsics
-    right, down, forward = (np.asarray(a, dtype=float).reshape(3) for a in camera_axes(x[YAW] + x[PAN], x[TILT]))
-    r = np.asarray(centers, dtype=float) - x[PX:PZ + 1]
-    c = np.stack([r @ right, r @ down, r @ forward], axis=1)
-    inside = c[:, 2] + radius_m > 0
-    for n in (np.array([fx, 0.0, cx]), np.array([-fx, 0.0, width - cx]), np.array([0.0, fy, cy]),
-              np.array([0.0, -fy, height - cy])):
-        inside &= (c @ n) / np.linalg.norm(n) >= -radius_m
-    return inside
 
 
 def _freedom(shot, trace) -> tuple[Rail, float] | None:
@@ -201,6 +189,11 @@ def score_run(shot, log: ShotLog, *, settle_s: float = SETTLE_S) -> dict:
     rms = [c["framing_rms_px"] for c in cams.values() if c["framing_rms_px"] is not None]
     p90 = [c["framing_p90_px"] for c in cams.values() if c["framing_p90_px"] is not None]
     solve = [float(s) for d in log.drones for s in d.solve_ms if s is not None and math.isfinite(s)]
+    names = [d.name for d in log.drones]
+    pictures = pictures_of(shot, log) if names else []
+    cut = cut_log(pictures, dt, names, min_hold_s=float(getattr(getattr(shot, "cut", None), "min_hold_s", 1.5))) \
+        if names else []
+    cut_share, best_share = clean_shares(cut, pictures, dt, names)
     return {
         "safety": safety_violations(shot, log),
         "cameras": cams,
@@ -214,4 +207,8 @@ def score_run(shot, log: ShotLog, *, settle_s: float = SETTLE_S) -> dict:
                      "p99": round(float(np.percentile(solve, 99)), 3) if solve else None},
         "failures": int(log.solver_failures),
         "qp_not_converged": int(sum(1 for d in log.drones for ok in d.qp_converged if not ok)),
+        # the cut (studio.cut): the share of the shot with a clean picture on air, and the best single camera's
+        "cut_clean_share": round(cut_share, 4),
+        "best_single_camera_clean_share": round(best_share, 4),
+        "cut_shots": len(cut),
     }

@@ -81,3 +81,12 @@ def video_info(path: str | os.PathLike) -> dict[str, Any]:
         reader.close()
     return {"frames": int(frames), "fps": float(meta.get("fps", 0.0)), "size": tuple(meta.get("size", (0, 0))),
             "duration_s": float(meta.get("duration", 0.0))}
+
+
+def video_frames(path: str | os.PathLike) -> list[np.ndarray]:
+    """Every frame of a video, decoded (RGB arrays), the reader closed after."""
+    reader = imageio.get_reader(pathlib.Path(path), format="FFMPEG")
+    try:
+        return [np.asarray(reader.get_data(i)) for i in range(reader.count_frames())]
+    finally:
+        reader.close()

@@ -339,14 +339,15 @@ def _sheet_ticks(n_ticks: int, columns: int) -> list[int]:
 def write_visual_report(shot: Any, log: ShotLog, metrics: dict[str, Any] | None, out_dir: str | os.PathLike, *,
                         width_px: int = DEFAULT_WIDTH_PX, sheet_columns: int = 6,
                         progress: Callable[[int, int], None] | None = None) -> list[pathlib.Path]:
-    """The report's camera views: ``contact_sheet.png``, ``cameras.mp4`` (the real-time cut) and ``index.html``.
+    """The report's camera views: ``contact_sheet.png``, ``cameras.mp4`` (every camera side by side),
+    ``program.mp4`` (the cut: the camera on air at each moment, from metrics' ``"cut"``) and ``index.html``.
 
-    One pass over the shot renders every camera once per tick; the video gets one frame per
-    tick at ``1 / dt`` frames per second (all cameras side by side), the contact sheet a row per
-    camera of `sheet_columns` evenly spaced ticks. ``index.html`` ties in metrics.json's figures
-    (`metrics`, or the file in `out_dir`) and the pictures already in `out_dir`. Returns the
-    paths written, in that order.
+    One pass over the shot renders every camera once per tick; the videos get one frame per
+    tick at ``1 / dt`` frames per second, the contact sheet a row per camera of `sheet_columns`
+    evenly spaced ticks. ``index.html`` ties in metrics.json's figures (`metrics`, or the file in
+    `out_dir`) and the pictures already in `out_dir`. Returns the paths written, in that order.
     """
+    from studio.cut import CutEntry, on_air
     from studio.html_report import write_index
     from studio.video import CutWriter
 
@@ -357,12 +358,17 @@ def write_visual_report(shot: Any, log: ShotLog, metrics: dict[str, Any] | None,
     chosen = set(_sheet_ticks(n_ticks, sheet_columns))
     sheet_rows: dict[str, list[np.ndarray]] = {n: [] for n in names}
     written: list[pathlib.Path] = []
-    video_path = out / "cameras.mp4"
+    video_path, program_path = out / "cameras.mp4", out / "program.mp4"
+    cut = [CutEntry(float(e["t"]), str(e["camera"]), str(e.get("reason", ""))) for e in (metrics or {}).get("cut") or []]
+    air = on_air(cut, n_ticks, float(log.dt_s)) if cut else [None] * n_ticks
     if n_ticks > 0:
-        with CutWriter(video_path, fps=1.0 / float(log.dt_s)) as cut:
+        with CutWriter(video_path, fps=1.0 / float(log.dt_s)) as split, \
+                CutWriter(program_path, fps=1.0 / float(log.dt_s)) as program:
             for k, views in render_shot(shot, log, width_px=width_px):
                 frames = [v.image for v in views]
-                cut.append(frames)
+                split.append(frames)
+                shown = air[k] if air[k] in names else names[0]
+                program.append([frames[names.index(shown)]])
                 if k in chosen:
                     for v in views:
                         sheet_rows[v.drone].append(v.image)
@@ -370,6 +376,6 @@ def write_visual_report(shot: Any, log: ShotLog, metrics: dict[str, Any] | None,
                     progress(k + 1, n_ticks)
         sheet_path = out / "contact_sheet.png"
         Image.fromarray(contact_sheet([sheet_rows[n] for n in names])).save(sheet_path, optimize=False)
-        written += [sheet_path, video_path]
+        written += [sheet_path, video_path, program_path]
     written.append(write_index(out, metrics, shot_name=getattr(shot, "name", log.shot_name)))
     return written

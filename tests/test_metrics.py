@@ -72,7 +72,8 @@ def test_contract_keys_and_json_safe(tmp_path):
     shot = make_shot()
     m = compute_metrics(shot, make_log([make_trace("cam1", still((0.0, 0.0, 1.0)))]))
     assert list(m) == ["shot", "ticks", "dt", "drones", "safety", "plant", "smoothness", "framing", "rails",
-                       "visibility", "timing", "latency_ms", "margin_m"]
+                       "visibility", "timing", "latency_ms", "margin_m", "cut", "cut_clean_share",
+                       "best_single_camera_clean_share"]
     assert list(m["safety"]) == ["min_subject_clearance", "min_obstacle_clearance", "min_drone_separation_m",
                                  "slack_max", "input_bound_violations", "state_bound_violations"]
     assert m["plant"] == {"name": "ideal", "noise": 0.0, "latency_ms": 0.0}
@@ -91,6 +92,9 @@ def test_contract_keys_and_json_safe(tmp_path):
     # a trace without the figures (an old log) reports none
     assert m["latency_ms"] == {"cam1": {"median": None, "p99": None}}
     assert m["margin_m"] == {"cam1": {"median": None, "max": None}}
+    # one camera: it is on air from the start, and its share is the best single camera's
+    assert [e["camera"] for e in m["cut"]] == ["cam1"] and m["cut"][0]["t"] == 0.0
+    assert m["cut_clean_share"] == m["best_single_camera_clean_share"]
     path = write_metrics(tmp_path / "out" / "metrics.json", m)
     assert json.loads(path.read_text()) == m
 

@@ -15,7 +15,7 @@ from scipy import ndimage
 
 from agent.simulate import run_shot
 from studio.metrics import compute_metrics, framing_errors, subject_positions, write_metrics
-from studio.video import tile, video_info
+from studio.video import tile, video_frames, video_info
 from studio.views import MARKER_COLOR, TARGET_COLOR, CameraRenderer, Ellipsoid, render_shot, write_visual_report
 from tests.helpers import shot_from_toml
 from vehicle.camera import intrinsics_of, pixel_error, project
@@ -167,17 +167,29 @@ def test_the_cut_has_one_frame_per_tick_at_the_shot_rate_and_the_page_ties_it_to
     metrics = compute_metrics(SHOT, log)
     write_metrics(tmp_path / "metrics.json", metrics)
     paths = write_visual_report(SHOT, log, metrics, tmp_path)
-    assert [p.name for p in paths] == ["contact_sheet.png", "cameras.mp4", "index.html"]
+    assert [p.name for p in paths] == ["contact_sheet.png", "cameras.mp4", "program.mp4", "index.html"]
     info = video_info(tmp_path / "cameras.mp4")
     assert info["frames"] == log.ticks == 20
     assert info["fps"] == pytest.approx(1.0 / SHOT.dt)
     assert info["size"] == (2 * 428 + 2, 240)
+    program = video_info(tmp_path / "program.mp4")
+    assert program["frames"] == 20 and program["size"] == (428, 240)
+    # the program shows, at each tick, the camera the cut put on air (the nearer of the two side-by-side pictures)
+    from studio.cut import CutEntry, on_air
+    air = on_air([CutEntry(e["t"], e["camera"], e["reason"]) for e in metrics["cut"]], 20, SHOT.dt)
+    names = [d.name for d in log.drones]
+    split, prog = video_frames(tmp_path / "cameras.mp4"), video_frames(tmp_path / "program.mp4")
+    for k in (0, 10, 19):
+        tiles = [split[k][:, i * 430:i * 430 + 428].astype(float) for i in range(2)]
+        nearest = int(np.argmin([np.abs(prog[k].astype(float) - t).mean() for t in tiles]))
+        assert names[nearest] == air[k]
     from PIL import Image
 
     with Image.open(tmp_path / "contact_sheet.png") as sheet:
         assert sheet.size == (6 * 428 + 7 * 4, 2 * 240 + 3 * 4)
     page = (tmp_path / "index.html").read_text()
     assert "<video src='cameras.mp4'" in page and "<img src='contact_sheet.png'" in page
+    assert "<video src='program.mp4'" in page and "<h2>The cut</h2>" in page
     assert "top.png" not in page          # only pictures that exist are linked
     assert ">cam1<" in page and ">cam2<" in page and "metrics.json" in page
     rms = metrics["framing"]["cam2"]["rms_px"]
