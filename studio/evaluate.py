@@ -309,7 +309,12 @@ def _pass(d):
 
 TABLE_HEADER = ("family", "cases", "safety", "framing", "move", "in view", "passing",
                 "p90 px med/max", "rms px", "progress min", "in view on/off %", "clearable on/off %", "jerk",
-                "img px/s", "solve ms med/p99")
+                "img px/s", "solve ms med/p99", "cut clean")
+
+
+def _cut(c: dict | None) -> str:
+    """The cases whose cut had a clean picture on air at least as long as their best single camera, of all."""
+    return "-" if not c or not c.get("of") else f"{c['at_least_best_single']}/{c['of']}"
 
 
 def table_rows(summary: dict) -> list[list[str]]:
@@ -324,7 +329,8 @@ def table_rows(summary: dict) -> list[list[str]]:
                      f"{_f(None if s['in_view']['on_clearable'] is None else 100 * s['in_view']['on_clearable'])}/"
                      f"{_f(None if s['in_view']['off_clearable'] is None else 100 * s['in_view']['off_clearable'])}",
                      _f(s["camera_jerk_rms"], 2), _f(s["image_speed_rms_px_s"]),
-                     f"{_f(s['solve_ms']['median'], 2)}/{_f(s['solve_ms']['p99'], 2)}"])
+                     f"{_f(s['solve_ms']['median'], 2)}/{_f(s['solve_ms']['p99'], 2)}",
+                     _cut(s.get("cut"))])
     return rows
 
 
