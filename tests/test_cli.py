@@ -11,7 +11,7 @@ import pytest
 from studio.launcher import free_port
 
 CONTRACT_KEYS = {"shot", "ticks", "dt", "drones", "safety", "plant", "smoothness", "framing", "rails", "visibility",
-                 "timing", "latency_ms", "margin_m"}
+                 "timing", "latency_ms", "margin_m", "cut", "cut_clean_share", "best_single_camera_clean_share"}
 
 
 def skyrail(*args, timeout=600):
@@ -34,6 +34,9 @@ def test_sim_writes_the_report_of_the_contract(tmp_path):
     for png in ("top.png", "side.png", "framing.png", "solve_times.png"):
         assert (out / png).stat().st_size > 1000
     assert str(out / "metrics.json") in r.stdout
+    # one camera: on air from the start to the end, and the program is its picture
+    assert metrics["cut"] == [{"t": 0.0, "camera": "cam1", "reason": metrics["cut"][0]["reason"]}]
+    assert (out / "program.mp4").stat().st_size > 1000 and "cut: 1 shot(s) on air" in r.stdout
 
 
 def test_demo_runs_the_built_in_shot(tmp_path):
