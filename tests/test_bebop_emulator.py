@@ -467,6 +467,7 @@ def test_emulator_process_port_in_use() -> None:
     assert f"cannot listen on 127.0.0.1 (TCP {port}" in res.stderr
 
 
+@pytest.mark.slow
 def test_the_link_opens_its_session_as_parrots_controller_does_and_stamps_its_pcmds() -> None:
     """CurrentDate and CurrentTime before AllSettings; PCMD's timestampAndSeqNum counting up (checked by the emulator)."""
     x0 = model.hover_state((0.0, 0.0, 1.0))
@@ -528,6 +529,7 @@ def test_the_drones_geofence_is_read_and_a_shot_beyond_it_refused() -> None:
     assert geofence_violations(inside, volume, (0.0, 0.0, -9.0)) != []  # home 9 m below: the top is 21 m above it
 
 
+@pytest.mark.slow
 def test_without_motion_capture_the_link_dead_reckons_at_5hz_and_reports_its_drift() -> None:
     """No position fix: the Bebop link integrates the speeds a Bebop 2 sends (5 Hz, on change) while the drone weaves
     and turns for 6 s. Its position, flown on over the report's age, stays within a few centimetres of the true one

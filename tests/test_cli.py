@@ -18,6 +18,7 @@ def skyrail(*args, timeout=600):
     return subprocess.run([sys.executable, "-m", "studio.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
+@pytest.mark.slow
 def test_sim_writes_the_report_of_the_contract(tmp_path):
     out = tmp_path / "report"
     r = skyrail("sim", "fig3-rail-warp", "--out", str(out))
@@ -39,6 +40,7 @@ def test_sim_writes_the_report_of_the_contract(tmp_path):
     assert (out / "program.mp4").stat().st_size > 1000 and "cut: 1 shot(s) on air" in r.stdout
 
 
+@pytest.mark.slow
 def test_demo_runs_the_built_in_shot(tmp_path):
     r = skyrail("demo", "--out", str(tmp_path))
     assert r.returncode == 0, r.stderr
@@ -89,6 +91,7 @@ def test_shared_flag_types_refuse_bad_values_with_one_line(command, args, needle
     assert r.returncode == 2 and needle in r.stderr, r.stderr
 
 
+@pytest.mark.slow
 def test_eval_prints_a_table_and_writes_its_report(tmp_path):
     out = tmp_path / "ev"
     r = skyrail("eval", "--families", "occlusion", "--seeds", "0-2/2", "--jobs", "2", "--uncompiled", "--out", str(out))
@@ -109,6 +112,7 @@ def test_eval_prints_a_table_and_writes_its_report(tmp_path):
     assert "Worst cases" in page and "cases/occlusion/000/contact_sheet.png" in page
 
 
+@pytest.mark.slow
 def test_eval_refuses_bad_flags_with_one_line():
     for flags, words in ((["--seeds", "9-3"], "--seeds"), (["--families", "nope"], "unknown family nope"),
                          (["--jobs", "0"], "--jobs"), (["--set", "weights.image"], "--set"),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
@@ -59,6 +60,7 @@ def random_shots(draw):
     return shot_from_toml("\n".join(lines))
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
 @given(shot=random_shots())
 def test_random_shots_keep_clear_of_every_ellipsoid_and_inside_the_limits(shot):
@@ -71,6 +73,7 @@ def test_random_shots_keep_clear_of_every_ellipsoid_and_inside_the_limits(shot):
     assert all(np.all(np.isfinite(u)) for d in log.drones for u in d.inputs)
 
 
+@pytest.mark.slow
 def test_fig6_mutual_visibility_keeps_the_other_camera_out_of_the_picture():
     on = compute_metrics(shot := shipped("fig6-mutual-visibility"), run_shot(shot))
     off = compute_metrics(shot := shipped("fig6-mutual-visibility", mutual_visibility=False), run_shot(shot))
@@ -81,6 +84,7 @@ def test_fig6_mutual_visibility_keeps_the_other_camera_out_of_the_picture():
     assert on["safety"]["min_drone_separation_m"] >= 0.8
 
 
+@pytest.mark.slow
 def test_fig4_consensus_shares_the_avoidance_better_than_priority():
     worst = {}
     for mode in ("consensus", "priority"):

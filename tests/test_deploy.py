@@ -36,6 +36,8 @@ from protocol.shot import load_shot
 from protocol.zenoh_glue import zenoh_config
 from studio.launcher import free_port
 
+pytestmark = pytest.mark.slow   # real processes over Zenoh
+
 REPO = Path(__file__).resolve().parents[1]
 DEPLOY = REPO / "deploy"
 COMPOSE = DEPLOY / "docker-compose.yml"

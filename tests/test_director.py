@@ -48,7 +48,7 @@ CHROMIUM = _chromium()
 NO_CHROMIUM = "no chromium installed (apt-get install chromium, or set SKYRAIL_CHROMIUM to a Chromium binary)"
 if CHROMIUM is None and os.environ.get("SKYRAIL_REQUIRE_CHROMIUM"):   # CI (.ci/run): a missing browser is a failure
     raise RuntimeError(f"{NO_CHROMIUM}; SKYRAIL_REQUIRE_CHROMIUM is set, so the browser tests may not skip")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason=NO_CHROMIUM)
+pytestmark = [pytest.mark.skipif(CHROMIUM is None, reason=NO_CHROMIUM), pytest.mark.slow]   # a browser and a studio
 
 
 def screen_of(point, viewport=VIEWPORT, home=HOME) -> tuple[float, float]:

@@ -17,6 +17,8 @@ from bebop_bridge.emulator import BebopEmulator
 from helpers import wait_until
 from vehicle import model
 
+pytestmark = pytest.mark.slow   # real processes over Zenoh
+
 
 @contextlib.contextmanager
 def emulated_cam1(tmp_path, agent_extra: tuple[str, ...] = (), **system_kw) -> Iterator[tuple[System, BebopEmulator]]:

@@ -5,8 +5,12 @@ from __future__ import annotations
 import io
 import json
 
+import pytest
+
 from benchmarks.distributed import main
 from studio.launcher import fly_for_bench
+
+pytestmark = pytest.mark.slow   # real processes over Zenoh
 
 
 def test_distributed_bench_prints_round_handover_and_solve_times(tmp_path):

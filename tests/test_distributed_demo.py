@@ -18,6 +18,8 @@ from test_distributed_support import short_shot, write_shot
 from agent.simulate import run_shot
 from studio.metrics import compute_metrics
 
+pytestmark = pytest.mark.slow   # real processes over Zenoh
+
 
 def skyrail(*args, timeout=180):
     return subprocess.run([sys.executable, "-m", "studio.cli", *args], capture_output=True, text=True, timeout=timeout)

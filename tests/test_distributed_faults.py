@@ -21,6 +21,8 @@ from test_distributed_support import System, short_shot
 from protocol import messages as m
 from protocol.zenoh_glue import request, zenoh_config
 
+pytestmark = pytest.mark.slow   # real processes over Zenoh
+
 BUDGET = ["--budget", "0.04"]  # generous per-holder deadlines: these tests are about faults, not speed
 
 

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 from test_distributed_support import System, short_shot
 
+pytestmark = pytest.mark.slow   # real processes over Zenoh
+
 
 def skyrail(*args, timeout=60):
     return subprocess.run([sys.executable, "-m", "studio.cli", *args], capture_output=True, text=True, timeout=timeout)

@@ -19,6 +19,8 @@ from test_distributed_support import short_shot, write_shot
 
 from studio.launcher import Cluster
 
+pytestmark = pytest.mark.slow   # real processes over Zenoh
+
 
 def ip(*args: str, check: bool = True) -> subprocess.CompletedProcess:
     r = subprocess.run(["ip", *args], capture_output=True, text=True, timeout=20)

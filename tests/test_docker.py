@@ -22,7 +22,7 @@ CERTS = ROOT / "deploy" / "certs"
 IMAGE_UID = 10001   # the image's user, who reads the keys (mode 0600)
 PROJECT = "skyrail-test"
 
-pytestmark = pytest.mark.docker
+pytestmark = [pytest.mark.docker, pytest.mark.slow]
 
 
 def _engine() -> str | None:

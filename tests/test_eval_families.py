@@ -27,6 +27,7 @@ CASES = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("family, seed, variants, judged", CASES, ids=[c[0] for c in CASES])
 def test_a_drawn_case_of_each_family_meets_the_directors_bounds(family, seed, variants, judged):
     record = run_case(family, seed, None, compiled=False, pictures=False, only=variants)
@@ -42,6 +43,7 @@ def test_a_drawn_case_of_each_family_meets_the_directors_bounds(family, seed, va
         assert main["cameras"][record["meta"]["picture_of"]]["framing_p90_px"] <= 5.0
 
 
+@pytest.mark.slow
 def test_an_orbit_crossing_a_dollys_line_of_sight_flies_on_with_the_visibility_term_on():
     # the orbit passes between the dolly and the actor: it must not stop there to stay out of the picture
     for seed in range(8):
@@ -57,6 +59,7 @@ def test_an_orbit_crossing_a_dollys_line_of_sight_flies_on_with_the_visibility_t
     assert on["arc_m"] >= 0.95 * free["arc_m"]
 
 
+@pytest.mark.slow
 def test_the_input_rate_cost_makes_the_cut_smoother():
     from studio.evaluate import parse_override
 

@@ -105,6 +105,7 @@ print("casadi" in sys.modules)
     assert r.stdout.strip() == "False", "CasADi was imported to read a URI, a message or a shot"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("tool", [("ruff", "check", "."), ("mypy",)], ids=["ruff", "mypy"])
 def test_the_linters_are_clean(tool):
     r = _run(sys.executable, "-m", *tool, timeout=900)

@@ -189,6 +189,7 @@ def test_inputs_move_the_drone_only_in_the_air(make_link: LinkFactory) -> None:
 # ----------------------------------------------------------------------------- signs
 
 
+@pytest.mark.slow
 def test_signs_of_every_input_in_the_planner_frame(make_link: LinkFactory) -> None:
     """Forward pitch -> +x, right roll -> -y, vz -> +z, + yaw rate -> CCW, + tilt rate -> up, + pan rate -> left (yaw 0)."""
     link = make_link()

@@ -170,6 +170,7 @@ def test_mismatch_says_what_flew_it_and_round_trips_through_a_link_uri():
             Mismatch(assume_latency_ms=bad)
 
 
+@pytest.mark.slow
 def test_a_shot_flown_by_rotorpy_in_wind_stays_safe_and_reports_its_plant(tmp_path):
     out = tmp_path / "report"
     r = subprocess.run([sys.executable, "-m", "studio.cli", "sim", "demo", "--out", str(out), "--plant", "rotorpy",
@@ -213,6 +214,7 @@ def test_identification_finds_the_ideal_twins_own_parameters_again():
     assert np.abs(flight["measured"][:, model.PZ] - 6.0).max() < 3.0   # the excitation keeps the drone near its start
 
 
+@pytest.mark.slow
 def test_identify_on_rotorpy_fits_a_lag_and_writes_a_vehicle_table_a_shot_takes(tmp_path):
     from protocol.shot import loads_shot
 

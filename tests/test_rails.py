@@ -82,6 +82,7 @@ def _orbit(points, closed):
     return shot_from_toml(text)
 
 
+@pytest.mark.slow
 def test_a_closed_rail_is_flown_lap_after_lap():
     shot = _orbit(circle(n=10), closed=True)
     m = compute_metrics(shot, run_shot(shot))
@@ -95,6 +96,7 @@ def test_a_closed_rail_is_flown_lap_after_lap():
     assert m["safety"]["min_subject_clearance"] >= 1.0
 
 
+@pytest.mark.slow
 def test_a_near_closed_rail_is_flown_from_its_start_to_its_end():
     shot = _orbit(circle(n=12, sweep=math.radians(340), closed=False), closed=False)
     m = compute_metrics(shot, run_shot(shot))

@@ -399,6 +399,7 @@ def test_keys_of_other_families_are_recorded_raw_and_mirrored_untyped_or_typed_o
 
 
 # --------------------------------------------------------------------------- a recorder killed mid-shot
+@pytest.mark.slow
 def test_a_sigkilled_recorder_loses_at_most_two_seconds_and_replay_plays_what_it_recovered(router_ep, tmp_path):
     import signal
     import subprocess

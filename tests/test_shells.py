@@ -55,6 +55,7 @@ def test_servers_stop_with_exit_0_on_sigterm(args):
             proc.kill()
 
 
+@pytest.mark.slow
 def test_a_test_that_hangs_fails_at_its_timeout_and_the_run_goes_on(tmp_path):
     """pytest-timeout is wired by the project's own configuration (pyproject's [tool.pytest.ini_options]): a run under
     it reports a per-test timeout of at most 15 minutes with the signal method (without the setting there is none, and

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from test_planner import HOVER_SHOT, predictions
 
 from agent.codegen import SolverCache, build_key
@@ -21,6 +22,7 @@ def test_cache_key_follows_what_the_solver_is_built_from():
     assert build_key(a, "rti") != build_key(a, "other")
 
 
+@pytest.mark.slow
 def test_compiled_solver_is_cached_and_solves_like_the_uncompiled_one(tmp_path):
     shape = Shape(horizon=20, subjects=1, obstacles=0, neighbours=0)
     notices = []

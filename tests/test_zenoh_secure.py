@@ -333,6 +333,7 @@ def test_set_monitor_and_record_work_over_the_secured_studio(studio, certs, tmp_
     del token
 
 
+@pytest.mark.slow
 def test_demo_secure_flies_a_short_shot_with_every_process_on_its_own_identity(tmp_path):
     import subprocess
     import sys
