@@ -1,8 +1,10 @@
-"""Helpers for tests: shots from TOML snippets (solver uncompiled unless asked), client flags, and bounded waits on events."""
+"""Helpers for tests: shots from TOML snippets (solver uncompiled unless asked), client flags, bounded waits on events,
+and child processes reaped whatever the test did."""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 
 import msgspec
@@ -50,3 +52,15 @@ async def await_until(predicate, timeout: float, what: str, *, poll_s: float = 0
             raise AssertionError(f"timed out after {timeout:.1f} s waiting for {what}")
         await asyncio.sleep(poll_s)
     return got
+
+
+@contextlib.contextmanager
+def reaped(proc):
+    """``with reaped(subprocess.Popen(...)) as proc:``: the process, killed and waited for on the way out if it is still
+    running (a test that failed before stopping it leaves no child behind)."""
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()

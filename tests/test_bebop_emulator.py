@@ -35,7 +35,7 @@ from bebop_bridge.emulator import BebopEmulator, EmulatedBebopLink, EmulatorCore
 from bebop_bridge.link import open_link
 from bebop_bridge.mapping import Setting
 from bebop_bridge.session import SeqCounters, ack_frame_for, frame_for
-from helpers import wait_until
+from helpers import reaped, wait_until
 from protocol.shot import Vehicle
 from vehicle import model
 
@@ -439,7 +439,7 @@ EMULATOR_MAIN = (
 def test_emulator_process_serves_until_signalled(sig: signal.Signals) -> None:
     proc = subprocess.Popen([sys.executable, "-c", EMULATOR_MAIN, "--port", "0", "--start", "1,2,0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
+    with reaped(proc):
         assert proc.stdout is not None
         line = proc.stdout.readline()
         m = re.search(r"listening on 127\.0\.0\.1 TCP (\d+) \(discovery\), UDP (\d+)", line)
@@ -448,10 +448,6 @@ def test_emulator_process_serves_until_signalled(sig: signal.Signals) -> None:
             assert link.state().flying_state == "landed"
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert proc.returncode == 0, err
     assert "stopped" in out
 

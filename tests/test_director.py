@@ -30,7 +30,7 @@ import numpy as np
 import pytest
 from test_distributed_support import Watcher, short_shot, write_shot
 
-from helpers import wait_until
+from helpers import reaped, wait_until
 from studio.launcher import free_port
 
 VIEWPORT = {"width": 1400, "height": 900}
@@ -367,7 +367,7 @@ def test_the_author_mode_opens_with_no_router_says_so_and_saves_a_shot_without_a
     out = tmp_path / "o"
     proc = subprocess.Popen([sys.executable, "-m", "studio.cli", "director", "fig4-crossing", "--author", "--port",
                              str(port), "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
+    with reaped(proc):
         first = proc.stdout.readline()
         while first and "studio on" not in first:   # viser's own banner comes first
             first = proc.stdout.readline()
@@ -390,10 +390,6 @@ def test_the_author_mode_opens_with_no_router_says_so_and_saves_a_shot_without_a
             pg.close()
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=30)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
     assert proc.returncode == 0, err
     assert "Warning" not in err and "Traceback" not in err, err
 

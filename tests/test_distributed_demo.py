@@ -16,6 +16,7 @@ import pytest
 from test_distributed_support import short_shot, write_shot
 
 from agent.simulate import run_shot
+from helpers import reaped
 from studio.metrics import compute_metrics
 
 pytestmark = pytest.mark.slow   # real processes over Zenoh
@@ -154,7 +155,7 @@ def test_ctrl_c_stops_the_demo_and_every_child(tmp_path):
     path = write_shot(tmp_path / "shot.toml", short_shot(300.0, events=False))
     demo = subprocess.Popen([sys.executable, "-m", "studio.cli", "demo", str(path), "--out", str(tmp_path / "o"),
                              "--realtime"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
+    with reaped(demo):
         first = demo.stdout.readline()
         endpoint = re.search(r"router on (\S+),", first)
         assert endpoint, first
@@ -166,10 +167,6 @@ def test_ctrl_c_stops_the_demo_and_every_child(tmp_path):
         assert len(_processes_mentioning(endpoint[1])) == 5  # router, scene, coordinator, two agents
         demo.send_signal(signal.SIGINT)
         _, err = demo.communicate(timeout=30)
-    finally:
-        if demo.poll() is None:
-            demo.kill()
-            demo.communicate()
     assert demo.returncode == 130 and "interrupted" in err, err
     assert _processes_mentioning(endpoint[1]) == []
 
