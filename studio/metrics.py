@@ -69,10 +69,12 @@ def _min(values: Iterable[float]) -> float | None:
     return float(np.min(np.asarray(vals, dtype=float)))
 
 
-def ellipsoid_clearance(p, center, radii) -> float:
-    """sqrt(sum(((p - c) / a)^2)): 1 on the ellipsoid's surface, > 1 outside."""
+def ellipsoid_clearance(p, center, radii):
+    """sqrt(sum(((p - c) / a)^2)): 1 on the ellipsoid's surface, > 1 outside; of one point (a float) or of many
+    points (K, 3) against one centre or K of them (an array of K)."""
     d = (np.asarray(p, dtype=float) - np.asarray(center, dtype=float)) / np.asarray(radii, dtype=float)
-    return float(np.sqrt(np.sum(d * d)))
+    c = np.sqrt(np.sum(d * d, axis=-1))
+    return float(c) if c.ndim == 0 else c
 
 
 @dataclass(frozen=True)
@@ -94,11 +96,6 @@ class SafetySamples:
                 "separation": int(sum(np.sum(sep < r) for _, _, sep, r in self.pairs))}
 
 
-def _clearances(P: np.ndarray, centers: np.ndarray, radii) -> np.ndarray:
-    d = (P - centers) / np.asarray(radii, dtype=float)
-    return np.sqrt(np.sum(d * d, axis=1))
-
-
 def safety_samples(shot, log: ShotLog) -> SafetySamples:
     """The safety figures of every sample of a run (see :class:`SafetySamples`)."""
     subjects = subject_positions(shot, log)
@@ -113,9 +110,9 @@ def safety_samples(shot, log: ShotLog) -> SafetySamples:
             path = subjects.get(name)
             if path is not None:
                 n = min(len(P), len(path))
-                subj.append(_clearances(P[:n], np.array(path[:n], dtype=float).reshape(-1, 3), r))
+                subj.append(ellipsoid_clearance(P[:n], np.array(path[:n], dtype=float).reshape(-1, 3), r))
         for ob in obstacles:
-            obst.append(_clearances(P, np.asarray(ob.center, dtype=float), ob.radii))
+            obst.append(ellipsoid_clearance(P, ob.center, ob.radii))
     pairs = []
     for a in range(len(drones)):
         for b in range(a + 1, len(drones)):
@@ -376,10 +373,7 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
                           "max": _num(np.max(margins)) if margins.size else None}
 
     # --- the cut: the camera on air at every moment, and how often its picture was clean
-    names = [d.name for d in drones]
-    pictures = pictures_of(shot, log) if drones else []
-    cut = cut_log(pictures, float(log.dt_s), names, min_hold_s=_min_hold(shot)) if names else []
-    cut_share, best_share = clean_shares(cut, pictures, float(log.dt_s), names)
+    cut, cut_share, best_share = cut_of(shot, log)
 
     return {
         "shot": log.shot_name or getattr(shot, "name", ""),
@@ -401,9 +395,16 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
     }
 
 
-def _min_hold(shot) -> float:
-    cut = getattr(shot, "cut", None)
-    return float(getattr(cut, "min_hold_s", 1.5))
+def cut_of(shot, log: ShotLog) -> tuple[list, float, float]:
+    """(the cut of a flown shot under its ``[cut]`` rules, the share of the shot with a clean picture on air, the
+    best single camera's share): the report's figures and the eval's."""
+    names = [d.name for d in log.drones]
+    if not names:
+        return [], 0.0, 0.0
+    pictures = pictures_of(shot, log)
+    min_hold_s = float(getattr(getattr(shot, "cut", None), "min_hold_s", 1.5))
+    cut = cut_log(pictures, float(log.dt_s), names, min_hold_s=min_hold_s)
+    return (cut, *clean_shares(cut, pictures, float(log.dt_s), names))
 
 
 def write_metrics(path: str | os.PathLike, metrics: dict[str, Any]) -> pathlib.Path:

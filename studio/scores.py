@@ -16,8 +16,7 @@ import math
 import numpy as np
 
 from agent.records import ShotLog
-from studio.cut import clean_shares, cut_log
-from studio.metrics import contour_errors, pictures_of, rail_track, safety_samples, smoothness, spheres_in_frustum, subject_positions
+from studio.metrics import contour_errors, cut_of, rail_track, safety_samples, smoothness, spheres_in_frustum, subject_positions
 from vehicle.camera import intrinsics_of, pixel_error, sphere_in_frustum
 from vehicle.model import PX, PZ
 from vehicle.rail import Rail
@@ -189,11 +188,7 @@ def score_run(shot, log: ShotLog, *, settle_s: float = SETTLE_S) -> dict:
     rms = [c["framing_rms_px"] for c in cams.values() if c["framing_rms_px"] is not None]
     p90 = [c["framing_p90_px"] for c in cams.values() if c["framing_p90_px"] is not None]
     solve = [float(s) for d in log.drones for s in d.solve_ms if s is not None and math.isfinite(s)]
-    names = [d.name for d in log.drones]
-    pictures = pictures_of(shot, log) if names else []
-    cut = cut_log(pictures, dt, names, min_hold_s=float(getattr(getattr(shot, "cut", None), "min_hold_s", 1.5))) \
-        if names else []
-    cut_share, best_share = clean_shares(cut, pictures, dt, names)
+    cut, cut_share, best_share = cut_of(shot, log)
     return {
         "safety": safety_violations(shot, log),
         "cameras": cams,
