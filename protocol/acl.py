@@ -13,14 +13,17 @@ drone ``D``   put ``plan/D``, ``state/D``, ``stats/D``, ``trace/D``, ``command/D
               ``state/D`` (its start state, from the scene)
 coordinator   put ``tick``, ``token``, ``round``, ``health/coordinator``; the token ``alive/coordinator``
 scene         put ``mocap/<subject>`` (the shot's subjects), ``token_done/scene`` (its "ready"),
-              ``health/scene``; serve ``state/*``; query ``cmd/*/*`` (the shot's scripted events);
-              the token ``alive/scene``
-operator      query ``cmd/*/*`` (``skyrail set``)
+              ``health/scene``, ``cut`` (the live cut); serve ``state/*`` and ``cut_cmd``; query
+              ``cmd/*/*`` (the shot's scripted events) and ``cut_cmd``; the token ``alive/scene``
+operator      query ``cmd/*/*`` (``skyrail set``) and ``cut_cmd`` (the director's take and hand-back)
 observer      nothing (monitor, record, view)
 ============  ======================================================================================
 
 What the router sends on to a client (egress) is allowed on the shot's keys for every identity:
-what reached the router had passed its ingress check. Subscribing and watching tokens is allowed
+what reached the router had passed its ingress check; so are the declarations of subscriptions
+on ``skyrail/**`` (a publisher sends only to keys someone is known to want: without them a key
+that only such tools subscribe to, as the recorder and the studio take the live cut, would never
+leave its publisher). Subscribing and watching tokens is allowed
 on ``skyrail/**`` (tools that name no shot subscribe to ``skyrail/**``; Zenoh checks a
 liveliness subscription's key as declared, so the shot's prefix alone would refuse it), while
 nothing may be sent outside ``skyrail/<shot>/**``, so nothing else can arrive. A command query
@@ -101,16 +104,20 @@ def _acl(keys: ShotKeys, ext: ExtKeys, shot: Any, drones: list[str]) -> dict[str
     rules = [
         _rule("read", READ_MESSAGES, [f"{ROOT}/**"]),  # every shot: only this shot's keys can carry anything
         _rule("receive", ALL_MESSAGES, [keys.everything], flow="egress"),
+        # a tool's subscription to ``skyrail/**`` announced to the publishers: without it a key that only such tools
+        # subscribe to (the live cut, which the recorder and the studio take) is never sent to the router at all
+        _rule("announce", READ_MESSAGES, [f"{ROOT}/**"], flow="egress"),
         _rule("coordinator-put", ("put",), [keys.tick, keys.token, ext.round, ext.health("coordinator")]),
         _rule("coordinator-token", ("liveliness_token",), [ext.coordinator_alive]),
-        _rule("scene-put", ("put",), [*(keys.mocap(s.name) for s in shot.subjects), keys.token_done(SCENE), ext.health("scene")]),
-        _rule("scene-serve", ("declare_queryable", "reply"), [keys.all_states]),
+        _rule("scene-put", ("put",), [*(keys.mocap(s.name) for s in shot.subjects), keys.token_done(SCENE), ext.health("scene"),
+                                      ext.cut]),
+        _rule("scene-serve", ("declare_queryable", "reply"), [keys.all_states, ext.cut_cmd]),
         _rule("scene-token", ("liveliness_token",), [ext.scene_alive]),
-        _rule("command", ("query",), [keys.all_cmds]),
+        _rule("command", ("query",), [keys.all_cmds, ext.cut_cmd]),
     ]
     everyone = [f"id-{name}" for name in ROLES[1:] + tuple(drones)]
     policies = [
-        {"id": "everyone", "rules": ["read", "receive"], "subjects": everyone},
+        {"id": "everyone", "rules": ["read", "receive", "announce"], "subjects": everyone},
         {"id": "coordinator", "rules": ["coordinator-put", "coordinator-token"], "subjects": ["id-coordinator"]},
         {"id": "scene", "rules": ["scene-put", "scene-serve", "scene-token", "command"], "subjects": ["id-scene"]},
         {"id": "operator", "rules": ["command"], "subjects": ["id-operator"]},

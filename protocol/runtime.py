@@ -4,6 +4,8 @@
   ``RoundMsg`` (the coordinator's record of a tick, on ``round``), ``TraceMsg`` (one drone's
   tick for the report: true states, inputs, setpoints, rail, times, cost, on ``trace/<drone>``),
   ``HealthMsg`` (a process's dropped-payload counts and counters, on ``health/<process>``),
+  ``CutMsg`` (a shot going on air in the live cut, on ``cut``) and ``CutCmd`` / ``CutStatus``
+  (the director's take and hand-back, a query on ``cut_cmd``),
   with their keys in :class:`ExtKeys` (plus the ``alive/coordinator`` and ``alive/scene``
   liveliness tokens).
 - Service plumbing: :func:`run_service` (an event loop with clean SIGINT/SIGTERM shutdown),
@@ -160,9 +162,44 @@ class HealthMsg(_Ext, tag="health", kw_only=True):
     counters: dict[str, int] = {}
 
 
-ExtMessage = RoundMsg | TraceMsg | HealthMsg | CommandEventMsg
+class CutMsg(_Ext, tag="cut", kw_only=True):
+    """A shot going on air in the live cut, on ``cut`` (the scene publishes one per cut): from shot time ``t``
+    (s, the cut's tick ``tick``) ``camera`` is on air, for ``reason``; ``taken``: the director took it (the
+    automatic cut is handed back with the next message whose ``taken`` is false)."""
+
+    t: float
+    tick: int
+    camera: str
+    reason: str
+    taken: bool = False
+
+
+CUT_ACTIONS = ("take", "release", "status")
+
+
+class CutCmd(_Ext, tag="cut.cmd", kw_only=True):
+    """The director's word to the live cut, a query on ``cut_cmd``: ``take`` a camera (it stays on air until
+    ``release``), ``release`` (hand back to the automatic cut), or ``status`` (change nothing)."""
+
+    action: str
+    camera: str = ""
+
+
+class CutStatus(_Ext, tag="cut.status", kw_only=True):
+    """The live cut's answer to a :class:`CutCmd`: ``applied`` (else ``reason`` says why not), the camera on air,
+    the camera taken by the director (None: the cut is automatic) and every shot on air so far."""
+
+    applied: bool
+    reason: str = ""
+    on_air: str | None = None
+    taken: str | None = None
+    cut: list[CutMsg] = []
+
+
+ExtMessage = RoundMsg | TraceMsg | HealthMsg | CommandEventMsg | CutMsg | CutCmd | CutStatus
 _EXT_ENCODER = msgspec.msgpack.Encoder()
-_EXT_DECODERS = {k: msgspec.msgpack.Decoder(k) for k in (RoundMsg, TraceMsg, HealthMsg, CommandEventMsg)}
+_EXT_DECODERS = {k: msgspec.msgpack.Decoder(k) for k in (RoundMsg, TraceMsg, HealthMsg, CommandEventMsg, CutMsg,
+                                                        CutCmd, CutStatus)}
 
 
 def encode_ext(msg: _Ext) -> bytes:
@@ -217,6 +254,14 @@ class ExtKeys:
     @property
     def all_health(self) -> str:
         return f"{self.keys.prefix}/health/*"
+
+    @property
+    def cut(self) -> str:
+        return f"{self.keys.prefix}/cut"
+
+    @property
+    def cut_cmd(self) -> str:
+        return f"{self.keys.prefix}/cut_cmd"
 
     @property
     def coordinator_alive(self) -> str:

@@ -32,7 +32,7 @@ import numpy as np
 from protocol import messages as m
 from protocol.cliargs import port
 from protocol.keys import ROOT, ShotKeys
-from protocol.runtime import TraceMsg, decode_ext
+from protocol.runtime import CutMsg, TraceMsg, decode_ext
 from protocol.shot import Camera, Shot, ShotError, resolve_shot
 from protocol.zenoh_glue import ZenohSession, add_zenoh_arguments, feed_queue, undeclare_all
 from studio import director_core as core
@@ -162,6 +162,8 @@ class Director:
         parts = key.split("/")
         if len(parts) >= 3 and parts[2] == "trace":
             return decode_ext(payload, TraceMsg, key)
+        if len(parts) == 3 and parts[2] == "cut":
+            return decode_ext(payload, CutMsg, key)
         kind = kind_of_key(key)
         if kind is None or kind in (m.FramingCmd, m.RailCmd, m.LandCmd):
             return None
@@ -169,6 +171,11 @@ class Director:
 
     def _drain(self) -> None:
         last_scene = last_view = 0.0
+        if self.session is not None and self.shot is not None:
+            try:   # a page opened mid-shot: the cut so far
+                self.cut_command("status")
+            except Exception:  # noqa: BLE001 - no scene yet is no reason to stop
+                log.debug("director: no live cut to ask", exc_info=True)
         while not self._stop.is_set():
             try:
                 item = self._inbox.get(timeout=0.05)
@@ -236,6 +243,37 @@ class Director:
                 log.debug("notification: %s", exc)
         return outcome_applied, line
 
+    def cut_command(self, action: str, camera: str = "", client: Any = None) -> tuple[bool, str]:
+        """Take a camera into the live cut, hand back to the automatic cut, or ask it (``status``)."""
+        from studio.setcmd import send_cut
+
+        if self.session is None:
+            applied, line, st = False, "no Zenoh session: the studio is not connected", None
+        elif self.shot is None:
+            applied, line, st = False, "the live cut needs the shot (skyrail director SHOT)", None
+        else:
+            applied, line, st = send_cut(self.session, self.keys, action, camera, timeout=COMMAND_TIMEOUT_S)
+        if st is not None:
+            with self.lock:
+                self.live.on_message(st)
+                self._dirty.add("cut")
+        if action != "status":
+            text = f"cut {action}{' ' + camera if camera else ''}: {line}"
+            log.info("director: %s", text)
+            print(f"skyrail director: {text}", flush=True)
+            with self.lock:
+                self.commands.append((f"cut {action}", applied, line))
+            gui = self._gui.get("last")
+            if gui is not None:
+                gui.content = f"**last command** {'applied:' if applied else 'NOT applied:'} `cut {action}`: {line}"
+            if client is not None:
+                try:
+                    client.add_notification(title=f"cut {action}: {'applied' if applied else 'not applied'}", body=line,
+                                            auto_close_seconds=6.0, color="green" if applied else "red")
+                except Exception as exc:  # noqa: BLE001 - a notification is a courtesy
+                    log.debug("notification: %s", exc)
+        return applied, line
+
     @staticmethod
     def _rid() -> str:
         return f"director-{uuid.uuid4().hex[:12]}"
@@ -265,6 +303,23 @@ class Director:
         self._author_folder = gui.add_folder("Author", visible=False)
         with self._live_folder:
             self._gui["status"] = gui.add_markdown(self._status_markdown())
+            with gui.add_folder("Program"):
+                self._gui["program"] = gui.add_markdown(self.live.program_markdown())
+                self._gui["program/image"] = gui.add_image(np.zeros((2, 2, 3), np.uint8), label="program", format="jpeg")
+                cams = tuple(self.live.drones) or ("-",)
+                take_cam = gui.add_dropdown("Camera to take", cams)
+                take = gui.add_button("Take", hint="put this camera on air until handed back")
+                auto = gui.add_button("Auto cut", hint="hand back to the automatic cut")
+            self._gui["program/camera"] = take_cam
+
+            @take.on_click
+            def _(e: Any) -> None:
+                self.cut_command("take", take_cam.value, e.client)
+
+            @auto.on_click
+            def _(e: Any) -> None:
+                self.cut_command("release", "", e.client)
+
             land_all = gui.add_button("Land all", color="red")
 
             @land_all.on_click
@@ -679,6 +734,9 @@ class Director:
                                                                          position=(0.0, 0.0, 1.3))
                 else:
                     node.position = tuple(float(c) for c in p)
+        program = self.live.program_markdown()
+        if self._gui.get("program") is not None and self._gui["program"].content != program:
+            self._gui["program"].content = program
         for name, d in drones.items():
             if name not in self._drone_folders:
                 self._drone_gui(name)
@@ -742,6 +800,8 @@ class Director:
             gui_img = self._gui.get(f"{name}/image")
             if gui_img is not None:
                 gui_img.image = image
+            if name == self.live.on_air and self._gui.get("program/image") is not None:
+                self._gui["program/image"].image = image   # the program picture: the camera on air
         for client_id, drone in list(self._follow.items()):
             if drone == name:
                 client = self.server.get_clients().get(client_id)

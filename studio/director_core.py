@@ -219,6 +219,8 @@ class LiveScene:
         self.actors: dict[str, np.ndarray] = {}
         self.token_holder: str | None = None
         self.tick = -1
+        self.cut: list[Any] = []          # the live cut's CutMsgs, in time order
+        self.taken: str | None = None     # the camera the director took (None: the cut is automatic)
         if shot is not None:
             for d in shot.drones:
                 self.drones[d.name] = DroneLive(d.name, rail=[_vec3(p) for p in d.rail], closed=bool(d.closed),
@@ -236,9 +238,19 @@ class LiveScene:
 
     def on_message(self, msg: Any) -> str | None:
         from protocol import messages as m
-        from protocol.runtime import TraceMsg
+        from protocol.runtime import CutMsg, CutStatus, TraceMsg
 
         match msg:
+            case CutMsg():
+                if not self.cut or msg.t >= self.cut[-1].t:
+                    self.cut.append(msg)
+                    self.taken = msg.camera if msg.taken else None
+                return "cut"
+            case CutStatus():     # the scene's answer to a take, a hand-back or a question (a page opened mid-shot)
+                if len(msg.cut) >= len(self.cut):
+                    self.cut = list(msg.cut)
+                self.taken = msg.taken
+                return "cut"
             case m.DroneStateMsg():
                 x = np.asarray(msg.x, dtype=float)
                 if x.shape != (10,) or not np.all(np.isfinite(x)):
@@ -275,6 +287,22 @@ class LiveScene:
                 d.framing = framing
                 return d.name if changed else None
         return None
+
+    @property
+    def on_air(self) -> str | None:
+        """The camera the live cut has on air (None: no cut heard yet)."""
+        return self.cut[-1].camera if self.cut else None
+
+    def program_markdown(self) -> str:
+        """The program line: the camera on air, since when, why, and whether the director took it."""
+        if not self.cut:
+            return "**on air:** - (no cut yet: the scene cuts once the drones fly)"
+        c = self.cut[-1]
+        if self.taken is not None and self.taken != c.camera:
+            who = f"the director took {self.taken}: on air from the next moment"
+        else:
+            who = "taken by the director" if self.taken is not None else "automatic cut"
+        return f"**on air:** {c.camera} since {c.t:.2f} s ({who}): {c.reason}; {len(self.cut)} shot(s) so far"
 
     def status_markdown(self) -> str:
         """A table of every drone: alive, tick, status, solve time, framing error, and who holds the token."""

@@ -25,6 +25,7 @@ import numpy as np
 
 from agent.records import DroneTrace, ShotLog
 from studio.cut import Picture, clean_shares, cut_log
+from studio.pictures import PictureMaker
 from vehicle.camera import camera_axes, intrinsics_of, pixel_error, project, sphere_in_frustum
 from vehicle.model import PAN, PITCH, PX, PZ, ROLL, TILT, VX, VY, YAW, input_bounds
 from vehicle.rail import Rail
@@ -415,57 +416,15 @@ def write_metrics(path: str | os.PathLike, metrics: dict[str, Any]) -> pathlib.P
     return path
 
 
-def spheres_in_frustum(x: np.ndarray, centers: np.ndarray, radius_m: float, intrinsics) -> np.ndarray:
-    """Vectorised :func:`vehicle.camera.sphere_in_frustum`: which of many spheres (K, 3) reach into the picture."""
-    width, height, fx, fy, cx, cy = intrinsics
-    right, down, forward = (np.asarray(a, dtype=float).reshape(3) for a in camera_axes(x[YAW] + x[PAN], x[TILT]))
-    r = np.asarray(centers, dtype=float) - x[PX:PZ + 1]
-    c = np.stack([r @ right, r @ down, r @ forward], axis=1)
-    inside = c[:, 2] + radius_m > 0
-    for n in (np.array([fx, 0.0, cx]), np.array([-fx, 0.0, width - cx]), np.array([0.0, fy, cy]),
-              np.array([0.0, -fy, height - cy])):
-        inside &= (c @ n) / np.linalg.norm(n) >= -radius_m
-    return inside
-
-
 def pictures_of(shot, log) -> list[dict[str, Picture]]:
     """Every camera's picture at every tick of a flown shot, on the true states (tick k: the state at sample k+1)."""
-    intr = intrinsics_of(shot.camera)
     subjects = subject_positions(shot, log)
     drones = list(log.drones)
     n = min([min(len(d.states) - 1, len(d.framing)) for d in drones] or [0])
-    errors = {d.name: framing_errors(d, subjects, intr) for d in drones}
-    obstacles = list(getattr(shot, "obstacles", []) or [])
-    out: list[dict[str, Picture]] = [{} for _ in range(n)]
-    for d in drones:
-        others = [e for e in drones if e is not d]
-        prev_uv: dict[str, tuple[float, float]] = {}
-        for k in range(n):
-            x = np.asarray(d.states[k + 1], dtype=float)
-            if not np.all(np.isfinite(x)):
-                out[k][d.name] = Picture(d.name, (math.inf,), len(others))
-                continue
-            seen = 0
-            if others:
-                centers = np.array([np.asarray(e.states[k + 1], dtype=float)[PX:PZ + 1] for e in others])
-                radius = max(e.radius_m for e in others)
-                seen = int(np.sum(spheres_in_frustum(x, centers, radius, intr)))
-            blocked = 0
-            for ob in obstacles:
-                blocked += int(spheres_in_frustum(x, np.asarray(ob.center, dtype=float)[None, :],
-                                                  float(max(ob.radii)), intr)[0])
-            speeds = []
-            for sp in d.framing[k]:
-                path = subjects.get(sp.subject)
-                if not sp.weight > 0 or path is None or k + 1 >= len(path):
-                    continue
-                u, v, depth = project(x, np.asarray(path[k + 1], dtype=float), intr)
-                if depth > 0 and sp.subject in prev_uv:
-                    pu, pv = prev_uv[sp.subject]
-                    speeds.append(math.hypot(u - pu, v - pv) / float(log.dt_s))
-                prev_uv[sp.subject] = (u, v) if depth > 0 else prev_uv.get(sp.subject, (u, v))
-            heading, tilt = float(x[YAW] + x[PAN]), float(x[TILT])
-            axis = (math.cos(tilt) * math.cos(heading), math.cos(tilt) * math.sin(heading), math.sin(tilt))
-            out[k][d.name] = Picture(d.name, tuple(float(e) for e in errors[d.name][k]), seen, blocked,
-                                     max(speeds) if speeds else 0.0, axis)
+    maker = PictureMaker(shot.camera, [d.name for d in drones], {d.name: d.radius_m for d in drones},
+                         list(getattr(shot, "obstacles", []) or []), float(log.dt_s))
+    out: list[dict[str, Picture]] = []
+    for k in range(n):
+        out.append(maker.at({d.name: d.states[k + 1] for d in drones}, {d.name: d.framing[k] for d in drones},
+                            {name: path[k + 1] for name, path in subjects.items() if k + 1 < len(path)}))
     return out

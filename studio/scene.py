@@ -10,6 +10,12 @@ Protocol (see ``coordinator/service.py`` for the whole tick): on each ``TickMsg(
    from its scripted path;
 3. says it is ready: ``TokenDoneMsg(holder="scene", tick=i, seq=-1)`` on ``token_done/scene``.
 
+Beside the ticks it makes **the live cut** (:class:`studio.live_cut.LiveCut`): from every agent's
+``TraceMsg`` and the actors it measures, the camera on air, one ``CutMsg`` on ``cut`` each time
+the shot on air changes (the report's cut of the same run, entry for entry); it serves
+``cut_cmd``: a ``CutCmd`` takes a camera, hands back to the automatic cut or asks, answered by a
+``CutStatus`` with the whole cut so far (``skyrail director`` shows it and steers it).
+
 When ticks were skipped (a late round in real time) the events of the skipped ticks are still
 sent, in order; the mocap is that of the newest tick. The scene declares ``alive/scene`` so the
 coordinator knows to wait for it, and keeps the newest ``DroneStateMsg`` of every drone, served
@@ -36,17 +42,26 @@ from protocol.messages import (
     event_commands,
 )
 from protocol.runtime import (
+    CUT_ACTIONS,
     SCENE,
     SCENE_SEQ,
+    CutCmd,
+    CutMsg,
+    CutStatus,
     ExtKeys,
+    TraceMsg,
     close_service_bridge,
+    decode_ext,
     drops_line,
+    encode_ext,
     open_service_bridge,
     publish_health,
     reliable_publisher,
     run_service,
 )
 from protocol.zenoh_glue import AsyncBridge, Request, ZenohConfig
+from studio.cut import CutEntry
+from studio.live_cut import LiveCut
 
 __all__ = ["SceneConfig", "Scene", "main"]
 
@@ -71,7 +86,54 @@ class Scene:
         self.events = sorted(cfg.shot.events, key=lambda e: e.at)  # stable, as the simulator
         self.next_event = 0
         self.states: dict[str, DroneStateMsg] = {}
-        self.counters = {"ticks": 0, "events_sent": 0, "commands_refused": 0, "commands_unanswered": 0}
+        self.counters = {"ticks": 0, "events_sent": 0, "commands_refused": 0, "commands_unanswered": 0, "cuts": 0,
+                         "cut_commands": 0}
+        self.cut = LiveCut(cfg.shot)
+        self._cut_pub = None
+        self._cut_msgs: list[CutMsg] = []
+
+    # ------------------------------------------------------------------ the live cut
+    def _publish_cuts(self, entries: list[CutEntry]) -> None:
+        for e in entries:
+            msg = CutMsg(t=float(e.t), tick=int(round(e.t / self.cut.dt)), camera=e.camera, reason=e.reason,
+                         taken=self.cut.taken is not None)
+            self._cut_msgs.append(msg)
+            self.counters["cuts"] += 1
+            log.info("cut: %s on air from %.2f s (%s)%s", msg.camera, msg.t, msg.reason,
+                     "" if self._cut_pub is not None else " [no publisher yet]")
+            if self._cut_pub is not None:
+                self._cut_pub.put(encode_ext(msg))
+
+    async def _traces(self, q: asyncio.Queue) -> None:
+        while True:
+            key, data = await q.get()
+            tm = decode_ext(data, TraceMsg, key=key)
+            if tm is None:
+                continue
+            x = tm.x_next if tm.x_next is not None else (tm.x_true if tm.x_true is not None else tm.x_meas)
+            self._publish_cuts(self.cut.trace(tm.drone, tm.tick, x, tm.framing))
+
+    def cut_command(self, cmd: CutCmd | None) -> CutStatus:
+        """The director's take, hand-back or question to the live cut, and the cut's answer."""
+        if cmd is None:
+            applied, reason = False, "not a cut command (CutCmd)"
+        elif cmd.action not in CUT_ACTIONS:
+            applied, reason = False, f"unknown action {cmd.action!r} (one of {', '.join(CUT_ACTIONS)})"
+        elif cmd.action == "take" and cmd.camera not in self.cut.cameras:
+            applied, reason = False, f"no camera {cmd.camera!r} in the shot (it has {', '.join(self.cut.cameras)})"
+        else:
+            applied, reason = True, ""
+            if cmd.action == "take":
+                self.cut.take(cmd.camera)
+            elif cmd.action == "release":
+                self.cut.release()
+            self.counters["cut_commands"] += cmd.action != "status"
+        return CutStatus(applied=applied, reason=reason, on_air=self.cut.on_air, taken=self.cut.taken,
+                         cut=list(self._cut_msgs))
+
+    async def _on_cut_query(self, req: Request) -> tuple[str, bytes] | None:
+        cmd = decode_ext(req.payload, CutCmd, key=req.key) if req.payload else CutCmd(action="status")
+        return self.ext.cut_cmd, encode_ext(self.cut_command(cmd))
 
     async def _send_event(self, bridge: AsyncBridge, index: int, event) -> None:
         for verb, cmd in event_commands(event, f"scene-event-{index}"):
@@ -113,7 +175,9 @@ class Scene:
                 await self._send_event(bridge, self.next_event, self.events[self.next_event])
                 self.next_event += 1
             for s in self.shot.subjects:
-                mocap[s.name].put(encode(MocapMsg(name=s.name, t=t, position=s.position(t), velocity=s.velocity(t))))
+                p, v = s.position(t), s.velocity(t)
+                mocap[s.name].put(encode(MocapMsg(name=s.name, t=t, position=p, velocity=v)))
+                self._publish_cuts(self.cut.mocap(s.name, t, p, v))
             ready.put(encode(TokenDoneMsg(holder=SCENE, tick=tick.tick, seq=SCENE_SEQ)))
             self.counters["ticks"] += 1
 
@@ -122,10 +186,14 @@ class Scene:
         try:
             tick_q = bridge.subscribe(self.keys.tick, TickMsg)
             state_q = bridge.subscribe(self.keys.all_states, DroneStateMsg)
+            trace_q = bridge.subscribe(self.ext.all_traces)
+            self._cut_pub = reliable_publisher(bridge, self.ext.cut)
             bridge.queryable(f"{self.keys.prefix}/state/*", self._on_state_query)
+            bridge.queryable(self.ext.cut_cmd, self._on_cut_query)
             bridge.declare_token(self.ext.scene_alive)
             async with asyncio.TaskGroup() as tg:
                 tasks = [tg.create_task(self._ticks(bridge, tick_q)), tg.create_task(self._states(state_q)),
+                         tg.create_task(self._traces(trace_q)),
                          tg.create_task(publish_health(bridge, self.ext, "scene", lambda: self.counters))]
                 await stop.wait()
                 for task in tasks:

@@ -16,7 +16,8 @@ import math
 import numpy as np
 
 from agent.records import ShotLog
-from studio.metrics import contour_errors, cut_of, rail_track, safety_samples, smoothness, spheres_in_frustum, subject_positions
+from studio.metrics import contour_errors, cut_of, rail_track, safety_samples, smoothness, subject_positions
+from studio.pictures import spheres_in_frustum
 from vehicle.camera import intrinsics_of, pixel_error, sphere_in_frustum
 from vehicle.model import PX, PZ
 from vehicle.rail import Rail

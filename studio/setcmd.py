@@ -15,7 +15,7 @@ import argparse
 import math
 import sys
 import uuid
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 from protocol.keys import ShotKeys, check_name
 from protocol.messages import CmdReply, FramingCmd, LandCmd, RailCmd, decode, encode
@@ -164,3 +164,22 @@ def send_command(session, keys: ShotKeys, cmd, verb: str, *, timeout: float) -> 
             "rail": f"the new {'closed ' if getattr(cmd, 'closed', False) else ''}rail "
                     f"({len(getattr(cmd, 'points', []))} points)"}[verb]
     return Outcome(True, f"applied by {drone}: {what}")
+
+
+def send_cut(session, keys: ShotKeys, action: str, camera: str = "", *, timeout: float) -> tuple[bool, str, Any]:
+    """The director's word to the live cut (``take`` a camera, ``release`` to the automatic cut, ``status``), a
+    query on ``cut_cmd`` answered by the scene: (applied, one line, the ``CutStatus`` or None)."""
+    from protocol.runtime import CutCmd, CutStatus, ExtKeys, decode_ext, encode_ext
+    from protocol.zenoh_glue import request
+
+    key = ExtKeys(keys).cut_cmd
+    replies = request(session, key, encode_ext(CutCmd(action=action, camera=camera)), timeout=timeout)
+    answers = [a for a in (decode_ext(r.payload, CutStatus, key=str(r.key)) for r in replies if r.ok) if a is not None]
+    if not answers:
+        return False, f"nobody answered on {key} within {timeout:g} s: is the scene running (it makes the live cut)?", None
+    st = answers[0]
+    if not st.applied:
+        return False, f"the cut refused: {st.reason}", st
+    what = {"take": f"{camera} taken: it stays on air until handed back", "release": "handed back to the automatic cut",
+            "status": f"on air: {st.on_air or '-'}"}.get(action, action)
+    return True, what, st

@@ -98,3 +98,135 @@ def test_a_shot_sets_the_minimum_hold_and_a_wrong_one_is_refused():
     assert loads_shot(base + "\n[cut]\nmin_hold_s = 3.0\n").cut.min_hold_s == 3.0
     with pytest.raises(ShotError, match="min_hold_s"):
         loads_shot(base + "\n[cut]\nmin_hold_s = -1.0\n")
+
+
+# --------------------------------------------------------------------------- the live cut
+@pytest.fixture(scope="module")
+def four_cameras():
+    """fig7's four cameras flown 4 s on the ideal twin: a cut of more than one shot."""
+    import msgspec
+
+    from agent.simulate import run_shot
+    from protocol.shot import builtin_shot, load_shot
+
+    shot = load_shot(builtin_shot("fig7-four-drones"))
+    shot = msgspec.structs.replace(shot, duration=4.0)
+    return shot, run_shot(shot)
+
+
+def feed(lc, shot, log, ticks, *, start=0, order=None, skip=(), late_mocap=False):
+    """The traces and motion capture of a flown log, as the scene hears them (``order``: the drones' order within
+    a tick; ``skip``: (drone, tick) turns that never come)."""
+    out = []
+    names = order or [d.name for d in log.drones]
+    by_name = {d.name: d for d in log.drones}
+
+    def mocap(k):
+        for s in shot.subjects:
+            out.extend(lc.mocap(s.name, k * shot.dt, log.subjects[s.name][k], s.velocity(k * shot.dt)))
+
+    for k in range(start, ticks):
+        if not late_mocap:
+            mocap(k)
+        for n in names:
+            d = by_name[n]
+            if (n, k) in skip:
+                continue
+            fr = [(sp.subject, sp.screen[0], sp.screen[1], sp.distance_m, sp.weight) for sp in d.framing[k]]
+            out.extend(lc.trace(n, k, d.states[k + 1], fr))
+        if late_mocap:
+            mocap(k)
+    return out
+
+
+def test_the_live_cut_is_the_reports_cut_of_the_same_flight(four_cameras):
+    from studio.live_cut import LiveCut
+    from studio.metrics import cut_of
+
+    shot, log = four_cameras
+    report, _, _ = cut_of(shot, log)
+    assert len(report) >= 2   # a cut to speak of
+    for kwargs in ({}, {"order": ["cam4", "cam2", "cam1", "cam3"]}, {"late_mocap": True}):
+        lc = LiveCut(shot)
+        live = feed(lc, shot, log, shot.ticks, **kwargs)
+        assert [e.as_dict() for e in live] == [e.as_dict() for e in report], kwargs
+        assert lc.pictures == shot.ticks and lc.next_tick == shot.ticks   # the last moment too, with no tick after it
+
+
+def test_the_live_cut_waits_for_every_drone_and_holds_one_that_did_not_plan(four_cameras):
+    from studio.live_cut import LiveCut
+
+    shot, log = four_cameras
+    lc = LiveCut(shot)
+    feed(lc, shot, log, 3, skip={("cam3", 2)})
+    assert lc.next_tick == 2                       # tick 2 waits for cam3's turn
+    d3 = next(d for d in log.drones if d.name == "cam3")
+    fr = [(sp.subject, sp.screen[0], sp.screen[1], sp.distance_m, sp.weight) for sp in d3.framing[3]]
+    for s in shot.subjects:                        # the actors of sample 3, the moment tick 2 pictures
+        lc.mocap(s.name, 3 * shot.dt, log.subjects[s.name][3])
+    assert lc.next_tick == 2
+    lc.trace("cam3", 3, d3.states[4], fr)          # cam3's next turn: tick 2 is cut with cam3 held
+    assert lc.next_tick == 3 and lc.pictures == 3
+    assert lc.trace("cam3", 1, d3.states[2], fr) == []   # a turn older than the cut is dropped
+    assert lc.trace("nobody", 5, d3.states[2], fr) == [] and lc.mocap("ghost", 0.5, (0, 0, 0)) == []
+
+
+def test_the_director_takes_a_camera_in_the_live_cut_and_hands_back(four_cameras):
+    from studio.cut import cut_log
+    from studio.live_cut import LiveCut
+    from studio.metrics import pictures_of
+
+    shot, log = four_cameras
+    lc = LiveCut(shot)
+    first = feed(lc, shot, log, 10)
+    assert len(first) == 1 and lc.taken is None and lc.next_tick == 9
+    other = next(c for c in lc.cameras if c != lc.on_air)
+    lc.take(other)
+    taken = feed(lc, shot, log, 30, start=10)
+    assert [(e.t, e.camera, e.reason) for e in taken] == [(pytest.approx(9 * shot.dt), other, "the director took it")]
+    lc.release()   # handed back: the automatic cut goes on from there, under its rules
+    rest = feed(lc, shot, log, shot.ticks, start=30)
+    assert lc.taken is None and all(e.reason != "the director took it" for e in rest)
+    auto = cut_log(pictures_of(shot, log), shot.dt, lc.cameras, min_hold_s=shot.cut.min_hold_s)
+    assert [e.camera for e in first] == [auto[0].camera]
+    with pytest.raises(KeyError):
+        lc.take("nobody")
+
+
+def test_the_scene_answers_the_directors_cut_commands_and_refuses_bad_ones():
+    from protocol.runtime import CutCmd, CutStatus, decode_ext, encode_ext
+    from protocol.shot import builtin_shot, load_shot
+    from protocol.zenoh_glue import ZenohConfig
+    from studio.scene import Scene, SceneConfig
+
+    scene = Scene(SceneConfig(load_shot(builtin_shot("demo")), ZenohConfig()))
+    st = scene.cut_command(CutCmd(action="take", camera="cam2"))
+    assert st.applied and st.taken == "cam2" and scene.cut.taken == "cam2"
+    for bad, why in ((CutCmd(action="take", camera="cam9"), "no camera 'cam9'"), (CutCmd(action="jump"), "unknown action"),
+                     (None, "not a cut command")):
+        st = scene.cut_command(bad)
+        assert not st.applied and why in st.reason and st.taken == "cam2"   # refused: nothing changed
+    st = scene.cut_command(CutCmd(action="release"))
+    assert st.applied and st.taken is None and scene.counters["cut_commands"] == 2
+    # the answer goes back on the wire, and garbage on the wire is a refusal, not a crash
+    assert decode_ext(encode_ext(st), CutStatus) == st
+    assert decode_ext(b"\x93garbage", CutCmd) is None
+
+
+def test_the_studio_shows_the_cut_it_hears_and_what_the_director_took():
+    from protocol.runtime import CutMsg, CutStatus
+    from protocol.shot import builtin_shot, load_shot
+    from studio.director_core import LiveScene
+
+    live = LiveScene(load_shot(builtin_shot("demo")))
+    assert live.on_air is None and "no cut yet" in live.program_markdown()
+    assert live.on_message(CutMsg(t=0.0, tick=0, camera="cam1", reason="the best picture (clean)")) == "cut"
+    assert live.on_air == "cam1" and "cam1 since 0.00 s (automatic cut)" in live.program_markdown()
+    live.on_message(CutStatus(applied=True, taken="cam2", on_air="cam1", cut=list(live.cut)))
+    assert "the director took cam2: on air from the next moment" in live.program_markdown()
+    live.on_message(CutMsg(t=1.0, tick=20, camera="cam2", reason="the director took it", taken=True))
+    assert live.on_air == "cam2" and "(taken by the director)" in live.program_markdown()
+    live.on_message(CutMsg(t=0.5, tick=10, camera="cam1", reason="late"))   # an old one arriving late changes nothing
+    assert live.on_air == "cam2" and len(live.cut) == 2
+    live.on_message(CutStatus(applied=True, taken=None, on_air="cam2", cut=list(live.cut)))
+    assert "(automatic cut)" in live.program_markdown()

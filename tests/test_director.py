@@ -298,6 +298,27 @@ def test_the_distance_slider_sets_the_framing_distance(page, studio):
                "cam1 framing alice from 5.2 m")
 
 
+def test_the_program_shows_the_live_cut_and_the_director_takes_a_camera_and_hands_back(page, studio, artefacts):
+    program = page.get_by_text(re.compile(r"on air: cam[12] since .* \(automatic cut\)"))
+    program.first.wait_for(timeout=20000)   # the scene's live cut, over Zenoh
+    on_air = re.search(r"on air: (cam[12])", program.first.inner_text()).group(1)
+    other = "cam2" if on_air == "cam1" else "cam1"
+    box = page.locator("label", has_text="Camera to take").locator(
+        "xpath=ancestor::div[.//*[@role='combobox']][1]//*[@role='combobox']")
+    box.click()
+    page.get_by_role("option", name=other).click()
+    page.get_by_role("button", name="Take").click()
+    wait_until(lambda: f"cut take {other}: {other} taken" in studio.director_log(), 10, "the scene taking the camera")
+    # on air once the scene's cut has put it there and said so on its key: the page heard the CutMsg
+    page.get_by_text(re.compile(rf"on air: {other} since .* \(taken by the director\): the director took it")).first \
+        .wait_for(timeout=10000)
+    time.sleep(1.0)   # the program picture follows the camera on air
+    shoot(page, artefacts, "director-program-taken.png")
+    page.get_by_role("button", name="Auto cut").click()
+    wait_until(lambda: "cut release: handed back to the automatic cut" in studio.director_log(), 10, "the hand-back")
+    page.get_by_text(re.compile(r"on air: cam[12] since .* \(automatic cut\)")).first.wait_for(timeout=10000)
+
+
 def test_a_drone_landed_from_the_page_lands(page, studio, artefacts):
     page.get_by_role("button", name="Land cam2").click()
     wait_until(lambda: "set land: applied by cam2: landed" in studio.director_log(), 40, "cam2 landed")

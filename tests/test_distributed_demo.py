@@ -61,6 +61,20 @@ def test_demo_gives_the_same_metrics_as_sim(tmp_path):
     for name in ("router", "scene", "coordinator", "agent-cam1", "agent-cam2"):
         assert (out / "logs" / f"{name}.log").exists()
     assert "applied rail command" in (out / "logs" / "agent-cam1.log").read_text()
+    # the live cut, as the scene published it over Zenoh and the recording kept it, is the report's cut
+    assert recorded_cut(out / "shot.mcap", shot) == [(e["t"], e["camera"], e["reason"]) for e in demo["cut"]]
+
+
+def recorded_cut(path, shot):
+    from mcap.reader import make_reader
+
+    from protocol.keys import ShotKeys
+    from protocol.runtime import CutMsg, ExtKeys, decode_ext
+
+    topic = ExtKeys(ShotKeys.for_shot(shot)).cut
+    with open(path, "rb") as f:
+        msgs = [decode_ext(m.data, CutMsg) for _, ch, m in make_reader(f).iter_messages(topics=[topic])]
+    return [(round(c.t, 3), c.camera, c.reason) for c in msgs]
 
 
 def test_four_drones_hand_the_token_on_themselves_and_still_fly_what_sim_flies(tmp_path):

@@ -22,7 +22,7 @@ import zenoh
 from coordinator import router
 from helpers import shipped, wait_until
 from protocol.acl import ROLES, acl_for_shot, identities
-from protocol.keys import ShotKeys
+from protocol.keys import ROOT, ShotKeys
 from protocol.runtime import ExtKeys
 from protocol.zenoh_glue import SECURE_ENDPOINT, SessionError, config_from_flags, open_session, request, zenoh_config
 from studio.certs import make_studio
@@ -78,11 +78,15 @@ def test_acl_names_every_identity_and_denies_by_default():
     for p in acl["policies"]:
         assert set(p["rules"]) <= set(rules)
     # every key is the shot's, built by protocol.keys / ExtKeys
-    assert all(k.startswith(K.prefix + "/") for r in acl["rules"] if r["id"] != "read" for k in r["key_exprs"])
+    assert all(k.startswith(K.prefix + "/") for r in acl["rules"] if r["id"] not in ("read", "announce")
+               for k in r["key_exprs"])
     assert rules["read"]["key_exprs"] == ["skyrail/**"] and rules["read"]["flows"] == ["ingress"]
+    # beyond the shot's keys a client is only told of subscriptions, never sent data
+    assert rules["announce"]["key_exprs"] == ["skyrail/**"] and rules["announce"]["flows"] == ["egress"]
+    assert set(rules["announce"]["messages"]) == {"declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"}
     assert rules["cam1-put"]["key_exprs"] == [K.plan("cam1"), K.state("cam1"), K.stats("cam1"), EXT.trace("cam1"),
                                               EXT.command("cam1"), EXT.health("agent-cam1"), K.token_done("cam1")]
-    assert rules["command"]["key_exprs"] == [K.all_cmds]
+    assert rules["command"]["key_exprs"] == [K.all_cmds, EXT.cut_cmd]
     allowed = {p["id"]: p["rules"] for p in acl["policies"]}
     assert "command" in allowed["operator"] and not any("command" in v for k, v in allowed.items() if k.startswith("cam"))
     assert "observer" not in allowed  # only what everyone has: subscribing and receiving
@@ -185,6 +189,24 @@ def test_only_the_coordinator_ticks_and_only_the_scene_sends_motion_capture(stud
     wait_until(lambda: len(got) >= 2, WAIT, "the tick and the fix")
     time.sleep(0.3)   # the operator may put nothing at all (it only queries commands): for it a wait is all there is
     assert sorted(got) == sorted([(K.tick, b"tick"), (K.mocap("alice"), b"fix")])
+
+
+def test_only_the_scene_cuts_and_a_tool_on_every_key_hears_the_cut(studio):
+    """The live cut is wanted only by tools that subscribe to ``skyrail/**`` (the recorder, the studio): the router
+    announces such subscriptions to the publishers, or a declared publisher would never send the cut at all. A drone
+    cannot forge a cut; the scene's own goes through, after it on the same path."""
+    _, client = studio
+    obs = client("observer")
+    got = collect(obs, f"{ROOT}/**")
+    cam1, scene = client("cam1"), client("scene")
+    forged = cam1.declare_publisher(EXT.cut)
+    cut = scene.declare_publisher(EXT.cut)
+    time.sleep(0.3)
+    forged.put(b"forged cut")
+    cam1.put(K.plan("cam1"), b"cam1's control")
+    cut.put(b"the cut")
+    wait_until(lambda: len(got) >= 2, WAIT, "the cut and cam1's control")
+    assert sorted(got) == sorted([(EXT.cut, b"the cut"), (K.plan("cam1"), b"cam1's control")])
 
 
 def test_the_observer_cannot_command_a_drone_and_the_operator_can(studio):

@@ -1,0 +1,101 @@
+"""Every camera's picture at one moment, for the cut: made the same way after the fact and live.
+
+:class:`PictureMaker` turns one moment of a shot (every drone's state and the framing in force,
+every actor's position) into a :class:`studio.cut.Picture` per camera: its framed actors' pixel
+errors, how many other drones and obstacles reach into it, how fast its actors cross it (against
+the moment before, which it remembers) and its optical axis. :func:`studio.metrics.pictures_of`
+feeds it a flown shot's log tick by tick (the report and the eval); :class:`studio.cut_service.LiveCut`
+feeds it the agents' traces and the motion capture as they arrive (the live cut). One maker, so the
+live cut is the recording's.
+
+Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from studio.cut import Picture
+from vehicle.camera import camera_axes, intrinsics_of, pixel_error, project
+from vehicle.model import PAN, PX, PZ, TILT, YAW
+
+__all__ = ["PictureMaker", "spheres_in_frustum"]
+
+
+def spheres_in_frustum(x: np.ndarray, centers: np.ndarray, radius_m: float, intrinsics) -> np.ndarray:
+    """Vectorised :func:`vehicle.camera.sphere_in_frustum`: which of many spheres (K, 3) reach into the picture."""
+    width, height, fx, fy, cx, cy = intrinsics
+    right, down, forward = (np.asarray(a, dtype=float).reshape(3) for a in camera_axes(x[YAW] + x[PAN], x[TILT]))
+    r = np.asarray(centers, dtype=float) - x[PX:PZ + 1]
+    c = np.stack([r @ right, r @ down, r @ forward], axis=1)
+    inside = c[:, 2] + radius_m > 0
+    for n in (np.array([fx, 0.0, cx]), np.array([-fx, 0.0, width - cx]), np.array([0.0, fy, cy]),
+              np.array([0.0, -fy, height - cy])):
+        inside &= (c @ n) / np.linalg.norm(n) >= -radius_m
+    return inside
+
+
+class PictureMaker:
+    """The pictures of a shot's cameras, one moment after another (see the module docstring).
+
+    ``cameras``: the drones' names in the shot's order; ``radii``: each drone's collision radius (another drone
+    is in a picture when a sphere of the largest radius of the others around it reaches into it); ``obstacles``:
+    the shot's obstacles (a sphere of each one's largest semi-axis); ``dt_s``: the time between two moments.
+    """
+
+    def __init__(self, camera: Any, cameras: Sequence[str], radii: Mapping[str, float], obstacles: Iterable[Any],
+                 dt_s: float) -> None:
+        self.intr = intrinsics_of(camera)
+        self.cameras = list(cameras)
+        self.radii = {n: float(radii[n]) for n in self.cameras}
+        self.obstacles = [(np.asarray(ob.center, dtype=float)[None, :], float(max(ob.radii))) for ob in obstacles]
+        self.dt_s = float(dt_s)
+        self._prev_uv: dict[str, dict[str, tuple[float, float]]] = {n: {} for n in self.cameras}
+
+    @classmethod
+    def for_shot(cls, shot: Any, cameras: Sequence[str] | None = None, radii: Mapping[str, float] | None = None,
+                 dt_s: float | None = None) -> PictureMaker:
+        names = list(cameras) if cameras is not None else [d.name for d in shot.drones]
+        r = dict(radii) if radii is not None else {d.name: float(d.radius) for d in shot.drones}
+        return cls(shot.camera, names, r, list(getattr(shot, "obstacles", []) or []),
+                   float(shot.dt if dt_s is None else dt_s))
+
+    def at(self, states: Mapping[str, Any], framing: Mapping[str, Sequence[Any]],
+           subjects: Mapping[str, Any]) -> dict[str, Picture]:
+        """Every camera's picture at one moment: ``states`` each drone's state (NX,), ``framing`` the setpoints in
+        force (``.subject``, ``.screen``, ``.weight``), ``subjects`` each actor's position. A camera with no state
+        this moment has no picture; one whose state is not finite has an unframed picture with every other drone in it."""
+        xs = {n: np.asarray(states[n], dtype=float) for n in self.cameras if states.get(n) is not None}
+        out: dict[str, Picture] = {}
+        for name, x in xs.items():
+            others = [n for n in self.cameras if n != name and n in xs]
+            if not np.all(np.isfinite(x)):
+                out[name] = Picture(name, (math.inf,), len(others))
+                continue
+            seen = 0
+            if others:
+                centers = np.array([xs[n][PX:PZ + 1] for n in others])
+                seen = int(np.sum(spheres_in_frustum(x, centers, max(self.radii[n] for n in others), self.intr)))
+            blocked = sum(int(spheres_in_frustum(x, c, r, self.intr)[0]) for c, r in self.obstacles)
+            errors, speeds = [], []
+            prev = self._prev_uv[name]
+            for sp in framing.get(name, ()):
+                p = subjects.get(sp.subject)
+                if not sp.weight > 0 or p is None:
+                    continue
+                p = np.asarray(p, dtype=float)
+                errors.append(float(pixel_error(x, p, sp.screen, self.intr)))
+                u, v, depth = project(x, p, self.intr)
+                if depth > 0 and sp.subject in prev:
+                    pu, pv = prev[sp.subject]
+                    speeds.append(math.hypot(u - pu, v - pv) / self.dt_s)
+                if depth > 0 or sp.subject not in prev:
+                    prev[sp.subject] = (u, v)
+            heading, tilt = float(x[YAW] + x[PAN]), float(x[TILT])
+            axis = (math.cos(tilt) * math.cos(heading), math.cos(tilt) * math.sin(heading), math.sin(tilt))
+            out[name] = Picture(name, tuple(errors), seen, blocked, max(speeds) if speeds else 0.0, axis)
+        return out
