@@ -20,6 +20,8 @@ topic                           encoding (schema)           what
                                                             ``world`` -> ``<drone>/camera`` (optical:
                                                             x right, y down, z forward)
 ``/drones/<drone>/pose``        ``foxglove.PoseInFrame``    the drone's body pose in ``world``
+``/tf`` (on each ``cut``)       ``foxglove.FrameTransforms``  ``<drone>/camera`` -> ``program``: the
+                                                            camera the live cut has on air
 ==============================  ==========================  ===========================================
 
 Raw channels carry metadata ``{"zenoh_key": key, "zenoh_kind": "put"}``; their schema is the
@@ -71,6 +73,7 @@ from foxglove.messages import (
 
 from protocol import keys as keys_mod
 from protocol import messages as m
+from protocol.runtime import CutMsg
 from protocol.shot import Camera, Subject
 from vehicle.camera import camera_axes, camera_pose, intrinsics_of
 from vehicle.model import PITCH, PX, PZ, ROLL, YAW
@@ -109,6 +112,7 @@ TOPIC_ACTORS = "/scene/actors"
 TOPIC_RAILS = "/scene/rails"
 TOPIC_OBSTACLES = "/scene/obstacles"
 TOPIC_TF = "/tf"
+PROGRAM_FRAME = "program"
 
 # matplotlib's tab10, so the 3D view, the plots and the rendered views agree on each drone's colour
 DRONE_COLORS: tuple[tuple[int, int, int], ...] = (
@@ -127,7 +131,7 @@ _FAMILY_KIND: dict[str, Any] = {
 }
 _VERB_KIND: dict[str, Any] = {"framing": m.FramingCmd, "rail": m.RailCmd, "land": m.LandCmd}
 _PROTOCOL_KINDS = frozenset([*_FAMILY_KIND.values(), *_VERB_KIND.values(), m.CmdReply])
-_EXTRA_KIND: dict[str, Any] = {}
+_EXTRA_KIND: dict[str, Any] = {"cut": CutMsg}   # the studio's own families the scene shows (register_kind adds more)
 _EXTRA_DECODERS: dict[Any, msgspec.msgpack.Decoder] = {}
 _ANY_QUIET = msgspec.msgpack.Decoder(m.AnyMessage)
 _GENERIC_SCHEMA = json.dumps({"type": "object", "additionalProperties": True}).encode()
@@ -510,9 +514,18 @@ class SceneModel:
                 self.actor(msg.name, msg.position, t_ns)
             case m.TickMsg():
                 self.shot_time(msg.t, t_ns)
+            case CutMsg():
+                self.program(msg.camera, t_ns)
             case _:
                 pass
         self.maybe_static(t_ns)
+
+    def program(self, camera: str, t_ns: int) -> None:
+        """The live cut put `camera` on air: the frame ``program`` is its camera's from now on (a 3D panel whose
+        display frame is ``program`` looks through the camera on air)."""
+        self.tf.log(FrameTransforms(transforms=[
+            FrameTransform(timestamp=_ts(t_ns), parent_frame_id=f"{camera}/camera", child_frame_id=PROGRAM_FRAME,
+                           translation=_v3((0.0, 0.0, 0.0)), rotation=_q((0.0, 0.0, 0.0, 1.0)))]), log_time=int(t_ns))
 
     def close(self) -> None:
         for ch in [*self.channels.values(), self.tf, *self.poses.values()]:

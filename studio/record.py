@@ -234,9 +234,11 @@ def write_shotlog_mcap(shot: Any, shot_log: Any, path: str | os.PathLike, *, sta
     ``state/<drone>`` (true states) and ``stats/<drone>`` (solve time, status, slack, framing
     error as in the report) as real skyrail messages on the shot's keys, so ``skyrail replay``
     of this file feeds ``monitor`` and ``view``; plus the scene, with each tick's planned
-    horizon from the log. `start_ns` defaults to now.
+    horizon from the log; and the cut (``CutMsg`` on ``cut``, as the scene publishes it live: the shot put on
+    air at tick k logged with sample k + 1, the moment it pictures). `start_ns` defaults to now.
     """
-    from studio.metrics import framing_errors, subject_positions
+    from protocol.runtime import CutMsg, ExtKeys, encode_ext
+    from studio.metrics import cut_of, framing_errors, subject_positions
     from vehicle.camera import intrinsics_of
 
     path = pathlib.Path(path)
@@ -247,6 +249,11 @@ def write_shotlog_mcap(shot: Any, shot_log: Any, path: str | os.PathLike, *, sta
     intr = intrinsics_of(shot.camera)
     framing = {d.name: framing_errors(d, subjects, intr) for d in shot_log.drones}
     samples = max((len(d.states) for d in shot_log.drones), default=len(shot_log.times))
+    cuts: dict[int, list[CutMsg]] = {}
+    for e in cut_of(shot, shot_log)[0]:
+        k = int(round(e.t / dt))
+        cuts.setdefault(k + 1, []).append(CutMsg(t=float(e.t), tick=k, camera=e.camera, reason=e.reason))
+    cut_key = ExtKeys(keys).cut
     with Recorder(path, shot=shot, overwrite=overwrite) as rec:
         sink = rec.sink
         for i in range(samples):
@@ -270,6 +277,8 @@ def write_shotlog_mcap(shot: Any, shot_log: Any, path: str | os.PathLike, *, sta
                         status=d.status[i] if i < len(d.status) else "ok",
                         slack_max=float(d.slack_max[i]) if i < len(d.slack_max) else 0.0,
                         framing_px=float(max(errs)) if errs else None), t_ns)
+            for c in cuts.get(i, ()):
+                sink.put(cut_key, encode_ext(c), t_ns)
     return path
 
 

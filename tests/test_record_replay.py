@@ -364,6 +364,17 @@ def test_a_sim_run_becomes_an_mcap_in_the_recording_format(tmp_path):
     first = min(msg.log_time for _, msg, _ in msgs)
     last = max(msg.log_time for _, msg, _ in msgs)
     assert first == 1_700_000_000_000_000_000 and last - first == pytest.approx(ticks * SHOT.dt * 1e9)
+    # the cut, as the scene publishes it live, and the frame "program" on the camera on air
+    from protocol.runtime import CutMsg, ExtKeys, decode_ext
+    from studio.metrics import cut_of
+
+    cut_key = ExtKeys(K).cut
+    recorded = [decode_ext(p, CutMsg) for p in payloads[cut_key]]
+    assert [(c.t, c.camera, c.reason) for c in recorded] == [(e.t, e.camera, e.reason) for e in cut_of(SHOT, log)[0]]
+    assert channels[cut_key][:3] == ("msgpack", "skyrail.CutMsg", "jsonschema")
+    assert stats["/tf"] == (ticks + 1) * len(log.drones) + len(recorded)   # a drone's frames each state, one per cut
+    program = [msg.data for topic, msg, _ in msgs if topic == "/tf" and b"program" in msg.data]
+    assert len(program) == len(recorded) and all(f"{c.camera}/camera".encode() in p for p, c in zip(program, recorded))
 
 
 class RoundLike(msgspec.Struct, tag="round", tag_field="type", kw_only=True):
