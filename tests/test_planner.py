@@ -436,3 +436,21 @@ def test_a_camera_at_its_pan_stop_whose_last_plan_panned_on_is_recovered_without
     plan = planner.plan(10 * shot.dt, drone.measure(), predictions(shot, 10 * shot.dt))
     assert plan.status == "ok" and planner.failures == 0 and planner.recovered == recovered + 1
     assert np.all(plan.states[:, model.PAN] >= lb[model.PAN] - 1e-6)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.9, -2.4])
+@pytest.mark.parametrize("dist", [(1.2, 0.0, 0.0), (-0.8, 0.6, 0.15), (0.0, 0.0, 0.0)])
+def test_the_hover_trim_holds_the_model_still_against_a_steady_push(yaw, dist):
+    """The input the planner's input cost is measured from (offset-free): with its attitude settled, the drone
+    neither accelerates nor climbs in the push (closed form: tan(pitch) g = -push ahead, tan(roll) g = push left)."""
+    from agent.mpcc.problem import hover_trim
+    from vehicle import dynamics
+
+    mp = np.array([0.2, 0.25, 1.1, 0.9, 0.25, 0.33])   # tau_r, tau_p, k_r, k_p, c_x, c_y
+    u = np.array([float(v) for v in hover_trim(yaw, mp, dist)])
+    x = model.hover_state((0.0, 0.0, 2.0), yaw)
+    x[model.ROLL], x[model.PITCH] = mp[2] * u[model.U_ROLL], mp[3] * u[model.U_PITCH]   # the attitude it settles at
+    dx = np.asarray(dynamics.ode(x, u, mp, np.asarray(dist, dtype=float))).ravel()
+    assert np.allclose(dx[[model.PX, model.PY, model.PZ, model.VX, model.VY, model.ROLL, model.PITCH]], 0.0, atol=1e-12)
+    if not any(dist):
+        assert np.all(u == 0)   # no push: the input cost is on the input itself, as before

@@ -230,3 +230,22 @@ def test_identify_on_rotorpy_fits_a_lag_and_writes_a_vehicle_table_a_shot_takes(
     assert 0.9 < shot.vehicle.gain_roll < 1.3 and 0.1 < shot.vehicle.drag_x < 0.5
     r2 = [float(line.split()[-1]) for line in r.stdout.splitlines() if line.strip().startswith(("tau_", "drag_"))]
     assert len(r2) == 4 and min(r2) > 0.9
+
+
+def test_a_hovering_camera_holds_still_in_a_steady_wind_instead_of_drifting_downwind():
+    """Offset-free: the input cost is on the input's distance from the lean that holds against the estimated push,
+    so a camera free along its rail stops where the wind's first push left it (on the input itself it paid for the
+    lean and kept drifting downwind: 2.2 m in 8 s in 5 m/s and still going at 0.19 m/s)."""
+    import msgspec
+
+    from agent.simulate import run_shot
+    from protocol.shot import builtin_shot, load_shot
+
+    shot = load_shot(builtin_shot("fig6-mutual-visibility"))
+    shot = msgspec.structs.replace(shot, drones=[shot.drones[1]], duration=8.0)   # cam2 alone, framing a standing actor
+    ends = {}
+    for wind in (0.0, 5.0):
+        s = np.array(run_shot(shot, mismatch=Mismatch(PlantSpec("rotorpy", wind_mps=wind))).drones[0].states)
+        ends[wind] = (s[-1, :3], float(np.hypot(s[-20:, model.VX], s[-20:, model.VY]).mean()))
+    assert ends[5.0][1] < 0.05                                   # still, not drifting
+    assert np.linalg.norm(ends[5.0][0] - ends[0.0][0]) < 1.5     # where the first push left it, near its calm place

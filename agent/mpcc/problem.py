@@ -214,6 +214,25 @@ def _speed_row(x, pk, L, g):
     return pk[L["speed_row"]] * ((x[model.VX] ** 2 + x[model.VY] ** 2) / (vmax * vmax) - 1)
 
 
+def hover_trim(yaw, mp, dist):
+    """The input that holds the drone still against the disturbance ``dist`` (NU,): the roll and pitch
+    whose lean cancels its horizontal push at heading ``yaw``, the climb rate that cancels its bias.
+
+    The input cost is on the input's distance from this (offset-free MPC): on the input itself, a
+    drone leaning into a steady wind pays for the lean it needs to stay put and buys it back by
+    drifting downwind, off its rail and its framing (``fig6``'s cam1 in 5 m/s: 0.8 m off its rail,
+    then drifting downwind at 0.3 m/s). With no disturbance it is zero, so nothing else changes."""
+    cy, sy = ca.cos(yaw), ca.sin(yaw)
+    dbx = cy * dist[0] + sy * dist[1]          # the push in the yaw-only body frame
+    dby = -sy * dist[0] + cy * dist[1]
+    k_r, k_p = mp[2], mp[3]
+    out = [0] * model.NU
+    out[model.U_VZ] = -dist[2]
+    out[model.U_ROLL] = ca.atan(dby / model.GRAVITY) / k_r
+    out[model.U_PITCH] = ca.atan(-dbx / model.GRAVITY) / k_p
+    return out
+
+
 def _tilt_row(u, g):
     """<= 0: the commanded tilt (roll and pitch together) inside the vehicle's limit."""
     t = g[GLOBAL["max_tilt"]]
@@ -246,8 +265,9 @@ def _stage_residuals(shape: Shape, L: Layout, x, u, pk, g):
         res += [("visibility", ca.sqrt(wv * theirs) * d_theirs), ("visibility", ca.sqrt(wv * mine) * d_mine)]
     w_in, w_du = g[GLOBAL["w_in"]], g[GLOBAL["w_du"]]
     u_prev = x[U_PREV:U_PREV + model.NU]
+    u_trim = hover_trim(xm[model.YAW], g[GLOBAL["mp"]], g[GLOBAL["disturbance"]])
     for i in range(model.NU):
-        res.append(("input", ca.sqrt(w_in[i]) * u[i]))
+        res.append(("input", ca.sqrt(w_in[i]) * (u[i] - u_trim[i])))
         res.append(("input-rate", ca.sqrt(w_du[i]) * (u[i] - u_prev[i])))
     res.append(("progress", ca.sqrt(g[GLOBAL["w_theta_dot"]]) * (u[THETA_DOT] - g[GLOBAL["theta_dot_ref"]])))
     return res
