@@ -24,6 +24,16 @@ class FramingSetpoint:
     weight: float
 
 
+def shot_framing(drone: Any) -> tuple[FramingSetpoint, ...]:
+    """A shot drone's framing goals as setpoints (what it frames before any command changes them)."""
+    return tuple(FramingSetpoint(f.subject, tuple(f.screen), f.distance, f.weight) for f in drone.framing)
+
+
+def wire_framing(rows: Iterable[Sequence[Any]]) -> tuple[FramingSetpoint, ...]:
+    """Setpoints from their wire form, ``[subject, screen_x, screen_y, distance_m, weight]`` each (``TraceMsg.framing``)."""
+    return tuple(FramingSetpoint(s, (sx, sy), dist, w) for s, sx, sy, dist, w in rows)
+
+
 @dataclass(frozen=True)
 class TurnRecord:
     """One drone's tick: what it measured and flew, the setpoints in force and the solver's figures.

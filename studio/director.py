@@ -227,21 +227,27 @@ class Director:
             timeout = LAND_TIMEOUT_S if verb == "land" else COMMAND_TIMEOUT_S
             outcome = send_command(self.session, self.keys, cmd, verb, timeout=timeout)
             outcome_applied, line = outcome.applied, outcome.line
-        text = f"set {verb}: {line}"
+        self._outcome(f"set {verb}", verb, outcome_applied, line, client)
+        return outcome_applied, line
+
+    def _outcome(self, what: str, kept_as: str, applied: bool, line: str, client: Any = None, *,
+                 said: str | None = None) -> None:
+        """A command's outcome where the director sees it: the terminal and log (``said``, default `what`), the
+        commands kept (as `kept_as`), the page's last-command line and a notification to the page that sent it."""
+        text = f"{said or what}: {line}"
         log.info("director: %s", text)
         print(f"skyrail director: {text}", flush=True)
         with self.lock:
-            self.commands.append((verb, outcome_applied, line))
+            self.commands.append((kept_as, applied, line))
         gui = self._gui.get("last")
         if gui is not None:
-            gui.content = f"**last command** {'applied:' if outcome_applied else 'NOT applied:'} `set {verb}`: {line}"
+            gui.content = f"**last command** {'applied:' if applied else 'NOT applied:'} `{what}`: {line}"
         if client is not None:
             try:
-                client.add_notification(title=f"set {verb}: {'applied' if outcome_applied else 'not applied'}",
-                                        body=line, auto_close_seconds=6.0, color="green" if outcome_applied else "red")
+                client.add_notification(title=f"{what}: {'applied' if applied else 'not applied'}",
+                                        body=line, auto_close_seconds=6.0, color="green" if applied else "red")
             except Exception as exc:  # noqa: BLE001 - a notification is a courtesy
                 log.debug("notification: %s", exc)
-        return outcome_applied, line
 
     def cut_command(self, action: str, camera: str = "", client: Any = None) -> tuple[bool, str]:
         """Take a camera into the live cut, hand back to the automatic cut, or ask it (``status``)."""
@@ -258,20 +264,8 @@ class Director:
                 self.live.on_message(st)
                 self._dirty.add("cut")
         if action != "status":
-            text = f"cut {action}{' ' + camera if camera else ''}: {line}"
-            log.info("director: %s", text)
-            print(f"skyrail director: {text}", flush=True)
-            with self.lock:
-                self.commands.append((f"cut {action}", applied, line))
-            gui = self._gui.get("last")
-            if gui is not None:
-                gui.content = f"**last command** {'applied:' if applied else 'NOT applied:'} `cut {action}`: {line}"
-            if client is not None:
-                try:
-                    client.add_notification(title=f"cut {action}: {'applied' if applied else 'not applied'}", body=line,
-                                            auto_close_seconds=6.0, color="green" if applied else "red")
-                except Exception as exc:  # noqa: BLE001 - a notification is a courtesy
-                    log.debug("notification: %s", exc)
+            self._outcome(f"cut {action}", f"cut {action}", applied, line, client,
+                          said=f"cut {action}{' ' + camera if camera else ''}")
         return applied, line
 
     @staticmethod

@@ -297,7 +297,7 @@ class Collector:
 
     def build_log(self, ticks: int):
         """The ShotLog of ticks ``0..ticks-1`` (a drone that did not plan in a tick holds its state, flies hover there)."""
-        from agent.records import DroneTrace, FramingSetpoint, ShotLog
+        from agent.records import DroneTrace, ShotLog, shot_framing
         from vehicle import model
 
         shot, dt = self.shot, float(self.shot.dt)
@@ -309,7 +309,7 @@ class Collector:
         for d in shot.drones:
             tr = DroneTrace(d.name, d.radius)
             tr.start(model.hover_state(d.start, d.yaw, d.gimbal_tilt), d.rail, d.closed)
-            framing = tuple(FramingSetpoint(f.subject, tuple(f.screen), f.distance, f.weight) for f in d.framing)
+            framing = shot_framing(d)
             rail_key: tuple[str, int] | None = None
             plan = np.tile(tr.states[0][:3], (shot.horizon + 1, 1))
             for i in range(ticks):
@@ -341,7 +341,7 @@ class Collector:
 
 def _record_of(tm):
     """A drone's turn record from its trace message."""
-    from agent.records import FramingSetpoint, TurnRecord
+    from agent.records import TurnRecord, wire_framing
 
     def arr(v):
         return None if v is None else np.asarray(v, dtype=float)
@@ -350,7 +350,7 @@ def _record_of(tm):
         drone=tm.drone, tick=tm.tick, t=tm.t, x_meas=arr(tm.x_meas), x_true=arr(tm.x_true), x_next=arr(tm.x_next),
         u=arr(tm.u), u_commanded=arr(tm.u if tm.u_commanded is None else tm.u_commanded), status=tm.status,
         slack_max=tm.slack_max, solve_ms=tm.solve_ms, plan_ms=tm.plan_ms, cost=tm.cost,
-        framing=tuple(FramingSetpoint(s, (sx, sy), dist, w) for s, sx, sy, dist, w in tm.framing),
+        framing=wire_framing(tm.framing),
         rail_version=tm.rail_version, rail=tuple(tuple(map(float, p)) for p in tm.rail), rail_closed=tm.rail_closed,
         qp_converged=tm.qp_converged, turn_ms=tm.turn_ms, neighbour_ticks=dict(tm.neighbour_ticks),
         mocap_seen=tuple(tm.mocap_seen), token_at=tm.token_at, done_at=tm.done_at, age_ms=tm.age_ms, margin_m=tm.margin_m)

@@ -24,18 +24,19 @@ from typing import Any
 
 import numpy as np
 
+from agent.records import FramingSetpoint, shot_framing, wire_framing
+from protocol.runtime import CutMsg
 from studio.cut import CutEntry, Cutter
 from studio.pictures import PictureMaker
 from vehicle import model
 
-__all__ = ["LiveCut"]
+__all__ = ["LiveCut", "cut_message"]
 
 
-class _Setpoint:
-    __slots__ = ("subject", "screen", "distance_m", "weight")
-
-    def __init__(self, subject: str, screen: Sequence[float], distance_m: float, weight: float) -> None:
-        self.subject, self.screen, self.distance_m, self.weight = subject, tuple(screen), float(distance_m), float(weight)
+def cut_message(entry: CutEntry, dt_s: float, *, taken: bool = False) -> CutMsg:
+    """The ``CutMsg`` of a shot put on air (its tick from its time), as the scene publishes it and the sim records it."""
+    return CutMsg(t=float(entry.t), tick=int(round(entry.t / dt_s)), camera=entry.camera, reason=entry.reason,
+                  taken=bool(taken))
 
 
 class LiveCut:
@@ -50,9 +51,8 @@ class LiveCut:
         self.maker = PictureMaker.for_shot(shot)
         self.cutter = Cutter(self.cameras, min_hold_s=float(shot.cut.min_hold_s))
         self.state = {d.name: model.hover_state(d.start, d.yaw, d.gimbal_tilt) for d in shot.drones}
-        self.framing = {d.name: [_Setpoint(f.subject, f.screen, f.distance, f.weight) for f in d.framing]
-                        for d in shot.drones}
-        self._traces: dict[tuple[str, int], tuple[np.ndarray, list[_Setpoint]]] = {}
+        self.framing = {d.name: shot_framing(d) for d in shot.drones}
+        self._traces: dict[tuple[str, int], tuple[np.ndarray, tuple[FramingSetpoint, ...]]] = {}
         self._newest_trace: dict[str, int] = {}
         self._seen: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}   # actor -> newest (t, position, velocity)
         self._mocap: dict[tuple[str, int], np.ndarray] = {}
@@ -85,8 +85,7 @@ class LiveCut:
         if drone not in self.state or tick < self.next_tick:
             return []
         xs = self.state[drone] if x is None else np.asarray(x, dtype=float)
-        sps = [_Setpoint(f[0], (f[1], f[2]), f[3], f[4]) for f in framing]
-        self._traces[(drone, int(tick))] = (xs, sps)
+        self._traces[(drone, int(tick))] = (xs, wire_framing(framing))
         self._newest_trace[drone] = max(int(tick), self._newest_trace.get(drone, -1))
         return self._advance()
 

@@ -227,7 +227,7 @@ def _write(rec: Recorder, item: tuple[str, str, Any, int]) -> None:
 
 # --------------------------------------------------------------------------- an in-process run
 def write_shotlog_mcap(shot: Any, shot_log: Any, path: str | os.PathLike, *, start_ns: int | None = None,
-                       overwrite: bool = True) -> pathlib.Path:
+                       overwrite: bool = True, cut: Any = None) -> pathlib.Path:
     """An MCAP of an in-process run (``skyrail sim``), in the same format as a recording of the distributed run.
 
     Per tick i (log time ``start_ns + i * dt``): ``tick``, ``mocap/<subject>`` (true positions),
@@ -235,9 +235,13 @@ def write_shotlog_mcap(shot: Any, shot_log: Any, path: str | os.PathLike, *, sta
     error as in the report) as real skyrail messages on the shot's keys, so ``skyrail replay``
     of this file feeds ``monitor`` and ``view``; plus the scene, with each tick's planned
     horizon from the log; and the cut (``CutMsg`` on ``cut``, as the scene publishes it live: the shot put on
-    air at tick k logged with sample k + 1, the moment it pictures). `start_ns` defaults to now.
+    air at tick k logged with sample k + 1, the moment it pictures; ``cut``: the shot's cut if it is known,
+    :class:`studio.cut.CutEntry` s or ``metrics.json``'s entries, else it is made from the log).
+    `start_ns` defaults to now.
     """
     from protocol.runtime import CutMsg, ExtKeys, encode_ext
+    from studio.cut import CutEntry
+    from studio.live_cut import cut_message
     from studio.metrics import cut_of, framing_errors, subject_positions
     from vehicle.camera import intrinsics_of
 
@@ -250,9 +254,10 @@ def write_shotlog_mcap(shot: Any, shot_log: Any, path: str | os.PathLike, *, sta
     framing = {d.name: framing_errors(d, subjects, intr) for d in shot_log.drones}
     samples = max((len(d.states) for d in shot_log.drones), default=len(shot_log.times))
     cuts: dict[int, list[CutMsg]] = {}
-    for e in cut_of(shot, shot_log)[0]:
-        k = int(round(e.t / dt))
-        cuts.setdefault(k + 1, []).append(CutMsg(t=float(e.t), tick=k, camera=e.camera, reason=e.reason))
+    entries = cut_of(shot, shot_log)[0] if cut is None else [e if isinstance(e, CutEntry) else CutEntry(**e) for e in cut]
+    for e in entries:
+        msg = cut_message(e, dt)
+        cuts.setdefault(msg.tick + 1, []).append(msg)
     cut_key = ExtKeys(keys).cut
     with Recorder(path, shot=shot, overwrite=overwrite) as rec:
         sink = rec.sink

@@ -59,7 +59,7 @@ def write_report(shot, log, out: Path, *, stream=None, slack_total: float | None
     path = write_metrics(out / "metrics.json", metrics)
     pictures = write_pictures(shot, log, out)
     if mcap_from_log:
-        pictures.append(write_shotlog_mcap(shot, log, out / "shot.mcap"))
+        pictures.append(write_shotlog_mcap(shot, log, out / "shot.mcap", cut=metrics.get("cut")))
     pictures += write_visual_report(shot, log, metrics, out, progress=ProgressBar("camera views", log.ticks))
     print(f"shot {shot.name!r}: {len(shot.drones)} drone(s), {log.ticks} ticks of {shot.dt * 1e3:.0f} ms", file=stream)
     for line in summary_lines(metrics):

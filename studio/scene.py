@@ -61,7 +61,7 @@ from protocol.runtime import (
 )
 from protocol.zenoh_glue import AsyncBridge, Request, ZenohConfig
 from studio.cut import CutEntry
-from studio.live_cut import LiveCut
+from studio.live_cut import LiveCut, cut_message
 
 __all__ = ["SceneConfig", "Scene", "main"]
 
@@ -95,13 +95,11 @@ class Scene:
     # ------------------------------------------------------------------ the live cut
     def _publish_cuts(self, entries: list[CutEntry]) -> None:
         for e in entries:
-            msg = CutMsg(t=float(e.t), tick=int(round(e.t / self.cut.dt)), camera=e.camera, reason=e.reason,
-                         taken=self.cut.taken is not None)
+            msg = cut_message(e, self.cut.dt, taken=self.cut.taken is not None)
             self._cut_msgs.append(msg)
             self.counters["cuts"] += 1
-            log.info("cut: %s on air from %.2f s (%s)%s", msg.camera, msg.t, msg.reason,
-                     "" if self._cut_pub is not None else " [no publisher yet]")
-            if self._cut_pub is not None:
+            log.info("cut: %s on air from %.2f s (%s)", msg.camera, msg.t, msg.reason)
+            if self._cut_pub is not None:   # None until serving (a scene driven directly, as in the tests)
                 self._cut_pub.put(encode_ext(msg))
 
     async def _traces(self, q: asyncio.Queue) -> None:
