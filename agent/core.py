@@ -11,6 +11,7 @@ import numpy as np
 from agent.codegen import SolverCache
 from agent.delay import MARGIN_QUANTILE, MAX_MARGIN_M, PredictionErrors, RunningQuantiles
 from agent.estimation import DroneEstimator, SubjectFilter
+from agent.hold import hold_input
 from agent.landing import SafetyMonitor
 from agent.mpcc.planner import Neighbour, Plan, Planner, Prepared, SubjectPrediction
 from protocol.messages import PlanMsg
@@ -185,6 +186,15 @@ class DroneBrain:
         planner.margin_m = self.margin_m
         planner.subject_margins = {n: self._margin_of(e) for n, e in self.subject_errors.items()}
         return planner.prepare(t_plan, x0, self.subject_predictions(t_plan))
+
+    def hold(self, t: float) -> np.ndarray:
+        """Before the shot: the input that holds the drone still at its start (:func:`agent.hold.hold_input`), sent at
+        ``t`` and recorded as sent, so that the estimator finds the wind's push while the drone waits for action."""
+        t_eff = t + self.input_delay_s
+        d = self.planner.drone
+        u = hold_input(self.filter.state_at(t_eff), self.filter.d, d.start, d.yaw, self.filter.mp, self.shot.vehicle)
+        self.filter.inputs.add(t_eff, u)
+        return u
 
     def finish(self, prep: Prepared, neighbours: dict[str, Neighbour]) -> Plan:
         """Finish a prepared step with the other drones' plans: ``finish(prepare(t), nb)`` is ``plan(t, nb)``."""

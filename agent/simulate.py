@@ -75,6 +75,8 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
         loops[d.name] = DroneLoop(shot, d.name, link, solver_kind=solver_kind, on_compile=on_compile,
                                   assume_latency_s=mismatch.assume_latency_s)
     measure = MotionCapture(shot.subjects, noise_std=noise_std, latency_s=latency_s, seed=seed + 104729)
+    for name in order:   # each hovering at its start before action, as on a set (the drones do not meet)
+        loops[name].pre_roll(mismatch.pre_roll_s)
     log_ = ShotLog(shot.name, dt)
     log_.plant = mismatch.metrics()
     traces: dict[str, DroneTrace] = {}

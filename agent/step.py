@@ -118,6 +118,26 @@ class DroneLoop:
         brain.observe_self(ls.x, t - age, age)
         return Observation(tick, dict(seen), ls, None if x_true is None else np.asarray(x_true, dtype=float))
 
+    def hold(self, t: float) -> None:
+        """Before the shot (``t`` < 0 on its clock): the link's state in, the hold that keeps the drone at its start out."""
+        ls = self.link.state()
+        self.brain.observe_self(ls.x, t - ls.age_s, ls.age_s)
+        self.link.send_inputs(self.brain.hold(t))
+
+    def pre_roll(self, seconds: float) -> int:
+        """Hover at the start for ``seconds`` before the shot's clock starts (ticks at t < 0), as a drone does on a set
+        before action, so that its estimator has found the wind's push when the shot starts; the ticks flown.
+
+        A lockstep link only (the simulator's, ``--pre-roll``): a real-time one is already in the air,
+        hovering on its own, when its agent starts."""
+        if self.link.realtime:
+            return 0
+        n = int(round(max(0.0, float(seconds)) / self.dt))
+        for k in range(-n, 0):
+            self.hold(k * self.dt)
+            self.link.wait(self.dt)
+        return n
+
     def prepare(self, t: float) -> Prepared:
         return self.brain.prepare(t)
 

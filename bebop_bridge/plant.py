@@ -31,6 +31,7 @@ MAX_WIND_MPS = 15.0
 MAX_LAG_SCALE = 5.0
 MAX_LATENCY_MS = 1000.0
 MAX_NOISE = 1.0
+MAX_PRE_ROLL_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -130,12 +131,17 @@ class Mismatch:
     the drones' own and the actors') and ``latency_ms`` (their age when they arrive, and the delay of the inputs).
 
     ``assume_latency_ms``: the command latency the agents are told (an operator's statement where the
-    link has no time stamps); None, the default: each agent measures it from its measurements' ages."""
+    link has no time stamps); None, the default: each agent measures it from its measurements' ages.
+
+    ``pre_roll_s``: how long each simulated drone hovers at its start in these conditions before the
+    shot's clock starts (:meth:`agent.step.DroneLoop.pre_roll`; 0, the default: the conditions start
+    with the shot)."""
 
     plant: PlantSpec = PlantSpec()
     noise: float = 0.0
     latency_ms: float = 0.0
     assume_latency_ms: float | None = None
+    pre_roll_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.noise) and 0 <= self.noise <= MAX_NOISE):
@@ -145,6 +151,8 @@ class Mismatch:
         a = self.assume_latency_ms
         if a is not None and not (math.isfinite(a) and 0 <= a <= MAX_LATENCY_MS):
             raise ValueError(f"assumed latency: milliseconds from 0 to {MAX_LATENCY_MS:g}, got {a!r}")
+        if not (math.isfinite(self.pre_roll_s) and 0 <= self.pre_roll_s <= MAX_PRE_ROLL_S):
+            raise ValueError(f"pre-roll: seconds from 0 to {MAX_PRE_ROLL_S:g}, got {self.pre_roll_s!r}")
 
     @property
     def assume_latency_s(self) -> float | None:
@@ -154,6 +162,8 @@ class Mismatch:
         out = self.plant.metrics(noise=self.noise, latency_ms=self.latency_ms)
         if self.assume_latency_ms is not None:
             out["assume_latency_ms"] = float(self.assume_latency_ms)
+        if self.pre_roll_s:
+            out["pre_roll_s"] = float(self.pre_roll_s)
         return out
 
     def link_query(self) -> str:
@@ -177,8 +187,9 @@ class Mismatch:
         return "&".join(parts)
 
 
-def add_arguments(parser: argparse.ArgumentParser, *, measurements: bool = True) -> None:
-    """``--plant``, ``--wind``, ``--wind-dir``, ``--gusts``, ``--lag`` (and ``--noise``, ``--latency-ms``)."""
+def add_arguments(parser: argparse.ArgumentParser, *, measurements: bool = True, pre_roll: bool = False) -> None:
+    """``--plant``, ``--wind``, ``--wind-dir``, ``--gusts``, ``--lag`` (and ``--noise``, ``--latency-ms``; and
+    ``--pre-roll``, for the in-process simulator)."""
     g = parser.add_argument_group("plant (what flies the simulated drones)")
     g.add_argument("--plant", choices=PLANTS, default="ideal",
                    help="ideal: the planner's own model (default); rotorpy: an independent multirotor physics with a "
@@ -197,10 +208,14 @@ def add_arguments(parser: argparse.ArgumentParser, *, measurements: bool = True)
         g.add_argument("--assume-latency-ms", type=finite, default=None, metavar="MS",
                        help="tell the agents the command latency instead of letting them measure it from the "
                             "measurements' ages (default: measured)")
+    if pre_roll:
+        g.add_argument("--pre-roll", type=finite, default=0.0, metavar="S",
+                       help=f"each drone hovers at its start this long in these conditions before the shot's clock "
+                            f"starts, its estimator finding the wind (0-{MAX_PRE_ROLL_S:g} s; default 0)")
 
 
 def from_args(args: argparse.Namespace) -> Mismatch:
     """The :class:`Mismatch` the flags of :func:`add_arguments` ask for; ValueError saying which flag is wrong."""
     plant = PlantSpec(args.plant, wind_mps=args.wind, wind_dir_deg=args.wind_dir, gusts=bool(args.gusts), lag=args.lag)
     return Mismatch(plant, noise=getattr(args, "noise", 0.0), latency_ms=getattr(args, "latency_ms", 0.0),
-                    assume_latency_ms=getattr(args, "assume_latency_ms", None))
+                    assume_latency_ms=getattr(args, "assume_latency_ms", None), pre_roll_s=getattr(args, "pre_roll", 0.0))

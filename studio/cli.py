@@ -265,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("shot", help="shot file or shipped shot name")
     s.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
     s.add_argument("--seed", type=_bounded_int(0, 2**31 - 1), default=0, help="seed of the noise and the gusts (default 0)")
-    plant_args.add_arguments(s)
+    plant_args.add_arguments(s, pre_roll=True)
     s.set_defaults(func=cmd_sim)
 
     b = sub.add_parser("bench", help="solve-time benchmark (paper Fig. 7) against a baseline measured in the same run")
@@ -289,7 +289,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seeds", type=_seed_list, default="0-39", help="seeds: 0-39 (default), 1-79/2, 3,5,8, ...")
     ev.add_argument("--jobs", type=_bounded_int(1, 64), default=default_jobs(),
                     help=f"parallel processes (default {default_jobs()}: this machine's cores)")
-    plant_args.add_arguments(ev)
+    plant_args.add_arguments(ev, pre_roll=True)
     ev.add_argument("--out", default="skyrail-eval", help="output folder (default ./skyrail-eval)")
     ev.add_argument("--set", type=_override, action="append", default=[], metavar="TABLE.KEY=VALUE",
                     help="a shot-file setting for every case (TOML value), e.g. weights.visibility=0; repeatable")

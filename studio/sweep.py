@@ -2,8 +2,9 @@
 
 Each condition is the run's own plant and measurements (``--plant``, ``--wind``, ``--noise``,
 ``--latency-ms``, ...) with the swept keys replaced: ``latency`` (ms, of measurements and
-inputs), ``wind`` (m/s, needs ``--plant rotorpy``), ``noise`` (m) and ``assume`` (the latency
-the agents are told, ms; ``none``: measured). Every case is flown once per condition (its main
+inputs), ``wind`` (m/s, needs ``--plant rotorpy``), ``noise`` (m), ``assume`` (the latency
+the agents are told, ms; ``none``: measured) and ``pre_roll`` (s each drone hovers at its start
+before the shot). Every case is flown once per condition (its main
 variant) and scored against the director's bounds:
 
 - **safe**: cases without a safety violation (an actor's or obstacle's ellipsoid entered, two
@@ -32,7 +33,7 @@ from studio.scores import BOUNDS
 
 __all__ = ["SWEEP_KEYS", "CONTOUR_SLACK_M", "parse_sweep", "conditions", "summarise_condition", "main"]
 
-SWEEP_KEYS = {"latency": "ms", "wind": "m/s", "noise": "m", "assume": "ms"}
+SWEEP_KEYS = {"latency": "ms", "wind": "m/s", "noise": "m", "assume": "ms", "pre_roll": "s"}
 CONTOUR_SLACK_M = 0.15
 """A camera is on contour while its contour rms is at most this much above the reference condition's."""
 MAX_CONDITIONS = 64
@@ -86,6 +87,8 @@ def conditions(base, axes) -> list[tuple[dict, object]]:
                 m = replace(m, noise=float(value))
             elif key == "assume":
                 m = replace(m, assume_latency_ms=value)
+            elif key == "pre_roll":
+                m = replace(m, pre_roll_s=float(value))
             elif key == "wind":
                 if value and m.plant.ideal:
                     raise ValueError("--sweep wind: wind needs an independent physics: add --plant rotorpy")

@@ -244,8 +244,12 @@ def test_a_hovering_camera_holds_still_in_a_steady_wind_instead_of_drifting_down
     shot = load_shot(builtin_shot("fig6-mutual-visibility"))
     shot = msgspec.structs.replace(shot, drones=[shot.drones[1]], duration=8.0)   # cam2 alone, framing a standing actor
     ends = {}
-    for wind in (0.0, 5.0):
-        s = np.array(run_shot(shot, mismatch=Mismatch(PlantSpec("rotorpy", wind_mps=wind))).drones[0].states)
-        ends[wind] = (s[-1, :3], float(np.hypot(s[-20:, model.VX], s[-20:, model.VY]).mean()))
-    assert ends[5.0][1] < 0.05                                   # still, not drifting
-    assert np.linalg.norm(ends[5.0][0] - ends[0.0][0]) < 1.5     # where the first push left it, near its calm place
+    for wind, pre_roll in ((0.0, 0.0), (5.0, 0.0), (5.0, 5.0)):
+        m = Mismatch(PlantSpec("rotorpy", wind_mps=wind), pre_roll_s=pre_roll)
+        s = np.array(run_shot(shot, mismatch=m).drones[0].states)
+        ends[wind, pre_roll] = (s[-1, :3], float(np.hypot(s[-20:, model.VX], s[-20:, model.VY]).mean()))
+    calm = ends[0.0, 0.0][0]
+    assert ends[5.0, 0.0][1] < 0.05                                 # still, not drifting
+    assert np.linalg.norm(ends[5.0, 0.0][0] - calm) < 1.5           # where the first push left it, near its calm place
+    # hovering in the wind before the shot (--pre-roll), the estimate had the push at the start: 0.5 m off, not 1.1
+    assert np.linalg.norm(ends[5.0, 5.0][0] - calm) < 0.8 and ends[5.0, 5.0][1] < 0.05
