@@ -96,6 +96,7 @@ class Director:
         self._renderer: Any = None
         self.commands: list[tuple[str, bool, str]] = []   # (verb, applied, line), newest last
         self.flown: dict[str, Any] | None = None
+        self.preview: Any = None   # the last flight's PreviewPanel
         self.server: Any = None
         self._status_shown, self._status_at = "", 0.0
 
@@ -138,6 +139,9 @@ class Director:
             self._worker.join(5.0)
             self._worker = None
         with self.lock:   # a page's callback under way (a save redrawing the scene) ends first
+            if self.preview is not None:
+                self.preview.remove()
+                self.preview = None
             if self.server is not None:
                 self.server.stop()
                 self.server = None
@@ -477,7 +481,9 @@ class Director:
         info = gui.add_markdown(self._draft_summary())
         report = gui.add_markdown("")
         sheet = gui.add_image(np.zeros((2, 2, 3), np.uint8), label="contact sheet", visible=False)
-        self._gui.update({"a_info": info, "a_report": report, "a_sheet": sheet, "a_name": name, "a_duration": duration})
+        preview_folder = gui.add_folder("Preview", visible=False)
+        self._gui.update({"a_info": info, "a_report": report, "a_sheet": sheet, "a_name": name, "a_duration": duration,
+                          "a_preview": preview_folder})
 
         def edited(client: Any = None, text: str | None = None) -> None:
             self.draft_edited(text)
@@ -551,6 +557,7 @@ class Director:
                 if self.flown.get("sheet") is not None:
                     sheet.image = self.flown["sheet"]
                     sheet.visible = True
+                self.show_preview(shot, self.flown["log"])
             except Exception as exc:  # noqa: BLE001 - shown in the page
                 log.exception("fly it")
                 report.content = f"**the flight failed:** {exc}"
@@ -643,7 +650,18 @@ class Director:
         metrics = write_report(shot, log_, out, stream=io.StringIO(), mcap_from_log=False)
         sheet_path = out / "contact_sheet.png"
         sheet = np.asarray(Image.open(sheet_path).convert("RGB")) if sheet_path.exists() else None
-        return {"out": out, "metrics": metrics, "lines": summary_lines(metrics), "sheet": sheet}
+        return {"out": out, "metrics": metrics, "lines": summary_lines(metrics), "sheet": sheet, "log": log_}
+
+    def show_preview(self, shot: Shot, log_: Any) -> None:
+        """The flown shot to scrub through (:class:`studio.preview_panel.PreviewPanel`), replacing the last one."""
+        from studio.preview_panel import PreviewPanel
+
+        with self.lock:
+            if self.preview is not None:
+                self.preview.remove()
+            folder = self._gui["a_preview"]
+            self.preview = PreviewPanel(self.server, folder, shot, log_)
+            folder.visible = True
 
     # ------------------------------------------------------------------ modes
     def set_mode(self, mode: str) -> None:

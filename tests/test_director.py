@@ -414,3 +414,51 @@ def test_the_author_mode_opens_with_no_router_says_so_and_saves_a_shot_without_a
     assert proc.returncode == 0, err
     assert "Warning" not in err and "Traceback" not in err, err
 
+
+
+def test_a_flown_draft_is_previewed_with_its_trajectories_a_timeline_to_scrub_and_play(browser, tmp_path, artefacts):
+    """After "Fly it" the author mode shows what was flown: the preview's timeline (the moments a bound failed listed
+    and marked) moves every drone, actor and camera picture to the moment asked for, and plays to the end."""
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "studio.cli", "director", "fig6-mutual-visibility", "--author",
+                             "--port", str(port), "--out", str(tmp_path / "o")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with reaped(proc):
+        line = proc.stdout.readline()
+        while line and "studio on" not in line:
+            line = proc.stdout.readline()
+        pg = browser.new_page(viewport=VIEWPORT)
+        try:
+            pg.goto(f"http://127.0.0.1:{port}")
+            pg.get_by_text(re.compile(r"drones cam1, cam2")).wait_for(timeout=30000)
+            pg.get_by_label("Duration s").fill("2")
+            pg.get_by_label("Duration s").press("Enter")
+            pg.get_by_role("button", name="Fly it").click()
+            pg.get_by_text(re.compile(r"^safety: subject clearance")).wait_for(timeout=120000)
+            pg.get_by_text("where a bound failed").wait_for(timeout=30000)
+            # fig6 opens with cam1 in cam2's picture: the preview lists it, and says so at that moment
+            pg.get_by_text(re.compile(r"s in view: cam2 sees another drone")).first.wait_for(timeout=10000)
+            pg.get_by_text(re.compile(r"t = 0\.00 s of 2\.00 s")).wait_for(timeout=10000)
+            before = pg.locator("img").evaluate_all("els => els.map(e => e.src)")
+            moment = text_input(pg, "Preview s")
+            moment.fill("1.5")
+            moment.press("Enter")
+            pg.get_by_text(re.compile(r"t = 1\.50 s of 2\.00 s: every bound holds")).wait_for(timeout=10000)
+            wait_until(lambda: pg.locator("img").evaluate_all("els => els.map(e => e.src)") != before, 10,
+                       "the preview's pictures moved to 1.5 s")
+            moment.fill("0.5")   # within the stretch the preview marked
+            moment.press("Enter")
+            pg.get_by_text(re.compile(r"t = 0\.50 s of 2\.00 s: in view: cam2 sees another drone")).wait_for(timeout=10000)
+            pg.get_by_text("preview cam2").scroll_into_view_if_needed()
+            shoot(pg, artefacts, "director-preview.png")
+            moment.fill("0")
+            moment.press("Enter")
+            pg.get_by_text(re.compile(r"t = 0\.00 s")).wait_for(timeout=10000)
+            pg.get_by_text("Play", exact=True).click()
+            pg.get_by_text(re.compile(r"t = 2\.00 s of 2\.00 s")).wait_for(timeout=20000)   # played to the end
+        finally:
+            pg.close()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert "Traceback" not in err, err
