@@ -117,6 +117,10 @@ def write_index(out_dir: str | os.PathLike, metrics: dict[str, Any] | None = Non
         body.append("<h2>Program (the cut)</h2><figure><video src='program.mp4' controls loop muted playsinline "
                     "preload='metadata'></video><figcaption>The camera on air at each moment, as the cut chose it"
                     "</figcaption></figure>")
+    if (out / "program_sheet.png").is_file():
+        body.append("<figure><a href='program_sheet.png'><img src='program_sheet.png' alt='the program at each cut'>"
+                    "</a><figcaption>The program at each cut and at evenly spaced moments (each picture's corner: "
+                    "the camera on air and the time)</figcaption></figure>")
     if mx.get("cut"):
         body.append(_cut_html(mx))
     if (out / "cameras.mp4").is_file():

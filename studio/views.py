@@ -336,11 +336,25 @@ def _sheet_ticks(n_ticks: int, columns: int) -> list[int]:
     return sorted({int(round(v)) for v in np.linspace(0, n_ticks - 1, columns)})
 
 
+def program_sheet_ticks(air: Sequence[str | None], columns: int = 6) -> list[int]:
+    """The ticks of a program's contact sheet: the first of each shot on air (at most ``2 * columns``), filled up
+    to ``columns`` with evenly spaced ones."""
+    n = len(air)
+    cuts = [k for k in range(n) if k == 0 or air[k] != air[k - 1]][:2 * columns]
+    ticks = set(cuts)
+    for k in _sheet_ticks(n, columns):
+        if len(ticks) >= max(columns, len(cuts)):
+            break
+        ticks.add(k)
+    return sorted(ticks)
+
+
 def write_visual_report(shot: Any, log: ShotLog, metrics: dict[str, Any] | None, out_dir: str | os.PathLike, *,
                         width_px: int = DEFAULT_WIDTH_PX, sheet_columns: int = 6,
                         progress: Callable[[int, int], None] | None = None) -> list[pathlib.Path]:
-    """The report's camera views: ``contact_sheet.png``, ``cameras.mp4`` (every camera side by side),
-    ``program.mp4`` (the cut: the camera on air at each moment, from metrics' ``"cut"``) and ``index.html``.
+    """The report's camera views: ``contact_sheet.png``, ``program_sheet.png`` (the program at each cut and at
+    evenly spaced moments, rows of `sheet_columns`), ``cameras.mp4`` (every camera side by side), ``program.mp4``
+    (the cut: the camera on air at each moment, from metrics' ``"cut"``) and ``index.html``.
 
     One pass over the shot renders every camera once per tick; the videos get one frame per
     tick at ``1 / dt`` frames per second, the contact sheet a row per camera of `sheet_columns`
@@ -361,14 +375,19 @@ def write_visual_report(shot: Any, log: ShotLog, metrics: dict[str, Any] | None,
     video_path, program_path = out / "cameras.mp4", out / "program.mp4"
     cut = [CutEntry(float(e["t"]), str(e["camera"]), str(e.get("reason", ""))) for e in (metrics or {}).get("cut") or []]
     air = on_air(cut, n_ticks, float(log.dt_s)) if cut else [None] * n_ticks
+    shown_at = [a if a in names else (names[0] if names else None) for a in air]
+    program_ticks = set(program_sheet_ticks(shown_at, sheet_columns))
+    program_frames: list[np.ndarray] = []
     if n_ticks > 0:
         with CutWriter(video_path, fps=1.0 / float(log.dt_s)) as split, \
                 CutWriter(program_path, fps=1.0 / float(log.dt_s)) as program:
             for k, views in render_shot(shot, log, width_px=width_px):
                 frames = [v.image for v in views]
                 split.append(frames)
-                shown = air[k] if air[k] in names else names[0]
+                shown = shown_at[k]
                 program.append([frames[names.index(shown)]])
+                if k in program_ticks:
+                    program_frames.append(frames[names.index(shown)])
                 if k in chosen:
                     for v in views:
                         sheet_rows[v.drone].append(v.image)
@@ -376,6 +395,11 @@ def write_visual_report(shot: Any, log: ShotLog, metrics: dict[str, Any] | None,
                     progress(k + 1, n_ticks)
         sheet_path = out / "contact_sheet.png"
         Image.fromarray(contact_sheet([sheet_rows[n] for n in names])).save(sheet_path, optimize=False)
-        written += [sheet_path, video_path, program_path]
+        program_sheet_path = out / "program_sheet.png"
+        rows = [program_frames[i:i + sheet_columns] for i in range(0, len(program_frames), sheet_columns)]
+        if len(rows) > 1 and len(rows[-1]) < sheet_columns:   # a short last row, padded dark
+            rows[-1] = rows[-1] + [np.full_like(rows[-1][0], 24)] * (sheet_columns - len(rows[-1]))
+        Image.fromarray(contact_sheet(rows)).save(program_sheet_path, optimize=False)
+        written += [sheet_path, program_sheet_path, video_path, program_path]
     written.append(write_index(out, metrics, shot_name=getattr(shot, "name", log.shot_name)))
     return written

@@ -167,7 +167,8 @@ def test_the_cut_has_one_frame_per_tick_at_the_shot_rate_and_the_page_ties_it_to
     metrics = compute_metrics(SHOT, log)
     write_metrics(tmp_path / "metrics.json", metrics)
     paths = write_visual_report(SHOT, log, metrics, tmp_path)
-    assert [p.name for p in paths] == ["contact_sheet.png", "cameras.mp4", "program.mp4", "index.html"]
+    assert [p.name for p in paths] == ["contact_sheet.png", "program_sheet.png", "cameras.mp4", "program.mp4",
+                                       "index.html"]
     info = video_info(tmp_path / "cameras.mp4")
     assert info["frames"] == log.ticks == 20
     assert info["fps"] == pytest.approx(1.0 / SHOT.dt)
@@ -187,8 +188,13 @@ def test_the_cut_has_one_frame_per_tick_at_the_shot_rate_and_the_page_ties_it_to
 
     with Image.open(tmp_path / "contact_sheet.png") as sheet:
         assert sheet.size == (6 * 428 + 7 * 4, 2 * 240 + 3 * 4)
+    from studio.views import program_sheet_ticks
+
+    with Image.open(tmp_path / "program_sheet.png") as sheet:   # one row: the cut's shots and evenly spaced moments
+        assert len(program_sheet_ticks(air, 6)) == 6 and sheet.size == (6 * 428 + 7 * 4, 240 + 2 * 4)
     page = (tmp_path / "index.html").read_text()
     assert "<video src='cameras.mp4'" in page and "<img src='contact_sheet.png'" in page
+    assert "<img src='program_sheet.png'" in page
     assert "<video src='program.mp4'" in page and "<h2>The cut</h2>" in page
     assert "top.png" not in page          # only pictures that exist are linked
     assert ">cam1<" in page and ">cam2<" in page and "metrics.json" in page
@@ -205,3 +211,14 @@ def test_tile_lays_cameras_side_by_side_with_even_sizes():
     assert np.all(out[:, 430:858] == 255) and np.all(out[:, :428] == 0)
     five = tile([a] * 5)
     assert five.shape == (2 * 240 + 2, 4 * 428 + 3 * 2, 3)
+
+
+def test_the_program_sheet_shows_every_shot_on_air_and_fills_up_with_evenly_spaced_moments():
+    from studio.views import program_sheet_ticks
+
+    air = ["a"] * 5 + ["b"] * 10 + ["a"] * 5
+    ticks = program_sheet_ticks(air, 6)
+    assert {0, 5, 15} <= set(ticks) and len(ticks) == 6 and ticks == sorted(ticks)
+    busy = [f"c{k // 2}" for k in range(40)]     # a cut every other tick: the first 12 shots
+    assert program_sheet_ticks(busy, 6) == list(range(0, 24, 2))
+    assert program_sheet_ticks(["a"] * 3, 6) == [0, 1, 2] and program_sheet_ticks([], 6) == []
