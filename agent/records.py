@@ -72,6 +72,7 @@ class TurnRecord:
     done_at: float = 0.0
     age_ms: float = 0.0      # the age of the drone's state the tick planned from (NaN: not planned)
     margin_m: float = 0.0    # the collision margin the plan added for the drone's tracking error
+    out_of_bounds: bool = False   # the solver proposed a first input outside the vehicle's limits (a fallback flew)
 
 
 @dataclass
@@ -96,6 +97,7 @@ class DroneTrace:
     rails_closed: list[bool] = field(default_factory=list)        # per entry of ``rails``: a loop (default open)
     age_ms: list[float] = field(default_factory=list)             # T: age of the measured state tick i planned from
     margin_m: list[float] = field(default_factory=list)           # T: collision margin of the plan of tick i
+    out_of_bounds: list[bool] = field(default_factory=list)       # T: the solver proposed an input beyond the limits
 
     def start(self, x0: Any, rail: Iterable[Sequence[float]], closed: bool) -> None:
         """The first sample: the state at time 0 and the rail the shot gives the drone."""
@@ -118,6 +120,7 @@ class DroneTrace:
         self.inputs.append(np.asarray(rec.u, dtype=float))
         self.commanded.append(np.asarray(rec.u_commanded, dtype=float))
         self.qp_converged.append(bool(rec.qp_converged))
+        self.out_of_bounds.append(bool(rec.out_of_bounds))
         self.slack_max.append(float(rec.slack_max))
         self.solve_ms.append(float(rec.solve_ms))
         self.status.append(rec.status)

@@ -188,7 +188,7 @@ class DroneLoop:
             rail_closed=setpoints.rail_closed, qp_converged=bool(plan.qp_converged), plan=plan.positions.copy(),
             turn_ms=float(turn_ms), neighbour_ticks=dict(neighbour_ticks or {}), mocap_seen=tuple(sorted(obs.seen)),
             token_at=float(token_at), done_at=float(done_at), age_ms=1e3 * float(obs.link_state.age_s),
-            margin_m=float(plan.margin_m))
+            margin_m=float(plan.margin_m), out_of_bounds=bool(plan.out_of_bounds))
 
     def step(self, tick: int, t: float, seen: Mapping[str, Any], neighbours: Mapping[str, Neighbour],
              ages: Mapping[str, float] | None = None) -> tuple[Observation, Plan, float]:

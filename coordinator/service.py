@@ -58,7 +58,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from coordinator.ring import SendToken, TickComplete, TickRecord, TokenRing
+from coordinator.ring import SendToken, TickComplete, TokenRing
 from protocol.keys import ShotKeys, name_of
 from protocol.messages import DroneStateMsg, TickMsg, TokenDoneMsg, TokenMsg, encode
 from protocol.runtime import (  # noqa: F401 - re-exported for the services
@@ -159,7 +159,7 @@ class Coordinator:
         self.misaddressed_done = 0   # hand-backs naming a holder other than the key they came on (dropped)
         self.late_in_scene = 0    # real time: a tick came while the previous one still waited for the scene
         self.reported_tick = -1
-        self.records: list[TickRecord] = []
+        self.planned = {n: 0 for n in self.order}   # ticks each drone planned in (counted: a shot may run for hours)
         self._phase = "idle"  # idle | scene | ring
         self._scene_ready = False  # this tick's ring started on the scene's go
         self._tick: int | None = None
@@ -250,7 +250,8 @@ class Coordinator:
             return False
         if isinstance(action, TickComplete):
             rec = action.record
-            self.records.append(rec)
+            for name in rec.planned:
+                self.planned[name] = self.planned.get(name, 0) + 1
             for name in rec.missed:
                 log.warning("%s missed its deadline at tick %d (budget %.3f s): skipped", name, rec.tick, self.budget_s)
             r = self.ring
@@ -291,7 +292,7 @@ class Coordinator:
             finished = main.done() and not main.cancelled()
             log.info(drops_line("coordinator"))
             if finished:
-                planned = {n: sum(n in r.planned for r in self.records) for n in self.order}
+                planned = self.planned
                 print(f"skyrail coordinator: shot complete: {self.ring.ticks_completed} tick(s), "
                       f"{self.missed_deadlines} missed deadline(s); planned: "
                       + ", ".join(f"{n} {k}" for n, k in planned.items())

@@ -117,6 +117,7 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
     rail_closed: bool = False
     age_ms: float = 0.0      # how old the drone's measured state was when the turn planned from it
     margin_m: float = 0.0    # the collision margin the plan added for the drone's tracking error
+    out_of_bounds: bool = False   # the solver proposed a first input beyond the vehicle's limits (a fallback flew)
 
     @classmethod
     def from_record(cls, rec: Any, incarnation: str) -> TraceMsg:
@@ -135,7 +136,8 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
             rail_version=int(rec.rail_version), rail=[tuple(map(float, p)) for p in rec.rail],
             neighbour_ticks=dict(rec.neighbour_ticks), mocap_seen=list(rec.mocap_seen),
             u_commanded=vec(rec.u_commanded), qp_converged=bool(rec.qp_converged), rail_closed=bool(rec.rail_closed),
-            age_ms=float(rec.age_ms), margin_m=float(rec.margin_m))
+            age_ms=float(rec.age_ms), margin_m=float(rec.margin_m),
+            out_of_bounds=bool(getattr(rec, "out_of_bounds", False)))
 
 
 class CommandEventMsg(_Ext, tag="command", kw_only=True):

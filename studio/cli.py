@@ -9,7 +9,7 @@ import os
 import sys
 from pathlib import Path
 
-from protocol.cliargs import port
+from protocol.cliargs import finite, port
 from protocol.shell import EXIT_BAD_INPUT
 from protocol.shot import ShotError, builtin_shot_names, resolve_shot
 
@@ -56,6 +56,20 @@ def cmd_sim(args) -> int:
     shot = resolve_shot(args.shot)
     run_and_report(shot, Path(args.out), mode="sim", mismatch=mismatch, seed=args.seed)
     return 0
+
+
+def cmd_soak(args) -> int:
+    from studio import soak
+
+    if not (0 < args.minutes <= soak.MAX_MINUTES):
+        raise BadInput(f"--minutes: from more than 0 to {soak.MAX_MINUTES:g}, got {args.minutes:g}")
+    warmup = args.warmup if args.warmup is not None else min(soak.DEFAULT_WARMUP_S, 12.0 * args.minutes)
+    if not 0 <= warmup < 60.0 * args.minutes:
+        raise BadInput(f"--warmup: from 0 to less than the soak's {60.0 * args.minutes:g} s, got {warmup:g}")
+    if not 0.5 <= args.every <= 600:
+        raise BadInput(f"--every: from 0.5 to 600 s, got {args.every:g}")
+    return soak.main(args.shot, args.minutes, Path(args.out), json_path=Path(args.json) if args.json else None,
+                     warmup_s=warmup, period_s=args.every)
 
 
 class _Seeds(list):
@@ -267,6 +281,19 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=_bounded_int(0, 2**31 - 1), default=0, help="seed of the noise and the gusts (default 0)")
     plant_args.add_arguments(s, pre_roll=True)
     s.set_defaults(func=cmd_sim)
+
+    so = sub.add_parser("soak", help="fly a shot looped in real time for minutes, every process's memory, files and "
+                                     "threads sampled (leaks, lost messages)")
+    so.add_argument("shot", help="shot file or shipped shot name")
+    so.add_argument("--minutes", type=finite, required=True, help="how long to fly (the actors walk their paths forth "
+                                                                   "and back)")
+    so.add_argument("--out", default="skyrail-soak", help="output folder (default ./skyrail-soak): soak.json, soak.png, "
+                                                          "shot.mcap, metrics.json, logs")
+    so.add_argument("--json", default=None, metavar="FILE", help="also write the figures to FILE")
+    so.add_argument("--warmup", type=finite, default=None, metavar="S",
+                    help="growth is judged after this many seconds (default 60, or a fifth of a short soak)")
+    so.add_argument("--every", type=finite, default=5.0, metavar="S", help="sample every S seconds (default 5)")
+    so.set_defaults(func=cmd_soak)
 
     b = sub.add_parser("bench", help="solve-time benchmark (paper Fig. 7) against a baseline measured in the same run")
     b.add_argument("--drones", type=_positive_int_list, default=[1, 2, 3, 4], help="drone counts (default 1,2,3,4)")

@@ -64,6 +64,8 @@ def _metrics_html(mx: dict[str, Any]) -> str:
         ["min drone separation", _fmt(s.get("min_drone_separation_m"), " m")],
         ["max collision slack", _fmt(s.get("slack_max"), digits=3)],
         ["input-bound violations", _fmt(s.get("input_bound_violations"))],
+        ["first inputs the solver proposed beyond the limits (refused: a fallback flew)",
+         _fmt(s.get("solver_out_of_bounds"))],
     ]))
     rows = []
     for name in mx.get("drones", []):

@@ -353,7 +353,8 @@ def _record_of(tm):
         framing=wire_framing(tm.framing),
         rail_version=tm.rail_version, rail=tuple(tuple(map(float, p)) for p in tm.rail), rail_closed=tm.rail_closed,
         qp_converged=tm.qp_converged, turn_ms=tm.turn_ms, neighbour_ticks=dict(tm.neighbour_ticks),
-        mocap_seen=tuple(tm.mocap_seen), token_at=tm.token_at, done_at=tm.done_at, age_ms=tm.age_ms, margin_m=tm.margin_m)
+        mocap_seen=tuple(tm.mocap_seen), token_at=tm.token_at, done_at=tm.done_at, age_ms=tm.age_ms, margin_m=tm.margin_m,
+        out_of_bounds=tm.out_of_bounds)
 
 
 def _skipped(drone: str, tick: int, trace, framing):
@@ -389,6 +390,7 @@ class DemoConfig:
     """Mutual TLS: certificates made in ``OUT/certs``, every process on its own identity, the router enforcing the ACL."""
     director_port: int | None = None   # also run `skyrail director` on the shot, serving on this port
     agent_args: list[str] = field(default_factory=list)   # more flags for every agent (e.g. --assume-latency-ms)
+    watch: Any = None   # called with the Cluster and the Collector as the run waits for its shot (often: skyrail soak)
 
 
 @dataclass
@@ -397,6 +399,7 @@ class RunResult:
     collector: Collector
     metrics: dict | None
     wall_s: float
+    recording: Any = None   # the recording's RecordSummary (None: not recorded, or it failed)
 
 
 def prebuild_solver(shot, stream=None) -> None:
@@ -484,6 +487,8 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
             while True:
                 await asyncio.sleep(0.05)
                 col.drain()
+                if cfg.watch is not None:
+                    cfg.watch(cluster, col)
                 n = len(col.rounds)
                 if bar is not None and n != shown:
                     bar(min(n, ticks), ticks)
@@ -510,9 +515,10 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
     finally:
         cluster.stop_all(order=["coordinator", "scene", *[f"agent-{n}" for n in order]])
         stop_recording.set()
+        summary = None
         if recording is not None:
             try:
-                await recording
+                summary = await recording
             except Exception as exc:  # a recording problem must not hide the run's own outcome
                 log.warning("recording %s failed: %s", Path(cfg.out) / "shot.mcap", exc)
         if session is not None:
@@ -521,7 +527,7 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
     if cfg.report:
         metrics = await asyncio.to_thread(_report, shot, shot_log, Path(cfg.out), stream, cfg.pictures)
         print(f"logs: {logs}", file=stream, flush=True)
-    return RunResult(shot_log, col, metrics, time.monotonic() - t_start)
+    return RunResult(shot_log, col, metrics, time.monotonic() - t_start, summary)
 
 
 def _report(shot, shot_log, out: Path, stream, pictures: bool) -> dict:

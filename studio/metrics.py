@@ -316,6 +316,8 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
         "slack_max": _num(max(slacks)) if slacks else 0.0,
         "input_bound_violations": int(sum(_count_input_violations(d, lb, ub) for d in drones)),
         "state_bound_violations": int(sum(state_bound_violations(d, shot.vehicle) for d in drones)),
+        # what the solver proposed beyond the limits (refused: a fallback flew instead), which the flown inputs hide
+        "solver_out_of_bounds": int(sum(1 for d in drones for o in d.out_of_bounds if o)),
     }
 
     # --- framing and rails

@@ -21,7 +21,8 @@ def summary_lines(metrics: dict) -> list[str]:
     lines = [
         f"safety: subject clearance {f(s['min_subject_clearance'])} (>= 1 is outside), obstacle clearance "
         f"{f(s['min_obstacle_clearance'])}, drone separation {f(s['min_drone_separation_m'], ' m')}, "
-        f"max slack {f(s['slack_max'])}, input-bound violations {s['input_bound_violations']}",
+        f"max slack {f(s['slack_max'])}, input-bound violations {s['input_bound_violations']} "
+        f"(proposed by the solver and refused: {s.get('solver_out_of_bounds', 0)})",
     ]
     for name in metrics["drones"]:
         fr = metrics["framing"].get(name, {})

@@ -221,3 +221,40 @@ def test_a_drone_landing_in_traffic_keeps_clear_of_the_others_on_its_way_down():
     lander = log.drone("lander")
     assert lander.states[-1][2] < 0.2                       # and it did land
     assert "landing" in lander.status
+
+
+def test_what_the_solver_proposed_beyond_the_limits_is_reported_though_no_flown_input_shows_it(monkeypatch):
+    """The planner refuses a solution whose first input is outside the vehicle's limits and flies a fallback, so
+    ``input_bound_violations`` stays 0 by construction; ``solver_out_of_bounds`` counts those proposals (here a
+    solver made to propose a roll of ten times the limit every third solve), through the trace message too."""
+    import msgspec
+
+    from agent.mpcc.planner import Planner
+    from protocol.runtime import TraceMsg
+    from studio.launcher import _record_of
+    from vehicle import model
+
+    shot = msgspec.structs.replace(shipped("fig4-crossing"), duration=1.0)
+    clean = compute_metrics(shot, run_shot(shot))["safety"]
+    assert clean["solver_out_of_bounds"] == 0 and clean["input_bound_violations"] == 0
+    real_view = Planner._stage_view
+
+    def proposing(self, w):
+        W = real_view(self, w)
+        if self.solves % 3 == 0:
+            W["u"][0, model.U_ROLL] = 10.0 * self.ubu[model.U_ROLL]
+        return W
+
+    monkeypatch.setattr(Planner, "_stage_view", proposing)
+    log = run_shot(shot)
+    safety = compute_metrics(shot, log)["safety"]
+    refused = sum(sum(d.out_of_bounds) for d in log.drones)
+    assert safety["solver_out_of_bounds"] == refused >= 2 * (shot.ticks // 3) - 2
+    assert safety["input_bound_violations"] == 0          # what flew stayed inside the limits
+    assert all(s.startswith("fallback") for d in log.drones for s, o in zip(d.status, d.out_of_bounds) if o)
+    from agent.records import TurnRecord
+
+    rec = TurnRecord("cam1", 3, 0.15, np.zeros(model.NX), None, None, np.zeros(model.NU), np.zeros(model.NU),
+                     "fallback-shift", 0.0, 1.0, 1.0, 0.0, (), 0, ((0.0, 0.0, 1.0), (1.0, 0.0, 1.0)), False,
+                     out_of_bounds=True)
+    assert _record_of(TraceMsg.from_record(rec, "x")).out_of_bounds is True

@@ -75,7 +75,8 @@ def test_contract_keys_and_json_safe(tmp_path):
                        "visibility", "timing", "latency_ms", "margin_m", "cut", "cut_clean_share",
                        "best_single_camera_clean_share"]
     assert list(m["safety"]) == ["min_subject_clearance", "min_obstacle_clearance", "min_drone_separation_m",
-                                 "slack_max", "input_bound_violations", "state_bound_violations"]
+                                 "slack_max", "input_bound_violations", "state_bound_violations",
+                                 "solver_out_of_bounds"]
     assert m["plant"] == {"name": "ideal", "noise": 0.0, "latency_ms": 0.0}
     assert list(m["smoothness"]["cam1"]) == ["camera_jerk_rms", "image_speed_rms_px_s"]
     assert m["shot"] == "tiny" and m["ticks"] == T and m["dt"] == DT and m["drones"] == ["cam1"]

@@ -68,6 +68,7 @@ class Plan:
     solve_ms: float = 0.0
     u0_commanded: np.ndarray | None = None   # the first input as the solver gave it, before clipping
     qp_converged: bool = True
+    out_of_bounds: bool = False              # a fallback because the solver proposed a first input outside the limits
     slack_near: float = 0.0                  # the largest collision slack of the first NEAR_STAGES stages, against
                                              # the shot's keep-out radii (without the measured margins)
     margin_m: float = 0.0                    # what the drone adds to its radius for its measured tracking error
@@ -744,6 +745,7 @@ class Planner:
             log.warning("%s: solve failed at t=%.2f (%s); falling back", self.name, t, why)
             plan = self._fallback(t, x_m, why, total_s)
             plan.qp_converged = bool(res.qp_converged)
+            plan.out_of_bounds = why == "input-out-of-bounds"
             return plan
         nc = self.shape.n_constraints
         slack = W["u"][:, NU_BASE:NU_BASE + nc]
