@@ -1,5 +1,10 @@
 """``skyrail agent``: one drone's process: its :class:`~agent.core.DroneBrain` and its link behind Zenoh.
 
+The shell around three pure parts: the token relay (:mod:`agent.relay`: which traffic is this
+drone's turn), the causal inbox (:mod:`agent.inbox`: the others' plans and the mocap a turn
+waits for) and the failsafe policy (:mod:`agent.failsafe`: when to hover and land). This module
+wires them to Zenoh, the link and the planner's step, and holds the locks.
+
 What it does
 ------------
 - declares its liveliness token at ``agents/<drone>`` once it listens (plans of the others,
@@ -43,9 +48,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import collections
 import logging
-import math
 import os
 import sys
 import threading
@@ -58,8 +61,10 @@ import msgspec
 import numpy as np
 
 from agent import reporting
-from agent.core import DroneBrain
-from agent.edits import check_command, check_plan, command_kind, finite
+from agent.core import DroneBrain, select_neighbours
+from agent.edits import check_command, command_kind, finite
+from agent.failsafe import HELD_BACK_TEXT, FailsafePolicy, Hover, Land
+from agent.inbox import Inbox
 from agent.records import TurnRecord
 from agent.relay import Prepare, TokenRelay, Turn
 from agent.step import DroneLoop, Observation, Setpoints
@@ -115,9 +120,6 @@ CAUSAL_WAIT_LOCKSTEP_S = 0.5
 CAUSAL_WAIT_DT = 0.1
 """Real time: the same, as a fraction of dt."""
 SIMULATED_SCHEMES = ("fake", "bebop-emulator")
-MOCAP_STALE_S = 1.0
-"""No motion capture of a subject for this long (shot time): the drone hovers instead of planning on a guess."""
-HELD_BACK = ("link-lost", "mocap-stale")
 LAND_AFTER_S = 10.0
 """The coordinator or the router gone: hover at once (:data:`WATCHDOG_S`), land after this long (PX4's data-link loss)."""
 LAND_CONFIRM_S = 25.0
@@ -153,25 +155,9 @@ class _Counters:
     applied: int = 0
     refused: int = 0
     hover_commands: int = 0
-    mocap_missing: int = 0
-    plans_late: int = 0
-    foreign_plans: int = 0
-    insane_plans: int = 0   # plans of a drone of the shot that made no sense (size, radius, a NaN): ignored
 
     def as_dict(self) -> dict[str, int]:
         return dict(self.__dict__)
-
-
-@dataclass
-class _Newest:
-    msg: PlanMsg
-    plan: Any = None
-
-    def convert(self) -> Any:
-        from agent.core import plan_from_msg
-
-        self.plan = plan_from_msg(self.msg)
-        return self.plan
 
 
 # --------------------------------------------------------------------------- the agent
@@ -201,24 +187,14 @@ class Agent:
         self.incarnation = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
         self.counters = _Counters()
         self.link = None
-        self.landing_commanded = False
-        self.failsafe: str | None = None   # "landing" once a failsafe landed the drone (the monitor's status)
+        self.policy = FailsafePolicy(watchdog_s=cfg.watchdog_s, land_after_s=cfg.land_after_s,
+                                     land_below_pct=cfg.land_below_pct)
+        self.inbox = Inbox(shot, self.name)   # the others' plans and the mocap, filled on Zenoh's threads
         self.turn_lock = threading.RLock()  # a turn, against operator commands and the loop's hover/heartbeat
-        self._cv = threading.Condition()    # newest plans and mocap (filled on Zenoh's threads), waited for by a turn
-        self.newest: dict[str, _Newest] = {}
-        self.mocap: dict[str, collections.deque[MocapMsg]] = {s: collections.deque(maxlen=32) for s in self.subjects}
-        self.mocap_active = False
         self.ready = False    # link connected, solver warm: tokens are served
-        self._position_fix = None
         self._observed: Observation | None = None        # the newest tick observed
         self._prepared: tuple | None = None  # (tick, Prepared, seconds it took)
         self.token_at = self.done_at = 0.0  # time.monotonic() of this turn's token arrival and hand-back
-        self.lagging: dict[str, int] = {}  # other drone -> a tick whose plan did not come (not waited for again)
-        self.last_coord_s = 0.0
-        self.coordinator_seen = False
-        self.coordinator_alive = False
-        self.flying = False
-        self.hovering = False
         self.last_tick = -1
         self.mode = "lockstep"
         self.last_state: DroneStateMsg | None = None
@@ -238,7 +214,8 @@ class Agent:
         """The counters every health message carries: the agent's own, its token relay's, and what the delays measure
         (the drone state's age, ms, median and p99; the collision margin for the tracking error, mm)."""
         lat = self.brain.latency_ms()
-        return {**self.counters.as_dict(), "stale_tokens": self.relay.stale, "duplicate_tokens": self.relay.duplicates,
+        return {**self.counters.as_dict(), **self.inbox.counters.as_dict(),
+                "stale_tokens": self.relay.stale, "duplicate_tokens": self.relay.duplicates,
                 "latency_ms_median": round(lat["median"]), "latency_ms_p99": round(lat["p99"]),
                 "margin_mm": round(1e3 * self.brain.margin_m)}
 
@@ -348,16 +325,31 @@ class Agent:
             if locked:
                 self.turn_lock.release()
 
-    def _failsafe_land(self, why: str) -> None:
-        """Land through the link (once, on a thread of its own: it waits for the drone), the planner off its rail."""
-        if self.landing_commanded:
-            return
-        self.landing_commanded = True
-        self.failsafe = "landing"
-        self.brain.planner.land()
-        log.warning("%s: %s: landing", self.name, why)
-        threading.Thread(target=self._land_link, name=f"failsafe-land-{self.name}", daemon=True).start()
-        self._publish_idle()
+    def _carry_out(self, action: Hover | Land | None) -> None:
+        """What the failsafe policy asked for (under the turn lock, so never in the middle of a turn).
+
+        Hover through the link (a broken link: said, and asked for again); land through the link on a thread of
+        its own (it waits for the drone), the planner off its rail.
+        """
+        if isinstance(action, Hover):
+            try:
+                self.link.hover()
+            except Exception as exc:  # noqa: BLE001 - a broken link: say so, keep serving
+                log.error("%s: hover command failed: %s", self.name, exc)
+                return
+            self.policy.hovered()
+            self.counters.hover_commands += 1
+            log.warning("%s: %s: hovering", self.name, action.why)
+            self._publish_idle()
+        elif isinstance(action, Land):
+            self.brain.planner.land()
+            log.warning("%s: %s: landing", self.name, action.why)
+            threading.Thread(target=self._land_link, name=f"failsafe-land-{self.name}", daemon=True).start()
+            self._publish_idle()
+
+    def _hover(self, why: str) -> None:
+        """Hover for `why` if flying and not hovering yet (under the turn lock)."""
+        self._carry_out(self.policy.hover(why))
 
     def _hover_link(self) -> None:
         try:
@@ -381,7 +373,7 @@ class Agent:
             reason = self.loop.apply(cmd, verb)
             if reason is not None:
                 return reason
-            self.landing_commanded = True   # a turn does not send the landing again
+            self.policy.take_landing()   # a turn does not send the landing again
             try:
                 self.link.land(timeout_s=LAND_CONFIRM_S)
             except Exception as exc:  # noqa: BLE001 - LinkError, a link gone: the operator is told
@@ -397,96 +389,26 @@ class Agent:
                 return "the agent is not ready yet (its link is not open)"
             return self.loop.apply(cmd, verb)
 
-    # ------------------------------------------------------------------ inputs of a turn
-    # zenoh-python runs each subscriber's callback on its own thread, so messages on different
-    # subscriptions (plans, mocap, token) reach the event loop in no guaranteed order, and in a
-    # peer mesh they do not even travel the same path. So a turn checks causality itself: the
-    # token stream (one subscription, in order) says the newest tick in which each other drone
-    # was handed the token; a drone that completed that turn published its plan before handing
-    # the token back, i.e. before this token existed, so the turn waits (bounded) until it holds
-    # that plan. A drone whose plan does not come (it was skipped) is marked lagging and not
-    # waited for again until a newer token goes to it. The same for this tick's mocap.
-
+    # ------------------------------------------------------------------ inputs of a turn (agent.inbox)
     def _on_plan(self, item) -> None:
-        """A plan of another drone (on its subscription's Zenoh thread): kept (converted once, by the turn that needs it), the turn told."""
-        key, msg = item.key, item.payload
-        if msg.drone == self.name:
-            return
-        if msg.drone not in self.order or not key.endswith("/" + msg.drone):
-            self.counters.foreign_plans += 1
-            return
-        why = check_plan(msg, self.shot, model.NX, model.NU)
-        if why is not None:
-            self.counters.insane_plans += 1
-            if self.counters.insane_plans == 1 or self.counters.insane_plans % 100 == 0:
-                log.warning("%s: ignored %s on %s (%d so far)", self.name, why, key, self.counters.insane_plans)
-            return
-        newest = _Newest(msg)  # converted when a turn needs it: a hand-over is no time to compete for the CPU
-        with self._cv:
-            self.newest[msg.drone] = newest
-            self._cv.notify_all()
+        """A plan of another drone (on its subscription's Zenoh thread)."""
+        self.inbox.on_plan(item.key, item.payload)
 
     def _on_mocap(self, item) -> None:
         """A motion-capture measurement (on its subscription's Zenoh thread)."""
-        msg = item.payload
-        if msg.name == self.name:
-            # a motion-capture fix of this drone itself (a studio's mocap system): a Bebop 2
-            # reports no position, so the link dead-reckons between such fixes; applied between turns
-            self._position_fix = msg.position
-            return
-        with self._cv:
-            dq = self.mocap.get(msg.name)
-            if dq is not None:
-                dq.append(msg)
-                self._cv.notify_all()
+        self.inbox.on_mocap(item.payload)
 
     def _apply_position_fix(self) -> None:
         """The newest self-fix to the link (under the turn lock)."""
-        fix, self._position_fix = self._position_fix, None
+        fix = self.inbox.take_position_fix()
         if fix is not None and self.link is not None:
             try:
                 self.link.set_position_fix(fix)
             except (ValueError, TypeError) as exc:
                 log.warning("%s: bad position fix ignored: %s", self.name, exc)
 
-    def _mocap_at(self, name: str, t: float) -> MocapMsg | None:
-        for m in reversed(self.mocap.get(name, ())):
-            if abs(m.t - t) < 1e-6:
-                return m
-        return None
-
     def _wait_s(self) -> float:
         return CAUSAL_WAIT_LOCKSTEP_S if self.mode == "lockstep" else CAUSAL_WAIT_DT * self.dt
-
-    def _gather(self, t: float, *, mocap: bool = True, plans: bool = True, scene: bool = False) -> dict[str, MocapMsg]:
-        """This tick's mocap of every subject and/or the plan of every drone's newest turn: waits (bounded) for them."""
-        end = time.monotonic() + self._wait_s()
-        with self._cv:
-            while True:
-                found = {s: self._mocap_at(s, t) for s in self.subjects} if mocap else {}
-                # the scene published this tick's mocap before the token (the token says so), or it did last tick
-                mocap_missing = mocap and (scene or self.mocap_active) and any(m is None for m in found.values())
-                plans_missing = [j for j, k in self.handed.items()
-                                 if self.lagging.get(j, -1) < k
-                                 and (j not in self.newest or self.newest[j].msg.tick < k)] if plans else []
-                if not (mocap_missing or plans_missing):
-                    break
-                left = end - time.monotonic()
-                if left <= 0:
-                    for j in plans_missing:
-                        self.lagging[j] = self.handed[j]
-                        self.counters.plans_late += 1
-                        log.warning("%s: no plan of %s for tick %d: planning around its older plan", self.name, j,
-                                    self.handed[j])
-                    break
-                self._cv.wait(left)
-        if not mocap:
-            return {}
-        got = {s: m for s, m in found.items() if m is not None}
-        if len(got) < len(self.subjects):
-            self.counters.mocap_missing += 1
-        self.mocap_active = bool(got)
-        return got
 
     def _on_traffic(self, item) -> None:
         """The token traffic, in order, on its subscription's Zenoh thread; a token for this drone is its turn, run here.
@@ -499,7 +421,7 @@ class Agent:
         commands, heartbeats and the watchdog); traffic that arrives meanwhile waits, in order.
         A token of a tick older than the coordinator's newest tick is stale (that tick is over).
         """
-        self.last_coord_s = time.monotonic()
+        self.policy.heard(time.monotonic())
         decision = self.relay.on_traffic(item.payload, ready=self.ready)
         if isinstance(decision, Prepare):
             # this drone plans later in this tick: everything but the others' plans now, while they
@@ -514,19 +436,20 @@ class Agent:
             return
         if not isinstance(decision, Turn):
             return
-        if self.hovering:
+        if self.policy.hovering:
             log.warning("%s: the coordinator is back: planning again (tick %d)", self.name, decision.token.tick)
         self._turn(decision.token, item.at)
-        if self.coordinator_seen and not self.coordinator_alive:
+        action = self.policy.after_turn()
+        if action is not None:
             with self.turn_lock:
-                self._hover("the coordinator is gone")
+                self._carry_out(action)
 
     # ------------------------------------------------------------------ a turn
     def _observe(self, tick: int, t: float, scene: bool) -> Observation:
         """This tick's observations into the filters, once per tick (under the turn lock)."""
         if self._observed is not None and self._observed.tick == tick:
             return self._observed
-        seen = self._gather(t, plans=False, scene=scene)
+        seen = self.inbox.gather(t, self.handed, self._wait_s(), plans=False, scene=scene)
         self._apply_position_fix()
         self._observed = self.loop.observe(tick, {s: m.position for s, m in seen.items()},
                                            {s: max(0.0, t - m.t) for s, m in seen.items()})
@@ -541,33 +464,19 @@ class Agent:
             self._prepared = (tick, prep, time.monotonic() - t0)
 
     def _held_back(self, obs: Observation, t: float) -> str | None:
-        """Why this turn must not plan (``link-lost``, ``mocap-stale``), acting on it once; None to plan.
-
-        Link lost: the drone is left to its own failsafe (a Bebop hovers, then lands, on its own).
-        Motion capture stale (no measurement of a subject for :data:`MOCAP_STALE_S` of shot time):
-        its estimate would extrapolate on without end, so the drone hovers until it comes back.
-        """
-        why = None
-        if not obs.link_state.link_ok:
-            why = "link-lost"
-        elif self.subjects and t > MOCAP_STALE_S:
-            newest = {s: (self.mocap[s][-1].t if self.mocap[s] else -math.inf) for s in self.subjects}
-            if any(t - m > MOCAP_STALE_S for m in newest.values()):
-                why = "mocap-stale"
-        if why is None:
+        """Why this turn must not plan (``link-lost``, ``mocap-stale``: :meth:`FailsafePolicy.held_back`), said and
+        acted on once; None to plan. A lost link leaves the drone to its own failsafe (a Bebop hovers, then lands,
+        on its own); stale motion capture hovers it until the capture comes back."""
+        got = self.policy.held_back(link_ok=obs.link_state.link_ok, t=t, newest_mocap=self.inbox.newest_mocap_times())
+        if got is None:
             return None
-        if self.failsafe != why and self.failsafe != "landing":
-            log.warning("%s: %s: not planning", self.name, {"link-lost": "the link to the drone is lost",
-                                                             "mocap-stale": f"no motion capture for {MOCAP_STALE_S:g} s"}[why])
-            if why == "mocap-stale":
-                self._hover("motion capture stale")
-            self.failsafe = why
-        return why
+        if got.new:
+            log.warning("%s: %s: not planning", self.name, HELD_BACK_TEXT[got.why])
+            self._carry_out(got.hover)
+        return got.why
 
     def _turn(self, tok: TokenMsg, received: float) -> None:
         """One turn, on the token traffic's thread: gather, plan, publish the plan, fly u0, hand the token on, then the rest."""
-        from agent.core import select_neighbours
-
         loop, shot = self.loop, self.shot
         with self.turn_lock:
             tick, t = int(tok.tick), float(tok.t)
@@ -583,12 +492,9 @@ class Agent:
                     self.last_tick = tick
                     self._publish_idle()
                     return
-                self.failsafe = None if self.failsafe in HELD_BACK else self.failsafe
-                self._gather(t, mocap=False)
-                with self._cv:
-                    held = dict(self.newest)
-                newest = {n: v.plan if v.plan is not None else v.convert() for n, v in held.items()}
-                used = {n: int(v.msg.tick) for n, v in held.items()}
+                self.policy.planning()
+                self.inbox.gather(t, self.handed, self._wait_s(), mocap=False)
+                newest, used = self.inbox.plans()
                 nb = select_neighbours(shot.options.coordination, self.order, self.name, newest,
                                        mutual_visibility=shot.options.mutual_visibility)
                 t0 = time.monotonic()
@@ -603,16 +509,14 @@ class Agent:
             self.pub_plan.put(encode(PlanMsg.from_plan(plan, tick=tick, dt=self.dt)))
             loop.fly(plan)
             ok = not plan.status.startswith("fallback")
-            if loop.planner.landing and not self.landing_commanded and not self._simulated():
+            if loop.planner.landing and not self._simulated() and self.policy.take_landing():
                 # a real drone lands with its own Landing command (the planner only descends);
                 # the link waits for the confirmation, so on a thread of its own
-                self.landing_commanded = True
                 threading.Thread(target=self._land_link, name=f"land-{self.name}", daemon=True).start()
             self.pub_done.put(encode(TokenDoneMsg(holder=self.name, tick=tick, seq=tok.seq, ok=ok)))
             self.token_at, self.done_at = received, time.monotonic()
             turn_ms = (self.done_at - received) * 1e3
-            self.flying = True
-            self.hovering = False
+            self.policy.planned()
             self.counters.turns += 1
             # the rest (advance a lockstep twin, predict the filters, publish state, stats and trace) is
             # off the critical path: it waits until the next holder has the token and is solving (then
@@ -643,28 +547,14 @@ class Agent:
         while True:
             _, msg = await tick_q.get()
             self.mode = msg.mode
-            self.last_coord_s = time.monotonic()
-
-    def _hover(self, why: str) -> None:
-        """Command hover (under the turn lock, so never in the middle of a turn)."""
-        if not self.flying or self.hovering:
-            return
-        try:
-            self.link.hover()
-        except Exception as exc:  # noqa: BLE001 - a broken link: say so, keep serving
-            log.error("%s: hover command failed: %s", self.name, exc)
-            return
-        self.hovering = True
-        self.counters.hover_commands += 1
-        log.warning("%s: %s: hovering", self.name, why)
-        self._publish_idle()
+            self.policy.heard(time.monotonic())
 
     def _publish_idle(self) -> None:
         """Heartbeat: the newest state and stats again (status ``hover`` while hovering, ``idle`` before the first turn)."""
         state = reporting.state_msg(self.name, self.last_tick, self.last_state.t if self.last_state else 0.0,
                                     self.link.state())
-        stats = reporting.heartbeat(self.name, self.last_tick, self.last_stats, hovering=self.hovering,
-                                    failures=int(self.brain.planner.failures), status=self.failsafe)
+        stats = reporting.heartbeat(self.name, self.last_tick, self.last_stats, hovering=self.policy.hovering,
+                                    failures=int(self.brain.planner.failures), status=self.policy.status)
         self.pub_state.put(encode(state))
         self.pub_stats.put(encode(stats))
         self.last_publish_s = time.monotonic()
@@ -677,15 +567,10 @@ class Agent:
             try:
                 now = time.monotonic()
                 self._apply_position_fix()
-                if self.flying and not self.hovering and now - self.last_coord_s > self.cfg.watchdog_s:
-                    self._hover(f"no token or tick for {self.cfg.watchdog_s:.2f} s")
-                if self.flying and self.hovering and now - self.last_coord_s > self.cfg.land_after_s:
-                    self._failsafe_land(f"no token or tick for {self.cfg.land_after_s:g} s")
-                floor = self.cfg.land_below_pct
-                if floor is not None and self.flying:
+                battery = None
+                if self.cfg.land_below_pct is not None and self.policy.flying:
                     battery = self.link.state().battery_percent
-                    if battery is not None and battery < floor:
-                        self._failsafe_land(f"battery {battery:g} % below the floor of {floor:g} %")
+                self._carry_out(self.policy.watchdog(now, battery))
                 if now - self.last_publish_s > HEARTBEAT_S:
                     self._publish_idle()
             finally:
@@ -694,13 +579,10 @@ class Agent:
     async def _coordinator_loop(self, q: asyncio.Queue) -> None:
         while True:
             ev = await q.get()
-            self.coordinator_alive = ev.alive
-            if ev.alive:
-                self.coordinator_seen = True
-                self.last_coord_s = time.monotonic()
-            elif self.turn_lock.acquire(blocking=False):  # else the turn in progress hovers when it ends
+            action = self.policy.coordinator(ev.alive, time.monotonic())
+            if action is not None and self.turn_lock.acquire(blocking=False):  # else the turn hovers when it ends
                 try:
-                    self._hover("the coordinator's liveliness token vanished")
+                    self._carry_out(action)
                 finally:
                     self.turn_lock.release()
 

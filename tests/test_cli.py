@@ -27,7 +27,8 @@ def test_sim_writes_the_report_of_the_contract(tmp_path):
     assert set(metrics) == CONTRACT_KEYS
     assert metrics["ticks"] == 320 and metrics["drones"] == ["cam1"]
     assert set(metrics["safety"]) == {"min_subject_clearance", "min_obstacle_clearance", "min_drone_separation_m",
-                                      "slack_max", "input_bound_violations", "state_bound_violations"}
+                                      "slack_max", "input_bound_violations", "state_bound_violations",
+                                      "solver_out_of_bounds"}
     assert metrics["safety"]["min_subject_clearance"] >= 1.0
     assert metrics["safety"]["state_bound_violations"] == 0
     assert metrics["plant"] == {"name": "ideal", "noise": 0.0, "latency_ms": 0.0}
