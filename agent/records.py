@@ -1,17 +1,23 @@
 """What a run of a shot leaves behind for the report: true states, applied inputs and solver figures per tick.
 
-A :class:`TurnRecord` is one drone's tick as its closed-loop step (:mod:`agent.step`) saw it; the
-in-process simulator adds them to a :class:`DroneTrace` directly, the distributed run after they
-crossed the wire as ``TraceMsg`` s. Plain data: no planner, no CasADi.
+The record of one drone's turn is :class:`protocol.runtime.TraceMsg`, defined once: the drone's
+closed-loop step (:mod:`agent.step`) makes it, the distributed run publishes and records it as it
+is, and :func:`shot_log` is the one builder of the report's :class:`ShotLog` from such records, in
+the in-process simulator, the distributed demo and a replayed recording alike. Plain data: no
+planner, no CasADi.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import math
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from protocol.runtime import TraceMsg
+from vehicle import model
 
 
 @dataclass
@@ -32,47 +38,6 @@ def shot_framing(drone: Any) -> tuple[FramingSetpoint, ...]:
 def wire_framing(rows: Iterable[Sequence[Any]]) -> tuple[FramingSetpoint, ...]:
     """Setpoints from their wire form, ``[subject, screen_x, screen_y, distance_m, weight]`` each (``TraceMsg.framing``)."""
     return tuple(FramingSetpoint(s, (sx, sy), dist, w) for s, sx, sy, dist, w in rows)
-
-
-@dataclass(frozen=True)
-class TurnRecord:
-    """One drone's tick: what it measured and flew, the setpoints in force and the solver's figures.
-
-    ``x_true``: the true state when the drone was measured (sample ``tick``); ``x_next``: after
-    the tick (sample ``tick + 1``); both None for a real drone. ``u``: the input flown,
-    ``u_commanded``: as the solver gave it (before clipping). ``plan``: the planned positions
-    (N+1, 3). ``plan_ms``: the whole planning step; ``turn_ms``: token to hand-back (0 in one process).
-    ``age_ms``: how old the drone's measured state was when it came; ``margin_m``: the margin the plan
-    added to the collision radii for the tracking error the drone measured.
-    """
-
-    drone: str
-    tick: int
-    t: float
-    x_meas: np.ndarray
-    x_true: np.ndarray | None
-    x_next: np.ndarray | None
-    u: np.ndarray
-    u_commanded: np.ndarray
-    status: str
-    slack_max: float
-    solve_ms: float
-    plan_ms: float
-    cost: float
-    framing: tuple[FramingSetpoint, ...]
-    rail_version: int
-    rail: tuple[tuple[float, float, float], ...]
-    rail_closed: bool
-    qp_converged: bool = True
-    plan: np.ndarray | None = None
-    turn_ms: float = 0.0
-    neighbour_ticks: dict[str, int] = field(default_factory=dict)
-    mocap_seen: tuple[str, ...] = ()
-    token_at: float = 0.0
-    done_at: float = 0.0
-    age_ms: float = 0.0      # the age of the drone's state the tick planned from (NaN: not planned)
-    margin_m: float = 0.0    # the collision margin the plan added for the drone's tracking error
-    out_of_bounds: bool = False   # the solver proposed a first input outside the vehicle's limits (a fallback flew)
 
 
 @dataclass
@@ -109,26 +74,24 @@ class DroneTrace:
         self.rails.append([(float(p[0]), float(p[1]), float(p[2])) for p in rail])
         self.rails_closed.append(bool(closed))
 
-    def add(self, rec: TurnRecord, *, rail_changed: bool, x_next: Any, plan: np.ndarray | None = None) -> None:
+    def add(self, rec: TraceMsg, *, rail_changed: bool, x_next: Any, plan: np.ndarray | None = None) -> None:
         """One tick: `rec` as flown, `x_next` the true state after it (sample ``tick + 1``).
 
         `rail_changed`: the rail in `rec` replaced the one before; `plan`: the planned positions
-        (default ``rec.plan``, else the previous tick's).
+        (default the previous tick's).
         """
         if rail_changed:
             self.add_rail(rec.rail, rec.rail_closed)
         self.inputs.append(np.asarray(rec.u, dtype=float))
-        self.commanded.append(np.asarray(rec.u_commanded, dtype=float))
+        self.commanded.append(np.asarray(rec.u if rec.u_commanded is None else rec.u_commanded, dtype=float))
         self.qp_converged.append(bool(rec.qp_converged))
         self.out_of_bounds.append(bool(rec.out_of_bounds))
         self.slack_max.append(float(rec.slack_max))
         self.solve_ms.append(float(rec.solve_ms))
         self.status.append(rec.status)
-        self.framing.append(list(rec.framing))
+        self.framing.append(list(wire_framing(rec.framing)))
         self.rail_index.append(len(self.rails) - 1)
-        if plan is None:
-            plan = rec.plan if rec.plan is not None else self.plans[-1]
-        self.plans.append(plan)
+        self.plans.append(plan if plan is not None else self.plans[-1])
         self.cost.append(float(rec.cost))
         self.age_ms.append(float(rec.age_ms))
         self.margin_m.append(float(rec.margin_m))
@@ -162,3 +125,78 @@ class ShotLog:
             if d.name == name:
                 return d
         raise KeyError(name)
+
+
+def framing_rows(setpoints: Iterable[FramingSetpoint]) -> list[tuple[str, float, float, float, float]]:
+    """Setpoints in their wire form (``TraceMsg.framing``): ``[subject, screen_x, screen_y, distance_m, weight]``."""
+    return [(f.subject, float(f.screen[0]), float(f.screen[1]), float(f.distance_m), float(f.weight))
+            for f in setpoints]
+
+
+def _skipped(drone: str, tick: int, trace: DroneTrace, framing: Sequence[FramingSetpoint]) -> TraceMsg:
+    """The record of a tick a drone did not plan in: no input, the setpoints and the rail it had, its state held."""
+    x = [float(v) for v in trace.states[-1]]
+    zero = [0.0] * model.NU
+    return TraceMsg(drone=drone, tick=tick, t=0.0, x_meas=x, x_true=x, x_next=x, u=zero, u_commanded=zero,
+                    status="skipped", slack_max=0.0, solve_ms=math.nan, plan_ms=math.nan, cost=0.0,
+                    framing=framing_rows(framing), rail_version=-1, rail=[tuple(p) for p in trace.rails[-1]],
+                    rail_closed=trace.rail_closed(len(trace.rails) - 1), age_ms=math.nan, margin_m=math.nan)
+
+
+def shot_log(shot: Any, ticks: int, traces: Mapping[tuple[str, int], TraceMsg], *,
+             plans: Mapping[tuple[str, int], np.ndarray] | None = None, round_ms: Sequence[float] = (),
+             missed_deadlines: int = 0, starts: Mapping[str, Any] | None = None, plant: dict | None = None) -> ShotLog:
+    """The report's log of ticks ``0..ticks-1`` of `shot`, from its turn records: the one builder for the sim, the
+    demo and a replay.
+
+    `traces`: (drone, tick) -> its record; `plans`: (drone, tick) -> the planned positions (N+1, 3) (a tick
+    without one shows the previous tick's); `round_ms`: the rounds' wall times (NaN where unknown); `starts`:
+    drone -> its true state at time 0 (default: hovering at the shot's start); `plant`: ``metrics.json``'s
+    ``plant`` (default the ideal twin). A drone with no record of a tick did not plan in it: it holds its
+    state and flies hover there. A record's rail replaces the one before when its ``rail_version`` changes
+    within one agent process (``incarnation``), or when a restarted agent flies a different rail. Its true
+    state after the tick is ``x_next``, else (a real drone) the next record's ``x_true``, else what it
+    measured. Solver failures are the records' ``solve_failed``.
+    """
+    plans = plans or {}
+    starts = starts or {}
+    dt = float(shot.dt)
+    lg = ShotLog(shot.name, dt)
+    if plant is not None:
+        lg.plant = dict(plant)
+    lg.times = [0.0] + [(i + 1) * dt for i in range(ticks)]
+    for s in shot.subjects:
+        lg.subjects[s.name] = [np.array(s.position(0.0))] + [np.array(s.position((i + 1) * dt)) for i in range(ticks)]
+    failures = 0
+    for d in shot.drones:
+        tr = DroneTrace(d.name, d.radius)
+        x0 = starts.get(d.name)
+        tr.start(model.hover_state(d.start, d.yaw, d.gimbal_tilt) if x0 is None else x0, d.rail, d.closed)
+        framing = shot_framing(d)
+        rail_key: tuple[str, int] | None = None
+        plan = np.tile(tr.states[0][:3], (shot.horizon + 1, 1))
+        for i in range(ticks):
+            tm = traces.get((d.name, i))
+            if tm is None:
+                tr.add(_skipped(d.name, i, tr, framing), rail_changed=False, x_next=tr.states[-1], plan=plan)
+                continue
+            key = (tm.incarnation, tm.rail_version)
+            rail = [tuple(map(float, p)) for p in tm.rail]
+            if rail_key is None:
+                changed = tm.rail_version != 0 or rail != tr.rails[-1]
+            else:
+                changed = key != rail_key and (key[0] == rail_key[0] or rail != tr.rails[-1])
+            rail_key = key
+            framing = wire_framing(tm.framing)
+            failures += tm.solve_failed
+            plan = plans.get((d.name, i), plan)
+            x_next = tm.x_next
+            if x_next is None:
+                nxt = traces.get((d.name, i + 1))
+                x_next = nxt.x_true if nxt is not None and nxt.x_true is not None else (tm.x_true or tm.x_meas)
+            tr.add(tm, rail_changed=changed, x_next=x_next, plan=plan)
+        lg.drones.append(tr)
+    lg.round_ms = [float(r) for r in round_ms] + [math.nan] * max(0, ticks - len(round_ms))
+    lg.missed_deadlines = int(missed_deadlines)
+    lg.solver_failures = int(failures)
+    return lg

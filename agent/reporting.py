@@ -12,9 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from agent.records import TurnRecord
 from agent.step import Observation, Setpoints
 from protocol.messages import DroneStateMsg, SolveStatsMsg
+from protocol.runtime import TraceMsg
 from vehicle import camera, model
 
 __all__ = ["state_msg", "stats_msg", "heartbeat"]
@@ -32,14 +32,14 @@ def _clearance(p: np.ndarray, center, radii) -> float:
     return float(np.sqrt(np.sum(((p - np.asarray(center, dtype=float)) / np.asarray(radii, dtype=float)) ** 2)))
 
 
-def stats_msg(shot: Any, rec: TurnRecord, obs: Observation, setpoints: Setpoints,
+def stats_msg(shot: Any, rec: TraceMsg, obs: Observation, setpoints: Setpoints,
               others: Mapping[str, Any]) -> SolveStatsMsg:
     """The turn's statistics: framing error of the subjects measured, clearances to them, the obstacles and the others' plans.
 
     ``others``: the other drones' plans this turn planned against (their position at the turn's
     time is read from them).
     """
-    x = rec.x_meas
+    x = np.asarray(rec.x_meas, dtype=float)
     p = x[model.PX:model.PZ + 1]
     intr = camera.intrinsics_of(shot.camera)
     seen = obs.seen

@@ -65,7 +65,6 @@ from agent.core import DroneBrain, select_neighbours
 from agent.edits import check_command, command_kind, finite
 from agent.failsafe import HELD_BACK_TEXT, FailsafePolicy, Hover, Land
 from agent.inbox import Inbox
-from agent.records import TurnRecord
 from agent.relay import Prepare, TokenRelay, Turn
 from agent.step import DroneLoop, Observation, Setpoints
 from bebop_bridge.plant import MAX_LATENCY_MS
@@ -529,10 +528,11 @@ class Agent:
             loop.predict(tick)
             self.last_tick = tick
             rec = loop.record(obs, t, plan, setpoints, x_next=x_next, plan_ms=plan_ms, cost=cost, turn_ms=turn_ms,
-                              neighbour_ticks=used, token_at=self.token_at, done_at=self.done_at)
+                              neighbour_ticks=used, token_at=self.token_at, done_at=self.done_at,
+                              incarnation=self.incarnation)
             self._publish_turn(rec, obs, setpoints, newest)
 
-    def _publish_turn(self, rec: TurnRecord, obs: Observation, setpoints: Setpoints, newest: dict[str, Any]) -> None:
+    def _publish_turn(self, rec: TraceMsg, obs: Observation, setpoints: Setpoints, newest: dict[str, Any]) -> None:
         """The turn's state, stats and trace (what the monitor and the report read)."""
         state = reporting.state_msg(self.name, rec.tick, rec.t, obs.link_state)
         stats = reporting.stats_msg(self.shot, rec, obs, setpoints, newest)
@@ -540,7 +540,7 @@ class Agent:
         self.pub_state.put(encode(state))
         self.pub_stats.put(encode(stats))
         self.last_publish_s = time.monotonic()
-        self.pub_trace.put(encode_ext(TraceMsg.from_record(rec, self.incarnation)))
+        self.pub_trace.put(encode_ext(rec))
 
     # ------------------------------------------------------------------ loops
     async def _tick_loop(self, tick_q: asyncio.Queue) -> None:

@@ -22,7 +22,7 @@ import numpy as np
 
 from agent.core import select_neighbours
 from agent.mpcc.planner import Plan
-from agent.records import DroneTrace, ShotLog
+from agent.records import ShotLog, shot_log
 from agent.step import DroneLoop
 from bebop_bridge.fake import FakeLink
 from bebop_bridge.plant import Mismatch
@@ -77,21 +77,11 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
     measure = MotionCapture(shot.subjects, noise_std=noise_std, latency_s=latency_s, seed=seed + 104729)
     for name in order:   # each hovering at its start before action, as on a set (the drones do not meet)
         loops[name].pre_roll(mismatch.pre_roll_s)
-    log_ = ShotLog(shot.name, dt)
-    log_.plant = mismatch.metrics()
-    traces: dict[str, DroneTrace] = {}
-    for d in shot.drones:
-        tr = DroneTrace(d.name, d.radius)
-        tr.start(loops[d.name].link.true_state(), d.rail, d.closed)
-        traces[d.name] = tr
-        log_.drones.append(tr)
-    for s in shot.subjects:
-        log_.subjects[s.name] = [np.array(s.position(0.0))]
-    log_.times.append(0.0)
+    starts = {name: loops[name].link.true_state() for name in order}
+    records, plans, rounds, missed = {}, {}, [], 0
     events = sorted(shot.events, key=lambda e: e.at)
     next_event = 0
     newest: dict[str, Plan] = {}
-    rail_version = {name: 0 for name in order}
     try:
         for i in range(shot.ticks):
             t = i * dt
@@ -115,24 +105,20 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
                 newest[name] = plan
                 turns[name] = (obs, plan, plan_ms, lp.setpoints(), lp.cost(obs, plan))
             round_ms = (time.perf_counter() - t_round) * 1e3
-            log_.round_ms.append(round_ms)
-            if round_ms > dt * 1e3:
-                log_.missed_deadlines += 1
+            rounds.append(round_ms)
+            missed += round_ms > dt * 1e3
             for name in order:
                 lp = loops[name]
                 obs, plan, plan_ms, setp, cost = turns[name]
                 x_next = lp.advance(i)
                 lp.predict(i)
-                rec = lp.record(obs, t, plan, setp, x_next=x_next, plan_ms=plan_ms, cost=cost)
-                traces[name].add(rec, rail_changed=rec.rail_version != rail_version[name], x_next=x_next)
-                rail_version[name] = rec.rail_version
-            log_.times.append((i + 1) * dt)
-            for s in shot.subjects:
-                log_.subjects[s.name].append(np.array(s.position((i + 1) * dt)))
+                records[(name, i)] = lp.record(obs, t, plan, setp, x_next=x_next, plan_ms=plan_ms, cost=cost)
+                plans[(name, i)] = plan.positions.copy()
             if progress is not None:
                 progress(i + 1, shot.ticks)
     finally:
         for lp in loops.values():
             lp.link.close()
-    log_.solver_failures = sum(lp.planner.failures for lp in loops.values())
+    log_ = shot_log(shot, len(rounds), records, plans=plans, round_ms=rounds, missed_deadlines=missed,
+                    starts=starts, plant=mismatch.metrics())
     return log_

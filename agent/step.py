@@ -12,7 +12,8 @@ link it was given. Both call the same methods in the same order, so ``skyrail si
 4. :meth:`DroneLoop.fly`: the first input to the link;
 5. :meth:`DroneLoop.advance`: a lockstep link simulated to the end of the tick (a real one flies on);
 6. :meth:`DroneLoop.predict`: the tick done (the filters keep their measurements' times);
-7. :meth:`DroneLoop.record`: the tick as a :class:`~agent.records.TurnRecord` for the report.
+7. :meth:`DroneLoop.record`: the tick as its :class:`~protocol.runtime.TraceMsg` (the one record of a turn) for
+   the report.
 
 Operator edits go through :meth:`DroneLoop.apply` (checked, then applied, between two steps).
 """
@@ -29,7 +30,8 @@ import numpy as np
 from agent.core import DroneBrain
 from agent.edits import apply_command, check_command, command_kind
 from agent.mpcc.planner import Neighbour, Plan, Prepared
-from agent.records import FramingSetpoint, TurnRecord
+from agent.records import FramingSetpoint, framing_rows
+from protocol.runtime import TraceMsg
 
 __all__ = ["DroneLoop", "Observation", "Setpoints"]
 
@@ -62,6 +64,10 @@ class Setpoints:
     rail: tuple[tuple[float, float, float], ...]
     rail_closed: bool
     failures: int
+
+
+def _floats(x: Any) -> list[float]:
+    return [float(v) for v in np.asarray(x, dtype=float).ravel()]
 
 
 class DroneLoop:
@@ -177,18 +183,19 @@ class DroneLoop:
 
     def record(self, obs: Observation, t: float, plan: Plan, setpoints: Setpoints, *, x_next: Any, plan_ms: float,
                cost: float, turn_ms: float = 0.0, neighbour_ticks: Mapping[str, int] | None = None,
-               token_at: float = 0.0, done_at: float = 0.0) -> TurnRecord:
-        u = np.asarray(plan.u0, dtype=float)
-        return TurnRecord(
-            drone=self.name, tick=obs.tick, t=float(t), x_meas=obs.x, x_true=obs.x_true,
-            x_next=None if x_next is None else np.asarray(x_next, dtype=float),
-            u=u.copy(), u_commanded=u.copy() if plan.u0_commanded is None else np.asarray(plan.u0_commanded, dtype=float),
+               token_at: float = 0.0, done_at: float = 0.0, incarnation: str = "") -> TraceMsg:
+        u = _floats(plan.u0)
+        return TraceMsg(
+            drone=self.name, tick=int(obs.tick), t=float(t), incarnation=incarnation, x_meas=_floats(obs.x),
+            x_true=None if obs.x_true is None else _floats(obs.x_true), x_next=None if x_next is None else _floats(x_next),
+            u=u, u_commanded=u if plan.u0_commanded is None else _floats(plan.u0_commanded),
             status=plan.status, slack_max=float(plan.slack_max), solve_ms=float(plan.solve_ms), plan_ms=float(plan_ms),
-            cost=float(cost), framing=setpoints.framing, rail_version=setpoints.rail_version, rail=setpoints.rail,
-            rail_closed=setpoints.rail_closed, qp_converged=bool(plan.qp_converged), plan=plan.positions.copy(),
-            turn_ms=float(turn_ms), neighbour_ticks=dict(neighbour_ticks or {}), mocap_seen=tuple(sorted(obs.seen)),
+            cost=float(cost), framing=framing_rows(setpoints.framing), rail_version=int(setpoints.rail_version),
+            rail=[(float(p[0]), float(p[1]), float(p[2])) for p in setpoints.rail],
+            rail_closed=bool(setpoints.rail_closed), qp_converged=bool(plan.qp_converged),
+            turn_ms=float(turn_ms), neighbour_ticks=dict(neighbour_ticks or {}), mocap_seen=sorted(obs.seen),
             token_at=float(token_at), done_at=float(done_at), age_ms=1e3 * float(obs.link_state.age_s),
-            margin_m=float(plan.margin_m), out_of_bounds=bool(plan.out_of_bounds))
+            margin_m=float(plan.margin_m), out_of_bounds=bool(plan.out_of_bounds), failed=bool(plan.failed))
 
     def step(self, tick: int, t: float, seen: Mapping[str, Any], neighbours: Mapping[str, Neighbour],
              ages: Mapping[str, float] | None = None) -> tuple[Observation, Plan, float]:

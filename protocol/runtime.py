@@ -77,7 +77,9 @@ class RoundMsg(_Ext, tag="round", kw_only=True):
 
 
 class TraceMsg(_Ext, tag="trace", kw_only=True):
-    """What the report needs of one drone's tick, on ``trace/<drone>`` (published after the turn).
+    """One drone's turn, as the report needs it: the one record of a turn, made by the drone's step
+    (``agent.step.DroneLoop.record``), published on ``trace/<drone>`` after the turn, recorded in MCAP,
+    and read by the one log builder (``agent.records.shot_log``) in the sim, the demo and a replay.
 
     ``x_true``: the true state when the drone was measured (sample ``tick``), ``x_next``: after its
     simulated twin advanced to the end of the tick (sample ``tick + 1``); both None for a real
@@ -88,13 +90,15 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
     ``token_at``, ``done_at``: ``time.monotonic()`` when the token reached the process and when it
     was handed on (comparable between processes on one machine only: latency figures);
     ``neighbour_ticks``: the tick of each other drone's plan this turn planned against;
-    ``mocap_seen``: the subjects measured at this tick's time; ``cost``: the stage cost of the true state and the input (closed-loop cost).
+    ``mocap_seen``: the subjects measured at this tick's time; ``cost``: the stage cost of the true state and the input
+    (closed-loop cost); ``failed``: the solve failed (a fallback flew, or a landing went straight down: the
+    planner's failures); ``incarnation``: the agent process that flew it ("" in one process).
     """
 
     drone: str
     tick: int
     t: float
-    incarnation: str
+    incarnation: str = ""
     x_true: list[float] | None = None
     x_next: list[float] | None = None
     x_meas: list[float]
@@ -118,26 +122,13 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
     age_ms: float = 0.0      # how old the drone's measured state was when the turn planned from it
     margin_m: float = 0.0    # the collision margin the plan added for the drone's tracking error
     out_of_bounds: bool = False   # the solver proposed a first input beyond the vehicle's limits (a fallback flew)
+    failed: bool = False          # the solve failed (older recordings: read from the status, see ``solve_failed``)
 
-    @classmethod
-    def from_record(cls, rec: Any, incarnation: str) -> TraceMsg:
-        """The message of a drone's turn record (``agent.records.TurnRecord``: read by attribute, no agent import)."""
-
-        def vec(x) -> list[float] | None:
-            return None if x is None else [float(v) for v in x]
-
-        return cls(
-            drone=rec.drone, tick=int(rec.tick), t=float(rec.t), incarnation=incarnation,
-            x_true=vec(rec.x_true), x_next=vec(rec.x_next), x_meas=vec(rec.x_meas), u=vec(rec.u),
-            status=rec.status, slack_max=float(rec.slack_max), solve_ms=float(rec.solve_ms), plan_ms=float(rec.plan_ms),
-            turn_ms=float(rec.turn_ms), token_at=float(rec.token_at), done_at=float(rec.done_at), cost=float(rec.cost),
-            framing=[(f.subject, float(f.screen[0]), float(f.screen[1]), float(f.distance_m), float(f.weight))
-                     for f in rec.framing],
-            rail_version=int(rec.rail_version), rail=[tuple(map(float, p)) for p in rec.rail],
-            neighbour_ticks=dict(rec.neighbour_ticks), mocap_seen=list(rec.mocap_seen),
-            u_commanded=vec(rec.u_commanded), qp_converged=bool(rec.qp_converged), rail_closed=bool(rec.rail_closed),
-            age_ms=float(rec.age_ms), margin_m=float(rec.margin_m),
-            out_of_bounds=bool(getattr(rec, "out_of_bounds", False)))
+    @property
+    def solve_failed(self) -> bool:
+        """The planner failed this turn (a fallback, or a landing it could not plan; a recording from before
+        ``failed`` existed: a fallback)."""
+        return bool(self.failed) or self.status.startswith("fallback")
 
 
 class CommandEventMsg(_Ext, tag="command", kw_only=True):

@@ -355,7 +355,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from bebop_bridge import emulator, pilot
     from coordinator import router
-    from studio import certs, director, identify, record, replay, view
+    from studio import certs, director, identify, record, replay, report, view
 
     # the commands whose module gives its own flags (add_arguments) and runs them (run)
     for name, mod, text in (
@@ -366,6 +366,7 @@ def build_parser() -> argparse.ArgumentParser:
             ("identify", identify, "fly excitation manoeuvres on a plant and fit the planner model's [vehicle] parameters"),
             ("record", record, "record every skyrail message on Zenoh to an MCAP file"),
             ("replay", replay, "publish an MCAP recording back on Zenoh with its timing"),
+            ("report", report, "the report of a recorded run (an MCAP of skyrail record or a demo), as sim writes it"),
             ("view", view, "a live Foxglove WebSocket view of the scene, fed from Zenoh"),
             ("director", director, "the director's web studio: watch and steer a shot, author and fly one")):
         sp = sub.add_parser(name, help=text)

@@ -296,78 +296,12 @@ class Collector:
         return out
 
     def build_log(self, ticks: int):
-        """The ShotLog of ticks ``0..ticks-1`` (a drone that did not plan in a tick holds its state, flies hover there)."""
-        from agent.records import DroneTrace, ShotLog, shot_framing
-        from vehicle import model
+        """The ShotLog of ticks ``0..ticks-1`` (:func:`agent.records.shot_log`, the builder the sim uses too)."""
+        from agent.records import shot_log
 
-        shot, dt = self.shot, float(self.shot.dt)
-        lg = ShotLog(shot.name, dt)
-        lg.times = [0.0] + [(i + 1) * dt for i in range(ticks)]
-        for s in shot.subjects:
-            lg.subjects[s.name] = [np.array(s.position(0.0))] + [np.array(s.position((i + 1) * dt)) for i in range(ticks)]
-        failures = 0
-        for d in shot.drones:
-            tr = DroneTrace(d.name, d.radius)
-            tr.start(model.hover_state(d.start, d.yaw, d.gimbal_tilt), d.rail, d.closed)
-            framing = shot_framing(d)
-            rail_key: tuple[str, int] | None = None
-            plan = np.tile(tr.states[0][:3], (shot.horizon + 1, 1))
-            for i in range(ticks):
-                tm = self.traces.get((d.name, i))
-                if tm is None:   # the drone did not plan in this tick: it holds its state, flies hover
-                    tr.add(_skipped(d.name, i, tr, framing), rail_changed=False, x_next=tr.states[-1], plan=plan)
-                    continue
-                rec = _record_of(tm)
-                key = (tm.incarnation, tm.rail_version)
-                if rail_key is None:
-                    changed = tm.rail_version != 0 or list(rec.rail) != tr.rails[-1]
-                else:
-                    changed = key != rail_key and (key[0] == rail_key[0] or list(rec.rail) != tr.rails[-1])
-                rail_key = key
-                framing = rec.framing
-                failures += tm.status.startswith("fallback")
-                plan = self.plans.get((d.name, i), plan)
-                nxt = self.traces.get((d.name, i + 1))
-                x_next = tm.x_next
-                if x_next is None:
-                    x_next = nxt.x_true if nxt is not None and nxt.x_true is not None else (tm.x_true or tm.x_meas)
-                tr.add(rec, rail_changed=changed, x_next=x_next, plan=plan)
-            lg.drones.append(tr)
-        lg.round_ms = [float(self.rounds[i].round_ms) if i in self.rounds else math.nan for i in range(ticks)]
-        lg.missed_deadlines = max((r.missed_deadlines for r in self.rounds.values()), default=0)
-        lg.solver_failures = int(failures)
-        return lg
-
-
-def _record_of(tm):
-    """A drone's turn record from its trace message."""
-    from agent.records import TurnRecord, wire_framing
-
-    def arr(v):
-        return None if v is None else np.asarray(v, dtype=float)
-
-    return TurnRecord(
-        drone=tm.drone, tick=tm.tick, t=tm.t, x_meas=arr(tm.x_meas), x_true=arr(tm.x_true), x_next=arr(tm.x_next),
-        u=arr(tm.u), u_commanded=arr(tm.u if tm.u_commanded is None else tm.u_commanded), status=tm.status,
-        slack_max=tm.slack_max, solve_ms=tm.solve_ms, plan_ms=tm.plan_ms, cost=tm.cost,
-        framing=wire_framing(tm.framing),
-        rail_version=tm.rail_version, rail=tuple(tuple(map(float, p)) for p in tm.rail), rail_closed=tm.rail_closed,
-        qp_converged=tm.qp_converged, turn_ms=tm.turn_ms, neighbour_ticks=dict(tm.neighbour_ticks),
-        mocap_seen=tuple(tm.mocap_seen), token_at=tm.token_at, done_at=tm.done_at, age_ms=tm.age_ms, margin_m=tm.margin_m,
-        out_of_bounds=tm.out_of_bounds)
-
-
-def _skipped(drone: str, tick: int, trace, framing):
-    """The record of a tick a drone did not plan in: no input, the setpoints and the rail it had."""
-    from agent.records import TurnRecord
-    from vehicle import model
-
-    zero = np.zeros(model.NU)
-    x = np.asarray(trace.states[-1], dtype=float)
-    return TurnRecord(drone=drone, tick=tick, t=0.0, x_meas=x, x_true=x, x_next=x, u=zero, u_commanded=zero,
-                      status="skipped", slack_max=0.0, solve_ms=math.nan, plan_ms=math.nan, cost=0.0,
-                      framing=tuple(framing), rail_version=-1, rail=tuple(map(tuple, trace.rails[-1])),
-                      rail_closed=trace.rail_closed(len(trace.rails) - 1), age_ms=math.nan, margin_m=math.nan)
+        return shot_log(self.shot, ticks, self.traces, plans=self.plans,
+                        round_ms=[float(self.rounds[i].round_ms) if i in self.rounds else math.nan for i in range(ticks)],
+                        missed_deadlines=max((r.missed_deadlines for r in self.rounds.values()), default=0))
 
 
 # --------------------------------------------------------------------------- the run

@@ -1,10 +1,12 @@
-"""Run a shot and write its report: ``metrics.json`` (the contract) and the pictures."""
+"""Run a shot and write its report: ``metrics.json`` (the contract) and the pictures; or write the report of a
+recorded run (``skyrail report FILE.mcap --shot SHOT``)."""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
+from agent.records import ShotLog
 from agent.simulate import run_shot
 from protocol.progress import ProgressBar, compile_notice
 from studio.metrics import compute_metrics, write_metrics
@@ -77,3 +79,77 @@ def run_and_report(shot, out: Path, *, mode: str, stream=None, mismatch=None, se
     bar = ProgressBar(f"{mode} {shot.name!r}", shot.ticks)
     log = run_shot(shot, progress=bar, on_compile=compile_notice(), mismatch=mismatch, seed=seed)
     return write_report(shot, log, out, stream=stream, mcap_from_log=True)
+
+
+# --------------------------------------------------------------------------- a recording's report
+RECORDED_PLANT = {"name": "recorded", "noise": None, "latency_ms": None}
+"""``metrics.json``'s ``plant`` for a report made from a recording (it does not say what flew the drones)."""
+
+
+def log_of_recording(shot, path) -> ShotLog:
+    """The report's log of a recording (``skyrail record``, a demo's ``shot.mcap``) of `shot`: every drone's turn
+    records (``trace/<drone>``), plans and the coordinator's rounds read back and built by the same builder as the
+    sim's and the demo's (:func:`agent.records.shot_log`). Raises ValueError if it holds no turn of the shot."""
+    import math
+
+    from agent.records import shot_log
+    from protocol.keys import ShotKeys
+    from protocol.messages import PlanMsg, decode
+    from protocol.runtime import ExtKeys, RoundMsg, TraceMsg, decode_ext
+    from studio.replay import read_skyrail
+
+    keys = ShotKeys.for_shot(shot)
+    ext = ExtKeys(keys)
+    names = [d.name for d in shot.drones]
+    trace_keys = {ext.trace(n): n for n in names}
+    plan_keys = {keys.plan(n): n for n in names}
+    traces, plans, rounds = {}, {}, {}
+    for _t, kind, key, data in read_skyrail(path):
+        if kind != "put":
+            continue
+        if key in trace_keys:
+            msg = decode_ext(data, TraceMsg, key=key)
+            if msg is not None and msg.drone == trace_keys[key]:
+                traces[(msg.drone, int(msg.tick))] = msg
+        elif key in plan_keys:
+            msg = decode(data, PlanMsg, key=key)
+            if msg is not None and msg.drone == plan_keys[key]:
+                plans[(msg.drone, int(msg.tick))] = msg.states_array()[:, 0:3].copy()
+        elif key == ext.round:
+            msg = decode_ext(data, RoundMsg, key=key)
+            if msg is not None:
+                rounds[int(msg.tick)] = msg
+    if not traces:
+        raise ValueError(f"{path}: no turn of shot {shot.name!r} recorded (is it a recording of this shot?)")
+    ticks = 1 + max([*rounds, *(t for _n, t in traces)])
+    log = shot_log(shot, ticks, traces, plans=plans,
+                   round_ms=[float(rounds[i].round_ms) if i in rounds else math.nan for i in range(ticks)],
+                   missed_deadlines=max((r.missed_deadlines for r in rounds.values()), default=0),
+                   plant=RECORDED_PLANT)
+    return log
+
+
+def add_arguments(parser) -> None:
+    """``skyrail report FILE.mcap --shot SHOT [--out DIR]``."""
+    parser.add_argument("file", metavar="FILE.mcap", help="a recording (skyrail record, or a demo's shot.mcap)")
+    parser.add_argument("--shot", required=True, help="the shot it recorded: shot file or shipped shot name")
+    parser.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
+
+
+def run(args) -> int:
+    """The report of a recorded run, as ``sim`` and ``demo`` write theirs (``shot.mcap`` is not rewritten)."""
+    from protocol.shell import EXIT_BAD_INPUT
+    from protocol.shot import resolve_shot
+
+    shot = resolve_shot(args.shot)
+    path = Path(args.file)
+    if not path.is_file():
+        print(f"skyrail report: no such recording: {path}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    try:
+        log = log_of_recording(shot, path)
+    except (ValueError, OSError) as exc:
+        print(f"skyrail report: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    write_report(shot, log, Path(args.out))
+    return 0

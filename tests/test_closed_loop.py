@@ -230,8 +230,7 @@ def test_what_the_solver_proposed_beyond_the_limits_is_reported_though_no_flown_
     import msgspec
 
     from agent.mpcc.planner import Planner
-    from protocol.runtime import TraceMsg
-    from studio.launcher import _record_of
+    from protocol.runtime import TraceMsg, decode_ext, encode_ext
     from vehicle import model
 
     shot = msgspec.structs.replace(shipped("fig4-crossing"), duration=1.0)
@@ -252,9 +251,11 @@ def test_what_the_solver_proposed_beyond_the_limits_is_reported_though_no_flown_
     assert safety["solver_out_of_bounds"] == refused >= 2 * (shot.ticks // 3) - 2
     assert safety["input_bound_violations"] == 0          # what flew stayed inside the limits
     assert all(s.startswith("fallback") for d in log.drones for s, o in zip(d.status, d.out_of_bounds) if o)
-    from agent.records import TurnRecord
-
-    rec = TurnRecord("cam1", 3, 0.15, np.zeros(model.NX), None, None, np.zeros(model.NU), np.zeros(model.NU),
-                     "fallback-shift", 0.0, 1.0, 1.0, 0.0, (), 0, ((0.0, 0.0, 1.0), (1.0, 0.0, 1.0)), False,
-                     out_of_bounds=True)
-    assert _record_of(TraceMsg.from_record(rec, "x")).out_of_bounds is True
+    # the record crosses the wire as it is: what the demo's report reads of it
+    for d in log.drones[:1]:
+        k = d.out_of_bounds.index(True)
+        rec = TraceMsg(drone=d.name, tick=k, t=k * shot.dt, x_meas=[0.0] * model.NX, u=[0.0] * model.NU,
+                       status=d.status[k], slack_max=0.0, solve_ms=1.0, plan_ms=1.0, cost=0.0, framing=[],
+                       rail_version=0, rail=d.rails[0], out_of_bounds=True, failed=True)
+        back = decode_ext(encode_ext(rec), TraceMsg)
+        assert back == rec and back.out_of_bounds and back.solve_failed

@@ -63,6 +63,18 @@ def test_demo_gives_the_same_metrics_as_sim(tmp_path):
     assert "applied rail command" in (out / "logs" / "agent-cam1.log").read_text()
     # the live cut, as the scene published it over Zenoh and the recording kept it, is the report's cut
     assert recorded_cut(out / "shot.mcap", shot) == [(e["t"], e["camera"], e["reason"]) for e in demo["cut"]]
+    # the report of the recording (skyrail report: the same log builder from the recorded turns) is the demo's
+    again = tmp_path / "again"
+    r = skyrail("report", str(out / "shot.mcap"), "--shot", str(path), "--out", str(again))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert f"report: {again / 'metrics.json'}" in r.stdout
+    recorded = json.loads((again / "metrics.json").read_text())
+    assert recorded.pop("plant") == {"name": "recorded", "noise": None, "latency_ms": None}
+    assert recorded.pop("timing")["missed_deadlines"] == 0
+    demo.pop("plant")
+    assert_same(demo, recorded)
+    r = skyrail("report", str(out / "shot.mcap"), "--shot", "fig7-four-drones", "--out", str(tmp_path / "x"))
+    assert r.returncode == 2 and "no turn of shot" in r.stderr   # another shot's recording
 
 
 def recorded_cut(path, shot):

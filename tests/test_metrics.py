@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import msgspec
 import numpy as np
 import pytest
 
@@ -357,3 +358,58 @@ def test_closed_rail_progress_counts_laps():
     assert m["rails"]["cam1"]["closed"] is True
     assert m["rails"]["cam1"]["progress"] == pytest.approx(1.5, abs=0.02)
     assert m["rails"]["cam1"]["contour_max_m"] == pytest.approx(0.0, abs=1e-3)
+
+
+# --------------------------------------------------------------------------- the one log builder
+def _rec(drone, tick, x, *, rail=((0.0, 0.0, 1.0), (4.0, 0.0, 1.0)), version=0, incarnation="a", x_next=None,
+         status="ok", failed=False, x_true=True):
+    from protocol.runtime import TraceMsg
+
+    xs = [float(v) for v in x]
+    return TraceMsg(drone=drone, tick=tick, t=tick * 0.05, incarnation=incarnation, x_meas=xs,
+                    x_true=xs if x_true else None, x_next=None if x_next is None else [float(v) for v in x_next],
+                    u=[0.1] * NU, status=status, slack_max=0.0, solve_ms=1.0, plan_ms=1.0, cost=0.0,
+                    framing=[("a1", 0.0, 0.0, 4.0, 1.0)], rail_version=version, rail=[tuple(p) for p in rail],
+                    failed=failed)
+
+
+def test_the_one_log_builder_holds_skipped_ticks_follows_rails_and_counts_failures():
+    """``agent.records.shot_log``, as the sim, the demo and a replay build the report's log: a tick a drone did not
+    plan in holds its state and flies nothing; a rail replaced within one agent process (a new rail_version) or by
+    a restarted agent flying another rail is a new rail, a restarted agent on the same rail is not; a real
+    drone's state after a tick is the next record's measured true state; failures are the records' own."""
+    from agent.records import shot_log
+
+    shot = make_shot(1)
+    d = shot.drones[0]
+    x = [hover_state((float(i), 0.0, 1.0)) for i in range(8)]
+    other = ((0.0, 1.0, 1.0), (4.0, 1.0, 1.0))
+    traces = {("cam1", 0): _rec("cam1", 0, x[0], x_next=x[1]),
+              # tick 1 not planned: held
+              ("cam1", 2): _rec("cam1", 2, x[2], x_next=x[3], status="fallback-shift"),
+              ("cam1", 3): _rec("cam1", 3, x[3], x_next=x[4], version=1, rail=other),     # replaced in-process
+              ("cam1", 4): _rec("cam1", 4, x[4], x_next=x[5], version=0, rail=other, incarnation="b"),  # restarted
+              ("cam1", 5): _rec("cam1", 5, x[5], version=0, incarnation="b", x_true=False),  # a real drone
+              ("cam1", 6): _rec("cam1", 6, x[6], x_next=x[7], version=0, incarnation="b", status="landing",
+                                failed=True, x_true=False)}
+    plan = np.ones((shot.horizon + 1, 3))
+    lg = shot_log(shot, 7, traces, plans={("cam1", 3): plan}, round_ms=[5.0] * 6, missed_deadlines=2)
+    tr = lg.drone("cam1")
+    assert len(tr.states) == 8 and lg.times[-1] == pytest.approx(7 * shot.dt) and lg.ticks == 7
+    np.testing.assert_array_equal(tr.states[0], hover_state(d.start, d.yaw, d.gimbal_tilt))
+    np.testing.assert_array_equal(tr.states[1], x[1])
+    np.testing.assert_array_equal(tr.states[2], x[1])            # skipped: held
+    assert tr.status[1] == "skipped" and not tr.inputs[1].any() and math.isnan(tr.solve_ms[1])
+    assert tr.rail_index == [0, 0, 0, 1, 1, 1, 1] and tr.rails[1] == list(other)
+    np.testing.assert_array_equal(tr.states[6], x[5])            # no x_next, no true state next: what it measured
+    traces[("cam1", 6)] = msgspec.structs.replace(traces[("cam1", 6)], x_true=[float(v) for v in x[6]])
+    lg = shot_log(shot, 7, traces)
+    np.testing.assert_array_equal(lg.drone("cam1").states[6], x[6])   # the next record's true state
+    assert lg.solver_failures == 2 and lg.missed_deadlines == 0 and all(math.isnan(r) for r in lg.round_ms)
+    assert tr.framing[0][0] == FramingSetpoint("a1", (0.0, 0.0), 4.0, 1.0)
+    np.testing.assert_array_equal(tr.plans[3], plan)
+    np.testing.assert_array_equal(tr.plans[4], plan)             # no plan of tick 4: the previous tick's shown
+    # a restarted agent flying another rail than the one in force is a new rail though its version is 0 again
+    traces[("cam1", 4)] = _rec("cam1", 4, x[4], x_next=x[5], version=0, rail=((9.0, 9.0, 1.0), (9.0, 5.0, 1.0)),
+                               incarnation="b")
+    assert shot_log(shot, 5, traces).drone("cam1").rail_index == [0, 0, 0, 1, 2]

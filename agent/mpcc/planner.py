@@ -72,6 +72,8 @@ class Plan:
     slack_near: float = 0.0                  # the largest collision slack of the first NEAR_STAGES stages, against
                                              # the shot's keep-out radii (without the measured margins)
     margin_m: float = 0.0                    # what the drone adds to its radius for its measured tracking error
+    failed: bool = False                     # the solve failed (a fallback, or a landing that goes straight down):
+                                             # counted in the planner's ``failures``
 
     @property
     def positions(self) -> np.ndarray:
@@ -737,6 +739,7 @@ class Planner:
             self.failures += 1   # a landing that cannot be planned goes straight down
             plan = self._landing_plan(t, x_m)
             plan.qp_converged = bool(res.qp_converged)   # the record says the QP failed, as a fallback's does
+            plan.failed = True
             return plan
         if not (res.ok and res.qp_converged and in_bounds and np.all(np.isfinite(res.w))):
             why = res.status if res.ok else f"{res.status}"
@@ -852,7 +855,7 @@ class Planner:
         inputs = np.clip(np.nan_to_num(inputs), self.lbu, self.ubu)
         plan = Plan(self.name, t, states, inputs, theta, self.drone.radius, status,
                     prev.slack_max if prev is not None else 0.0, solve_s * 1e3, u0_commanded=commanded,
-                    slack_near=prev.slack_near if prev is not None else 0.0, margin_m=self.margin_m)
+                    slack_near=prev.slack_near if prev is not None else 0.0, margin_m=self.margin_m, failed=True)
         self.u_applied = plan.inputs[0].copy()
         return plan
 
