@@ -122,7 +122,7 @@ class Inbox:
 
     def _mocap_at(self, name: str, t: float) -> MocapMsg | None:
         for m in reversed(self._mocap.get(name, ())):
-            if abs(m.t - t) < 1e-6:
+            if abs(m.tick_t - t) < 1e-6:
                 return m
         return None
 

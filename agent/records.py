@@ -139,7 +139,7 @@ def _skipped(drone: str, tick: int, trace: DroneTrace, framing: Sequence[Framing
     zero = [0.0] * model.NU
     return TraceMsg(drone=drone, tick=tick, t=0.0, x_meas=x, x_true=x, x_next=x, u=zero, u_commanded=zero,
                     status="skipped", slack_max=0.0, solve_ms=math.nan, plan_ms=math.nan, cost=0.0,
-                    framing=framing_rows(framing), rail_version=-1, rail=[tuple(p) for p in trace.rails[-1]],
+                    framing=framing_rows(framing), rail_version=-1, rail=[(p[0], p[1], p[2]) for p in trace.rails[-1]],
                     rail_closed=trace.rail_closed(len(trace.rails) - 1), age_ms=math.nan, margin_m=math.nan)
 
 

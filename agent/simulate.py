@@ -4,8 +4,9 @@ This is ``skyrail sim`` and the reference that the distributed run must reproduc
 agents' own closed-loop step, run one after the other over lockstep ``fake://`` links (the
 twins the agents fly in ``skyrail demo``). Each tick: due ``[[events]]`` are applied as the
 operator commands the scene service would send; the scripted actors are "measured" by motion
-capture; every drone takes its turn in the shot's order against the others' newest plans
-(consensus, priority or none); then every link is simulated to the end of the tick.
+capture (both by :class:`agent.world.World`, which the scene service runs too); every drone
+takes its turn in the shot's order against the others' newest plans (consensus, priority or
+none); then every link is simulated to the end of the tick.
 
 ``mismatch`` (:class:`bebop_bridge.plant.Mismatch`) flies the drones on another physics than the
 planner's, and its noise and latency spoil what the agents measure, their own state (through
@@ -24,38 +25,15 @@ from agent.core import select_neighbours
 from agent.mpcc.planner import Plan
 from agent.records import ShotLog, shot_log
 from agent.step import DroneLoop
+from agent.world import World
 from bebop_bridge.fake import FakeLink
 from bebop_bridge.plant import Mismatch
 from protocol.messages import event_commands
 from vehicle import model
 
-__all__ = ["MotionCapture", "run_shot"]
+__all__ = ["run_shot"]
 
 log = logging.getLogger(__name__)
-
-
-class MotionCapture:
-    """The actors as the agents measure them: each scripted position ``latency_s`` late, with Gaussian noise."""
-
-    def __init__(self, subjects, *, noise_std: float = 0.0, latency_s: float = 0.0, seed: int = 0) -> None:
-        self.subjects = list(subjects)
-        self.noise_std = float(noise_std)
-        self.latency_s = float(latency_s)
-        self._rng = np.random.default_rng(seed)
-
-    def ages(self) -> dict:
-        """How old each measurement is when it arrives (s): the motion capture's time stamps."""
-        return {s.name: self.latency_s for s in self.subjects}
-
-    def __call__(self, t: float) -> dict:
-        seen = max(0.0, t - self.latency_s)
-        out = {}
-        for s in self.subjects:
-            p = np.asarray(s.position(seen), dtype=float)
-            if self.noise_std > 0:
-                p = p + self._rng.normal(0.0, self.noise_std, 3)
-            out[s.name] = p
-        return out
 
 
 def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], None] | None = None,
@@ -74,26 +52,23 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
         link.connect()
         loops[d.name] = DroneLoop(shot, d.name, link, solver_kind=solver_kind, on_compile=on_compile,
                                   assume_latency_s=mismatch.assume_latency_s)
-    measure = MotionCapture(shot.subjects, noise_std=noise_std, latency_s=latency_s, seed=seed + 104729)
+    world = World(shot, noise_std=noise_std, latency_s=latency_s, seed=seed)   # what the scene service runs
     for name in order:   # each hovering at its start before action, as on a set (the drones do not meet)
         loops[name].pre_roll(mismatch.pre_roll_s)
     starts = {name: loops[name].link.true_state() for name in order}
     records, plans, rounds, missed = {}, {}, [], 0
-    events = sorted(shot.events, key=lambda e: e.at)
-    next_event = 0
     newest: dict[str, Plan] = {}
     try:
         for i in range(shot.ticks):
             t = i * dt
-            while next_event < len(events) and events[next_event].at <= t + 1e-9:
-                ev = events[next_event]
-                for verb, cmd in event_commands(ev, f"event-{next_event}"):
+            for index, ev in world.due(t):
+                for verb, cmd in event_commands(ev, f"event-{index}"):
                     reason = loops[ev.drone].apply(cmd, verb)
                     if reason is not None:
                         log.warning("event at %.2f s: %s refused the %s command: %s", ev.at, ev.drone, verb, reason)
-                next_event += 1
-            mocap = measure(t)
-            ages = {name: min(age, t) for name, age in measure.ages().items()}
+            seen = world.measure(t)
+            mocap = {m.name: np.asarray(m.position) for m in seen}
+            ages = {m.name: m.age(t) for m in seen}
             t_round = time.perf_counter()
             turns = {}
             for name in order:

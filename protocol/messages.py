@@ -215,13 +215,21 @@ class SolveStatsMsg(_Message, tag="stats", kw_only=True):
 class MocapMsg(_Message, tag="mocap", kw_only=True):
     """A motion-capture measurement of a subject or rigid body, on ``.../mocap/<name>``.
 
-    ``t`` is the shot clock (s); ``position`` in m; ``velocity`` in m/s when the source knows it.
+    ``t`` is the shot clock (s) when it was measured (its time stamp); ``position`` in m; ``velocity``
+    in m/s when the source knows it; ``at``: the tick (its shot time) the scene published it for,
+    when that is later than ``t`` (a simulated capture's latency; None: ``t``).
     """
 
     name: str
     t: float
     position: Vec3
     velocity: Vec3 | None = None
+    at: float | None = None
+
+    @property
+    def tick_t(self) -> float:
+        """The shot time of the tick this measurement belongs to."""
+        return self.t if self.at is None else self.at
 
 
 # --------------------------------------------------------------------------- coordinator

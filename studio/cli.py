@@ -189,16 +189,17 @@ def cmd_demo(args) -> int:
     query = mismatch.link_query()
     if query:
         link += "?" + query
-        if not realtime:
-            print("skyrail demo: --bebop-emulators: the emulated drones fly in wall-clock time, so the coordinator "
-                  "ticks in real time (--realtime)", flush=True)
-            realtime = True
+    if args.bebop_emulators and not realtime:
+        print("skyrail demo: --bebop-emulators: the emulated drones fly in wall-clock time, so the coordinator "
+              "ticks in real time (--realtime)", flush=True)
+        realtime = True
     if args.director and not realtime:
         print("skyrail demo: --director: the shot flies in wall-clock time, so that it can be watched and steered "
               "(--realtime)", flush=True)
         realtime = True
     cfg = DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime, link=link,
-                     plant=mismatch.metrics(), secure=args.secure,
+                     plant=mismatch.metrics(), secure=args.secure, seed=args.seed,
+                     mocap_noise=mismatch.noise, mocap_latency_ms=mismatch.latency_ms,
                      agent_args=[] if mismatch.assume_latency_ms is None
                      else ["--assume-latency-ms", f"{mismatch.assume_latency_ms:g}"],
                      director_port=(args.director_port or free_port()) if args.director else None)
@@ -264,6 +265,8 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("shot", nargs="?", default=None, help="shot file or shipped shot name (default: the built-in demo)")
     d.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
     d.add_argument("--realtime", action="store_true", help="tick in wall-clock time instead of lockstep")
+    d.add_argument("--seed", type=_bounded_int(0, 2**31 - 1), default=0,
+                   help="seed of the noise and the gusts (default 0): the same seed flies what sim --seed flies")
     d.add_argument("--bebop-emulators", action="store_true", help="fly every agent's Bebop link against an emulator")
     d.add_argument("--secure", action="store_true",
                    help="a secured studio: certificates made in OUT/certs, every process on its own identity over mutual TLS, "

@@ -324,6 +324,9 @@ class DemoConfig:
     """Mutual TLS: certificates made in ``OUT/certs``, every process on its own identity, the router enforcing the ACL."""
     director_port: int | None = None   # also run `skyrail director` on the shot, serving on this port
     agent_args: list[str] = field(default_factory=list)   # more flags for every agent (e.g. --assume-latency-ms)
+    seed: int = 0   # the run's seed: drone i's link flies seed + i, the scene's motion capture seed (as in sim)
+    mocap_noise: float = 0.0        # the scene's motion capture: noise on the actors' positions, m
+    mocap_latency_ms: float = 0.0   # the scene's motion capture: how late each measurement is
     watch: Any = None   # called with the Cluster and the Collector as the run waits for its shot (often: skyrail soak)
 
 
@@ -334,6 +337,25 @@ class RunResult:
     metrics: dict | None
     wall_s: float
     recording: Any = None   # the recording's RecordSummary (None: not recorded, or it failed)
+
+
+def seeded_link(uri: str, seed: int) -> str:
+    """A simulated link's URI with its noise and gusts seeded `seed` (drone i of a run: the run's seed + i, as the
+    in-process simulator seeds its links); a real drone's as it is."""
+    scheme = uri.split("://", 1)[0].lower()
+    if scheme not in ("fake", "bebop-emulator") or "seed=" in uri:
+        return uri
+    return f"{uri}{'&' if '?' in uri else '?'}seed={int(seed)}"
+
+
+def scene_flags(cfg: DemoConfig) -> list[str]:
+    """The scene's motion-capture flags of a run: the sim's noise, latency and seed for the actors."""
+    flags = ["--seed", str(int(cfg.seed))] if cfg.seed else []
+    if cfg.mocap_noise:
+        flags += ["--noise", f"{cfg.mocap_noise:g}"]
+    if cfg.mocap_latency_ms:
+        flags += ["--latency-ms", f"{cfg.mocap_latency_ms:g}"]
+    return flags
 
 
 def prebuild_solver(shot, stream=None) -> None:
@@ -399,10 +421,10 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
                 record, session, Path(cfg.out) / "shot.mcap", stop_event=stop_recording, shot=shot, overwrite=True))
         with AsyncBridge(session) as bridge:
             col = Collector(shot, bridge, plans=cfg.report and cfg.pictures)
-            cluster.start("scene", ["scene", "--shot", cfg.shot_arg])
-            for name in order:
-                cluster.start(f"agent-{name}", ["agent", "--drone", name, "--shot", cfg.shot_arg, "--link", cfg.link,
-                                                *cfg.agent_args])
+            cluster.start("scene", ["scene", "--shot", cfg.shot_arg, *scene_flags(cfg)])
+            for i, name in enumerate(order):
+                cluster.start(f"agent-{name}", ["agent", "--drone", name, "--shot", cfg.shot_arg,
+                                                "--link", seeded_link(cfg.link, cfg.seed + i), *cfg.agent_args])
             end = time.monotonic() + START_TIMEOUT_S
             while not (col.alive >= set(order) and col.scene_alive):
                 await asyncio.sleep(0.05)

@@ -7,7 +7,10 @@ Protocol (see ``coordinator/service.py`` for the whole tick): on each ``TickMsg(
    ``cmd/<drone>/framing`` per framing change, then ``cmd/<drone>/land``, each awaited for its
    ``CmdReply`` (a refusal or no answer is logged and counted);
 2. publishes ``MocapMsg(name, t, position, velocity)`` on ``mocap/<name>`` for every subject,
-   from its scripted path;
+   from its scripted path, as :class:`agent.world.World` measures it (the in-process simulator's
+   own motion capture: with ``--noise`` and ``--latency-ms`` each position is that many
+   milliseconds late, ``t`` its time stamp and ``at`` the tick's time, with the noise seeded by
+   ``--seed`` as ``sim`` seeds it);
 3. says it is ready: ``TokenDoneMsg(holder="scene", tick=i, seq=-1)`` on ``token_done/scene``.
 
 Beside the ticks it makes **the live cut** (:class:`studio.live_cut.LiveCut`): from every agent's
@@ -30,6 +33,8 @@ import logging
 from dataclasses import dataclass
 from typing import Any
 
+from agent.world import World
+from protocol.cliargs import finite
 from protocol.keys import ShotKeys, name_of
 from protocol.messages import (
     CmdReply,
@@ -73,6 +78,9 @@ class SceneConfig:
     shot: Any
     zenoh: ZenohConfig
     cmd_timeout_s: float = 2.0
+    noise_std: float = 0.0      # motion capture: std of the noise on the actors' positions, m
+    latency_s: float = 0.0      # motion capture: how late each measurement is
+    seed: int = 0               # the run's seed (the noise's, as sim takes it)
 
 
 class Scene:
@@ -83,8 +91,7 @@ class Scene:
         self.shot = cfg.shot
         self.keys = ShotKeys.for_shot(cfg.shot)
         self.ext = ExtKeys(self.keys)
-        self.events = sorted(cfg.shot.events, key=lambda e: e.at)  # stable, as the simulator
-        self.next_event = 0
+        self.world = World(cfg.shot, noise_std=cfg.noise_std, latency_s=cfg.latency_s, seed=cfg.seed)
         self.states: dict[str, DroneStateMsg] = {}
         self.counters = {"ticks": 0, "events_sent": 0, "commands_refused": 0, "commands_unanswered": 0, "cuts": 0,
                          "cut_commands": 0}
@@ -169,13 +176,13 @@ class Scene:
             while not q.empty():  # after a stall: the newest tick (the skipped ticks' events still go out)
                 _, tick = q.get_nowait()
             t = float(tick.t)
-            while self.next_event < len(self.events) and self.events[self.next_event].at <= t + 1e-9:
-                await self._send_event(bridge, self.next_event, self.events[self.next_event])
-                self.next_event += 1
-            for s in self.shot.subjects:
-                p, v = s.position(t), s.velocity(t)
-                mocap[s.name].put(encode(MocapMsg(name=s.name, t=t, position=p, velocity=v)))
-                self._publish_cuts(self.cut.mocap(s.name, t, p, v))
+            for index, event in list(self.world.due(t)):
+                await self._send_event(bridge, index, event)
+            for m in self.world.measure(t):
+                mocap[m.name].put(encode(MocapMsg(name=m.name, t=m.stamp, position=m.position, velocity=m.velocity,
+                                                  at=None if m.stamp == t else t)))
+            for s in self.shot.subjects:   # the cut judges the pictures on the actors' true places
+                self._publish_cuts(self.cut.mocap(s.name, t, s.position(t), s.velocity(t)))
             ready.put(encode(TokenDoneMsg(holder=SCENE, tick=tick.tick, seq=SCENE_SEQ)))
             self.counters["ticks"] += 1
 
@@ -206,14 +213,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from protocol.zenoh_glue import add_zenoh_arguments
 
     parser.add_argument("--shot", required=True, help="shot file or shipped shot name")
+    parser.add_argument("--noise", type=finite, default=0.0, metavar="SIGMA",
+                        help="motion capture: std of the noise on the actors' positions, m (0-1; default 0)")
+    parser.add_argument("--latency-ms", type=finite, default=0.0, metavar="MS",
+                        help="motion capture: how late each measurement is (default 0)")
+    parser.add_argument("--seed", type=int, default=0, help="the run's seed: the noise's (as sim takes it; default 0)")
     add_zenoh_arguments(parser, identity="scene")
 
 
 def config_from_args(args: argparse.Namespace, shot) -> SceneConfig:
+    from bebop_bridge.plant import MAX_LATENCY_MS, MAX_NOISE
     from protocol.zenoh_glue import config_from_flags
 
     zcfg = config_from_flags(args)
-    return SceneConfig(shot=shot, zenoh=zcfg)
+    noise, latency, seed = float(args.noise), float(args.latency_ms), int(args.seed)
+    if not 0.0 <= noise <= MAX_NOISE:
+        raise ValueError(f"--noise: a standard deviation from 0 to {MAX_NOISE:g} m, got {noise:g}")
+    if not 0.0 <= latency <= MAX_LATENCY_MS:
+        raise ValueError(f"--latency-ms: milliseconds from 0 to {MAX_LATENCY_MS:g}, got {latency:g}")
+    if not 0 <= seed < 2**31:
+        raise ValueError(f"--seed: an integer from 0 to {2**31 - 1}, got {seed}")
+    return SceneConfig(shot=shot, zenoh=zcfg, noise_std=noise, latency_s=latency / 1e3, seed=seed)
 
 
 def main(cfg: SceneConfig) -> int:

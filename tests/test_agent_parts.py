@@ -204,3 +204,14 @@ def test_a_fix_of_the_drone_itself_is_a_position_fix_taken_once(shot):
     assert box.take_position_fix() == (0.5, 0.5, 2.0)
     assert box.take_position_fix() is None
     assert all(t == -math.inf for t in box.newest_mocap_times().values())
+
+
+def test_a_late_capture_is_its_ticks_by_at_and_its_age_by_its_stamp(shot):
+    """A simulated capture 100 ms late (agent.world): stamped when taken, published for the tick (``at``)."""
+    box = Inbox(shot, "cam1")
+    for s in shot.subjects:
+        box.on_mocap(MocapMsg(name=s.name, t=0.9, at=1.0, position=(1.0, 2.0, 1.7)))
+    got = box.gather(1.0, {}, wait_s=0.05, plans=False, scene=True)
+    assert sorted(got) == sorted(s.name for s in shot.subjects) and box.counters.mocap_missing == 0
+    assert all(m.tick_t == 1.0 and m.t == 0.9 for m in got.values())
+    assert box.newest_mocap_times() == {s.name: 0.9 for s in shot.subjects}   # staleness from the stamp

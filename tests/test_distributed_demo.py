@@ -77,6 +77,28 @@ def test_demo_gives_the_same_metrics_as_sim(tmp_path):
     assert r.returncode == 2 and "no turn of shot" in r.stderr   # another shot's recording
 
 
+def test_a_noisy_late_demo_flies_what_sim_flies_with_the_same_seed(tmp_path):
+    """One world: the scene's motion capture is the sim's (agent.world: each actor 50 ms late with 2 cm of noise from
+    the run's seed), every drone's link is seeded as the sim seeds it (the run's seed + its index), and the demo
+    stays in lockstep: ``demo --noise 0.02 --latency-ms 50 --seed 3`` gives sim's metrics.json to 1e-9."""
+    from bebop_bridge.plant import Mismatch
+
+    shot = short_shot(2.0)
+    path = write_shot(tmp_path / "shot.toml", shot)
+    out = tmp_path / "demo"
+    r = skyrail("demo", str(path), "--out", str(out), "--noise", "0.02", "--latency-ms", "50", "--seed", "3")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "real time" not in r.stdout   # noise and latency on fake:// links keep the lockstep
+    demo = json.loads((out / "metrics.json").read_text())
+    sim = compute_metrics(shot, run_shot(shot, seed=3, mismatch=Mismatch(noise=0.02, latency_ms=50)))
+    assert demo["plant"] == sim["plant"] == {"name": "ideal", "noise": 0.02, "latency_ms": 50.0}
+    demo.pop("timing"), sim.pop("timing")
+    assert_same(json.loads(json.dumps(sim)), demo)
+    other = compute_metrics(shot, run_shot(shot, seed=4, mismatch=Mismatch(noise=0.02, latency_ms=50)))
+    with pytest.raises(AssertionError):   # the seed matters: another one flies another run
+        assert_same(json.loads(json.dumps(other))["framing"], demo["framing"])
+
+
 def recorded_cut(path, shot):
     from mcap.reader import make_reader
 
@@ -132,6 +154,10 @@ def test_demo_fails_with_the_failing_childs_name_and_log(tmp_path):
     (("coordinator", "--shot", "demo", "--budget", "-1"), "--budget"),
     (("coordinator",), "--shot"),
     (("scene", "--shot", "demo", "--mode", "warp"), "--mode"),
+    (("scene", "--shot", "demo", "--noise", "5"), "--noise"),
+    (("scene", "--shot", "demo", "--latency-ms", "nan"), "--latency-ms"),
+    (("scene", "--shot", "demo", "--seed", "-3"), "--seed"),
+    (("demo", "--seed", "-1"), "--seed"),
     (("set", "rail", "--drone", "cam1", "--points", "1,2"), "--points"),
     (("set", "framing", "--drone", "cam1"), "--subject"),
     (("monitor", "--wait", "0"), "--wait"),

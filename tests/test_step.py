@@ -42,9 +42,11 @@ def test_one_turn_observes_plans_flies_and_records_the_true_states(shot):
     np.testing.assert_array_equal(x1, lp.link.true_state())   # the link flew the tick
     assert not np.allclose(x1, x0)                              # and the drone moved under the planned input
     rec = lp.record(obs, 0.0, plan, setpoints, x_next=x1, plan_ms=1.0, cost=cost)
-    assert (rec.drone, rec.tick, rec.rail_version, rec.mocap_seen) == ("cam1", 0, 0, tuple(sorted(seen)))
+    assert (rec.drone, rec.tick, rec.rail_version, rec.mocap_seen) == ("cam1", 0, 0, sorted(seen))
     np.testing.assert_array_equal(rec.u, plan.u0)
-    assert rec.plan.shape == (shot.horizon + 1, 3) and cost >= 0.0
+    np.testing.assert_array_equal(rec.x_next, x1)
+    np.testing.assert_array_equal(rec.x_true, x0)
+    assert cost >= 0.0 and rec.cost == cost and not rec.failed
     stats = reporting.stats_msg(shot, rec, obs, setpoints, {})
     assert stats.framing_px is not None and stats.min_subject_clearance > 1.0 and stats.min_drone_separation_m is None
     lp.link.close()
