@@ -95,16 +95,17 @@ class TokenRelay:
                 tok = item
             else:
                 self._saw(item.holder, tick)
-            # a token sent again in a tick replaces the chain: hand-overs it does not name are void
-            # (a member it skipped may still be running and hand on a token that is not its own)
-            for trig in [t for t in self._relays if t[1] == tick]:
+            # a token sent again in a tick replaces its group's chain: hand-overs it does not name are void
+            # (a member it skipped may still be running and hand on a token that is not its own); another
+            # group's chain of the same tick (parallel turns) stands
+            for trig in [t for t, (r, _) in self._relays.items() if t[1] == tick and _overlap(r.group, item.group)]:
                 del self._relays[trig]
             chain = [item.holder, *item.chain]
             if self.me in chain[1:]:
                 j = chain.index(self.me)
                 trigger = (chain[j - 1], tick, int(item.seq) + j - 1)
                 relay = TokenMsg(shot=item.shot, tick=item.tick, t=item.t, holder=self.me, seq=item.seq + j,
-                                 deadline_s=item.deadline_s, chain=chain[j + 1:], scene=item.scene)
+                                 deadline_s=item.deadline_s, chain=chain[j + 1:], scene=item.scene, group=item.group)
                 self._relays[trigger] = (relay, chain[:j])
                 while len(self._relays) > MAX_PENDING_RELAYS:
                     del self._relays[next(iter(self._relays))]
@@ -125,9 +126,18 @@ class TokenRelay:
             return None
         return tok
 
+    def group_of(self, tok: TokenMsg) -> tuple[str, ...]:
+        """The drones `tok`'s holder plans among this tick (the shot's order when the token names no group)."""
+        return tuple(tok.group) if tok.group else tuple(self.order)
+
     def _take(self, trigger: Trigger) -> TokenMsg:
         """This drone's token from its predecessor's done; every drone before it in the chain planned this tick."""
         relay, before = self._relays.pop(trigger)
         for name in before:  # (in a peer mesh their dones may come later than the one that hands on)
             self._saw(name, int(relay.tick))
         return relay
+
+
+def _overlap(a: list[str], b: list[str]) -> bool:
+    """Whether two tokens' groups share a drone (an empty group is every drone)."""
+    return not a or not b or bool(set(a) & set(b))

@@ -492,9 +492,12 @@ class Agent:
                     self._publish_idle()
                     return
                 self.policy.planning()
-                self.inbox.gather(t, self.handed, self._wait_s(), mocap=False)
+                group = self.relay.group_of(tok)   # the drones this one can meet or see within the horizon
+                self.inbox.gather(t, {j: k for j, k in self.handed.items() if j in group}, self._wait_s(), mocap=False)
                 newest, used = self.inbox.plans()
-                nb = select_neighbours(shot.options.coordination, self.order, self.name, newest,
+                used = {n: k for n, k in used.items() if n in group}
+                nb = select_neighbours(shot.options.coordination, self.order, self.name,
+                                       {n: p for n, p in newest.items() if n in group},
                                        mutual_visibility=shot.options.mutual_visibility)
                 t0 = time.monotonic()
                 plan = loop.finish(prep, nb)
@@ -512,7 +515,9 @@ class Agent:
                 # a real drone lands with its own Landing command (the planner only descends);
                 # the link waits for the confirmation, so on a thread of its own
                 threading.Thread(target=self._land_link, name=f"land-{self.name}", daemon=True).start()
-            self.pub_done.put(encode(TokenDoneMsg(holder=self.name, tick=tick, seq=tok.seq, ok=ok)))
+            p = obs.x[model.PX:model.PZ + 1]
+            self.pub_done.put(encode(TokenDoneMsg(holder=self.name, tick=tick, seq=tok.seq, ok=ok,
+                                                  position=(float(p[0]), float(p[1]), float(p[2])))))
             self.token_at, self.done_at = received, time.monotonic()
             turn_ms = (self.done_at - received) * 1e3
             self.policy.planned()

@@ -5,8 +5,11 @@ agents' own closed-loop step, run one after the other over lockstep ``fake://`` 
 twins the agents fly in ``skyrail demo``). Each tick: due ``[[events]]`` are applied as the
 operator commands the scene service would send; the scripted actors are "measured" by motion
 capture (both by :class:`agent.world.World`, which the scene service runs too); every drone
-takes its turn in the shot's order against the others' newest plans (consensus, priority or
-none); then every link is simulated to the end of the tick.
+takes its turn in the shot's order against the newest plans of the others in its group
+(consensus, priority or none); then every link is simulated to the end of the tick. The groups
+are the coordinator's (:func:`vehicle.reach.groups`, from where each drone measured itself in its
+last turn): drones that cannot meet or see each other within the horizon do not plan against
+each other, so the distributed run can plan them at the same time (``sequential``: one group).
 
 ``mismatch`` (:class:`bebop_bridge.plant.Mismatch`) flies the drones on another physics than the
 planner's, and its noise and latency spoil what the agents measure, their own state (through
@@ -28,8 +31,9 @@ from agent.step import DroneLoop
 from agent.world import World
 from bebop_bridge.fake import FakeLink
 from bebop_bridge.plant import Mismatch
-from protocol.messages import event_commands
+from protocol.messages import PLAN_MARGIN_MAX_M, event_commands
 from vehicle import model
+from vehicle.reach import Reach, groups
 
 __all__ = ["run_shot"]
 
@@ -37,10 +41,11 @@ log = logging.getLogger(__name__)
 
 
 def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], None] | None = None,
-             on_compile=None, seed: int = 0, mismatch: Mismatch | None = None) -> ShotLog:
+             on_compile=None, seed: int = 0, mismatch: Mismatch | None = None, sequential: bool = False) -> ShotLog:
     """Fly a whole shot in one process and return its log, measured on the drones' true states.
 
-    ``seed``: of the measurement noise and the gusts (each drone its own)."""
+    ``seed``: of the measurement noise and the gusts (each drone its own); ``sequential``: every drone plans
+    against every other (one group, as ``skyrail coordinator --sequential``)."""
     dt = shot.dt
     mismatch = mismatch if mismatch is not None else Mismatch()
     plant, noise_std, latency_s = mismatch.plant, mismatch.noise, mismatch.latency_ms / 1e3
@@ -58,6 +63,9 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
     starts = {name: loops[name].link.true_state() for name in order}
     records, plans, rounds, missed = {}, {}, [], 0
     newest: dict[str, Plan] = {}
+    reach = Reach.for_shot(shot, margin_m=PLAN_MARGIN_MAX_M)
+    radii = {d.name: float(d.radius) for d in shot.drones}
+    positions = {d.name: tuple(float(v) for v in d.start) for d in shot.drones}   # as the coordinator has them
     try:
         for i in range(shot.ticks):
             t = i * dt
@@ -71,11 +79,16 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
             ages = {m.name: m.age(t) for m in seen}
             t_round = time.perf_counter()
             turns = {}
+            group_of = {n: set(g) for g in ((order,) if sequential else groups(order, positions, radii, reach))
+                        for n in g}
             for name in order:
                 lp = loops[name]
-                nb = select_neighbours(shot.options.coordination, order, name, newest,
+                nb = select_neighbours(shot.options.coordination, order, name,
+                                       {n: p for n, p in newest.items() if n in group_of[name]},
                                        mutual_visibility=shot.options.mutual_visibility)
                 obs, plan, plan_ms = lp.step(i, t, mocap, nb, ages)
+                p = obs.x[model.PX:model.PZ + 1]
+                positions[name] = (float(p[0]), float(p[1]), float(p[2]))   # what its hand-back says
                 lp.fly(plan)
                 newest[name] = plan
                 turns[name] = (obs, plan, plan_ms, lp.setpoints(), lp.cost(obs, plan))

@@ -41,6 +41,33 @@ def bench_shot(drones: int, horizon: int, ticks: int):
                                    duration=ticks * shot.dt, events=[])
 
 
+UNITS_APART_M = 60.0
+"""How far apart the two units of :func:`two_units_shot` film (twice the picture's reach of vehicle.reach)."""
+
+
+def two_units_shot(per_unit: int, horizon: int = 20, ticks: int = 240, apart_m: float = UNITS_APART_M):
+    """Two film units on one set: the Fig. 7 scene cut to `per_unit` drones, twice, the second `apart_m` along +x
+    (its drones and actors renamed ``b-...``). Within a unit the drones meet and see each other; across units they
+    cannot within a horizon, so each tick plans the two units as two groups, at the same time."""
+    shot = load_shot(builtin_shot("fig7-four-drones"))
+    if not 1 <= per_unit <= len(shot.drones):
+        raise ValueError(f"a unit has 1 to {len(shot.drones)} drones; asked for {per_unit}")
+    dx = float(apart_m)
+
+    def moved(p):
+        return (p[0] + dx, *p[1:])
+
+    subjects = list(shot.subjects) + [
+        msgspec.structs.replace(s, name=f"b-{s.name}", path=[(w[0], w[1] + dx, *w[2:]) for w in s.path])
+        for s in shot.subjects]
+    drones = list(shot.drones[:per_unit]) + [
+        msgspec.structs.replace(d, name=f"b-{d.name}", start=moved(d.start), rail=[moved(p) for p in d.rail],
+                                framing=[msgspec.structs.replace(f, subject=f"b-{f.subject}") for f in d.framing])
+        for d in shot.drones[:per_unit]]
+    return msgspec.structs.replace(shot, name=f"two units of {per_unit}", subjects=subjects, drones=drones,
+                                   horizon=horizon, duration=ticks * shot.dt, events=[], obstacles=[], bounds=None)
+
+
 def run_one(shot, kind: str) -> dict:
     log = run_shot(shot, solver_kind=kind, on_compile=compile_notice())
     solve = [ms for d in log.drones for ms in d.solve_ms[1:]]

@@ -55,6 +55,7 @@ class SendToken:
 
     `chain`: the holders after it this tick, in order (they take the token from each other's
     dones). ``relayed``: the holder already has it from its predecessor's done; send nothing.
+    `group`: the drones it plans among this tick (:mod:`coordinator.groups`; empty: every drone).
     """
 
     tick: int
@@ -64,6 +65,7 @@ class SendToken:
     budget_s: float
     chain: tuple[str, ...] = ()
     relayed: bool = False
+    group: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)

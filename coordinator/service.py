@@ -10,7 +10,12 @@ For each tick ``i`` (shot time ``t = i * dt``):
    says it is ready with ``TokenDoneMsg(holder="scene", tick=i, seq=-1)`` on ``token_done/scene``.
    The coordinator waits for that (at most ``scene_timeout_s``; not at all while no scene is
    alive, see the ``alive/scene`` token below);
-3. the ring hands the token round the live agents in the shot's drone order:
+3. the drones are split into groups that cannot meet or see each other within the horizon
+   (:func:`vehicle.reach.groups`, from where each holder measured itself in its last turn, its
+   ``TokenDoneMsg.position``; at the shot's start from the rails' starts; unknown: one group with
+   every drone), and each group's ring (:class:`coordinator.groups.GroupRing`) hands its token
+   round its live members in the shot's drone order, all groups at once (``--sequential``: one
+   group, the paper's order over every drone):
    ``TokenMsg(holder, tick, seq, deadline_s=budget)`` on ``token``; the holder plans, publishes
    its plan, and answers ``TokenDoneMsg(holder, tick, seq, ok)``. The token names the holders
    after it (``chain``): each of those takes the token from its predecessor's done directly, so
@@ -58,9 +63,10 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-from coordinator.ring import SendToken, TickComplete, TokenRing
+from coordinator.groups import GroupRing
+from coordinator.ring import SendToken, TickComplete
 from protocol.keys import ShotKeys, name_of
-from protocol.messages import DroneStateMsg, TickMsg, TokenDoneMsg, TokenMsg, encode
+from protocol.messages import PLAN_MARGIN_MAX_M, DroneStateMsg, TickMsg, TokenDoneMsg, TokenMsg, encode
 from protocol.runtime import (  # noqa: F401 - re-exported for the services
     EXT_VERSION,
     SCENE,
@@ -81,6 +87,7 @@ from protocol.runtime import (  # noqa: F401 - re-exported for the services
     run_service,
 )
 from protocol.zenoh_glue import AsyncBridge, Received, Stamped, ZenohConfig
+from vehicle.reach import Reach, groups
 
 __all__ = [
     "CoordinatorConfig",
@@ -129,6 +136,7 @@ class CoordinatorConfig:
     wait_s: float = 10.0
     start_tick: int | None = None
     ticks: int | None = None
+    sequential: bool = False   # one group of every drone each tick (no parallel turns)
 
 
 class Coordinator:
@@ -153,7 +161,11 @@ class Coordinator:
         self.scene_timeout_s = float(cfg.scene_timeout_s if cfg.scene_timeout_s is not None
                                      else (self.dt / 4 if cfg.realtime else 2.0))
         self.end_tick = int(cfg.ticks if cfg.ticks is not None else shot.ticks)
-        self.ring = TokenRing(self.order, self.budget_s, seq_start=time.time_ns() // 1000, shared=cfg.realtime)
+        self.ring = GroupRing(self.order, self.budget_s, seq_start=time.time_ns() // 1000, shared=cfg.realtime)
+        self.reach = Reach.for_shot(shot, margin_m=PLAN_MARGIN_MAX_M)
+        self.radii = {d.name: float(d.radius) for d in shot.drones}
+        self.positions: dict[str, tuple[float, float, float]] = {}   # where each drone measured itself last
+        self.parallel_ticks = 0   # ticks planned in more than one group
         self.scene_alive = False
         self.scene_timeouts = 0   # the scene was not ready in time (the ring started without it)
         self.misaddressed_done = 0   # hand-backs naming a holder other than the key they came on (dropped)
@@ -166,11 +178,13 @@ class Coordinator:
         self._scene_deadline = 0.0
         self._wall_start = 0.0
         self._waiting_logged = False
+        self._cold = False   # real time: the cold start's ticks run (each holder gets FIRST_TICK_BUDGET_S)
 
     # ------------------------------------------------------------------ helpers
     def counters(self) -> dict[str, int]:
         c = self.ring.counters()
         c["scene_timeouts"] = self.scene_timeouts
+        c["parallel_ticks"] = self.parallel_ticks
         c["misaddressed_done"] = self.misaddressed_done
         c["late_rounds"] = self.ring.late_rounds + self.late_in_scene
         c["missed_deadlines"] = self.missed_deadlines
@@ -222,6 +236,8 @@ class Coordinator:
         # a hand-back counts from its arrival in this process (as an agent's token does), not from
         # when the event loop got round to it
         at = item.at if isinstance(item, Stamped) else now
+        if msg.position is not None and msg.holder in self.radii and msg.tick == self.ring.tick:
+            self.positions[msg.holder] = tuple(float(v) for v in msg.position)
         return self.ring.on_done(msg.holder, msg.tick, msg.seq, min(at, now), ok=msg.ok)
 
     def _start_ring(self, now: float, scene: bool = False) -> Any:
@@ -229,7 +245,13 @@ class Coordinator:
         self._phase = "ring"
         self._scene_ready = scene
         self._wall_start = time.time()
-        return self.ring.start_tick(self._tick, now)
+        split = None if self.cfg.sequential else groups(self.order, self.positions, self.radii, self.reach)
+        if split is not None and len(split) > 1:
+            self.parallel_ticks += 1
+        if self.cfg.realtime and self.cfg.budget_s is None and not self._cold:
+            # the groups run side by side: each holder's share is of the tick over its group's chain
+            self.ring.budget_s = REALTIME_SHARE * self.dt / max(len(g) for g in (split or [self.order]))
+        return self.ring.start_tick(self._tick, now, split)
 
     def _begin_tick(self, i: int, now: float) -> Any:
         self._tick = i
@@ -240,13 +262,20 @@ class Coordinator:
             return None
         return self._start_ring(now)
 
-    def _act(self, action: Any) -> bool:
-        """Carry out a ring action; True when a tick completed."""
+    def _act(self, actions: Any) -> bool:
+        """Carry out the ring's actions (a list, or one); True when a tick completed."""
+        if isinstance(actions, list):
+            done = False
+            for a in actions:
+                done = self._act(a) or done
+            return done
+        action = actions
         if isinstance(action, SendToken):
             if not action.relayed:  # a relayed token the agents hand on themselves
+                group = [] if len(action.group) == len(self.order) else list(action.group)
                 self.pub_token.put(encode(TokenMsg(shot=self.keys.shot, tick=action.tick, t=action.tick * self.dt,
                                                    holder=action.holder, seq=action.seq, deadline_s=action.budget_s,
-                                                   chain=list(action.chain), scene=self._scene_ready)))
+                                                   chain=list(action.chain), scene=self._scene_ready, group=group)))
             return False
         if isinstance(action, TickComplete):
             rec = action.record
@@ -261,7 +290,8 @@ class Coordinator:
                 missed=list(rec.missed), left=list(rec.left), absent=list(rec.absent),
                 missed_deadlines=self.missed_deadlines, late_rounds=r.late_rounds + self.late_in_scene,
                 holder_timeouts=r.holder_timeouts, scene_timeouts=self.scene_timeouts,
-                started_at=rec.started, ended_at=rec.ended)))
+                started_at=rec.started, ended_at=rec.ended,
+                groups=[list(g) for g in r.groups] if len(r.groups) > 1 else [])))
             self._phase = "idle"
             return True
         return False
@@ -296,7 +326,8 @@ class Coordinator:
                 print(f"skyrail coordinator: shot complete: {self.ring.ticks_completed} tick(s), "
                       f"{self.missed_deadlines} missed deadline(s); planned: "
                       + ", ".join(f"{n} {k}" for n, k in planned.items())
-                      + f"; {self.ring.relayed} hand-over(s) agent to agent", flush=True)
+                      + f"; {self.ring.relayed} hand-over(s) agent to agent"
+                      + f"; {self.parallel_ticks} tick(s) planned in parallel groups", flush=True)
             return 0
         finally:
             await close_service_bridge(session, bridge)
@@ -340,17 +371,19 @@ class Coordinator:
     async def _run(self, inbox: asyncio.Queue) -> None:
         loop = asyncio.get_running_loop()
         i = await self._startup(inbox, loop)
+        if i == 0:   # the shot's start: every drone at its rail's start (a resumed shot: unknown until they plan)
+            self.positions = {d.name: tuple(float(v) for v in d.start) for d in self.shot.drones}
         log.info("coordinator: %s, ticks %d..%d of %.0f ms, holder budget %.1f ms, order %s", self.mode, i,
                  self.end_tick - 1, self.dt * 1e3, self.budget_s * 1e3, ", ".join(self.order))
         next_at = loop.time()
-        first = self.cfg.realtime
+        first = self._cold = self.cfg.realtime
         if first:
             self.ring.budget_s = max(self.budget_s, FIRST_TICK_BUDGET_S)
         completed_before = self.ring.ticks_completed
         while True:
             now = loop.time()
             if first and self.ring.ticks_completed >= completed_before + COLD_START_TICKS:
-                first = False  # the cold start is over: the clock starts
+                first = self._cold = False  # the cold start is over: the clock starts
                 self.ring.budget_s = self.budget_s
                 next_at = now
             if self._phase == "idle":
@@ -417,6 +450,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--start-tick", type=int, default=None, metavar="N",
                         help="first tick (default: 0, or after the newest tick the agents report)")
     parser.add_argument("--ticks", type=int, default=None, metavar="N", help="end the shot after tick N-1 (default: its duration)")
+    parser.add_argument("--sequential", action="store_true",
+                        help="every drone in one planning order each tick (default: drones that cannot meet or see "
+                             "each other within the horizon plan at the same time)")
     add_zenoh_arguments(parser, identity="coordinator")
 
 
@@ -433,7 +469,7 @@ def config_from_args(args: argparse.Namespace, shot) -> CoordinatorConfig:
     zcfg = config_from_flags(args)
     return CoordinatorConfig(shot=shot, zenoh=zcfg, realtime=args.realtime, budget_s=args.budget,
                              scene_timeout_s=args.scene_timeout, wait_s=args.wait, start_tick=args.start_tick,
-                             ticks=args.ticks)
+                             ticks=args.ticks, sequential=bool(args.sequential))
 
 
 def main(cfg: CoordinatorConfig) -> int:

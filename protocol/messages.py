@@ -246,6 +246,10 @@ class TokenMsg(_Message, tag="token", kw_only=True):
     predecessor's, the same ``deadline_s``), without another ``TokenMsg``; the coordinator sends
     a new ``TokenMsg`` only when that chain breaks (a holder skipped or gone). ``scene``: the
     scene published this tick's motion capture before this token (so a holder waits for it).
+    ``group``: the drones of the holder's group this tick, in order (parallel turns: groups that
+    cannot meet or see each other within the horizon plan at the same time, each with its own
+    token and chain; a holder plans against, and waits for, its group's drones only); empty:
+    every drone of the shot.
     """
 
     shot: str
@@ -256,15 +260,19 @@ class TokenMsg(_Message, tag="token", kw_only=True):
     deadline_s: float
     chain: list[str] = []
     scene: bool = False
+    group: list[str] = []
 
 
 class TokenDoneMsg(_Message, tag="token_done", kw_only=True):
-    """The holder hands the token back, on ``.../token_done``; ``ok`` is false when its solve failed."""
+    """The holder hands the token back, on ``.../token_done``; ``ok`` is false when its solve failed. ``position``:
+    where the holder measured itself at its turn (m; the coordinator groups the next tick's turns by it), None
+    when it did not plan."""
 
     holder: str
     tick: int
     seq: int
     ok: bool = True
+    position: Vec3 | None = None
 
 
 class TickMsg(_Message, tag="tick", kw_only=True):

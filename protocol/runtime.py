@@ -56,6 +56,8 @@ class RoundMsg(_Ext, tag="round", kw_only=True):
     that started without the scene's go): the run's totals so far. ``started_at``, ``ended_at``:
     ``time.monotonic()`` of the first hand-out and of the last hand-back's arrival (comparable
     with a ``TraceMsg``'s ``token_at``/``done_at`` on one machine only: latency figures).
+    ``groups``: the groups the tick planned at the same time, each in order, when there were more
+    than one (parallel turns); empty: one group of every drone.
     """
 
     tick: int
@@ -74,6 +76,7 @@ class RoundMsg(_Ext, tag="round", kw_only=True):
     scene_timeouts: int = 0
     started_at: float = 0.0
     ended_at: float = 0.0
+    groups: list[list[str]] = []
 
 
 class TraceMsg(_Ext, tag="trace", kw_only=True):

@@ -49,12 +49,16 @@ def _mismatch(args):
         raise BadInput(str(exc)) from None
 
 
+SEQUENTIAL_HELP = ("every drone plans against every other in the shot's order each tick (default: drones that cannot "
+                   "meet or see each other within the horizon are in separate groups, which plan at the same time)")
+
+
 def cmd_sim(args) -> int:
     from studio.report import run_and_report
 
     mismatch = _mismatch(args)
     shot = resolve_shot(args.shot)
-    run_and_report(shot, Path(args.out), mode="sim", mismatch=mismatch, seed=args.seed)
+    run_and_report(shot, Path(args.out), mode="sim", mismatch=mismatch, seed=args.seed, sequential=args.sequential)
     return 0
 
 
@@ -199,6 +203,7 @@ def cmd_demo(args) -> int:
         realtime = True
     cfg = DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime, link=link,
                      plant=mismatch.metrics(), secure=args.secure, seed=args.seed,
+                     coordinator_args=["--sequential"] if args.sequential else [],
                      mocap_noise=mismatch.noise, mocap_latency_ms=mismatch.latency_ms,
                      agent_args=[] if mismatch.assume_latency_ms is None
                      else ["--assume-latency-ms", f"{mismatch.assume_latency_ms:g}"],
@@ -209,6 +214,17 @@ def cmd_demo(args) -> int:
 def cmd_bench(args) -> int:
     if args.distributed and args.profile:
         raise BadInput("--profile: in one process only (not with --distributed)")
+    if args.units and not args.distributed:
+        raise BadInput("--units: only with --distributed")
+    if args.distributed and args.units:
+        from benchmarks.parallel import main as units_main
+        from studio.launcher import fly_for_bench
+
+        try:
+            return units_main(fly_for_bench, drones=args.drones, horizon=args.horizon, json_path=args.json,
+                              ticks=args.ticks, realtime=args.realtime)
+        except ValueError as exc:
+            raise BadInput(str(exc)) from None
     if args.distributed:
         from benchmarks.distributed import main as dist_main
         from studio.launcher import fly_for_bench
@@ -265,6 +281,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("shot", nargs="?", default=None, help="shot file or shipped shot name (default: the built-in demo)")
     d.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
     d.add_argument("--realtime", action="store_true", help="tick in wall-clock time instead of lockstep")
+    d.add_argument("--sequential", action="store_true", help=SEQUENTIAL_HELP)
     d.add_argument("--seed", type=_bounded_int(0, 2**31 - 1), default=0,
                    help="seed of the noise and the gusts (default 0): the same seed flies what sim --seed flies")
     d.add_argument("--bebop-emulators", action="store_true", help="fly every agent's Bebop link against an emulator")
@@ -283,6 +300,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
     s.add_argument("--seed", type=_bounded_int(0, 2**31 - 1), default=0, help="seed of the noise and the gusts (default 0)")
     plant_args.add_arguments(s, pre_roll=True)
+    s.add_argument("--sequential", action="store_true", help=SEQUENTIAL_HELP)
     s.set_defaults(func=cmd_sim)
 
     so = sub.add_parser("soak", help="fly a shot looped in real time for minutes, every process's memory, files and "
@@ -306,6 +324,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--distributed", action="store_true",
                    help="real processes over Zenoh: per-round time, token hand-over per hop and solve time")
     b.add_argument("--realtime", action="store_true", help="with --distributed: tick in wall-clock time")
+    b.add_argument("--units", action="store_true",
+                   help="with --distributed: two film units 60 m apart, each count (even) flown in parallel groups "
+                        "and --sequential in the same run")
     b.add_argument("--profile", action="store_true",
                    help="where a turn's time goes (filters, preparation, the others' plans, the solver), in one process")
     b.set_defaults(func=cmd_bench)

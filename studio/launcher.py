@@ -540,12 +540,13 @@ def main(cfg: DemoConfig, stream=None) -> int:
     return asyncio.run(runner())
 
 
-def fly_for_bench(shot, realtime: bool, workdir) -> Collector:
-    """``skyrail bench --distributed``'s run: the shot by real processes, no report; what collected their traffic."""
+def fly_for_bench(shot, realtime: bool, workdir, *, sequential: bool = False) -> Collector:
+    """``skyrail bench --distributed``'s run: the shot by real processes, no report; what collected their traffic
+    (`sequential`: the coordinator plans every drone in one order, no parallel groups)."""
     import io
 
     path = Path(workdir) / "shot.toml"
     path.write_text(shot_to_toml(shot))
     cfg = DemoConfig(shot=shot, shot_arg=str(path), out=Path(workdir), realtime=realtime, report=False, progress=False,
-                     label="bench")
+                     label="bench", coordinator_args=["--sequential"] if sequential else [])
     return asyncio.run(run_distributed(cfg, stream=io.StringIO())).collector

@@ -72,12 +72,15 @@ def write_report(shot, log, out: Path, *, stream=None, slack_total: float | None
     return metrics
 
 
-def run_and_report(shot, out: Path, *, mode: str, stream=None, mismatch=None, seed: int = 0) -> dict:
+def run_and_report(shot, out: Path, *, mode: str, stream=None, mismatch=None, seed: int = 0,
+                   sequential: bool = False) -> dict:
     """Fly ``shot`` in the in-process simulator and write the report into ``out``; returns the metrics.
 
-    ``mismatch`` (:class:`bebop_bridge.plant.Mismatch`): the plant and the measurements' noise and latency."""
+    ``mismatch`` (:class:`bebop_bridge.plant.Mismatch`): the plant and the measurements' noise and latency;
+    ``sequential``: every drone plans against every other (no groups)."""
     bar = ProgressBar(f"{mode} {shot.name!r}", shot.ticks)
-    log = run_shot(shot, progress=bar, on_compile=compile_notice(), mismatch=mismatch, seed=seed)
+    log = run_shot(shot, progress=bar, on_compile=compile_notice(), mismatch=mismatch, seed=seed,
+                   sequential=sequential)
     return write_report(shot, log, out, stream=stream, mcap_from_log=True)
 
 

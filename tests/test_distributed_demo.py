@@ -111,13 +111,9 @@ def recorded_cut(path, shot):
     return [(round(c.t, 3), c.camera, c.reason) for c in msgs]
 
 
-def test_four_drones_hand_the_token_on_themselves_and_still_fly_what_sim_flies(tmp_path):
-    """Fig. 7's four drones: every hand-over but the first goes agent to agent (the coordinator
-    only follows), each drone prepares its step while the others plan, and the result is the
-    simulator's to 1e-9."""
-    from benchmarks.solve_time import bench_shot
-
-    shot = bench_shot(4, 20, 16)
+def demo_equals_sim(tmp_path, shot):
+    """`shot` (interpreted, not compiled) flown by a lockstep demo with no missed deadline and to 1e-9 what sim flies;
+    the shot, the demo's folder and its coordinator's log."""
     shot = msgspec.structs.replace(shot, solver=msgspec.structs.replace(shot.solver, compiled=False))
     path = write_shot(tmp_path / "shot.toml", shot)
     out = tmp_path / "demo"
@@ -128,9 +124,42 @@ def test_four_drones_hand_the_token_on_themselves_and_still_fly_what_sim_flies(t
     assert demo["timing"]["missed_deadlines"] == 0
     demo.pop("timing"), sim.pop("timing")
     assert_same(json.loads(json.dumps(sim)), demo)
-    coord = (out / "logs" / "coordinator.log").read_text()
+    return shot, out, (out / "logs" / "coordinator.log").read_text()
+
+
+def test_four_drones_hand_the_token_on_themselves_and_still_fly_what_sim_flies(tmp_path):
+    """Fig. 7's four drones: every hand-over but the first goes agent to agent (the coordinator
+    only follows), each drone prepares its step while the others plan, and the result is the
+    simulator's to 1e-9."""
+    from benchmarks.solve_time import bench_shot
+
+    shot = bench_shot(4, 20, 16)
+    shot, out, coord = demo_equals_sim(tmp_path, shot)
     assert f"planned: cam1 {shot.ticks}, cam2 {shot.ticks}, cam3 {shot.ticks}, cam4 {shot.ticks}" in coord
     assert f"; {3 * shot.ticks} hand-over(s) agent to agent" in coord, coord[-600:]
+
+
+def test_two_units_plan_at_the_same_time_and_fly_what_sim_flies(tmp_path):
+    """Parallel turns: two units 60 m apart cannot meet or see each other within a horizon, so every tick the
+    coordinator hands out one token per unit at once (each with its own chain); each drone plans against and waits
+    for its own unit only, and the run is the simulator's to 1e-9 (the simulator plans them one after the other)."""
+    from benchmarks.solve_time import two_units_shot
+
+    shot = two_units_shot(2, ticks=40)
+    shot, out, coord = demo_equals_sim(tmp_path, shot)
+    assert f"; {shot.ticks} tick(s) planned in parallel groups" in coord, coord[-600:]
+    assert f"; {2 * shot.ticks} hand-over(s) agent to agent" in coord, coord[-600:]   # one per unit and tick
+    # the units overlap in time: some tick has the second unit's first turn start before the first unit's last ends
+    from protocol.runtime import TraceMsg, decode_ext
+    from studio.replay import read_skyrail
+
+    turns: dict[tuple[str, int], tuple[float, float]] = {}
+    for _, kind, key, data in read_skyrail(out / "shot.mcap"):
+        if kind == "put" and "/trace/" in key:
+            tm = decode_ext(data, TraceMsg)
+            turns[(tm.drone, tm.tick)] = (tm.token_at, tm.done_at)
+    overlapping = sum(turns[("b-cam1", i)][0] < turns[("cam2", i)][1] for i in range(shot.ticks))
+    assert overlapping >= shot.ticks // 2, overlapping
 
 
 def test_demo_fails_with_the_failing_childs_name_and_log(tmp_path):

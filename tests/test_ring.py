@@ -416,5 +416,5 @@ def test_the_coordinator_drops_a_hand_back_that_came_on_another_holders_key():
     done = TokenDoneMsg(holder=first, tick=0, seq=1)
     assert c._handle_item(Stamped(c.keys.token_done(second), done, 0.0), 0.0) is None
     assert c.misaddressed_done == 1 and c.ring.stale_dones == 0 and c.counters()["misaddressed_done"] == 1
-    assert c._handle_item(Stamped(c.keys.token_done(first), done, 0.0), 0.0) is None   # no token out: stale
+    assert not c._handle_item(Stamped(c.keys.token_done(first), done, 0.0), 0.0)   # no token out: stale
     assert c.misaddressed_done == 1 and c.ring.stale_dones == 1

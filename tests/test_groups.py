@@ -1,0 +1,168 @@
+"""Parallel turns, their pure parts: the interaction graph (vehicle/reach.py), one ring per group (coordinator/groups.py)
+and the agents' relay with several chains in one tick (agent/relay.py). No Zenoh, time passed in."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import protocol.messages as m
+from agent.relay import TokenRelay, Turn
+from coordinator.groups import GroupRing
+from coordinator.ring import SendToken, TickComplete
+from vehicle.reach import Reach, groups
+
+REACH = Reach(speed_mps=3.0, horizon_s=1.1, margin_m=0.3, visibility_m=0.0)   # collision reach 0.8 + 0.6 + 6.6 = 8 m
+RADII = {n: 0.4 for n in "abcdef"}
+
+
+def test_drones_that_can_meet_within_the_horizon_are_one_group_in_the_shots_order():
+    pos = {"a": (0, 0, 2), "b": (7.9, 0, 2), "c": (40, 0, 2), "d": (48, 0, 2), "e": (100, 0, 2)}
+    assert groups("abcde", pos, RADII, REACH) == (("a", "b"), ("c", "d"), ("e",))
+    # a chain of neighbours joins the far ends: a meets b, b meets c
+    pos = {"a": (0, 0, 2), "b": (7, 0, 2), "c": (14, 0, 2)}
+    assert groups("cab", pos, RADII, REACH) == (("c", "a", "b"),)
+    assert groups("ab", {"a": (0, 0, 2), "b": (8.1, 0, 2)}, RADII, REACH) == (("a",), ("b",))
+    # larger radii reach further
+    assert groups("ab", {"a": (0, 0, 2), "b": (8.1, 0, 2)}, {"a": 0.5, "b": 0.5}, REACH) == (("a", "b"),)
+
+
+def test_the_picture_reaches_further_than_a_collision_and_an_unknown_place_joins_everyone():
+    seen = Reach(speed_mps=3.0, horizon_s=1.1, margin_m=0.3)   # the shot keeps cameras out of pictures
+    pos = {"a": (0, 0, 2), "b": (25, 0, 2), "c": (70, 0, 2)}
+    assert groups("abc", pos, RADII, seen) == (("a", "b"), ("c",))
+    assert groups("abc", pos, RADII, REACH) == (("a",), ("b",), ("c",))
+    assert groups("abc", {"a": (0, 0, 2), "c": (70, 0, 2)}, RADII, REACH) == (("a", "b", "c"),)
+    assert groups("ab", {"a": (0, 0, 2), "b": (math.nan, 0, 2)}, RADII, REACH) == (("a", "b"),)
+
+
+def test_a_shots_reach_comes_from_its_vehicle_horizon_and_options():
+    from helpers import shipped
+
+    shot = shipped("fig7-four-drones")
+    r = Reach.for_shot(shot, margin_m=m.PLAN_MARGIN_MAX_M)
+    assert r.speed_mps == pytest.approx(1.5 * shot.vehicle.max_speed)
+    assert r.horizon_s == pytest.approx((shot.horizon + 2) * shot.dt)
+    assert r.visibility_m == (30.0 if shot.options.mutual_visibility else 0.0)
+    order = [d.name for d in shot.drones]
+    assert groups(order, {d.name: d.start for d in shot.drones}, {d.name: d.radius for d in shot.drones}, r) \
+        == (tuple(order),)   # the shipped shots' drones all meet
+
+
+# --------------------------------------------------------------------------- the group ring
+def test_each_group_gets_its_token_at_once_and_the_tick_ends_with_the_last_group():
+    ring = GroupRing("abcd", 0.1, members="abcd", seq_start=100)
+    out = ring.start_tick(0, 10.0, [("a", "c"), ("b", "d")])
+    assert [(a.holder, a.chain, a.group, a.relayed) for a in out] == [("a", ("c",), ("a", "c"), False),
+                                                                      ("b", ("d",), ("b", "d"), False)]
+    assert len({a.seq for a in out}) == 2 and ring.holders == ("a", "b") and ring.deadline == pytest.approx(10.1)
+    relay = ring.on_done("a", 0, out[0].seq, 10.01)
+    assert [(a.holder, a.relayed, a.seq) for a in relay] == [("c", True, out[0].seq + 1)]
+    assert ring.on_done("b", 0, out[1].seq, 10.02)[0].holder == "d"
+    assert ring.on_done("c", 0, relay[0].seq, 10.03) == []          # the other group still plans
+    assert ring.busy and ring.holders == ("d",)
+    end = ring.on_done("d", 0, out[1].seq + 1, 10.04)
+    assert len(end) == 1 and isinstance(end[0], TickComplete)
+    assert end[0].record.planned == ("a", "b", "c", "d") and end[0].record.round_s == pytest.approx(0.04)
+    assert ring.relayed == 2 and ring.ticks_completed == 1 and not ring.busy
+    # the next tick as one group: the paper's order over every drone
+    out = ring.start_tick(1, 11.0)
+    assert [(a.holder, a.chain) for a in out] == [("a", ("b", "c", "d"))] and out[0].seq > relay[0].seq
+
+
+def test_a_group_whose_holder_misses_its_deadline_is_skipped_alone():
+    ring = GroupRing("abcd", 0.1, members="abcd")
+    out = ring.start_tick(0, 0.0, [("a", "b"), ("c", "d")])
+    ring.on_done("c", 0, out[1].seq, 0.05)
+    assert ring.on_timeout(0.09) == []
+    got = ring.on_timeout(0.11)           # a missed: b gets an explicit token with a fresh chain; d still plans
+    assert [(a.holder, a.relayed, a.group) for a in got] == [("b", False, ("a", "b"))]
+    assert ring.missed_deadlines == 1 and set(ring.holders) == {"b", "d"}
+    assert ring.on_done("a", 0, out[0].seq, 0.12) == [] and ring.counters()["stale_dones"] == 1
+    ring.on_leave("d", 0.13)
+    end = ring.on_done("b", 0, got[0].seq, 0.14)
+    rec = end[-1].record
+    assert (rec.planned, rec.missed, rec.left) == (("b", "c"), ("a",), ("d",))
+
+
+def test_groups_that_are_not_a_partition_of_the_order_are_refused():
+    ring = GroupRing("abc", 0.1, members="abc")
+    for bad in ([("a",), ("b",)], [("a", "b"), ("b", "c")], [("b", "a"), ("c",)], [("a", "b", "c"), ()]):
+        with pytest.raises(ValueError):
+            ring.start_tick(0, 0.0, bad)
+    assert not ring.busy
+
+
+ORDER = ("a", "b", "c", "d", "e")
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.lists(st.integers(0, 2), min_size=5, max_size=5), st.sets(st.sampled_from(ORDER)),
+       st.lists(st.sampled_from(("done", "fail", "wait")), max_size=30))
+def test_every_live_member_plans_at_most_once_after_every_earlier_member_of_its_group(labels, away, script):
+    """Whatever the grouping, absences and timeouts: every member live at the tick's start holds a token at most once,
+    after every earlier member of its group has planned or been skipped, tokens name their group, and the record
+    has every name once."""
+    groups_ = [tuple(n for n, g in zip(ORDER, labels) if g == k) for k in range(3)]
+    groups_ = [g for g in groups_ if g]
+    live = [n for n in ORDER if n not in away]
+    ring = GroupRing(ORDER, 0.1, members=live)
+    now = 0.0
+    pending = ring.start_tick(0, now, groups_)
+    held: list[str] = []
+    holding: dict[str, SendToken] = {}
+    record = None
+    steps = iter(script)
+    for _ in range(100):
+        for a in pending:
+            if isinstance(a, SendToken):
+                assert a.holder in live and a.holder not in held, "a member held the token twice in a tick"
+                g = next(g for g in groups_ if a.holder in g)
+                assert a.group == g and set(a.chain) <= set(g)
+                assert all(n in held or n not in live for n in g[:g.index(a.holder)]), "planned before its predecessor"
+                held.append(a.holder)
+                holding[a.holder] = a
+            elif isinstance(a, TickComplete):
+                record = a.record
+        pending = []
+        if record is not None:
+            break
+        step = next(steps, "done")
+        if step == "wait":
+            now += 0.11
+            pending = ring.on_timeout(now)
+            holding = {h: holding[h] for h in ring.holders if h in holding}
+        else:
+            h = ring.holders[0]
+            now += 0.01
+            pending = ring.on_done(h, 0, holding[h].seq, now, ok=step == "done")
+    assert record is not None and not ring.busy
+    names = record.planned + record.failed + record.missed + record.left + record.absent
+    assert sorted(names) == sorted(ORDER) and set(record.absent) == set(away)
+
+
+# --------------------------------------------------------------------------- the agents' relay
+def test_two_chains_in_one_tick_each_hand_on_within_their_group():
+    """The coordinator sends a token per group; a token of one group does not void the other group's pending
+    hand-overs (a token sent again within a group still replaces that group's chain)."""
+    shot, order = "s", ["a", "b", "c", "d"]
+    relays = {n: TokenRelay(shot, order, n) for n in order}
+    traffic = [m.TokenMsg(shot=shot, tick=0, holder="a", seq=10, deadline_s=0.1, chain=["c"], group=["a", "c"]),
+               m.TokenMsg(shot=shot, tick=0, holder="b", seq=12, deadline_s=0.1, chain=["d"], group=["b", "d"])]
+    turns = []
+    while traffic:
+        msg = traffic.pop(0)
+        for name, r in relays.items():
+            d = r.on_traffic(msg)
+            if isinstance(d, Turn):
+                turns.append((name, d.token.seq, tuple(r.group_of(d.token))))
+                traffic.append(m.TokenDoneMsg(holder=name, tick=0, seq=d.token.seq))
+    assert sorted(turns) == [("a", 10, ("a", "c")), ("b", 12, ("b", "d")), ("c", 11, ("a", "c")),
+                             ("d", 13, ("b", "d"))]
+    # a token without a group is every drone's (an older coordinator): the whole order
+    r = TokenRelay(shot, order, "a")
+    tok = r.on_traffic(m.TokenMsg(shot=shot, tick=1, holder="a", seq=20, deadline_s=0.1, chain=["b", "c", "d"]))
+    assert r.group_of(tok.token) == tuple(order)
