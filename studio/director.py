@@ -804,7 +804,7 @@ class Director:
             self._nodes[f"frustum/{name}"].wxyz = panel.wxyz
             pic = self._nodes[f"picture/{name}"]
             pic.position, pic.wxyz = panel.position, panel.wxyz
-        holder = " ● token" if self.live.token_holder == name else ""
+        holder = " ● token" if name in self.live.token.holders() else ""
         self._nodes[f"label/{name}"].text = f"{name} {d.status}{holder}"
         if views:
             image = self._render(d)

@@ -23,6 +23,7 @@ import numpy as np
 from protocol.messages import FramingCmd, LandCmd, RailCmd
 from protocol.shot import Shot, ShotError, shot_from_dict
 from protocol.shot_toml import dumps, shot_to_dict
+from studio.token_watch import TokenWatch
 from vehicle.camera import camera_axes, camera_pose
 from vehicle.model import PX, PZ
 
@@ -217,7 +218,7 @@ class LiveScene:
     def __init__(self, shot: Shot | None = None) -> None:
         self.drones: dict[str, DroneLive] = {}
         self.actors: dict[str, np.ndarray] = {}
-        self.token_holder: str | None = None
+        self.token = TokenWatch(fresh_s=None)   # followed along each chain (a token per group with parallel turns)
         self.tick = -1
         self.cut: list[Any] = []          # the live cut's CutMsgs, in time order
         self.taken: str | None = None     # the camera the director took (None: the cut is automatic)
@@ -275,9 +276,11 @@ class LiveScene:
                 self.actors[msg.name] = np.asarray(msg.position, dtype=float)
                 return "actors"
             case m.TokenMsg():
-                self.token_holder = msg.holder
+                self.token.feed(msg)
                 self.tick = max(self.tick, int(msg.tick))
                 return "token"
+            case m.TokenDoneMsg():
+                return "token" if self.token.feed(msg) else None
             case TraceMsg():
                 d = self.drone(msg.drone)
                 changed = d.rail_version != msg.rail_version or [_vec3(p) for p in msg.rail] != d.rail
@@ -287,6 +290,11 @@ class LiveScene:
                 d.framing = framing
                 return d.name if changed else None
         return None
+
+    @property
+    def token_holder(self) -> str | None:
+        """Who holds the token (the first, with parallel turns; None: nobody)."""
+        return self.token.holder()
 
     @property
     def on_air(self) -> str | None:
@@ -306,10 +314,11 @@ class LiveScene:
 
     def status_markdown(self) -> str:
         """A table of every drone: alive, tick, status, solve time, framing error, and who holds the token."""
-        lines = [f"**token:** {self.token_holder or '-'}", "",
+        holders = self.token.holders()
+        lines = [f"**token:** {', '.join(holders) or '-'}", "",
                  "| drone | alive | tick | status | solve ms | framing px |", "|---|---|---|---|---|---|"]
         for d in self.drones.values():
-            holder = " (token)" if d.name == self.token_holder else ""
+            holder = " (token)" if d.name in holders else ""
             solve = "-" if d.solve_ms is None else f"{d.solve_ms:.1f}"
             px = "-" if d.framing_px is None else f"{d.framing_px:.0f}"
             lines.append(f"| {d.name}{holder} | {'yes' if d.alive else 'no'} | {d.tick} | {d.status} | {solve} | {px} |")

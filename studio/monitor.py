@@ -35,11 +35,9 @@ from protocol.messages import DroneStateMsg, SolveStatsMsg, TokenDoneMsg, TokenM
 from protocol.runtime import ExtKeys, HealthMsg, decode_ext
 from protocol.shell import STOP_SIGNALS
 from protocol.zenoh_glue import AsyncBridge, SessionError, open_session
+from studio.token_watch import TOKEN_FRESH_S, TokenWatch
 
 __all__ = ["MonitorView", "add_arguments", "run"]
-
-TOKEN_FRESH_S = 1.0
-
 
 def _num(v: Any, nd: int = 3) -> float | None:
     if v is None:
@@ -55,9 +53,7 @@ class MonitorView:
     alive: dict[str, bool] = field(default_factory=dict)
     stats: dict[str, SolveStatsMsg] = field(default_factory=dict)
     states: dict[str, DroneStateMsg] = field(default_factory=dict)
-    token: TokenMsg | None = None
-    token_at: float = 0.0
-    holder: str | None = None
+    token: TokenWatch = field(default_factory=lambda: TokenWatch(TOKEN_FRESH_S))
     health: dict[str, HealthMsg] = field(default_factory=dict)
 
     def feed_live(self, key: str, alive: bool) -> None:
@@ -75,21 +71,11 @@ class MonitorView:
         self.states[msg.drone] = msg
 
     def feed_token(self, msg: TokenMsg | TokenDoneMsg, now: float) -> None:
-        """A token, or a done (which hands the token along the newest token's chain, or back)."""
-        if isinstance(msg, TokenMsg):
-            self.token, self.token_at, self.holder = msg, now, msg.holder
-            return
-        if self.token is None or msg.tick != self.token.tick or msg.holder != self.holder:
-            return
-        chain = [self.token.holder, *self.token.chain]
-        k = chain.index(msg.holder) if msg.holder in chain else len(chain) - 1
-        self.holder = chain[k + 1] if k + 1 < len(chain) else None
-        self.token_at = now
+        """A token, or a done (which hands the token along its chain: :class:`studio.token_watch.TokenWatch`)."""
+        self.token.feed(msg, now)
 
     def token_holder(self, now: float) -> str | None:
-        if self.token is None or now - self.token_at > TOKEN_FRESH_S:
-            return None
-        return self.holder
+        return self.token.holder(now)
 
     def drone_names(self) -> list[str]:
         names = [n for n, a in self.alive.items() if a] + list(self.stats)
@@ -112,7 +98,7 @@ class MonitorView:
                 "min_drone_separation_m": _num(s.min_drone_separation_m) if s else None,
                 "failures": s.failures if s else None,
             }
-        return {"token_holder": self.token_holder(now), "drones": drones,
+        return {"token_holder": self.token_holder(now), "token_holders": list(self.token.holders(now)), "drones": drones,
                 "alive": [n for n, a in sorted(self.alive.items()) if a],
                 "dropped": {p: h.dropped for p, h in sorted(self.health.items())},
                 "dropped_here": messages.STATS.total}
@@ -132,7 +118,7 @@ class MonitorView:
                          f"{f(d['min_drone_separation_m'], '.2f'):>6}")
         if not snap["drones"]:
             lines.append("(no drone alive)")
-        lines.append(f"token: {snap['token_holder'] or '-'}    alive: {', '.join(snap['alive']) or '-'}")
+        lines.append(f"token: {', '.join(snap['token_holders']) or '-'}    alive: {', '.join(snap['alive']) or '-'}")
         if snap["dropped"]:
             lines.append("undecodable payloads dropped: " + ", ".join(f"{p} {n}" for p, n in snap["dropped"].items()))
         return "\n".join(lines)

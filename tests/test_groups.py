@@ -166,3 +166,37 @@ def test_two_chains_in_one_tick_each_hand_on_within_their_group():
     r = TokenRelay(shot, order, "a")
     tok = r.on_traffic(m.TokenMsg(shot=shot, tick=1, holder="a", seq=20, deadline_s=0.1, chain=["b", "c", "d"]))
     assert r.group_of(tok.token) == tuple(order)
+
+
+# --------------------------------------------------------------------------- who holds the token, for the watchers
+def test_the_watchers_follow_every_groups_token_along_its_chain():
+    """The monitor and the director's studio share one model of the token (studio/token_watch.py): it follows the
+    hand-backs along each chain (the director used to show the first holder until the next token), a token per
+    group with parallel turns, a token sent again within a group replacing that group's chain."""
+    from studio.director_core import LiveScene
+    from studio.monitor import MonitorView
+    from studio.token_watch import TokenWatch
+
+    w = TokenWatch(fresh_s=1.0)
+    w.feed(m.TokenMsg(shot="s", tick=3, holder="a", seq=1, deadline_s=0.1, chain=["c"], group=["a", "c"]), 0.0)
+    w.feed(m.TokenMsg(shot="s", tick=3, holder="b", seq=3, deadline_s=0.1, chain=["d"], group=["b", "d"]), 0.0)
+    assert w.holders(0.1) == ("a", "b")
+    assert w.feed(m.TokenDoneMsg(holder="a", tick=3, seq=1), 0.2) and w.holders(0.3) == ("c", "b")
+    assert not w.feed(m.TokenDoneMsg(holder="a", tick=2, seq=1), 0.3)        # an old tick's: nothing
+    w.feed(m.TokenDoneMsg(holder="c", tick=3, seq=2), 0.4)
+    assert w.holders(0.5) == ("b",) and w.holders(1.2) == ()                 # b not heard of for a second
+    w.feed(m.TokenMsg(shot="s", tick=3, holder="d", seq=4, deadline_s=0.1, group=["b", "d"]), 1.3)   # b skipped
+    assert w.holders(1.4) == ("d",)
+    w.feed(m.TokenMsg(shot="s", tick=4, holder="a", seq=9, deadline_s=0.1, chain=["b", "c", "d"]), 2.0)
+    assert w.holders(2.0) == ("a",)
+    for msg in (m.TokenDoneMsg(holder="a", tick=4, seq=9), m.TokenDoneMsg(holder="b", tick=4, seq=10)):
+        w.feed(msg, 2.1)
+    assert w.holder(2.1) == "c"
+    live, view = LiveScene(), MonitorView()
+    traffic = [m.TokenMsg(shot="s", tick=5, holder="cam1", seq=1, deadline_s=0.1, chain=["cam2"]),
+               m.TokenDoneMsg(holder="cam1", tick=5, seq=1)]
+    for msg in traffic:
+        live.on_message(msg)
+        view.feed_token(msg, 1.0)
+    assert live.token_holder == view.token_holder(1.0) == "cam2"
+    assert "**token:** cam2" in live.status_markdown() and view.snapshot(1.0)["token_holders"] == ["cam2"]
