@@ -30,3 +30,18 @@ def router_ep() -> Iterator[str]:
     session = open_session(zenoh_config(mode="router", listen=[ep]))
     yield ep
     session.close()
+
+
+@pytest.fixture(scope="session", autouse=True)
+def solver_cache(tmp_path_factory) -> Iterator[object]:
+    """Compiled solvers in a directory of this run, not the user's cache (hermetic); every process a test starts
+    inherits it. A ``SKYRAIL_CACHE`` set by whoever runs the suite is kept (to reuse builds between runs)."""
+    if os.environ.get("SKYRAIL_CACHE"):
+        yield os.environ["SKYRAIL_CACHE"]
+        return
+    where = tmp_path_factory.mktemp("solver-cache")
+    os.environ["SKYRAIL_CACHE"] = str(where)
+    try:
+        yield where
+    finally:
+        os.environ.pop("SKYRAIL_CACHE", None)
