@@ -3,12 +3,18 @@ recorded run (``skyrail report FILE.mcap --shot SHOT``)."""
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 
-from agent.records import ShotLog
+from agent.records import ShotLog, shot_log
 from agent.simulate import run_shot
+from protocol.keys import ShotKeys
+from protocol.messages import PlanMsg, decode
 from protocol.progress import ProgressBar, compile_notice
+from protocol.runtime import ExtKeys, RoundMsg, TraceMsg, decode_ext
+from protocol.shell import EXIT_BAD_INPUT
+from protocol.shot import resolve_shot
 from studio.metrics import compute_metrics, write_metrics
 from studio.plots import write_pictures
 
@@ -93,13 +99,7 @@ def log_of_recording(shot, path) -> ShotLog:
     """The report's log of a recording (``skyrail record``, a demo's ``shot.mcap``) of `shot`: every drone's turn
     records (``trace/<drone>``), plans and the coordinator's rounds read back and built by the same builder as the
     sim's and the demo's (:func:`agent.records.shot_log`). Raises ValueError if it holds no turn of the shot."""
-    import math
-
-    from agent.records import shot_log
-    from protocol.keys import ShotKeys
-    from protocol.messages import PlanMsg, decode
-    from protocol.runtime import ExtKeys, RoundMsg, TraceMsg, decode_ext
-    from studio.replay import read_skyrail
+    from studio.replay import read_skyrail  # MCAP's reader: only for a recording's report
 
     keys = ShotKeys.for_shot(shot)
     ext = ExtKeys(keys)
@@ -141,9 +141,6 @@ def add_arguments(parser) -> None:
 
 def run(args) -> int:
     """The report of a recorded run, as ``sim`` and ``demo`` write theirs (``shot.mcap`` is not rewritten)."""
-    from protocol.shell import EXIT_BAD_INPUT
-    from protocol.shot import resolve_shot
-
     shot = resolve_shot(args.shot)
     path = Path(args.file)
     if not path.is_file():
