@@ -259,3 +259,31 @@ def test_what_the_solver_proposed_beyond_the_limits_is_reported_though_no_flown_
                        rail_version=0, rail=d.rails[0], out_of_bounds=True, failed=True)
         back = decode_ext(encode_ext(rec), TraceMsg)
         assert back == rec and back.out_of_bounds and back.solve_failed
+
+
+@pytest.mark.slow
+def test_two_drones_in_separate_groups_merge_before_they_meet_and_fly_as_in_one_order():
+    """Parallel turns: fig4's two cameras without the visibility term start 10 m apart, beyond each other's reach
+    (8 m), so they plan in two groups, not against each other; flying head-on they join one group before they can
+    meet, and the shot is safe and framed as when every drone plans against every other (``sequential``)."""
+    import msgspec
+
+    from protocol.messages import PLAN_MARGIN_MAX_M
+    from vehicle.reach import Reach, groups
+
+    shot = shipped("fig4-crossing")
+    shot = msgspec.structs.replace(shot, options=msgspec.structs.replace(shot.options, mutual_visibility=False))
+    reach = Reach.for_shot(shot, margin_m=PLAN_MARGIN_MAX_M)
+    radii = {d.name: d.radius for d in shot.drones}
+    log = run_shot(shot)
+    split = [len(groups(["cam1", "cam2"], {d.name: d.states[i][:3] for d in log.drones}, radii, reach))
+             for i in range(len(log.times))]
+    assert split[0] == 2 and 1 in split            # apart at the start, one group once within reach
+    first = split.index(1)
+    gap = min(math.dist(log.drones[0].states[i][:3], log.drones[1].states[i][:3]) for i in range(first + 1))
+    assert gap > 7.0                               # they joined while still 7 m and more apart
+    par, seq = compute_metrics(shot, log), compute_metrics(shot, run_shot(shot, sequential=True))
+    assert par["safety"]["min_drone_separation_m"] >= 0.8 and seq["safety"]["min_drone_separation_m"] >= 0.8
+    assert par["safety"]["min_drone_separation_m"] == pytest.approx(seq["safety"]["min_drone_separation_m"], abs=0.02)
+    for cam in ("cam1", "cam2"):
+        assert par["framing"][cam]["p90_px"] == pytest.approx(seq["framing"][cam]["p90_px"], abs=1.0)
