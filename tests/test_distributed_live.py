@@ -37,7 +37,9 @@ def test_monitor_once_json_prints_the_contract_object(live):
     assert r.returncode == 0, r.stderr
     snap = json.loads(r.stdout)
     assert set(snap) >= {"token_holder", "drones"}
-    assert snap["token_holder"] in ("cam1", "cam2", None)
+    assert snap["token_holder"] in ("cam1", "cam2", None)   # between two turns (most of a tick) nobody holds it
+    assert set(snap["token_holders"]) <= {"cam1", "cam2"} and len(snap["token_holders"]) <= 1   # one group here
+    assert snap["token_holder"] == (snap["token_holders"][0] if snap["token_holders"] else None)
     assert set(snap["drones"]) == {"cam1", "cam2"}
     for d in snap["drones"].values():
         assert set(d) >= {"alive", "tick", "solve_ms", "status", "slack_max", "framing_px"}
