@@ -3,17 +3,24 @@
 Pure: no clocks but the solve timer, no I/O. The agent service and the in-process simulator
 both drive it the same way: ``plan(t, x_meas, subjects, neighbours)`` once per tick, and
 ``set_rail`` / ``set_framing`` / ``land`` for the operator's live edits (paper Algorithm 1).
+
+One idea, the planner, in one class (about 600 lines: its parameters, warm start, solve, recovery and fallbacks
+share its state); what it plans with and hands over is in :mod:`agent.mpcc.plans`, its rail heuristics (detours,
+the passing rule) in :mod:`agent.mpcc.passing`. Those names are importable from here as well.
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from agent.mpcc import problem
+from agent.mpcc.passing import KEEP_RIGHT_M, PassingRule, detour
+from agent.mpcc.plans import FramingGoal, Neighbour, Plan, Prepared, SubjectPrediction
+from agent.mpcc.plans import OwnParams as _OwnParams
 from agent.mpcc.problem import GLOBAL, NU_BASE, NXA, THETA, THETA_DOT, Shape
 from agent.mpcc.solver import get_solver
 from vehicle import camera, dynamics, model
@@ -21,7 +28,6 @@ from vehicle.rail import Rail
 
 log = logging.getLogger(__name__)
 
-KEEP_RIGHT_M = 0.1
 FREE_PROGRESS_WEIGHT = 0.5   # the theta_dot penalty of a subject-driven rail (speed 0): theta follows the drone
 DETOUR_CLEARANCE = 1.15   # rail detours pass this far outside an ellipsoid (times its safety margin)
 DETOUR_ENGAGED_M = 0.3    # a rail reference moved this far round an obstacle: the drone is rounding it
@@ -42,202 +48,6 @@ RATE_STEP_FRACTION = 1 / 3   # one SQP iteration moves a turn rate (yaw, gimbal 
 RECOVER_SPEED_FRACTION = 0.9   # a failed solve is tried again without the trust region; from this fraction of the
 # speed limit up also relaxed: that limit lifted for the stages within the attitude lag (a drone already at its limit
 # and still tilted cannot stop accelerating at once: a model that is not the drone's, or a gust, leaves it there)
-
-
-@dataclass
-class SubjectPrediction:
-    """A subject's predicted positions over the horizon (N+1, 3), from its Kalman estimate."""
-
-    name: str
-    positions: np.ndarray
-    radii: tuple[float, float, float]
-
-
-@dataclass
-class Plan:
-    """A drone's horizon plan: states (N+1, NX) from time t0 on, inputs (N, NU), rail progress (N+1,)."""
-
-    drone: str
-    t0: float
-    states: np.ndarray
-    inputs: np.ndarray
-    theta: np.ndarray
-    radius_m: float
-    status: str = "ok"
-    slack_max: float = 0.0
-    solve_ms: float = 0.0
-    u0_commanded: np.ndarray | None = None   # the first input as the solver gave it, before clipping
-    qp_converged: bool = True
-    out_of_bounds: bool = False              # a fallback because the solver proposed a first input outside the limits
-    slack_near: float = 0.0                  # the largest collision slack of the first NEAR_STAGES stages, against
-                                             # the shot's keep-out radii (without the measured margins)
-    margin_m: float = 0.0                    # what the drone adds to its radius for its measured tracking error
-    failed: bool = False                     # the solve failed (a fallback, or a landing that goes straight down):
-                                             # counted in the planner's ``failures``
-
-    @property
-    def positions(self) -> np.ndarray:
-        return self.states[:, model.PX:model.PZ + 1]
-
-    @property
-    def headings(self) -> np.ndarray:
-        return self.states[:, model.YAW] + self.states[:, model.PAN]
-
-    @property
-    def tilts(self) -> np.ndarray:
-        return self.states[:, model.TILT]
-
-    @property
-    def u0(self) -> np.ndarray:
-        return self.inputs[0]
-
-
-class _OwnParams(NamedTuple):
-    """The stage parameters that do not depend on the other drones, and the rail expansion they came from."""
-
-    P: np.ndarray
-    s0: np.ndarray
-    s1: np.ndarray
-    s2: np.ndarray
-    theta_bar: np.ndarray
-    tangent: np.ndarray
-
-
-@dataclass
-class Prepared:
-    """A planning step up to the other drones' plans (:meth:`Planner.prepare`), finished by :meth:`Planner.finish`."""
-
-    t: float
-    x_m: np.ndarray
-    subjects: list
-    edits: int
-    early: str | None = None  # "bad-measurement" or "landing": no solve
-    first: bool = False
-    w: np.ndarray | None = None
-    bounds: tuple | None = None
-    own: _OwnParams | None = None
-
-
-@dataclass
-class FramingGoal:
-    screen: tuple[float, float]
-    distance_m: float
-    weight: float
-
-
-@dataclass
-class Neighbour:
-    """Another drone as this planner sees it: its newest plan, and whether to avoid it and stay out of its view."""
-
-    plan: Plan
-    collide: bool = True
-    visibility: bool = True
-    reciprocal: bool = True   # it plans against my plans too (consensus): what is in my picture is its to clear
-
-
-def _smoothstep(x: np.ndarray) -> np.ndarray:
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3 - 2 * x)
-
-
-def detour(points: np.ndarray, tangents: np.ndarray, centres: np.ndarray, radii, clearance: float) -> np.ndarray:
-    """Rail reference points moved out of an ellipsoid, sideways to the rail, so that the rail goes round it.
-
-    A rail that runs through an obstacle or an actor asks the drone to be where it may not be:
-    the contour cost then pulls into the constraint and, on a straight approach, the drone
-    stops in front of it (the constraint pushes straight back). Each reference point inside the
-    ellipsoid scaled by ``clearance`` is moved, in the ellipsoid's normalised coordinates,
-    perpendicular to the rail's tangent until it reaches that surface; a point on the axis goes
-    to the right of the rail (seen along it), so the detour is decided, not balanced.
-    ``points``, ``tangents``, ``centres``: (K, 3); ``radii``: (3,). Returns the moved points.
-    """
-    radii = np.asarray(radii, dtype=float)
-    q = (points - centres) / radii
-    inside = np.einsum("ij,ij->i", q, q) < clearance ** 2
-    if not inside.any():
-        return points
-    t = tangents / radii
-    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
-    along = np.einsum("ij,ij->i", q, t)
-    perp = q - along[:, None] * t
-    right = np.stack([tangents[:, 1], -tangents[:, 0], np.zeros(len(tangents))], axis=1) / radii
-    right -= np.einsum("ij,ij->i", right, t)[:, None] * t
-    right /= np.maximum(np.linalg.norm(right, axis=1, keepdims=True), 1e-9)
-    n = perp + 0.05 * right                      # the tie-break only matters near the axis
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
-    side = np.sqrt(np.maximum(clearance ** 2 - np.minimum(along ** 2, clearance ** 2), 0.0))
-    moved = centres + radii * (along[:, None] * t + side[:, None] * n)
-    return np.where(inside[:, None], moved, points)
-
-
-class PassingRule:
-    """Symmetry breaking for drones that meet: both swerve the same way round, like traffic.
-
-    Two drones flying at each other along one rail are a symmetric problem, and a receding
-    horizon of one second sees no gain in a detour: left alone they stop face to face. When the
-    plans of two drones are predicted to come closer than ``enter`` times their combined radius,
-    each drone shifts its rail reference sideways by half the room they need, for the stages in
-    which they are close, so that the pair turns round each other. Both drones must agree on
-    the sense of that turn, so it is a function of the pair alone: the sign of the pair's
-    relative angular momentum ``(p_i - p_j) x (v_i - v_j)``, the same number seen from either
-    drone, which follows whatever already pulls them to one side; when it is near zero (a
-    head-on meeting) the sense is counter-clockwise, i.e. each keeps the other on its left
-    ("keep right"). Sharing the detour this way is the cooperative avoidance of the paper's
-    Fig. 4 B. The sense is held (hysteresis) until the two are moving apart and clear.
-
-    A drone that does not plan against me (priority coordination: it is before me) will not
-    swerve, so I take all the room (``share`` 1) instead of half. Several drones meeting at
-    once (a crossing) each keep right of all the others: together they turn round the crossing
-    like a roundabout, and :meth:`combine` caps the sum of the pairwise offsets at about one
-    pass's room, which is all a roundabout of up to four needs (a bigger sum only throws the
-    drones wide).
-    """
-
-    enter = 1.3
-    leave = 2.5
-    near = 1.5
-    far = 3.5
-    deadband = 0.05   # m^2/s of relative angular momentum under which the meeting counts as head-on
-
-    def __init__(self):
-        self.sense: dict[str, float] = {}
-
-    def offsets(self, name: str, mine: np.ndarray, other: np.ndarray,
-                radius_sum_m: float, share: float = 0.5) -> tuple[np.ndarray, float, np.ndarray]:
-        """(rail offsets (N+1, 3), sense, how engaged the pass is per stage in [0, 1]): my planned states
-        ``mine`` against the other's ``other``; ``share``: my part of the room the pass needs."""
-        pm, po = mine[:, model.PX:model.PZ + 1], other[:, model.PX:model.PZ + 1]
-        rel = po - pm
-        dist = np.linalg.norm(rel, axis=1)
-        R = radius_sum_m
-        conflict = bool((dist.min() < self.enter * R and dist.argmin() > 0) or dist[0] < self.enter * R)
-        separating = dist[0] > self.leave * R and dist[1] >= dist[0]
-        sense = self.sense.get(name, 0.0)
-        if sense and separating and not conflict:
-            sense = 0.0
-        elif not sense and conflict:
-            dp = pm[0, :2] - po[0, :2]
-            dv = mine[0, model.VX:model.VY + 1] - other[0, model.VX:model.VY + 1]
-            momentum = dp[0] * dv[1] - dp[1] * dv[0]
-            sense = -1.0 if momentum < -self.deadband else 1.0
-        self.sense[name] = sense
-        if not sense:
-            return np.zeros_like(pm), 0.0, np.zeros(len(pm))
-        right = np.stack([rel[:, 1], -rel[:, 0], np.zeros(len(rel))], axis=1)
-        right /= np.maximum(np.linalg.norm(right, axis=1, keepdims=True), 1e-6)
-        weight = _smoothstep((self.far * R - dist) / ((self.far - self.near) * R))
-        return (sense * weight * (share * R + KEEP_RIGHT_M))[:, None] * right, sense, weight
-
-    @staticmethod
-    def combine(offsets: list[np.ndarray], growth: float = 1.15) -> np.ndarray:
-        """The pairwise offsets (each (N+1, 3)) summed, each stage's sum capped at ``growth`` times its largest one."""
-        if not offsets:
-            return 0.0
-        total = np.sum(offsets, axis=0)
-        largest = np.max([np.linalg.norm(o, axis=1) for o in offsets], axis=0)
-        norm = np.linalg.norm(total, axis=1)
-        scale = np.where(norm > growth * largest, growth * largest / np.maximum(norm, 1e-12), 1.0)
-        return total * scale[:, None]
 
 
 @dataclass(frozen=True)

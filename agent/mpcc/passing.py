@@ -1,0 +1,119 @@
+"""The planner's rail heuristics: rail detours round ellipsoids, and the passing rule of two drones that meet.
+
+Pure NumPy on planned states: the planner moves its rail reference with them before it solves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vehicle import model
+
+__all__ = ["KEEP_RIGHT_M", "PassingRule", "detour"]
+
+KEEP_RIGHT_M = 0.1
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3 - 2 * x)
+
+
+def detour(points: np.ndarray, tangents: np.ndarray, centres: np.ndarray, radii, clearance: float) -> np.ndarray:
+    """Rail reference points moved out of an ellipsoid, sideways to the rail, so that the rail goes round it.
+
+    A rail that runs through an obstacle or an actor asks the drone to be where it may not be:
+    the contour cost then pulls into the constraint and, on a straight approach, the drone
+    stops in front of it (the constraint pushes straight back). Each reference point inside the
+    ellipsoid scaled by ``clearance`` is moved, in the ellipsoid's normalised coordinates,
+    perpendicular to the rail's tangent until it reaches that surface; a point on the axis goes
+    to the right of the rail (seen along it), so the detour is decided, not balanced.
+    ``points``, ``tangents``, ``centres``: (K, 3); ``radii``: (3,). Returns the moved points.
+    """
+    radii = np.asarray(radii, dtype=float)
+    q = (points - centres) / radii
+    inside = np.einsum("ij,ij->i", q, q) < clearance ** 2
+    if not inside.any():
+        return points
+    t = tangents / radii
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
+    along = np.einsum("ij,ij->i", q, t)
+    perp = q - along[:, None] * t
+    right = np.stack([tangents[:, 1], -tangents[:, 0], np.zeros(len(tangents))], axis=1) / radii
+    right -= np.einsum("ij,ij->i", right, t)[:, None] * t
+    right /= np.maximum(np.linalg.norm(right, axis=1, keepdims=True), 1e-9)
+    n = perp + 0.05 * right                      # the tie-break only matters near the axis
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+    side = np.sqrt(np.maximum(clearance ** 2 - np.minimum(along ** 2, clearance ** 2), 0.0))
+    moved = centres + radii * (along[:, None] * t + side[:, None] * n)
+    return np.where(inside[:, None], moved, points)
+
+
+class PassingRule:
+    """Symmetry breaking for drones that meet: both swerve the same way round, like traffic.
+
+    Two drones flying at each other along one rail are a symmetric problem, and a receding
+    horizon of one second sees no gain in a detour: left alone they stop face to face. When the
+    plans of two drones are predicted to come closer than ``enter`` times their combined radius,
+    each drone shifts its rail reference sideways by half the room they need, for the stages in
+    which they are close, so that the pair turns round each other. Both drones must agree on
+    the sense of that turn, so it is a function of the pair alone: the sign of the pair's
+    relative angular momentum ``(p_i - p_j) x (v_i - v_j)``, the same number seen from either
+    drone, which follows whatever already pulls them to one side; when it is near zero (a
+    head-on meeting) the sense is counter-clockwise, i.e. each keeps the other on its left
+    ("keep right"). Sharing the detour this way is the cooperative avoidance of the paper's
+    Fig. 4 B. The sense is held (hysteresis) until the two are moving apart and clear.
+
+    A drone that does not plan against me (priority coordination: it is before me) will not
+    swerve, so I take all the room (``share`` 1) instead of half. Several drones meeting at
+    once (a crossing) each keep right of all the others: together they turn round the crossing
+    like a roundabout, and :meth:`combine` caps the sum of the pairwise offsets at about one
+    pass's room, which is all a roundabout of up to four needs (a bigger sum only throws the
+    drones wide).
+    """
+
+    enter = 1.3
+    leave = 2.5
+    near = 1.5
+    far = 3.5
+    deadband = 0.05   # m^2/s of relative angular momentum under which the meeting counts as head-on
+
+    def __init__(self):
+        self.sense: dict[str, float] = {}
+
+    def offsets(self, name: str, mine: np.ndarray, other: np.ndarray,
+                radius_sum_m: float, share: float = 0.5) -> tuple[np.ndarray, float, np.ndarray]:
+        """(rail offsets (N+1, 3), sense, how engaged the pass is per stage in [0, 1]): my planned states
+        ``mine`` against the other's ``other``; ``share``: my part of the room the pass needs."""
+        pm, po = mine[:, model.PX:model.PZ + 1], other[:, model.PX:model.PZ + 1]
+        rel = po - pm
+        dist = np.linalg.norm(rel, axis=1)
+        R = radius_sum_m
+        conflict = bool((dist.min() < self.enter * R and dist.argmin() > 0) or dist[0] < self.enter * R)
+        separating = dist[0] > self.leave * R and dist[1] >= dist[0]
+        sense = self.sense.get(name, 0.0)
+        if sense and separating and not conflict:
+            sense = 0.0
+        elif not sense and conflict:
+            dp = pm[0, :2] - po[0, :2]
+            dv = mine[0, model.VX:model.VY + 1] - other[0, model.VX:model.VY + 1]
+            momentum = dp[0] * dv[1] - dp[1] * dv[0]
+            sense = -1.0 if momentum < -self.deadband else 1.0
+        self.sense[name] = sense
+        if not sense:
+            return np.zeros_like(pm), 0.0, np.zeros(len(pm))
+        right = np.stack([rel[:, 1], -rel[:, 0], np.zeros(len(rel))], axis=1)
+        right /= np.maximum(np.linalg.norm(right, axis=1, keepdims=True), 1e-6)
+        weight = _smoothstep((self.far * R - dist) / ((self.far - self.near) * R))
+        return (sense * weight * (share * R + KEEP_RIGHT_M))[:, None] * right, sense, weight
+
+    @staticmethod
+    def combine(offsets: list[np.ndarray], growth: float = 1.15) -> np.ndarray:
+        """The pairwise offsets (each (N+1, 3)) summed, each stage's sum capped at ``growth`` times its largest one."""
+        if not offsets:
+            return 0.0
+        total = np.sum(offsets, axis=0)
+        largest = np.max([np.linalg.norm(o, axis=1) for o in offsets], axis=0)
+        norm = np.linalg.norm(total, axis=1)
+        scale = np.where(norm > growth * largest, growth * largest / np.maximum(norm, 1e-12), 1.0)
+        return total * scale[:, None]
