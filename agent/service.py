@@ -451,7 +451,7 @@ class Agent:
         seen = self.inbox.gather(t, self.handed, self._wait_s(), plans=False, scene=scene)
         self._apply_position_fix()
         self._observed = self.loop.observe(tick, {s: m.position for s, m in seen.items()},
-                                           {s: max(0.0, t - m.t) for s, m in seen.items()})
+                                           {s: m.age(t) for s, m in seen.items()})
         return self._observed
 
     def _prepare(self, tick: int, t: float, scene: bool) -> None:

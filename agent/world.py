@@ -7,38 +7,24 @@ exactly as ``sim`` with the same flags does.
 
 Motion capture is each scripted position ``latency_s`` late (its time stamp says when it was
 taken), with Gaussian noise from one seeded generator drawn subject by subject, tick by tick.
-The agent takes a measurement's age as its tick's time minus the stamp. No I/O, no clock.
+The agent takes a measurement's age as its tick's time minus the stamp (``MocapMsg.age``). No I/O, no clock.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-__all__ = ["World", "Measurement", "MOCAP_SEED_OFFSET", "EVENT_SLACK_S"]
+from protocol.messages import MocapMsg
+
+__all__ = ["World", "MOCAP_SEED_OFFSET", "EVENT_SLACK_S"]
 
 MOCAP_SEED_OFFSET = 104729
 """The motion capture's noise is seeded with the run's seed plus this (the drones' links use seed + their index)."""
 EVENT_SLACK_S = 1e-9
 """An event at ``at`` falls due in the first tick whose time is at least ``at`` less this."""
-
-
-@dataclass(frozen=True)
-class Measurement:
-    """One subject as motion capture reports it: taken at shot time `stamp`, for the tick at shot time `at`."""
-
-    name: str
-    stamp: float
-    at: float
-    position: tuple[float, float, float]
-    velocity: tuple[float, float, float]
-
-    def age(self, t: float) -> float:
-        """How old the measurement is at shot time `t` (what the agent computes from the stamp)."""
-        return max(0.0, t - self.stamp)
 
 
 class World:
@@ -65,8 +51,9 @@ class World:
         """Every actor's true position at shot time `t`."""
         return {s.name: np.asarray(s.position(t), dtype=float) for s in self.subjects}
 
-    def measure(self, t: float) -> list[Measurement]:
-        """Motion capture of every actor for the tick at shot time `t` (once per tick: it draws the noise)."""
+    def measure(self, t: float) -> list[MocapMsg]:
+        """Motion capture of every actor for the tick at shot time `t` (once per tick: it draws the noise), as the
+        scene publishes it: stamped when taken (``t``), and ``at`` the tick's time when that is later."""
         stamp = max(0.0, t - self.latency_s)
         out = []
         for s in self.subjects:
@@ -74,6 +61,6 @@ class World:
             if self.noise_std > 0:
                 p = p + self._rng.normal(0.0, self.noise_std, 3)
             v = s.velocity(stamp)
-            out.append(Measurement(s.name, stamp, float(t), (float(p[0]), float(p[1]), float(p[2])),
-                                   (float(v[0]), float(v[1]), float(v[2]))))
+            out.append(MocapMsg(name=s.name, t=stamp, position=(float(p[0]), float(p[1]), float(p[2])),
+                                velocity=(float(v[0]), float(v[1]), float(v[2])), at=None if stamp == t else float(t)))
         return out

@@ -231,6 +231,10 @@ class MocapMsg(_Message, tag="mocap", kw_only=True):
         """The shot time of the tick this measurement belongs to."""
         return self.t if self.at is None else self.at
 
+    def age(self, t: float) -> float:
+        """How old the measurement is at shot time `t` (from its stamp; never negative)."""
+        return max(0.0, t - self.t)
+
 
 # --------------------------------------------------------------------------- coordinator
 class TokenMsg(_Message, tag="token", kw_only=True):

@@ -39,7 +39,6 @@ from protocol.keys import ShotKeys, name_of
 from protocol.messages import (
     CmdReply,
     DroneStateMsg,
-    MocapMsg,
     TickMsg,
     TokenDoneMsg,
     decode,
@@ -179,8 +178,7 @@ class Scene:
             for index, event in list(self.world.due(t)):
                 await self._send_event(bridge, index, event)
             for m in self.world.measure(t):
-                mocap[m.name].put(encode(MocapMsg(name=m.name, t=m.stamp, position=m.position, velocity=m.velocity,
-                                                  at=None if m.stamp == t else t)))
+                mocap[m.name].put(encode(m))
             for s in self.shot.subjects:   # the cut judges the pictures on the actors' true places
                 self._publish_cuts(self.cut.mocap(s.name, t, s.position(t), s.velocity(t)))
             ready.put(encode(TokenDoneMsg(holder=SCENE, tick=tick.tick, seq=SCENE_SEQ)))

@@ -26,14 +26,15 @@ def test_motion_capture_is_late_by_its_latency_and_stamped_when_taken():
     shot = shipped("fig4-crossing")
     w = World(shot, latency_s=0.1)
     first = w.measure(0.05)                       # earlier than the latency: the start, 50 ms old
-    assert all(m.stamp == 0.0 and m.at == 0.05 and m.age(0.05) == pytest.approx(0.05) for m in first)
+    assert all(m.t == 0.0 and m.at == 0.05 and m.age(0.05) == pytest.approx(0.05) for m in first)
     seen = w.measure(2.0)
     for m, s in zip(seen, shot.subjects):
-        assert m.name == s.name and m.stamp == pytest.approx(1.9) and m.age(2.0) == pytest.approx(0.1)
-        np.testing.assert_allclose(m.position, s.position(m.stamp))
-        np.testing.assert_allclose(m.velocity, s.velocity(m.stamp))
+        assert m.name == s.name and m.t == pytest.approx(1.9) and m.age(2.0) == pytest.approx(0.1)
+        assert m.tick_t == 2.0
+        np.testing.assert_allclose(m.position, s.position(m.t))
+        np.testing.assert_allclose(m.velocity, s.velocity(m.t))
     exact = World(shot).measure(2.0)
-    assert all(m.stamp == m.at == 2.0 and m.age(2.0) == 0.0 for m in exact)
+    assert all(m.t == m.tick_t == 2.0 and m.at is None and m.age(2.0) == 0.0 for m in exact)
     assert all(np.allclose(m.position, p) for m, p in zip(exact, World(shot).truth(2.0).values()))
 
 
