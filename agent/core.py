@@ -6,6 +6,8 @@ so a shot flown either way makes the same decisions.
 
 from __future__ import annotations
 
+from collections.abc import Collection
+
 import numpy as np
 
 from agent.codegen import SolverCache
@@ -30,20 +32,21 @@ def plan_from_msg(msg: PlanMsg) -> Plan:
 
 
 def select_neighbours(mode: str, order: list[str], me: str, newest: dict[str, Plan], *,
-                      mutual_visibility: bool = True) -> dict[str, Neighbour]:
+                      mutual_visibility: bool = True, group: Collection[str] | None = None) -> dict[str, Neighbour]:
     """Which other drones' plans a drone plans against (paper Algorithm 2 and Fig. 4).
 
     ``consensus``: every other drone's newest plan; ``priority``: only the drones before it in
     the order, and, for collision alone, a later one in distress (:func:`in_distress`: landing, or
     needing collision slack in its near stages, so that it cannot get out of the way by itself);
-    ``none``: nobody.
+    ``none``: nobody. ``group``: the drones of its group this tick (parallel turns,
+    :func:`vehicle.reach.groups`): no drone outside it is planned against; None: every drone.
     """
     if mode == "none":
         return {}
     mine = order.index(me)
     out = {}
     for name, plan in newest.items():
-        if name == me:
+        if name == me or (group is not None and name not in group):
             continue
         if mode == "priority" and (name not in order or order.index(name) > mine):
             if in_distress(plan):   # it cannot keep clear of me by itself: I make room too, as in consensus

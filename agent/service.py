@@ -496,9 +496,8 @@ class Agent:
                 self.inbox.gather(t, {j: k for j, k in self.handed.items() if j in group}, self._wait_s(), mocap=False)
                 newest, used = self.inbox.plans()
                 used = {n: k for n, k in used.items() if n in group}
-                nb = select_neighbours(shot.options.coordination, self.order, self.name,
-                                       {n: p for n, p in newest.items() if n in group},
-                                       mutual_visibility=shot.options.mutual_visibility)
+                nb = select_neighbours(shot.options.coordination, self.order, self.name, newest,
+                                       mutual_visibility=shot.options.mutual_visibility, group=group)
                 t0 = time.monotonic()
                 plan = loop.finish(prep, nb)
             except Exception:  # noqa: BLE001 - a planner bug must not take the drone's process down

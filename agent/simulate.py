@@ -83,9 +83,8 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
                         for n in g}
             for name in order:
                 lp = loops[name]
-                nb = select_neighbours(shot.options.coordination, order, name,
-                                       {n: p for n, p in newest.items() if n in group_of[name]},
-                                       mutual_visibility=shot.options.mutual_visibility)
+                nb = select_neighbours(shot.options.coordination, order, name, newest,
+                                       mutual_visibility=shot.options.mutual_visibility, group=group_of[name])
                 obs, plan, plan_ms = lp.step(i, t, mocap, nb, ages)
                 p = obs.x[model.PX:model.PZ + 1]
                 positions[name] = (float(p[0]), float(p[1]), float(p[2]))   # what its hand-back says

@@ -200,3 +200,22 @@ def test_the_watchers_follow_every_groups_token_along_its_chain():
         view.feed_token(msg, 1.0)
     assert live.token_holder == view.token_holder(1.0) == "cam2"
     assert "**token:** cam2" in live.status_markdown() and view.snapshot(1.0)["token_holders"] == ["cam2"]
+
+
+def test_a_drone_plans_against_its_own_group_only():
+    """``select_neighbours(..., group=...)``: the one place a drone's neighbours are cut to its group (the agent's turn
+    and the simulator both call it); in priority a later drone in distress outside the group is not planned against."""
+    import numpy as np
+
+    from agent.core import select_neighbours
+    from agent.mpcc.planner import Plan
+
+    def plan(name, slack_near=0.0):
+        return Plan(name, 0.0, np.zeros((3, 10)), np.zeros((2, 6)), np.zeros(3), 0.4, slack_near=slack_near)
+
+    newest = {"a": plan("a"), "c": plan("c"), "d": plan("d", slack_near=0.5)}
+    order = ["a", "b", "c", "d"]
+    assert set(select_neighbours("consensus", order, "b", newest)) == {"a", "c", "d"}
+    assert set(select_neighbours("consensus", order, "b", newest, group=("a", "b"))) == {"a"}
+    assert set(select_neighbours("priority", order, "b", newest)) == {"a", "d"}   # d in distress
+    assert set(select_neighbours("priority", order, "b", newest, group=("b", "c"))) == set()
