@@ -33,7 +33,7 @@ from bebop_bridge.fake import FakeLink
 from bebop_bridge.plant import Mismatch
 from protocol.messages import PLAN_MARGIN_MAX_M, event_commands
 from vehicle import model
-from vehicle.reach import Reach, groups
+from vehicle.reach import Grouper
 
 __all__ = ["run_shot"]
 
@@ -63,9 +63,8 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
     starts = {name: loops[name].link.true_state() for name in order}
     records, plans, rounds, missed = {}, {}, [], 0
     newest: dict[str, Plan] = {}
-    reach = Reach.for_shot(shot, margin_m=PLAN_MARGIN_MAX_M)
-    radii = {d.name: float(d.radius) for d in shot.drones}
-    positions = {d.name: tuple(float(v) for v in d.start) for d in shot.drones}   # as the coordinator has them
+    grouper = Grouper(shot, margin_m=PLAN_MARGIN_MAX_M)   # the coordinator's groups, from the same positions
+    grouper.at_start()
     try:
         for i in range(shot.ticks):
             t = i * dt
@@ -79,15 +78,13 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
             ages = {m.name: m.age(t) for m in seen}
             t_round = time.perf_counter()
             turns = {}
-            group_of = {n: set(g) for g in ((order,) if sequential else groups(order, positions, radii, reach))
-                        for n in g}
+            group_of = {n: set(g) for g in ((order,) if sequential else grouper.groups()) for n in g}
             for name in order:
                 lp = loops[name]
                 nb = select_neighbours(shot.options.coordination, order, name, newest,
                                        mutual_visibility=shot.options.mutual_visibility, group=group_of[name])
                 obs, plan, plan_ms = lp.step(i, t, mocap, nb, ages)
-                p = obs.x[model.PX:model.PZ + 1]
-                positions[name] = (float(p[0]), float(p[1]), float(p[2]))   # what its hand-back says
+                grouper.measured(name, obs.x[model.PX:model.PZ + 1])   # what its hand-back says
                 lp.fly(plan)
                 newest[name] = plan
                 turns[name] = (obs, plan, plan_ms, lp.setpoints(), lp.cost(obs, plan))

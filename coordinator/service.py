@@ -87,7 +87,7 @@ from protocol.runtime import (  # noqa: F401 - re-exported for the services
     run_service,
 )
 from protocol.zenoh_glue import AsyncBridge, Received, Stamped, ZenohConfig
-from vehicle.reach import Reach, groups
+from vehicle.reach import Grouper
 
 __all__ = [
     "CoordinatorConfig",
@@ -162,9 +162,7 @@ class Coordinator:
                                      else (self.dt / 4 if cfg.realtime else 2.0))
         self.end_tick = int(cfg.ticks if cfg.ticks is not None else shot.ticks)
         self.ring = GroupRing(self.order, self.budget_s, seq_start=time.time_ns() // 1000, shared=cfg.realtime)
-        self.reach = Reach.for_shot(shot, margin_m=PLAN_MARGIN_MAX_M)
-        self.radii = {d.name: float(d.radius) for d in shot.drones}
-        self.positions: dict[str, tuple[float, float, float]] = {}   # where each drone measured itself last
+        self.grouper = Grouper(shot, margin_m=PLAN_MARGIN_MAX_M)   # where each drone measured itself last
         self.parallel_ticks = 0   # ticks planned in more than one group
         self.scene_alive = False
         self.scene_timeouts = 0   # the scene was not ready in time (the ring started without it)
@@ -236,8 +234,8 @@ class Coordinator:
         # a hand-back counts from its arrival in this process (as an agent's token does), not from
         # when the event loop got round to it
         at = item.at if isinstance(item, Stamped) else now
-        if msg.position is not None and msg.holder in self.radii and msg.tick == self.ring.tick:
-            self.positions[msg.holder] = tuple(float(v) for v in msg.position)
+        if msg.position is not None and msg.tick == self.ring.tick:
+            self.grouper.measured(msg.holder, msg.position)
         return self.ring.on_done(msg.holder, msg.tick, msg.seq, min(at, now), ok=msg.ok)
 
     def _start_ring(self, now: float, scene: bool = False) -> Any:
@@ -245,7 +243,7 @@ class Coordinator:
         self._phase = "ring"
         self._scene_ready = scene
         self._wall_start = time.time()
-        split = None if self.cfg.sequential else groups(self.order, self.positions, self.radii, self.reach)
+        split = None if self.cfg.sequential else self.grouper.groups()
         if split is not None and len(split) > 1:
             self.parallel_ticks += 1
         if self.cfg.realtime and self.cfg.budget_s is None and not self._cold:
@@ -372,7 +370,7 @@ class Coordinator:
         loop = asyncio.get_running_loop()
         i = await self._startup(inbox, loop)
         if i == 0:   # the shot's start: every drone at its rail's start (a resumed shot: unknown until they plan)
-            self.positions = {d.name: tuple(float(v) for v in d.start) for d in self.shot.drones}
+            self.grouper.at_start()
         log.info("coordinator: %s, ticks %d..%d of %.0f ms, holder budget %.1f ms, order %s", self.mode, i,
                  self.end_tick - 1, self.dt * 1e3, self.budget_s * 1e3, ", ".join(self.order))
         next_at = loop.time()

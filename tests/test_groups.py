@@ -219,3 +219,19 @@ def test_a_drone_plans_against_its_own_group_only():
     assert set(select_neighbours("consensus", order, "b", newest, group=("a", "b"))) == {"a"}
     assert set(select_neighbours("priority", order, "b", newest)) == {"a", "d"}   # d in distress
     assert set(select_neighbours("priority", order, "b", newest, group=("b", "c"))) == set()
+
+
+def test_the_grouper_starts_unknown_then_at_the_rails_starts_and_follows_what_each_drone_measured():
+    """vehicle.reach.Grouper: the coordinator and the simulator make their groups with it."""
+    from benchmarks.solve_time import two_units_shot
+    from vehicle.reach import Grouper
+
+    shot = two_units_shot(2, ticks=10)
+    g = Grouper(shot, margin_m=m.PLAN_MARGIN_MAX_M)
+    names = tuple(d.name for d in shot.drones)
+    assert g.groups() == (names,)                       # nowhere known yet (a resumed shot): one group
+    g.at_start()
+    assert g.groups() == (names[:2], names[2:])
+    g.measured("stranger", (0.0, 0.0, 0.0))             # not a drone of the shot: ignored
+    g.measured(names[2], (1.0, 0.0, 2.0))               # a b-unit drone flown over to the first unit
+    assert g.groups() == (names[:3], names[3:])

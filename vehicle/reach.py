@@ -22,8 +22,9 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
-__all__ = ["Reach", "groups"]
+__all__ = ["Grouper", "Reach", "groups"]
 
 SPEED_ALLOWANCE = 1.5
 """A drone's speed is taken as this many times its limit (wind, and the limit lifted to brake at it)."""
@@ -87,3 +88,32 @@ def groups(order: Sequence[str], positions: Mapping[str, Sequence[float]], radii
     for n in names:
         by_root.setdefault(root(n), []).append(n)
     return tuple(tuple(g) for g in by_root.values())
+
+
+class Grouper:
+    """A shot's drones grouped tick by tick from where each measured itself in its last turn: the coordinator's
+    record of it and the in-process simulator's, one piece of code, so both make the same groups.
+
+    `margin_m`: the largest tracking margin a drone may add to its radius. The positions start unknown (every
+    drone in one group); :meth:`at_start` puts each drone at its rail's start (a shot's first tick).
+    """
+
+    def __init__(self, shot: Any, *, margin_m: float) -> None:
+        self.order = [d.name for d in shot.drones]
+        self.starts = {d.name: (float(d.start[0]), float(d.start[1]), float(d.start[2])) for d in shot.drones}
+        self.radii = {d.name: float(d.radius) for d in shot.drones}
+        self.reach = Reach.for_shot(shot, margin_m=margin_m)
+        self.positions: dict[str, tuple[float, float, float]] = {}
+
+    def at_start(self) -> None:
+        """Every drone where the shot starts it."""
+        self.positions = dict(self.starts)
+
+    def measured(self, name: str, p: Sequence[float]) -> None:
+        """Where `name` measured itself in its turn (a drone not of the shot is ignored)."""
+        if name in self.radii:
+            self.positions[name] = (float(p[0]), float(p[1]), float(p[2]))
+
+    def groups(self) -> tuple[tuple[str, ...], ...]:
+        """This tick's groups (:func:`groups`)."""
+        return groups(self.order, self.positions, self.radii, self.reach)
