@@ -98,7 +98,7 @@ class TokenRelay:
             # a token sent again in a tick replaces its group's chain: hand-overs it does not name are void
             # (a member it skipped may still be running and hand on a token that is not its own); another
             # group's chain of the same tick (parallel turns) stands
-            for trig in [t for t, (r, _) in self._relays.items() if t[1] == tick and _overlap(r.group, item.group)]:
+            for trig in [t for t, (r, _) in self._relays.items() if t[1] == tick and r.same_group(item.group)]:
                 del self._relays[trig]
             chain = [item.holder, *item.chain]
             if self.me in chain[1:]:
@@ -136,8 +136,3 @@ class TokenRelay:
         for name in before:  # (in a peer mesh their dones may come later than the one that hands on)
             self._saw(name, int(relay.tick))
         return relay
-
-
-def _overlap(a: list[str], b: list[str]) -> bool:
-    """Whether two tokens' groups share a drone (an empty group is every drone)."""
-    return not a or not b or bool(set(a) & set(b))

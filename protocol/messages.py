@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Sequence
 from typing import Any, Literal, Protocol
 
 import msgspec
@@ -265,6 +266,11 @@ class TokenMsg(_Message, tag="token", kw_only=True):
     chain: list[str] = []
     scene: bool = False
     group: list[str] = []
+
+    def same_group(self, group: Sequence[str]) -> bool:
+        """Whether `group` (another token's) shares a drone with this token's: a token sent again within a group
+        replaces that group's chain, not another group's (an empty group is every drone)."""
+        return not self.group or not group or not set(self.group).isdisjoint(group)
 
 
 class TokenDoneMsg(_Message, tag="token_done", kw_only=True):

@@ -36,10 +36,9 @@ class TokenWatch:
                 return False
             if tick > self.tick:
                 self.tick, self._chains = tick, {}
-            group = tuple(msg.group)
-            for g in [g for g in self._chains if not g or not group or set(g) & set(group)]:
+            for g in [g for g in self._chains if msg.same_group(g)]:
                 del self._chains[g]
-            self._chains[group] = [[msg.holder, *msg.chain], 0, now]
+            self._chains[tuple(msg.group)] = [[msg.holder, *msg.chain], 0, now]
             return True
         if isinstance(msg, TokenDoneMsg) and int(msg.tick) == self.tick:
             for entry in self._chains.values():
