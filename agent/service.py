@@ -67,6 +67,7 @@ from agent.failsafe import HELD_BACK_TEXT, FailsafePolicy, Hover, Land
 from agent.inbox import Inbox
 from agent.relay import Prepare, TokenRelay, Turn
 from agent.step import DroneLoop, Observation, Setpoints
+from bebop_bridge.link import is_simulated
 from bebop_bridge.plant import MAX_LATENCY_MS
 from protocol.cliargs import finite as finite_number
 from protocol.cliargs import percent, positive
@@ -118,7 +119,6 @@ CAUSAL_WAIT_LOCKSTEP_S = 0.5
 """Lockstep: how long a turn waits for a plan or a measurement it knows was sent (only a fault makes it wait)."""
 CAUSAL_WAIT_DT = 0.1
 """Real time: the same, as a fraction of dt."""
-SIMULATED_SCHEMES = ("fake", "bebop-emulator")
 LAND_AFTER_S = 10.0
 """The coordinator or the router gone: hover at once (:data:`WATCHDOG_S`), land after this long (PX4's data-link loss)."""
 LAND_CONFIRM_S = 25.0
@@ -233,7 +233,7 @@ class Agent:
         return None if got is None else refusal(got[0], self.volume, got[1], self.cfg.link_uri)
 
     def _simulated(self) -> bool:
-        return self.cfg.link_uri.split("://", 1)[0].lower() in SIMULATED_SCHEMES
+        return is_simulated(self.cfg.link_uri)
 
     async def _resume_x0(self, bridge: AsyncBridge):
         """Where a simulated twin starts: where the drone was last reported (by the scene's memory), else the shot's start."""

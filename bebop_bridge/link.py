@@ -39,6 +39,8 @@ __all__ = [
     "LinkUriError",
     "LinkState",
     "DroneLink",
+    "SIMULATED_SCHEMES",
+    "is_simulated",
     "open_link",
 ]
 
@@ -52,6 +54,14 @@ FLYING_STATE_NAMES = (
 
 AIRBORNE_STATES = frozenset({"hovering", "flying"})
 """Flying states in which the drone follows piloting inputs."""
+
+SIMULATED_SCHEMES = ("fake", "bebop-emulator")
+"""The link schemes that fly a simulated drone (a twin resumed where it was reported, a seed for its noise)."""
+
+
+def is_simulated(uri: str) -> bool:
+    """Whether the link `uri` flies a simulated drone (:data:`SIMULATED_SCHEMES`)."""
+    return uri.split("://", 1)[0].lower() in SIMULATED_SCHEMES
 
 
 class LinkError(RuntimeError):

@@ -35,6 +35,7 @@ from typing import Any
 import msgspec
 import numpy as np
 
+from bebop_bridge.link import is_simulated
 from protocol.keys import ShotKeys
 from protocol.messages import PlanMsg
 from protocol.runtime import ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext
@@ -342,8 +343,7 @@ class RunResult:
 def seeded_link(uri: str, seed: int) -> str:
     """A simulated link's URI with its noise and gusts seeded `seed` (drone i of a run: the run's seed + i, as the
     in-process simulator seeds its links); a real drone's as it is."""
-    scheme = uri.split("://", 1)[0].lower()
-    if scheme not in ("fake", "bebop-emulator") or "seed=" in uri:
+    if not is_simulated(uri) or "seed=" in uri:
         return uri
     return f"{uri}{'&' if '?' in uri else '?'}seed={int(seed)}"
 
