@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from protocol.runtime import TraceMsg
+from protocol.messages import PlanMsg
+from protocol.runtime import RoundMsg, TraceMsg
 from vehicle import model
 
 
@@ -200,3 +201,35 @@ def shot_log(shot: Any, ticks: int, traces: Mapping[tuple[str, int], TraceMsg], 
     lg.missed_deadlines = int(missed_deadlines)
     lg.solver_failures = int(failures)
     return lg
+
+
+class RunRecords:
+    """What a distributed run publishes that its report needs, keyed as :func:`shot_log` takes it: every turn's
+    record, every plan's positions and the coordinator's rounds. Filled live (the demo's collector) or from a
+    recording (``skyrail report``)."""
+
+    def __init__(self) -> None:
+        self.traces: dict[tuple[str, int], TraceMsg] = {}
+        self.plans: dict[tuple[str, int], np.ndarray] = {}
+        self.rounds: dict[int, RoundMsg] = {}
+
+    def add(self, msg: TraceMsg | PlanMsg | RoundMsg) -> None:
+        """One decoded message (the newest of a drone's tick, or of a round, replaces an older one)."""
+        if isinstance(msg, TraceMsg):
+            self.traces[(msg.drone, int(msg.tick))] = msg
+        elif isinstance(msg, PlanMsg):
+            self.plans[(msg.drone, int(msg.tick))] = msg.states_array()[:, 0:3].copy()
+        elif isinstance(msg, RoundMsg):
+            self.rounds[int(msg.tick)] = msg
+
+    @property
+    def missed_deadlines(self) -> int:
+        """The run's missed deadlines (each round carries the total so far)."""
+        return max((int(r.missed_deadlines) for r in self.rounds.values()), default=0)
+
+    def shot_log(self, shot: Any, ticks: int, *, plant: dict | None = None) -> ShotLog:
+        """The report's log of ticks ``0..ticks-1`` (a round not recorded: NaN)."""
+        return shot_log(shot, ticks, self.traces, plans=self.plans,
+                        round_ms=[float(self.rounds[i].round_ms) if i in self.rounds else math.nan
+                                  for i in range(ticks)],
+                        missed_deadlines=self.missed_deadlines, plant=plant)

@@ -70,7 +70,7 @@ def round_figures(collector, ticks: int) -> dict:
     for tr in collector.traces.values():
         cost += tr.cost
         failures += tr.status.startswith("fallback")
-    missed = max((r.missed_deadlines for r in collector.rounds.values()), default=0)
+    missed = collector.missed_deadlines
     return {"solve_ms": _stats(solves), "round_ms": _stats(rounds), "handover_ms": _stats(handover),
             "turn_overhead_ms": _stats(overhead), "nonsolve_per_holder_ms": _stats(nonsolve),
             "closed_loop_cost": round(cost, 4), "solver_failures": int(failures),

@@ -60,7 +60,7 @@ def parallel_figures(collector, ticks: int) -> dict:
                 paths.append((max(t.done_at for t in got) - min(t.token_at for t in got)) * 1e3)
         if paths:
             critical.append(max(paths))
-    missed = max((r.missed_deadlines for r in collector.rounds.values()), default=0)
+    missed = collector.missed_deadlines
     return {"round_ms": _stats(rounds), "critical_path_ms": _stats(critical), "solve_ms": _stats(solves),
             "missed_deadlines": int(missed), "parallel_share": parallel / len(rounds) if rounds else 0.0,
             "rounds": len(rounds)}

@@ -33,8 +33,8 @@ from pathlib import Path
 from typing import Any
 
 import msgspec
-import numpy as np
 
+from agent.records import RunRecords
 from bebop_bridge.link import is_simulated
 from protocol.keys import ShotKeys
 from protocol.messages import PlanMsg
@@ -247,17 +247,16 @@ class Cluster:
 
 
 # --------------------------------------------------------------------------- the collector
-class Collector:
-    """Everything a run publishes that the report needs, gathered from plain subscriptions, and the ShotLog built from it."""
+class Collector(RunRecords):
+    """Everything a run publishes that the report needs, gathered from plain subscriptions (the traces, plans and
+    rounds as :class:`agent.records.RunRecords`, the processes' health, who is alive), and the ShotLog built from it."""
 
     def __init__(self, shot, bridge: AsyncBridge, *, plans: bool = True) -> None:
+        super().__init__()
         self.shot = shot
         self.keys = ShotKeys.for_shot(shot)
         self.ext = ExtKeys(self.keys)
         self.bridge = bridge
-        self.rounds: dict[int, RoundMsg] = {}
-        self.traces: dict[tuple[str, int], TraceMsg] = {}
-        self.plans: dict[tuple[str, int], np.ndarray] = {}
         self.health: dict[str, HealthMsg] = {}
         self._round_q = bridge.subscribe(self.ext.round)
         self._trace_q = bridge.subscribe(self.ext.all_traces)
@@ -269,17 +268,16 @@ class Collector:
         self.scene_alive = False
 
     def drain(self) -> None:
-        for queue, kind, store, index in ((self._round_q, RoundMsg, self.rounds, lambda m: m.tick),
-                                          (self._trace_q, TraceMsg, self.traces, lambda m: (m.drone, m.tick)),
-                                          (self._health_q, HealthMsg, self.health, lambda m: m.process)):
+        for queue, kind in ((self._round_q, RoundMsg), (self._trace_q, TraceMsg), (self._health_q, HealthMsg)):
             while not queue.empty():
                 key, data = queue.get_nowait()
                 msg = decode_ext(data, kind, key=key)
-                if msg is not None:
-                    store[index(msg)] = msg
+                if isinstance(msg, HealthMsg):
+                    self.health[msg.process] = msg
+                elif msg is not None:
+                    self.add(msg)
         while not self._plan_q.empty():
-            _, msg = self._plan_q.get_nowait()
-            self.plans[(msg.drone, msg.tick)] = msg.states_array()[:, 0:3].copy()
+            self.add(self._plan_q.get_nowait()[1])
         while not self.alive_q.empty():
             ev = self.alive_q.get_nowait()
             name = ev.key.rsplit("/", 1)[-1]
@@ -298,11 +296,7 @@ class Collector:
 
     def build_log(self, ticks: int):
         """The ShotLog of ticks ``0..ticks-1`` (:func:`agent.records.shot_log`, the builder the sim uses too)."""
-        from agent.records import shot_log
-
-        return shot_log(self.shot, ticks, self.traces, plans=self.plans,
-                        round_ms=[float(self.rounds[i].round_ms) if i in self.rounds else math.nan for i in range(ticks)],
-                        missed_deadlines=max((r.missed_deadlines for r in self.rounds.values()), default=0))
+        return self.shot_log(self.shot, ticks)
 
 
 # --------------------------------------------------------------------------- the run

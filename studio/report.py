@@ -3,11 +3,10 @@ recorded run (``skyrail report FILE.mcap --shot SHOT``)."""
 
 from __future__ import annotations
 
-import math
 import sys
 from pathlib import Path
 
-from agent.records import ShotLog, shot_log
+from agent.records import RunRecords, ShotLog
 from agent.simulate import run_shot
 from protocol.keys import ShotKeys
 from protocol.messages import PlanMsg, decode
@@ -106,30 +105,26 @@ def log_of_recording(shot, path) -> ShotLog:
     names = [d.name for d in shot.drones]
     trace_keys = {ext.trace(n): n for n in names}
     plan_keys = {keys.plan(n): n for n in names}
-    traces, plans, rounds = {}, {}, {}
+    got = RunRecords()
     for _t, kind, key, data in read_skyrail(path):
         if kind != "put":
             continue
         if key in trace_keys:
             msg = decode_ext(data, TraceMsg, key=key)
             if msg is not None and msg.drone == trace_keys[key]:
-                traces[(msg.drone, int(msg.tick))] = msg
+                got.add(msg)
         elif key in plan_keys:
             msg = decode(data, PlanMsg, key=key)
             if msg is not None and msg.drone == plan_keys[key]:
-                plans[(msg.drone, int(msg.tick))] = msg.states_array()[:, 0:3].copy()
+                got.add(msg)
         elif key == ext.round:
             msg = decode_ext(data, RoundMsg, key=key)
             if msg is not None:
-                rounds[int(msg.tick)] = msg
-    if not traces:
+                got.add(msg)
+    if not got.traces:
         raise ValueError(f"{path}: no turn of shot {shot.name!r} recorded (is it a recording of this shot?)")
-    ticks = 1 + max([*rounds, *(t for _n, t in traces)])
-    log = shot_log(shot, ticks, traces, plans=plans,
-                   round_ms=[float(rounds[i].round_ms) if i in rounds else math.nan for i in range(ticks)],
-                   missed_deadlines=max((r.missed_deadlines for r in rounds.values()), default=0),
-                   plant=RECORDED_PLANT)
-    return log
+    ticks = 1 + max([*got.rounds, *(t for _n, t in got.traces)])
+    return got.shot_log(shot, ticks, plant=RECORDED_PLANT)
 
 
 def add_arguments(parser) -> None:
