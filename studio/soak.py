@@ -107,10 +107,12 @@ class Sampler:
     recording: Path | None = None
     samples: dict[str, list[Sample]] = field(default_factory=dict)
     recording_bytes: list[tuple[float, int]] = field(default_factory=list)
-    _t0: float = field(default_factory=time.monotonic)
+    _t0: float | None = None   # the first sample's time: the clock (and the warm-up) starts once every process runs
     _next: float = 0.0
 
     def maybe(self, pids: dict[str, int]) -> None:
+        if self._t0 is None:   # not at construction: a solver compiled before the processes start is no warm-up
+            self._t0 = time.monotonic()
         now = time.monotonic() - self._t0
         if now < self._next:
             return
