@@ -47,10 +47,6 @@ class World:
             self.next_event += 1
             yield index, self.events[index]
 
-    def truth(self, t: float) -> dict[str, np.ndarray]:
-        """Every actor's true position at shot time `t`."""
-        return {s.name: np.asarray(s.position(t), dtype=float) for s in self.subjects}
-
     def measure(self, t: float) -> list[MocapMsg]:
         """Motion capture of every actor for the tick at shot time `t` (once per tick: it draws the noise), as the
         scene publishes it: stamped when taken (``t``), and ``at`` the tick's time when that is later."""

@@ -35,7 +35,7 @@ def test_motion_capture_is_late_by_its_latency_and_stamped_when_taken():
         np.testing.assert_allclose(m.velocity, s.velocity(m.t))
     exact = World(shot).measure(2.0)
     assert all(m.t == m.tick_t == 2.0 and m.at is None and m.age(2.0) == 0.0 for m in exact)
-    assert all(np.allclose(m.position, p) for m, p in zip(exact, World(shot).truth(2.0).values()))
+    assert all(np.allclose(m.position, s.position(2.0)) for m, s in zip(exact, shot.subjects))
 
 
 def test_the_noise_is_the_runs_own_seeded_draw():
@@ -44,8 +44,8 @@ def test_the_noise_is_the_runs_own_seeded_draw():
     for t in (0.0, 0.05, 0.1):
         pa, pb, pc = ([m.position for m in w.measure(t)] for w in (a, b, c))
         assert pa == pb and pa != pc
-    errs = np.array([np.subtract(m.position, World(shot).truth(1.0)[m.name])
-                     for _ in range(200) for m in a.measure(1.0)])
+    truth = {s.name: s.position(1.0) for s in shot.subjects}
+    errs = np.array([np.subtract(m.position, truth[m.name]) for _ in range(200) for m in a.measure(1.0)])
     assert 0.015 < errs.std() < 0.025 and abs(errs.mean()) < 0.005
 
 
