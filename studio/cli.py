@@ -204,7 +204,6 @@ def cmd_demo(args) -> int:
     cfg = DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime, link=link,
                      plant=mismatch.metrics(), secure=args.secure, seed=args.seed,
                      coordinator_args=["--sequential"] if args.sequential else [],
-                     mocap_noise=mismatch.noise, mocap_latency_ms=mismatch.latency_ms,
                      agent_args=[] if mismatch.assume_latency_ms is None
                      else ["--assume-latency-ms", f"{mismatch.assume_latency_ms:g}"],
                      director_port=(args.director_port or free_port()) if args.director else None)

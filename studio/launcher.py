@@ -320,8 +320,6 @@ class DemoConfig:
     director_port: int | None = None   # also run `skyrail director` on the shot, serving on this port
     agent_args: list[str] = field(default_factory=list)   # more flags for every agent (e.g. --assume-latency-ms)
     seed: int = 0   # the run's seed: drone i's link flies seed + i, the scene's motion capture seed (as in sim)
-    mocap_noise: float = 0.0        # the scene's motion capture: noise on the actors' positions, m
-    mocap_latency_ms: float = 0.0   # the scene's motion capture: how late each measurement is
     watch: Any = None   # called with the Cluster and the Collector as the run waits for its shot (often: skyrail soak)
 
 
@@ -345,10 +343,11 @@ def seeded_link(uri: str, seed: int) -> str:
 def scene_flags(cfg: DemoConfig) -> list[str]:
     """The scene's motion-capture flags of a run: the sim's noise, latency and seed for the actors."""
     flags = ["--seed", str(int(cfg.seed))] if cfg.seed else []
-    if cfg.mocap_noise:
-        flags += ["--noise", f"{cfg.mocap_noise:g}"]
-    if cfg.mocap_latency_ms:
-        flags += ["--latency-ms", f"{cfg.mocap_latency_ms:g}"]
+    plant = cfg.plant or {}   # what the links fly: the actors are measured with the same noise and latency
+    if plant.get("noise"):
+        flags += ["--noise", f"{plant['noise']:g}"]
+    if plant.get("latency_ms"):
+        flags += ["--latency-ms", f"{plant['latency_ms']:g}"]
     return flags
 
 
