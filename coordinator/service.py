@@ -374,14 +374,14 @@ class Coordinator:
         log.info("coordinator: %s, ticks %d..%d of %.0f ms, holder budget %.1f ms, order %s", self.mode, i,
                  self.end_tick - 1, self.dt * 1e3, self.budget_s * 1e3, ", ".join(self.order))
         next_at = loop.time()
-        first = self._cold = self.cfg.realtime
-        if first:
+        self._cold = self.cfg.realtime
+        if self._cold:
             self.ring.budget_s = max(self.budget_s, FIRST_TICK_BUDGET_S)
         completed_before = self.ring.ticks_completed
         while True:
             now = loop.time()
-            if first and self.ring.ticks_completed >= completed_before + COLD_START_TICKS:
-                first = self._cold = False  # the cold start is over: the clock starts
+            if self._cold and self.ring.ticks_completed >= completed_before + COLD_START_TICKS:
+                self._cold = False  # the cold start is over: the clock starts
                 self.ring.budget_s = self.budget_s
                 next_at = now
             if self._phase == "idle":
@@ -401,7 +401,7 @@ class Coordinator:
                 elif not self._waiting_logged:
                     log.warning("no agent alive: the lockstep clock waits at tick %d", i)
                     self._waiting_logged = True
-            elif self.cfg.realtime and not first and now >= next_at:
+            elif self.cfg.realtime and not self._cold and now >= next_at:
                 # a tick is due while the previous one still runs: a late round, dropped, never queued
                 if i < self.end_tick:
                     if self._phase == "ring":
@@ -412,7 +412,7 @@ class Coordinator:
                 next_at += self.dt
                 continue
             deadlines = []
-            if self.cfg.realtime and i < self.end_tick and (not first or self._phase == "idle"):
+            if self.cfg.realtime and i < self.end_tick and (not self._cold or self._phase == "idle"):
                 deadlines.append(next_at)  # (during the cold start the next tick waits for this one)
             if self._phase == "scene":
                 deadlines.append(self._scene_deadline)
