@@ -24,6 +24,8 @@ import casadi as ca
 
 import agent.mpcc
 import vehicle
+from agent.mpcc.planner import PlannerConfig
+from agent.mpcc.solver import RtiSolver
 
 log = logging.getLogger(__name__)
 
@@ -128,8 +130,6 @@ def compile_into(folder: Path, functions) -> None:
 def build(shape, cache_dir: str | os.PathLike | None = None, on_compile=None) -> float:
     """Build the real-time solver's compiled model for ``shape`` into ``cache_dir`` (the default if None) unless it is
     there already; the seconds spent compiling (0 when it was cached)."""
-    from agent.mpcc.solver import RtiSolver
-
     cache = SolverCache(cache_dir, on_compile)
     if cache.has(shape, RtiSolver.kind, "qp_model"):
         return 0.0
@@ -141,6 +141,4 @@ def prebuild(shot, on_compile=None) -> float:
     ``[solver] cache_dir``) before they start: every pre-build (the demo's, the eval's) is this one."""
     if not shot.solver.compiled:
         return 0.0
-    from agent.mpcc.planner import PlannerConfig
-
     return build(PlannerConfig.from_shot(shot, shot.drones[0].name).shape, shot.solver.cache_dir, on_compile)

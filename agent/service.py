@@ -65,9 +65,11 @@ from agent.core import DroneBrain, select_neighbours
 from agent.edits import check_command, command_kind, finite
 from agent.failsafe import HELD_BACK_TEXT, FailsafePolicy, Hover, Land
 from agent.inbox import Inbox
+from agent.mpcc.planner import Planner
 from agent.relay import Prepare, TokenRelay, Turn
 from agent.step import DroneLoop, Observation, Setpoints
-from bebop_bridge.link import is_simulated
+from bebop_bridge.geofence import refusal
+from bebop_bridge.link import is_simulated, open_link, parse_link_uri
 from bebop_bridge.plant import MAX_LATENCY_MS
 from protocol.cliargs import finite as finite_number
 from protocol.cliargs import percent, positive
@@ -87,6 +89,7 @@ from protocol.messages import (
     decode,
     encode,
 )
+from protocol.progress import compile_notice
 from protocol.runtime import (
     CommandEventMsg,
     ExtKeys,
@@ -100,7 +103,7 @@ from protocol.runtime import (
     reliable_publisher,
     run_service,
 )
-from protocol.zenoh_glue import AsyncBridge, Request, ZenohConfig
+from protocol.zenoh_glue import AsyncBridge, Request, ZenohConfig, add_zenoh_arguments, config_from_flags
 from vehicle import model
 
 __all__ = ["AgentConfig", "Agent", "check_command", "main", "WATCHDOG_S"]
@@ -164,8 +167,6 @@ class Agent:
     """One drone's agent process (see the module docstring)."""
 
     def __init__(self, cfg: AgentConfig) -> None:
-        from protocol.progress import compile_notice
-
         shot = cfg.shot
         self.cfg = cfg
         self.shot = shot
@@ -220,14 +221,10 @@ class Agent:
 
     # ------------------------------------------------------------------ link
     def _open_link(self, x0) -> Any:
-        from bebop_bridge.link import open_link
-
         return open_link(self.cfg.link_uri, self.shot.vehicle, dt_s=self.dt, x0=x0)
 
     def _outside_geofence(self) -> str | None:
         """Why the drone's own limits (MaxAltitude, MaxDistance) would clip the shot's flight volume, or None."""
-        from bebop_bridge.geofence import refusal
-
         fence = getattr(self.link, "geofence", None)
         got = fence() if callable(fence) else None
         return None if got is None else refusal(got[0], self.volume, got[1], self.cfg.link_uri)
@@ -261,8 +258,6 @@ class Agent:
         A separate planner sharing the solver: the brain's own planner and filters stay untouched
         (the run still makes exactly the simulator's decisions).
         """
-        from agent.mpcc.planner import Planner
-
         t0 = time.perf_counter()
         try:
             spare = Planner.for_shot(self.shot, self.name, solver=self.brain.planner.solver)
@@ -650,8 +645,6 @@ class Agent:
 
 # --------------------------------------------------------------------------- command line
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.zenoh_glue import add_zenoh_arguments
-
     parser.add_argument("--drone", required=True, help="the drone of the shot this agent flies")
     parser.add_argument("--shot", required=True, help="shot file or shipped shot name")
     parser.add_argument("--link", default="fake://", metavar="URI",
@@ -672,9 +665,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace, shot) -> AgentConfig:
-    from bebop_bridge.link import parse_link_uri
-    from protocol.zenoh_glue import config_from_flags
-
     names = [d.name for d in shot.drones]
     if args.drone not in names:
         raise ValueError(f"--drone: unknown drone {args.drone!r} (the shot has {', '.join(names)})")

@@ -57,6 +57,7 @@ from bebop_bridge.plant import from_args as plant_from_args
 from bebop_bridge.session import ArsdkEndpoint
 from protocol.cliargs import finite, port, positive
 from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
+from protocol.shot import Vehicle
 from vehicle import model
 
 __all__ = ["EmulatorCore", "BebopEmulator", "EmulatedBebopLink", "open_emulated_link", "add_arguments", "run"]
@@ -115,8 +116,6 @@ class EmulatorCore:
         plant: PlantSpec | None = None,
     ) -> None:
         if vehicle is None:
-            from protocol.shot import Vehicle
-
             vehicle = Vehicle()
         if not (telemetry_hz > 0 and camera_hz > 0 and ping_period_s > 0 and physics_dt_s > 0):
             raise ValueError("rates and periods must be positive")

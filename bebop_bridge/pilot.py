@@ -18,7 +18,9 @@ import sys
 from collections.abc import Sequence
 from typing import Any
 
+from bebop_bridge.geofence import refusal
 from bebop_bridge.link import AIRBORNE_STATES, DroneLink, LinkError, LinkState, LinkUriError, open_link
+from protocol.shot import ShotError, Vehicle, resolve_shot
 from vehicle import model
 
 __all__ = ["add_arguments", "run", "describe"]
@@ -84,8 +86,6 @@ def _shot_check(args: argparse.Namespace) -> tuple[Any, tuple[float, float, floa
         return None
     if shot_arg is None or drone is None:
         raise ValueError("--shot and --drone go together")
-    from protocol.shot import ShotError, resolve_shot
-
     try:
         shot = resolve_shot(shot_arg)
         start = shot.drone(drone).start
@@ -160,8 +160,6 @@ def _land_after_failure(link: DroneLink, timeout_s: float) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the steps of ``skyrail pilot`` (see the module docstring for the exit status)."""
-    from protocol.shot import Vehicle
-
     steps = list(getattr(args, "steps", None) or []) or [("status", None)]
     try:
         check = _shot_check(args)
@@ -186,8 +184,6 @@ def run(args: argparse.Namespace) -> int:
             _say(f"geofence: max altitude {f.max_altitude_m.current:.1f} m, max distance {f.max_distance_m.current:.1f} m "
                  f"({'enforced' if f.distance_enforced else 'not enforced'})")
         if check is not None and got is not None:
-            from bebop_bridge.geofence import refusal
-
             why = refusal(got[0], check[0], check[1], args.link)
             if why is not None:
                 print(f"{_PROG}: {why}", file=sys.stderr, flush=True)

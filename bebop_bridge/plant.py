@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import math
 from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
 from bebop_bridge.link import LinkUriError, opt_bool, opt_float
@@ -106,8 +107,6 @@ def plant_version(name: str) -> str:
     """The installed version of the plant's package ("" for the ideal twin)."""
     if name == "ideal":
         return ""
-    from importlib.metadata import PackageNotFoundError, version
-
     try:
         return version(name)
     except PackageNotFoundError:
@@ -117,10 +116,10 @@ def plant_version(name: str) -> str:
 def make_plant(spec: PlantSpec, x0, vehicle, *, noise_std: float = 0.0, seed: int = 0, ground_z: float = 0.0):
     """The dynamics behind a FlightSim: :class:`~bebop_bridge.twin.SimulatedDrone` or :class:`~bebop_bridge.rotor.RotorpyDrone`."""
     if spec.ideal:
-        from bebop_bridge.twin import SimulatedDrone
+        from bebop_bridge.twin import SimulatedDrone  # the planner's model in CasADi: a URI or a flag does not need it
 
         return SimulatedDrone(x0, vehicle, noise_std=noise_std, seed=seed, ground_z=ground_z)
-    from bebop_bridge.rotor import RotorpyDrone
+    from bebop_bridge.rotor import RotorpyDrone  # rotorpy and its physics: only when a shot flies on it
 
     return RotorpyDrone(x0, vehicle, spec=spec, noise_std=noise_std, seed=seed, ground_z=ground_z)
 

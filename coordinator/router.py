@@ -17,7 +17,9 @@ import logging
 import sys
 import threading
 
+from protocol.acl import acl_for_shot
 from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
+from protocol.shot import ShotError, resolve_shot
 from protocol.zenoh_glue import SessionError, add_zenoh_arguments, config_from_flags, listen_endpoints, open_session
 
 __all__ = ["add_arguments", "main", "run"]
@@ -43,9 +45,6 @@ def _access_control(args: argparse.Namespace) -> dict | None:
         return None
     if getattr(args, "shot", None) is None:
         raise ValueError("--secure: --shot SHOT is required (the access-control list is generated from the shot)")
-    from protocol.acl import acl_for_shot
-    from protocol.shot import ShotError, resolve_shot
-
     try:
         return acl_for_shot(resolve_shot(args.shot), revoked=getattr(args, "revoke", None) or ())
     except ShotError as exc:

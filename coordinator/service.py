@@ -86,7 +86,7 @@ from protocol.runtime import (  # noqa: F401 - re-exported for the services
     reliable_publisher,
     run_service,
 )
-from protocol.zenoh_glue import AsyncBridge, Received, Stamped, ZenohConfig
+from protocol.zenoh_glue import AsyncBridge, Received, Stamped, ZenohConfig, add_zenoh_arguments, config_from_flags
 from vehicle.reach import Grouper
 
 __all__ = [
@@ -434,8 +434,6 @@ class Coordinator:
 
 # =========================================================================== command line
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.zenoh_glue import add_zenoh_arguments
-
     parser.add_argument("--shot", required=True, help="shot file or shipped shot name")
     parser.add_argument("--realtime", action="store_true", help="tick every dt of wall time (default: lockstep)")
     parser.add_argument("--budget", type=float, default=None, metavar="S",
@@ -455,8 +453,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace, shot) -> CoordinatorConfig:
-    from protocol.zenoh_glue import config_from_flags
-
     for flag, value in (("--budget", args.budget), ("--scene-timeout", args.scene_timeout), ("--wait", args.wait)):
         if value is not None and not (math.isfinite(value) and value > 0):
             raise ValueError(f"{flag}: must be a positive number of seconds, got {value}")

@@ -39,6 +39,7 @@ from collections.abc import Sequence
 from typing import Any, Literal, Protocol
 
 import msgspec
+import numpy as np
 
 __all__ = [
     "AnyMessage",
@@ -144,8 +145,6 @@ radius for its measured tracking error (those who plan against it add it as well
     @classmethod
     def from_plan(cls, plan: PlanLike, *, tick: int, dt: float) -> PlanMsg:
         """The message for a planner's ``Plan`` (numpy arrays) at `tick`, with step `dt` (s)."""
-        import numpy as np
-
         states = np.asarray(plan.states, dtype=float)
         inputs = np.asarray(plan.inputs, dtype=float)
         theta = np.asarray(plan.theta, dtype=float).reshape(-1)
@@ -162,14 +161,10 @@ radius for its measured tracking error (those who plan against it add it as well
 
     def states_array(self):
         """States as a numpy array of shape (n+1, nx)."""
-        import numpy as np
-
         return np.asarray(self.states, dtype=float).reshape(self.n + 1, self.nx)
 
     def inputs_array(self):
         """Inputs as a numpy array of shape (n, nu)."""
-        import numpy as np
-
         return np.asarray(self.inputs, dtype=float).reshape(self.n, self.nu)
 
 

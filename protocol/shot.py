@@ -16,6 +16,8 @@ from typing import Annotated, Any, Literal
 import msgspec
 from msgspec import Meta
 
+from protocol.keys import check_name
+
 __all__ = [
     "Camera",
     "Drone",
@@ -404,8 +406,6 @@ def _check_framing(framing: list, subjects: list[str], key: str, source: str) ->
 
 def _check_key_name(name: str, key: str, source: str) -> None:
     """Drone and subject names become Zenoh key chunks (``skyrail/<shot>/plan/<drone>``)."""
-    from protocol.keys import check_name
-
     try:
         check_name(name, "name")
     except ValueError as exc:

@@ -13,6 +13,8 @@ import math
 import re
 from typing import Any
 
+import msgspec
+
 __all__ = ["dumps", "shot_to_dict"]
 
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -76,8 +78,6 @@ def dumps(data: dict) -> str:
 
 def shot_to_dict(shot) -> dict:
     """The dict form of a :class:`protocol.shot.Shot` (every field, defaults included), for :func:`dumps`."""
-    import msgspec
-
     def clean(v):
         if isinstance(v, dict):
             return {k: clean(x) for k, x in v.items() if x is not None}
