@@ -353,7 +353,9 @@ def test_a_drone_at_its_speed_limit_and_still_tilted_is_planned_not_dropped(monk
 def test_a_drone_pushed_well_past_its_speed_limit_is_given_the_time_to_brake():
     """A drone a gust has pushed 40 % past its speed limit (both horizontal components at the limit) cannot be back
     under it within its attitude lag: the recovery solve lifts the limit for as long as braking at full tilt takes,
-    and the drone plans, braking, instead of falling back."""
+    and the drone plans, braking, instead of falling back. The speed row is quadratic, linearised at the guess: the
+    first plan's guess (the drone coasting on) is far from the plan, whose tail can pass the limit a little where it
+    turns away from the guess's direction; each later plan, its guess the plan before, holds it."""
     shot = shot_from_toml(HOVER_SHOT)
     v = shot.vehicle
     x = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
@@ -364,7 +366,16 @@ def test_a_drone_pushed_well_past_its_speed_limit_is_given_the_time_to_brake():
     plan = planner.plan(0.0, x, predictions(shot))
     assert plan.status == "ok" and planner.recovered == 1 and planner.failures == 0
     speeds = np.hypot(plan.states[:, model.VX], plan.states[:, model.VY])
-    assert speeds[relax] < speeds[0] and np.all(speeds[relax + 1:] <= v.max_speed * (1 + 1e-3))
+    assert speeds[relax] < speeds[0]                                    # braking
+    drone = SimulatedDrone(x, v)
+    for i in range(1, 4):
+        drone.apply(plan.u0, shot.dt)
+        x_m = drone.measure()
+        relax = planner._relax_stages(x_m)
+        plan = planner.plan(i * shot.dt, x_m, predictions(shot, i * shot.dt))
+        assert plan.status == "ok" and planner.failures == 0
+        speeds = np.hypot(plan.states[:, model.VX], plan.states[:, model.VY])
+        assert speeds[relax] < speeds[0] and np.all(speeds[relax + 1:] <= v.max_speed * (1 + 1e-3))
 
 
 # --------------------------------------------------------------------------- measured margins
@@ -454,3 +465,25 @@ def test_the_hover_trim_holds_the_model_still_against_a_steady_push(yaw, dist):
     assert np.allclose(dx[[model.PX, model.PY, model.PZ, model.VX, model.VY, model.ROLL, model.PITCH]], 0.0, atol=1e-12)
     if not any(dist):
         assert np.all(u == 0)   # no push: the input cost is on the input itself, as before
+
+
+# HOVER_SHOT's drone, its rail turned north-east and a speed that asks for all it can give
+DIAGONAL_SHOT = (HOVER_SHOT
+                 .replace("rail = [[-3.0, -4.0, 1.5], [3.0, -4.0, 1.5]]", "rail = [[0.0, -4.0, 1.5], [8.0, 4.0, 1.5]]\nspeed = 3.0")
+                 .replace("distance = 4.0", "distance = 4.0\nweight = 0.2"))
+
+
+def test_a_drone_pushed_diagonally_to_its_nose_holds_its_tilt_limit_in_every_direction():
+    """The rail runs north-east from a drone looking north, its speed asking for all the drone can give: each plan's
+    commanded tilt stays inside the 16-gon round the limit's cone (at most 2 % past it, in any direction), where
+    the input box alone would let a diagonal lean 41 % past it (and the drone turn its nose to use the corner)."""
+    shot = shot_from_toml(DIAGONAL_SHOT)
+    x0 = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
+    planner = Planner.for_shot(shot, "cam")
+    drone, plans = fly(shot, planner, x0, 30)
+    t = shot.vehicle.max_tilt
+    tilts = np.array([np.hypot(p.inputs[:, model.U_ROLL], p.inputs[:, model.U_PITCH]) for p in plans])
+    assert tilts.max() > 0.95 * t                                   # the drone does lean as far as it may
+    assert tilts.max() <= t / np.cos(np.pi / 16) + 1e-6              # and no further than the 16-gon's corner
+    flown = np.array([np.hypot(p.u0[model.U_ROLL], p.u0[model.U_PITCH]) for p in plans])
+    assert flown.max() <= t / np.cos(np.pi / 16) + 1e-6

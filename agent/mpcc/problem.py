@@ -6,9 +6,16 @@ progress ``theta`` and the input applied in the stage before (so that input *cha
 penalised, a smooth cut, without coupling stages in the cost); the augmented input is the
 model input plus ``theta_dot`` and one collision slack per ellipsoid (NUA = 7 + NC).
 Constraints are, per stage k < N, the NXA dynamics gaps ``x_{k+1} - F(x_k, u_k)`` followed by
-NC collision rows ``g >= 0``, one horizontal-speed row ``vx^2 + vy^2 <= max_speed^2`` and one tilt
-row ``roll_cmd^2 + pitch_cmd^2 <= max_tilt^2`` (a cone, not a box: with a box the fastest way to
-accelerate sideways is diagonal, and the drone yaws away from its subject to get there).
+NC collision rows ``g >= 0``, one horizontal-speed row ``vx^2 + vy^2 <= max_speed^2`` and six tilt
+rows ``|cos(a) roll_cmd + sin(a) pitch_cmd| <= max_tilt`` (a = 22.5, 45, 67.5, 112.5, 135, 157.5 deg):
+with the input box ``|roll_cmd|, |pitch_cmd| <= max_tilt`` a 16-gon round the cone of the vehicle's
+limit, never more than 2 % outside it. With the box alone the fastest way to accelerate sideways is
+diagonal, 41 % more, and the drone yaws away from its subject to get there, its pan turning back
+against the yaw until it reaches its stop. The rows are linear, so each QP holds them exactly; a
+cone row ``roll_cmd^2 + pitch_cmd^2 <= max_tilt^2``, as before, is linearised at the guess and says
+nothing at a guess near level flight: a drone starting a dodge from a hover took the box's corner
+(``swap`` priority runs on rotorpy with 100 ms: the camera 13-20 degrees behind its subject, p90
+65-130 px). An octagon (two rows) still left 8 % at its corners, and four-camera crossings yawed for it.
 
 Every quantity a user may change while flying (weights, rail, framing setpoints, subject
 predictions, other drones' plans, obstacles, limits, model parameters) enters through the
@@ -19,6 +26,7 @@ Gauss-Newton Hessian) plus the linear slack penalty.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 
 import casadi as ca
@@ -27,11 +35,13 @@ from agent.mpcc.layout import Layout
 from vehicle import camera, dynamics, model
 
 THETA = model.NX            # index of theta in the augmented state
+TILT_DIRECTIONS = tuple((math.cos(a), math.sin(a)) for a in (math.pi * k / 8 for k in (1, 2, 3, 5, 6, 7)))
+"""The directions of the tilt rows (the input box holds roll and pitch themselves): a regular 16-gon."""
 U_PREV = model.NX + 1       # first index of the previous input in the augmented state
 NXA = model.NX + 1 + model.NU
 NU_BASE = model.NU + 1      # model input + theta_dot
 THETA_DOT = model.NU        # index of theta_dot in the augmented input
-PATH_ROWS_EXTRA = 2         # the speed row and the tilt row, after the collision rows
+PATH_ROWS_EXTRA = 1 + 6     # the speed row and the six tilt rows (TILT_DIRECTIONS), after the collision rows
 
 GLOBAL = Layout([
     ("w_lag", 1), ("w_contour", 1), ("contour_tol_m", 1), ("w_contour_out", 1),
@@ -64,7 +74,7 @@ class Shape:
 
     @property
     def n_path_rows(self) -> int:
-        """Inequality rows per stage: the collision rows and the speed row."""
+        """Inequality rows per stage: the collision rows, the speed row and the two tilt rows."""
         return self.n_constraints + PATH_ROWS_EXTRA
 
     @property
@@ -233,10 +243,11 @@ def hover_trim(yaw, mp, dist):
     return out
 
 
-def _tilt_row(u, g):
-    """<= 0: the commanded tilt (roll and pitch together) inside the vehicle's limit."""
+def _tilt_rows(u, g):
+    """In [-1, 1]: the commanded tilt along each of TILT_DIRECTIONS inside the vehicle's limit, which with the
+    input box make the 16-gon round its cone (see the module docstring)."""
     t = g[GLOBAL["max_tilt"]]
-    return (u[model.U_ROLL] ** 2 + u[model.U_PITCH] ** 2) / (t * t) - 1
+    return ca.vertcat(*[(c * u[model.U_ROLL] + s * u[model.U_PITCH]) / t for c, s in TILT_DIRECTIONS])
 
 
 def _stage_residuals(shape: Shape, L: Layout, x, u, pk, g):
@@ -302,7 +313,7 @@ def build(shape: Shape) -> dict:
             f_lin += g[GLOBAL["w_slack_lin"]] * ca.sum1(slack)
             cons.append(rows)
         cons.append(_speed_row(x, pk, L, g))
-        cons.append(_tilt_row(u, g))
+        cons.append(_tilt_rows(u, g))
     w.append(xs[N])
     res += [("terminal-" + name, ca.sqrt(g[GLOBAL["w_terminal"]]) * r)
             for name, r in _stage_terms(shape, L, xs[N], stage[N], g)]
