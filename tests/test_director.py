@@ -328,7 +328,7 @@ def test_a_drone_landed_from_the_page_lands(page, studio, artefacts):
 
 def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp_path, artefacts):
     from protocol.shot import Camera, load_shot
-    from studio import director_core as core
+    from studio.director import core
     from vehicle.camera import intrinsics_of
 
     choose_mode(page, "author")

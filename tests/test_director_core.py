@@ -1,4 +1,4 @@
-"""The director studio's pure logic (studio/director_core.py): rails from gizmo moves, framing goals from clicks on a
+"""The director studio's pure logic (studio/director/core.py): rails from gizmo moves, framing goals from clicks on a
 camera's picture, the live scene from messages, and shot drafts written as TOML that the shot loader reads back."""
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from protocol import messages as m
 from protocol.runtime import TraceMsg
 from protocol.shot import Camera, builtin_shot_names, loads_shot, resolve_shot
-from studio import director_core as core
+from studio.director import core
 from vehicle.camera import camera_axes, camera_pose, intrinsics_of, project
 from vehicle.model import hover_state
 

@@ -1,6 +1,6 @@
 """The director studio's pure logic: gizmo moves into rails, clicks on a camera picture into framing goals, the live scene, and shot drafts.
 
-No server, no Zenoh, no clock here (:mod:`studio.director` is the shell around it). Frames:
+No server, no Zenoh, no clock here (:mod:`studio.director.app` is the shell around it). Frames:
 the world is the shot file's (z up, metres); a camera's picture hangs in the scene as a
 panel: the pinhole image plane of the drone's camera at ``depth_m`` in front of it, local axes
 x right, y down, z forward (the optical frame; a viser image node's local frame has x right and

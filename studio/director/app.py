@@ -10,7 +10,7 @@ sliders: ``set framing``; land one drone or all. Every command goes the way ``sk
 sends it (:func:`studio.setcmd.send_command`) and its outcome, a refusal's reason included,
 is shown in the page. **Author**: open a shot file, add actors, drones and obstacles, drag
 their points, save the shot as TOML and "fly it" in the in-process simulator (``skyrail sim``)
-with the report shown in the page. The logic is in :mod:`studio.director_core`; this is the shell.
+with the report shown in the page. The logic is in :mod:`studio.director.core`; this is the shell.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ from protocol.keys import ROOT, ShotKeys
 from protocol.runtime import CutMsg, TraceMsg, decode_ext
 from protocol.shot import Camera, Shot, ShotError, resolve_shot
 from protocol.zenoh_glue import ZenohSession, add_zenoh_arguments, feed_queue, undeclare_all
-from studio import director_core as core
+from studio.director import core
 from studio.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR, kind_of_key
 
 __all__ = ["DEFAULT_PORT", "Director", "add_arguments", "run"]
