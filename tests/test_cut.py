@@ -216,7 +216,7 @@ def test_the_scene_answers_the_directors_cut_commands_and_refuses_bad_ones():
 def test_the_studio_shows_the_cut_it_hears_and_what_the_director_took():
     from protocol.runtime import CutMsg, CutStatus
     from protocol.shot import builtin_shot, load_shot
-    from studio.director.core import LiveScene
+    from studio.director.live_scene import LiveScene
 
     live = LiveScene(load_shot(builtin_shot("demo")))
     assert live.on_air is None and "no cut yet" in live.program_markdown()

@@ -328,7 +328,7 @@ def test_a_drone_landed_from_the_page_lands(page, studio, artefacts):
 
 def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp_path, artefacts):
     from protocol.shot import Camera, load_shot
-    from studio.director import core
+    from studio.director import drafts, picture
     from vehicle.camera import intrinsics_of
 
     choose_mode(page, "author")
@@ -346,11 +346,11 @@ def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp
     page.get_by_role("button", name="Add drone").click()
     page.get_by_text("drones cam1, cam2").wait_for(timeout=10000)
     # cam1's picture hangs where the draft's own functions put it: click 30 % across, 40 % down
-    draft = core.new_draft()
-    core.add_drone(draft)
-    core.add_drone(draft)
-    panel = core.camera_panel(core.start_state(draft["drones"][0]), intrinsics_of(Camera()), 1.5)
-    axes = core._rotation(panel.wxyz)
+    draft = drafts.new_draft()
+    drafts.add_drone(draft)
+    drafts.add_drone(draft)
+    panel = picture.camera_panel(drafts.start_state(draft["drones"][0]), intrinsics_of(Camera()), 1.5)
+    axes = picture._rotation(panel.wxyz)
     page.mouse.click(*screen_of(np.asarray(panel.position) + axes @ [-0.2 * panel.width_m, -0.1 * panel.height_m, 0.0]))
     page.get_by_text("cam1 frames actor1 at").wait_for(timeout=10000)
     target = tmp_path / "authored.toml"

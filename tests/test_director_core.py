@@ -1,5 +1,6 @@
-"""The director studio's pure logic (studio/director/core.py): rails from gizmo moves, framing goals from clicks on a
-camera's picture, the live scene from messages, and shot drafts written as TOML that the shot loader reads back."""
+"""The director studio's pure logic (studio/director/: edits.py, picture.py, live_scene.py, drafts.py): rails from gizmo
+moves, framing goals from clicks on a camera's picture, the live scene from messages, and shot drafts written as TOML
+that the shot loader reads back."""
 
 from __future__ import annotations
 
@@ -14,7 +15,7 @@ from hypothesis import strategies as st
 from protocol import messages as m
 from protocol.runtime import TraceMsg
 from protocol.shot import Camera, builtin_shot_names, loads_shot, resolve_shot
-from studio.director import core
+from studio.director import drafts, edits, live_scene, picture
 from vehicle.camera import camera_axes, camera_pose, intrinsics_of, project
 from vehicle.model import hover_state
 
@@ -33,34 +34,34 @@ def _ray_through_pixel(x, u, v):
 # --------------------------------------------------------------------------- rails
 def test_a_moved_rail_point_replaces_only_that_point():
     rail = [(0.0, 0.0, 2.0), (4.0, 0.0, 2.0), (8.0, 1.0, 2.0)]
-    assert core.move_point(rail, 1, np.array([4.0, 1.0, 2.5])) == [(0.0, 0.0, 2.0), (4.0, 1.0, 2.5), (8.0, 1.0, 2.0)]
-    with pytest.raises(core.DirectorError, match="no point 3"):
-        core.move_point(rail, 3, (0, 0, 0))
-    with pytest.raises(core.DirectorError, match="finite"):
-        core.move_point(rail, 0, (0, math.nan, 0))
+    assert edits.move_point(rail, 1, np.array([4.0, 1.0, 2.5])) == [(0.0, 0.0, 2.0), (4.0, 1.0, 2.5), (8.0, 1.0, 2.0)]
+    with pytest.raises(edits.DirectorError, match="no point 3"):
+        edits.move_point(rail, 3, (0, 0, 0))
+    with pytest.raises(edits.DirectorError, match="finite"):
+        edits.move_point(rail, 0, (0, math.nan, 0))
 
 
 def test_points_are_added_half_way_or_one_segment_on_and_a_rail_keeps_its_minimum():
     rail = [(0.0, 0.0, 2.0), (4.0, 0.0, 2.0)]
-    assert core.insert_point(rail, 0) == [(0.0, 0.0, 2.0), (2.0, 0.0, 2.0), (4.0, 0.0, 2.0)]
-    assert core.insert_point(rail, 1)[-1] == (8.0, 0.0, 2.0)
-    with pytest.raises(core.DirectorError, match="at least 2"):
-        core.remove_point(rail, 0)
+    assert edits.insert_point(rail, 0) == [(0.0, 0.0, 2.0), (2.0, 0.0, 2.0), (4.0, 0.0, 2.0)]
+    assert edits.insert_point(rail, 1)[-1] == (8.0, 0.0, 2.0)
+    with pytest.raises(edits.DirectorError, match="at least 2"):
+        edits.remove_point(rail, 0)
     loop = [(0.0, 0.0, 2.0), (4.0, 0.0, 2.0), (4.0, 4.0, 2.0)]
-    with pytest.raises(core.DirectorError, match="closed rail keeps at least 3"):
-        core.remove_point(loop, 0, closed=True)
-    assert core.remove_point(loop, 1) == [(0.0, 0.0, 2.0), (4.0, 4.0, 2.0)]
+    with pytest.raises(edits.DirectorError, match="closed rail keeps at least 3"):
+        edits.remove_point(loop, 0, closed=True)
+    assert edits.remove_point(loop, 1) == [(0.0, 0.0, 2.0), (4.0, 4.0, 2.0)]
 
 
 def test_the_commands_are_the_ones_skyrail_set_sends():
-    rail = core.rail_command("cam1", [(0, 0, 2), (1, 0, 2), (1, 1, 2)], "r1", closed=True)
+    rail = edits.rail_command("cam1", [(0, 0, 2), (1, 0, 2), (1, 1, 2)], "r1", closed=True)
     assert rail == m.RailCmd(drone="cam1", points=[(0.0, 0.0, 2.0), (1.0, 0.0, 2.0), (1.0, 1.0, 2.0)], request_id="r1",
                              closed=True)
-    f = core.framing_command("cam2", "bob", "r2", screen=(0.25, 0.75))
+    f = edits.framing_command("cam2", "bob", "r2", screen=(0.25, 0.75))
     assert f == m.FramingCmd(drone="cam2", subject="bob", screen=(0.25, 0.75), request_id="r2")
     assert f.distance is None and f.weight is None   # only what the director changed
-    assert core.framing_command("cam2", "bob", "r3", weight=0).weight == 0.0
-    assert core.land_command("cam1", "r4") == m.LandCmd(drone="cam1", request_id="r4", now=True)
+    assert edits.framing_command("cam2", "bob", "r3", weight=0).weight == 0.0
+    assert edits.land_command("cam1", "r4") == m.LandCmd(drone="cam1", request_id="r4", now=True)
 
 
 # --------------------------------------------------------------------------- the picture in the scene
@@ -68,40 +69,40 @@ def test_the_commands_are_the_ones_skyrail_set_sends():
 @given(st.floats(-3.1, 3.1), st.floats(-1.2, 0.25), st.floats(0.0, 855.0), st.floats(0.0, 479.0), st.floats(0.5, 4.0))
 def test_a_click_through_a_pixel_of_the_picture_is_that_pixels_fraction_of_the_image(yaw, tilt, u, v, depth):
     x = hover_state((1.0, -2.0, 2.5), yaw, tilt)
-    panel = core.camera_panel(x, INTR, depth)
+    panel = picture.camera_panel(x, INTR, depth)
     origin, direction = _ray_through_pixel(x, u, v)
-    hit = core.panel_hit(panel, origin, direction)
+    hit = picture.panel_hit(panel, origin, direction)
     assert hit is not None
     assert hit[0] == pytest.approx(u / INTR[0], abs=1e-6) and hit[1] == pytest.approx(v / INTR[1], abs=1e-6)
     # the same from a viewer standing behind the camera, looking through the same point of the panel
     point = origin + depth * direction   # on the panel: `direction` has a forward component of 1
     back = origin - 2.0 * direction / np.linalg.norm(direction) + np.array([0.1, -0.2, 0.05])
-    hit2 = core.panel_hit(panel, back, point - back)
+    hit2 = picture.panel_hit(panel, back, point - back)
     assert hit2 == pytest.approx(hit, abs=1e-6)
 
 
 def test_a_click_beside_or_behind_the_picture_misses_it():
     x = hover_state((0.0, 0.0, 2.0), 0.0, 0.0)
-    panel = core.camera_panel(x, INTR, 1.5)
+    panel = picture.camera_panel(x, INTR, 1.5)
     origin, direction = _ray_through_pixel(x, -200.0, 240.0)   # left of the image
-    assert core.panel_hit(panel, origin, direction) is None
+    assert picture.panel_hit(panel, origin, direction) is None
     origin, direction = _ray_through_pixel(x, 400.0, 240.0)
-    assert core.panel_hit(panel, origin, -direction) is None    # looking away from it
+    assert picture.panel_hit(panel, origin, -direction) is None    # looking away from it
 
 
 def test_a_framing_goal_placed_by_a_click_is_where_the_planner_projects_it():
     x = hover_state((0.0, 0.0, 2.0), 0.4, -0.3)
-    panel = core.camera_panel(x, INTR, 1.5)
+    panel = picture.camera_panel(x, INTR, 1.5)
     origin, direction = _ray_through_pixel(x, 300.0, 150.0)
-    screen = core.panel_hit(panel, origin, direction)
+    screen = picture.panel_hit(panel, origin, direction)
     u, v, depth = project(x, origin + 7.0 * direction, INTR)    # a subject there sits on that pixel
     assert depth > 0 and (u / INTR[0], v / INTR[1]) == pytest.approx(screen, abs=1e-6)
 
 
 def test_looking_through_a_camera_centres_its_picture_and_fills_the_height_by_the_margin():
     x = hover_state((2.0, 1.0, 3.0), 1.0, -0.2)
-    pos, look, up, fov = core.look_through(x, INTR, 1.5, margin=1.25)
-    panel = core.camera_panel(x, INTR, 1.5)
+    pos, look, up, fov = picture.look_through(x, INTR, 1.5, margin=1.25)
+    panel = picture.camera_panel(x, INTR, 1.5)
     assert look == pytest.approx(panel.position)
     dist = np.linalg.norm(np.asarray(look) - np.asarray(pos))
     assert 2 * dist * math.tan(fov / 2) == pytest.approx(1.25 * panel.height_m, rel=1e-3)
@@ -112,7 +113,7 @@ def test_looking_through_a_camera_centres_its_picture_and_fills_the_height_by_th
 # --------------------------------------------------------------------------- the live scene
 def test_the_live_scene_follows_states_plans_stats_the_token_and_the_rail_and_framing_in_force():
     shot = resolve_shot("demo")
-    live = core.LiveScene(shot)
+    live = live_scene.LiveScene(shot)
     assert set(live.drones) == {"cam1", "cam2"} and live.drones["cam1"].rail == [(-5.0, 4.5, 2.0), (5.0, 4.5, 2.0)]
     x = list(hover_state((1.0, 2.0, 3.0)))
     assert live.on_message(m.DroneStateMsg(drone="cam1", tick=4, t=0.2, x=x, flying_state="hovering")) == "cam1"
@@ -136,71 +137,71 @@ def test_the_live_scene_follows_states_plans_stats_the_token_and_the_rail_and_fr
 
 # --------------------------------------------------------------------------- drafts
 def test_a_two_drone_shot_authored_from_nothing_is_written_as_toml_the_loader_reads_back():
-    draft = core.new_draft("authored", 3.0)
-    with pytest.raises(core.DirectorError, match="at least one drone"):
-        core.draft_toml(draft)
-    assert core.add_drone(draft) == "cam1"     # adds the actor it frames
-    assert core.add_drone(draft) == "cam2"
-    assert core.add_subject(draft) == "actor2"
-    core.add_obstacle(draft, (0.0, 6.0, 1.0))
-    draft["drones"][0]["rail"] = core.move_point(draft["drones"][0]["rail"], 0, (-4.0, -5.5, 2.5))
-    text = core.draft_toml(draft)
+    draft = drafts.new_draft("authored", 3.0)
+    with pytest.raises(edits.DirectorError, match="at least one drone"):
+        drafts.draft_toml(draft)
+    assert drafts.add_drone(draft) == "cam1"     # adds the actor it frames
+    assert drafts.add_drone(draft) == "cam2"
+    assert drafts.add_subject(draft) == "actor2"
+    drafts.add_obstacle(draft, (0.0, 6.0, 1.0))
+    draft["drones"][0]["rail"] = edits.move_point(draft["drones"][0]["rail"], 0, (-4.0, -5.5, 2.5))
+    text = drafts.draft_toml(draft)
     shot = loads_shot(text)
     assert shot.name == "authored" and [d.name for d in shot.drones] == ["cam1", "cam2"]
     assert shot.drones[0].rail[0] == (-4.0, -5.5, 2.5) and shot.drones[1].framing[0].subject == "actor1"
     assert len(shot.obstacles) == 1 and [s.name for s in shot.subjects] == ["actor1", "actor2"]
-    assert shot == core.draft_shot(draft)
+    assert shot == drafts.draft_shot(draft)
 
 
 @pytest.mark.parametrize("name", builtin_shot_names())
 def test_every_shipped_shot_opened_and_saved_unchanged_is_the_same_shot(name):
     shot = resolve_shot(name)
-    assert loads_shot(core.draft_toml(core.draft_from_shot(shot))) == shot
+    assert loads_shot(drafts.draft_toml(drafts.draft_from_shot(shot))) == shot
 
 
 def test_framing_goals_are_changed_or_added_field_by_field_and_drones_removed():
-    draft = core.new_draft("goals", 4.0)
-    core.add_drone(draft)
-    core.add_subject(draft)
-    assert core.set_goal(draft, "cam1", "actor1", screen=(0.25, 0.6)) == {"subject": "actor1", "screen": [0.25, 0.6],
+    draft = drafts.new_draft("goals", 4.0)
+    drafts.add_drone(draft)
+    drafts.add_subject(draft)
+    assert drafts.set_goal(draft, "cam1", "actor1", screen=(0.25, 0.6)) == {"subject": "actor1", "screen": [0.25, 0.6],
                                                                           "distance": 5.0}
-    core.set_goal(draft, "cam1", "actor2", distance=3.0, weight=0.5)     # a second goal
-    shot = core.draft_shot(draft)
+    drafts.set_goal(draft, "cam1", "actor2", distance=3.0, weight=0.5)     # a second goal
+    shot = drafts.draft_shot(draft)
     assert [(f.subject, f.screen, f.distance, f.weight) for f in shot.drones[0].framing] == [
         ("actor1", (0.25, 0.6), 5.0, 1.0), ("actor2", (0.5, 0.5), 3.0, 0.5)]
-    with pytest.raises(core.DirectorError, match="no actor 'zed'"):
-        core.set_goal(draft, "cam1", "zed", weight=1.0)
-    with pytest.raises(core.DirectorError, match="no drone 'cam9'"):
-        core.remove_drone(draft, "cam9")
-    core.remove_drone(draft, "cam1")
-    with pytest.raises(core.DirectorError, match="at least one drone"):
-        core.draft_shot(draft)
+    with pytest.raises(edits.DirectorError, match="no actor 'zed'"):
+        drafts.set_goal(draft, "cam1", "zed", weight=1.0)
+    with pytest.raises(edits.DirectorError, match="no drone 'cam9'"):
+        drafts.remove_drone(draft, "cam9")
+    drafts.remove_drone(draft, "cam1")
+    with pytest.raises(edits.DirectorError, match="at least one drone"):
+        drafts.draft_shot(draft)
 
 
 def test_a_draft_drone_starts_hovering_where_it_is_placed_and_actors_walk_their_paths():
-    draft = core.new_draft("walk", 4.0)
-    core.add_drone(draft)
+    draft = drafts.new_draft("walk", 4.0)
+    drafts.add_drone(draft)
     d, s = draft["drones"][0], draft["subjects"][0]
-    x = core.start_state(d)
-    shot = core.draft_shot(draft)
+    x = drafts.start_state(d)
+    shot = drafts.draft_shot(draft)
     assert np.allclose(x, hover_state(shot.drones[0].start, shot.drones[0].yaw, shot.drones[0].gimbal_tilt))
     for t in (0.0, 1.0, 4.0, 9.0):
-        assert np.allclose(core.actor_position(s, t), shot.subjects[0].position(t))
+        assert np.allclose(drafts.actor_position(s, t), shot.subjects[0].position(t))
     # the new camera looks at the actor it frames: the actor sits near the middle of its first picture
-    u, v, depth = project(x, core.actor_position(s, 0.0), INTR)
+    u, v, depth = project(x, drafts.actor_position(s, 0.0), INTR)
     assert depth > 0 and abs(u / INTR[0] - 0.5) < 0.1 and 0.3 < v / INTR[1] < 0.9
 
 
 def test_a_bad_draft_says_which_key_is_wrong():
-    draft = core.new_draft("bad")
-    core.add_drone(draft)
+    draft = drafts.new_draft("bad")
+    drafts.add_drone(draft)
     draft["drones"][0]["framing"][0]["subject"] = "nobody"
-    with pytest.raises(core.DirectorError, match="nobody"):
-        core.draft_shot(draft)
-    draft = msgspec.convert(core.draft_from_shot(resolve_shot("demo")), dict)
+    with pytest.raises(edits.DirectorError, match="nobody"):
+        drafts.draft_shot(draft)
+    draft = msgspec.convert(drafts.draft_from_shot(resolve_shot("demo")), dict)
     draft["dt"] = -1.0
-    with pytest.raises(core.DirectorError, match="dt"):
-        core.draft_toml(draft)
+    with pytest.raises(edits.DirectorError, match="dt"):
+        drafts.draft_toml(draft)
 
 
 def test_in_a_secured_studio_the_director_presents_the_operators_certificate():

@@ -173,7 +173,7 @@ def test_the_watchers_follow_every_groups_token_along_its_chain():
     """The monitor and the director's studio share one model of the token (studio/token_watch.py): it follows the
     hand-backs along each chain (the director used to show the first holder until the next token), a token per
     group with parallel turns, a token sent again within a group replacing that group's chain."""
-    from studio.director.core import LiveScene
+    from studio.director.live_scene import LiveScene
     from studio.monitor import MonitorView
     from studio.token_watch import TokenWatch
 

@@ -1,5 +1,5 @@
-"""``skyrail director``: the director's web studio on viser (:mod:`studio.director.app`), on its pure logic
-(:mod:`studio.director.core`). The CLI's and the tests' names are here."""
+"""``skyrail director``: the director's web studio on viser (:mod:`studio.director.app`), on its pure rooms
+(:mod:`.edits`, :mod:`.picture`, :mod:`.live_scene`, :mod:`.drafts`). The CLI's and the tests' names are here."""
 
 from __future__ import annotations
 

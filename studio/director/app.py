@@ -10,7 +10,7 @@ sliders: ``set framing``; land one drone or all. Every command goes the way ``sk
 sends it (:func:`studio.setcmd.send_command`) and its outcome, a refusal's reason included,
 is shown in the page. **Author**: open a shot file, add actors, drones and obstacles, drag
 their points, save the shot as TOML and "fly it" in the in-process simulator (``skyrail sim``)
-with the report shown in the page. The logic is in :mod:`studio.director.core`; this is the shell.
+with the report shown in the page. The logic is in the pure rooms beside it (edits, picture, live_scene, drafts); this is the shell.
 """
 
 from __future__ import annotations
@@ -35,7 +35,8 @@ from protocol.keys import ROOT, ShotKeys
 from protocol.runtime import CutMsg, TraceMsg, decode_ext
 from protocol.shot import Camera, Shot, ShotError, resolve_shot
 from protocol.zenoh_glue import ZenohSession, add_zenoh_arguments, feed_queue, undeclare_all
-from studio.director import core
+from studio.director import drafts, edits, picture
+from studio.director.live_scene import DroneLive, LiveScene
 from studio.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR, kind_of_key
 
 __all__ = ["DEFAULT_PORT", "Director", "add_arguments", "run"]
@@ -76,8 +77,8 @@ class Director:
         from vehicle.camera import intrinsics_of
 
         self.intrinsics = intrinsics_of(cam)
-        self.live = core.LiveScene(shot)
-        self.draft: dict[str, Any] = core.draft_from_shot(shot) if shot is not None else core.new_draft()
+        self.live = LiveScene(shot)
+        self.draft: dict[str, Any] = drafts.draft_from_shot(shot) if shot is not None else drafts.new_draft()
         self.mode = mode or "live"
         self.lock = threading.RLock()
         self._inbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
@@ -85,7 +86,7 @@ class Director:
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
         self._dirty: set[str] = set()
-        self._panels: dict[str, core.Panel] = {}
+        self._panels: dict[str, picture.Panel] = {}
         self._nodes: dict[str, Any] = {}
         self._rail_drawn: dict[str, tuple] = {}
         self._selected_point: dict[str, int] = {}
@@ -279,7 +280,7 @@ class Director:
     def send_rail(self, drone: str, points: list, client: Any = None) -> None:
         with self.lock:
             closed = self.live.drone(drone).closed
-        self.send(core.rail_command(drone, points, self._rid(), closed=closed), "rail", client)
+        self.send(edits.rail_command(drone, points, self._rid(), closed=closed), "rail", client)
         with self.lock:
             self._rail_drawn.pop(drone, None)   # redraw from the agent's own rail, applied or not
             self._dirty.add(drone)
@@ -323,7 +324,7 @@ class Director:
             @land_all.on_click
             def _(e: Any) -> None:
                 for name in list(self.live.drones):
-                    self.send(core.land_command(name, self._rid()), "land", e.client)
+                    self.send(edits.land_command(name, self._rid()), "land", e.client)
 
         self._drone_folders: dict[str, Any] = {}
         for name in list(self.live.drones):
@@ -365,7 +366,7 @@ class Director:
                 if e.client is None:   # set by the server (a subject change), not the director
                     return
                 kw = {field: float(handle.value)}
-                self.send(core.framing_command(name, subject.value, self._rid(), **kw), "framing", e.client)
+                self.send(edits.framing_command(name, subject.value, self._rid(), **kw), "framing", e.client)
 
         slider("distance", distance)
         slider("weight", weight)
@@ -388,8 +389,8 @@ class Director:
                 rail = list(self.live.drone(name).rail)
             k = self._selected_point.get(name, len(rail) - 1)
             try:
-                pts = core.insert_point(rail, min(k, len(rail) - 1))
-            except core.DirectorError as exc:
+                pts = edits.insert_point(rail, min(k, len(rail) - 1))
+            except edits.DirectorError as exc:
                 self._say(e.client, str(exc))
                 return
             self.send_rail(name, pts, e.client)
@@ -400,8 +401,8 @@ class Director:
                 rail, closed = list(self.live.drone(name).rail), self.live.drone(name).closed
             k = self._selected_point.get(name, len(rail) - 1)
             try:
-                pts = core.remove_point(rail, min(k, len(rail) - 1), closed)
-            except core.DirectorError as exc:
+                pts = edits.remove_point(rail, min(k, len(rail) - 1), closed)
+            except edits.DirectorError as exc:
                 self._say(e.client, str(exc))
                 return
             self._selected_point.pop(name, None)
@@ -409,7 +410,7 @@ class Director:
 
         @land.on_click
         def _(e: Any) -> None:
-            self.send(core.land_command(name, self._rid()), "land", e.client)
+            self.send(edits.land_command(name, self._rid()), "land", e.client)
 
     def _say(self, client: Any, text: str) -> None:
         self._gui["last"].content = f"**last edit** not done: {text}"
@@ -456,8 +457,8 @@ class Director:
                 if e.client is None:
                     return
                 try:
-                    core.set_goal(self.draft, goal_drone.value, goal_subject.value, **{field: float(handle.value)})
-                except core.DirectorError as exc:
+                    drafts.set_goal(self.draft, goal_drone.value, goal_subject.value, **{field: float(handle.value)})
+                except edits.DirectorError as exc:
                     self._say(e.client, str(exc))
                     return
                 self.draft_edited(f"{goal_drone.value} frames {goal_subject.value}: {field} {handle.value}")
@@ -468,8 +469,8 @@ class Director:
         @remove_drone.on_click
         def _(e: Any) -> None:
             try:
-                core.remove_drone(self.draft, goal_drone.value)
-            except core.DirectorError as exc:
+                drafts.remove_drone(self.draft, goal_drone.value)
+            except edits.DirectorError as exc:
                 self._say(e.client, str(exc))
                 return
             self.draft_edited(f"removed {goal_drone.value}")
@@ -496,7 +497,7 @@ class Director:
                 self._say(e.client, str(exc))
                 return
             with self.lock:
-                self.draft = core.draft_from_shot(shot)
+                self.draft = drafts.draft_from_shot(shot)
             name.value, duration.value, compiled.value = shot.name, float(shot.duration), bool(shot.solver.compiled)
             edited(e.client, f"opened {path.value.strip()}")
 
@@ -510,19 +511,19 @@ class Director:
 
         @add_actor.on_click
         def _(e: Any) -> None:
-            edited(e.client, f"added {core.add_subject(self.draft)}")
+            edited(e.client, f"added {drafts.add_subject(self.draft)}")
 
         @add_drone.on_click
         def _(e: Any) -> None:
-            edited(e.client, f"added {core.add_drone(self.draft)}")
+            edited(e.client, f"added {drafts.add_drone(self.draft)}")
 
         @add_obstacle.on_click
         def _(e: Any) -> None:
-            edited(e.client, f"added obstacle {core.add_obstacle(self.draft)}")
+            edited(e.client, f"added obstacle {drafts.add_obstacle(self.draft)}")
 
         @clear.on_click
         def _(e: Any) -> None:
-            self.draft = core.new_draft(name.value or "a new shot", float(duration.value))
+            self.draft = drafts.new_draft(name.value or "a new shot", float(duration.value))
             if not compiled.value:
                 self.draft["solver"] = {"compiled": False}
             edited(e.client, "a new shot")
@@ -530,11 +531,11 @@ class Director:
         @save.on_click
         def _(e: Any) -> None:
             try:
-                text = core.draft_toml(self.draft)
+                text = drafts.draft_toml(self.draft)
                 target = Path(save_to.value.strip())
                 target.parent.mkdir(parents=True, exist_ok=True)
                 target.write_text(text)
-            except (core.DirectorError, OSError) as exc:
+            except (edits.DirectorError, OSError) as exc:
                 self._say(e.client, f"not saved: {exc}")
                 return
             print(f"skyrail director: saved {target}", flush=True)
@@ -544,8 +545,8 @@ class Director:
         @fly.on_click
         def _(e: Any) -> None:
             try:
-                shot = core.draft_shot(self.draft)
-            except core.DirectorError as exc:
+                shot = drafts.draft_shot(self.draft)
+            except edits.DirectorError as exc:
                 self._say(e.client, str(exc))
                 return
             fly.disabled = True
@@ -603,7 +604,7 @@ class Director:
         from studio.views import CameraRenderer, Ellipsoid, render_view
 
         renderer = CameraRenderer(intrinsics, VIEW_WIDTH_PX)
-        actors = {s["name"]: core.actor_position(s, 0.0) for s in self.draft.get("subjects", [])}
+        actors = {s["name"]: drafts.actor_position(s, 0.0) for s in self.draft.get("subjects", [])}
         radii = {s["name"]: np.asarray(s.get("radii", (0.8, 0.8, 1.2)), dtype=float) for s in self.draft.get("subjects", [])}
         bodies = [Ellipsoid(p, radii[n], ACTOR_COLORS[k % len(ACTOR_COLORS)], n) for k, (n, p) in enumerate(actors.items())]
         others = [Ellipsoid(np.asarray(o["start"], dtype=float), np.full(3, float(o.get("radius", 0.4))),
@@ -612,11 +613,11 @@ class Director:
                      for o in self.draft.get("obstacles", [])]
         framed = [(f["subject"], actors[f["subject"]], tuple(f.get("screen", (0.5, 0.5)))) for f in d.get("framing", [])
                   if f["subject"] in actors and float(f.get("weight", 1.0)) > 0]
-        return render_view(renderer, d["name"], 0, 0.0, core.start_state(d), bodies + others + obstacles, framed,
+        return render_view(renderer, d["name"], 0, 0.0, drafts.start_state(d), bodies + others + obstacles, framed,
                            labelled=others).image
 
-    def _on_draft_picture_click(self, drone: str, panel: core.Panel, event: Any) -> None:
-        hit = core.panel_hit(panel, event.ray_origin, event.ray_direction)
+    def _on_draft_picture_click(self, drone: str, panel: picture.Panel, event: Any) -> None:
+        hit = picture.panel_hit(panel, event.ray_origin, event.ray_direction)
         if hit is None:
             return
         subject = self._gui["a_subject"].value
@@ -624,8 +625,8 @@ class Director:
         if d is not None and self._draft_goal(drone, subject) is None and d.get("framing"):
             subject = d["framing"][0]["subject"] if subject == "-" else subject
         try:
-            goal = core.set_goal(self.draft, drone, subject, screen=(round(hit[0], 3), round(hit[1], 3)))
-        except core.DirectorError as exc:
+            goal = drafts.set_goal(self.draft, drone, subject, screen=(round(hit[0], 3), round(hit[1], 3)))
+        except edits.DirectorError as exc:
             self._say(event.client, str(exc))
             return
         self._gui["a_drone"].value = drone
@@ -761,7 +762,7 @@ class Director:
                 continue
             self._draw_drone(d, views)
 
-    def _draw_drone(self, d: core.DroneLive, views: bool) -> None:
+    def _draw_drone(self, d: DroneLive, views: bool) -> None:
         scene = self.server.scene
         name, color = d.name, self._color(d.name)
         key = (tuple(d.rail), d.closed)
@@ -779,7 +780,7 @@ class Director:
                                                                          thickness=0.04)
         if d.x is None:
             return
-        panel = core.camera_panel(d.x, self.intrinsics, PANEL_DEPTH_M)
+        panel = picture.camera_panel(d.x, self.intrinsics, PANEL_DEPTH_M)
         self._panels[name] = panel
         p = tuple(float(c) for c in d.x[:3])
         body = self._nodes.get(f"drone/{name}")
@@ -819,14 +820,14 @@ class Director:
                 client = self.server.get_clients().get(client_id)
                 if client is None:
                     continue
-                pos, look, up, fov = core.look_through(d.x, self.intrinsics, PANEL_DEPTH_M)
+                pos, look, up, fov = picture.look_through(d.x, self.intrinsics, PANEL_DEPTH_M)
                 with client.atomic():
                     client.camera.fov = fov
                     client.camera.up_direction = up
                     client.camera.position = pos
                     client.camera.look_at = look
 
-    def _render(self, d: core.DroneLive) -> np.ndarray:
+    def _render(self, d: DroneLive) -> np.ndarray:
         from studio.views import CameraRenderer, Ellipsoid, render_view
 
         if self._renderer is None:
@@ -846,11 +847,11 @@ class Director:
 
     def _on_picture_click(self, drone: str, event: Any) -> None:
         panel = self._panels.get(drone)
-        hit = None if panel is None else core.panel_hit(panel, event.ray_origin, event.ray_direction)
+        hit = None if panel is None else picture.panel_hit(panel, event.ray_origin, event.ray_direction)
         if hit is None:
             return
         subject = self._gui[f"{drone}/subject"].value
-        self.send(core.framing_command(drone, subject, self._rid(), screen=(round(hit[0], 3), round(hit[1], 3))),
+        self.send(edits.framing_command(drone, subject, self._rid(), screen=(round(hit[0], 3), round(hit[1], 3))),
                   "framing", event.client)
 
     # ------------------------------------------------------------------ rails and gizmos (both modes)
@@ -900,15 +901,15 @@ class Director:
             if k < len(rail) and np.allclose(rail[k], position, atol=1e-3):
                 return   # grabbed and let go: nothing moved
             try:
-                pts = core.move_point(rail, k, position)
-            except core.DirectorError as exc:
+                pts = edits.move_point(rail, k, position)
+            except edits.DirectorError as exc:
                 self._say(event.client, str(exc))
                 return
             self.send_rail(name, pts, event.client)
         else:
             for d in self.draft["drones"]:
                 if d["name"] == name:
-                    d["rail"] = [list(p) for p in core.move_point(d["rail"], k, position)]
+                    d["rail"] = [list(p) for p in edits.move_point(d["rail"], k, position)]
             self._build_scene()
 
     # ------------------------------------------------------------------ the draft's scene
@@ -922,12 +923,12 @@ class Director:
             self._mode_nodes.append(scene.add_icosphere(f"/draft/{d['name']}/start/body", radius=0.25, color=color))
             self._mode_nodes.append(scene.add_label(f"/draft/{d['name']}/start/label", d["name"], position=(0, 0, 0.4)))
             try:
-                panel = core.camera_panel(core.start_state(d), intrinsics, PANEL_DEPTH_M)
-                picture = self._draft_picture(d, intrinsics)
-            except (core.DirectorError, KeyError, ValueError) as exc:
+                panel = picture.camera_panel(drafts.start_state(d), intrinsics, PANEL_DEPTH_M)
+                seen = self._draft_picture(d, intrinsics)
+            except (edits.DirectorError, KeyError, ValueError) as exc:
                 log.debug("no picture of %s: %s", d.get("name"), exc)
                 continue
-            img = scene.add_image(f"/draft/{d['name']}/picture", picture, render_width=panel.width_m,
+            img = scene.add_image(f"/draft/{d['name']}/picture", seen, render_width=panel.width_m,
                                   render_height=panel.height_m, position=panel.position, wxyz=panel.wxyz, format="jpeg")
             img.on_click(lambda e, name=d["name"], panel=panel: self._on_draft_picture_click(name, panel, e))
             self._mode_nodes.append(img)
