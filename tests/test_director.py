@@ -349,7 +349,7 @@ def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp
     draft = drafts.new_draft()
     drafts.add_drone(draft)
     drafts.add_drone(draft)
-    panel = picture.camera_panel(drafts.start_state(draft["drones"][0]), intrinsics_of(Camera()), 1.5)
+    panel = picture.camera_panel(drafts.start_state(draft.drones[0]), intrinsics_of(Camera()), 1.5)
     axes = picture._rotation(panel.wxyz)
     page.mouse.click(*screen_of(np.asarray(panel.position) + axes @ [-0.2 * panel.width_m, -0.1 * panel.height_m, 0.0]))
     page.get_by_text("cam1 frames actor1 at").wait_for(timeout=10000)

@@ -6,16 +6,17 @@ from __future__ import annotations
 
 import math
 
-import msgspec
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from msgspec.structs import replace
 
 from protocol import messages as m
 from protocol.runtime import TraceMsg
-from protocol.shot import Camera, builtin_shot_names, loads_shot, resolve_shot
+from protocol.shot import Camera, Framing, builtin_shot_names, loads_shot, resolve_shot
 from studio.director import drafts, edits, live_scene, picture
+from studio.director.edits import DirectorError
 from vehicle.camera import camera_axes, camera_pose, intrinsics_of, project
 from vehicle.model import hover_state
 
@@ -144,7 +145,7 @@ def test_a_two_drone_shot_authored_from_nothing_is_written_as_toml_the_loader_re
     assert drafts.add_drone(draft) == "cam2"
     assert drafts.add_subject(draft) == "actor2"
     drafts.add_obstacle(draft, (0.0, 6.0, 1.0))
-    draft["drones"][0]["rail"] = edits.move_point(draft["drones"][0]["rail"], 0, (-4.0, -5.5, 2.5))
+    drafts.move_rail_point(draft, "cam1", 0, (-4.0, -5.5, 2.5))
     text = drafts.draft_toml(draft)
     shot = loads_shot(text)
     assert shot.name == "authored" and [d.name for d in shot.drones] == ["cam1", "cam2"]
@@ -163,8 +164,8 @@ def test_framing_goals_are_changed_or_added_field_by_field_and_drones_removed():
     draft = drafts.new_draft("goals", 4.0)
     drafts.add_drone(draft)
     drafts.add_subject(draft)
-    assert drafts.set_goal(draft, "cam1", "actor1", screen=(0.25, 0.6)) == {"subject": "actor1", "screen": [0.25, 0.6],
-                                                                          "distance": 5.0}
+    assert drafts.set_goal(draft, "cam1", "actor1", screen=(0.25, 0.6)) == Framing(subject="actor1", screen=(0.25, 0.6),
+                                                                                  distance=5.0)
     drafts.set_goal(draft, "cam1", "actor2", distance=3.0, weight=0.5)     # a second goal
     shot = drafts.draft_shot(draft)
     assert [(f.subject, f.screen, f.distance, f.weight) for f in shot.drones[0].framing] == [
@@ -181,25 +182,42 @@ def test_framing_goals_are_changed_or_added_field_by_field_and_drones_removed():
 def test_a_draft_drone_starts_hovering_where_it_is_placed_and_actors_walk_their_paths():
     draft = drafts.new_draft("walk", 4.0)
     drafts.add_drone(draft)
-    d, s = draft["drones"][0], draft["subjects"][0]
+    d, s = draft.drones[0], draft.subjects[0]
     x = drafts.start_state(d)
     shot = drafts.draft_shot(draft)
     assert np.allclose(x, hover_state(shot.drones[0].start, shot.drones[0].yaw, shot.drones[0].gimbal_tilt))
-    for t in (0.0, 1.0, 4.0, 9.0):
-        assert np.allclose(drafts.actor_position(s, t), shot.subjects[0].position(t))
+    assert s == shot.subjects[0] and s.position(4.0) == (1.5, 0.0, 1.0)   # it walks 3 m along +x over the shot
     # the new camera looks at the actor it frames: the actor sits near the middle of its first picture
-    u, v, depth = project(x, drafts.actor_position(s, 0.0), INTR)
+    u, v, depth = project(x, np.asarray(s.position(0.0)), INTR)
     assert depth > 0 and abs(u / INTR[0] - 0.5) < 0.1 and 0.3 < v / INTR[1] < 0.9
+
+
+def test_the_gizmos_let_go_move_starts_waypoints_obstacles_and_rail_points_of_the_draft_only():
+    draft = drafts.new_draft("moves", 4.0)
+    drafts.add_drone(draft)
+    drafts.add_obstacle(draft)
+    before = drafts.draft_shot(draft)
+    drafts.move_start(draft, "cam1", np.array([0.5, -4.0, 2.5]))
+    drafts.move_waypoint(draft, "actor1", 1, (2.0, 0.5, 1.0))
+    drafts.move_obstacle(draft, 0, (1.0, 5.0, 1.0))
+    drafts.move_rail_point(draft, "cam1", 1, (2.0, -5.0, 2.0))
+    shot = drafts.draft_shot(draft)
+    assert shot.drones[0].start == (0.5, -4.0, 2.5) and shot.drones[0].rail[1] == (2.0, -5.0, 2.0)
+    assert shot.subjects[0].path[1] == (4.0, 2.0, 0.5, 1.0)     # the waypoint keeps its time
+    assert shot.obstacles[0].center == (1.0, 5.0, 1.0)
+    assert shot.drones[0].rail[0] == before.drones[0].rail[0] and shot.subjects[0].path[0] == before.subjects[0].path[0]
+    with pytest.raises(DirectorError, match="no drone 'cam9'"):
+        drafts.move_start(draft, "cam9", (0, 0, 0))
 
 
 def test_a_bad_draft_says_which_key_is_wrong():
     draft = drafts.new_draft("bad")
     drafts.add_drone(draft)
-    draft["drones"][0]["framing"][0]["subject"] = "nobody"
+    draft.drones[0] = replace(draft.drones[0], framing=[Framing(subject="nobody")])
     with pytest.raises(edits.DirectorError, match="nobody"):
         drafts.draft_shot(draft)
-    draft = msgspec.convert(drafts.draft_from_shot(resolve_shot("demo")), dict)
-    draft["dt"] = -1.0
+    draft = drafts.draft_from_shot(resolve_shot("demo"))
+    draft.base = replace(draft.base, dt=-1.0)
     with pytest.raises(edits.DirectorError, match="dt"):
         drafts.draft_toml(draft)
 

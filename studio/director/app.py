@@ -23,7 +23,7 @@ import queue
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -33,11 +33,12 @@ from protocol import messages as m
 from protocol.cliargs import port
 from protocol.keys import ROOT, ShotKeys
 from protocol.runtime import CutMsg, TraceMsg, decode_ext
-from protocol.shot import Camera, Shot, ShotError, resolve_shot
+from protocol.shot import Camera, Drone, Obstacle, Shot, ShotError, resolve_shot
 from protocol.zenoh_glue import ZenohSession, add_zenoh_arguments, feed_queue, undeclare_all
 from studio.director import drafts, edits, picture
 from studio.director.live_scene import DroneLive, LiveScene
 from studio.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR, kind_of_key
+from vehicle.camera import intrinsics_of
 
 __all__ = ["DEFAULT_PORT", "Director", "add_arguments", "run"]
 
@@ -74,11 +75,9 @@ class Director:
         self.out_dir = Path(out_dir)
         self.keys = ShotKeys.for_shot(shot) if shot is not None else ShotKeys.any()
         cam = shot.camera if shot is not None else Camera()
-        from vehicle.camera import intrinsics_of
-
         self.intrinsics = intrinsics_of(cam)
         self.live = LiveScene(shot)
-        self.draft: dict[str, Any] = drafts.draft_from_shot(shot) if shot is not None else drafts.new_draft()
+        self.draft: drafts.Draft = drafts.draft_from_shot(shot) if shot is not None else drafts.new_draft()
         self.mode = mode or "live"
         self.lock = threading.RLock()
         self._inbox: queue.SimpleQueue[Any] = queue.SimpleQueue()
@@ -421,17 +420,17 @@ class Director:
         gui = self.server.gui
         path = gui.add_text("Shot file", "")
         open_b = gui.add_button("Open")
-        name = gui.add_text("Name", str(self.draft.get("name", "")))
-        duration = gui.add_number("Duration s", float(self.draft.get("duration", 10.0)), min=0.1, max=600.0, step=0.1)
+        name = gui.add_text("Name", self.draft.name)
+        duration = gui.add_number("Duration s", float(self.draft.duration), min=0.1, max=600.0, step=0.1)
         add_actor = gui.add_button("Add actor")
         add_drone = gui.add_button("Add drone")
         add_obstacle = gui.add_button("Add obstacle")
-        compiled = gui.add_checkbox("Compiled solver", bool(self.draft.get("solver", {}).get("compiled", True)),
+        compiled = gui.add_checkbox("Compiled solver", self.draft.base.solver.compiled,
                                     hint="CasADi's generated C built with gcc (fast flights; off: no compile step)")
 
         @compiled.on_update
         def _(_e: Any) -> None:
-            self.draft.setdefault("solver", {})["compiled"] = bool(compiled.value)
+            drafts.set_compiled(self.draft, bool(compiled.value))
 
         goal_drone = gui.add_dropdown("Drone", self._draft_names("drones"))
         goal_subject = gui.add_dropdown("Frames", self._draft_names("subjects"),
@@ -443,10 +442,9 @@ class Director:
                           "a_weight": goal_weight})
 
         def show_goal(_e: Any = None) -> None:
-            goal = self._draft_goal(goal_drone.value, goal_subject.value)
+            goal = self.draft.goal(goal_drone.value, goal_subject.value)
             if goal is not None:
-                goal_distance.value = float(goal.get("distance", 4.0))
-                goal_weight.value = float(goal.get("weight", 1.0))
+                goal_distance.value, goal_weight.value = float(goal.distance), float(goal.weight)
 
         goal_drone.on_update(show_goal)
         goal_subject.on_update(show_goal)
@@ -503,11 +501,11 @@ class Director:
 
         @name.on_update
         def _(_e: Any) -> None:
-            self.draft["name"] = name.value
+            self.draft.name = name.value
 
         @duration.on_update
         def _(_e: Any) -> None:
-            self.draft["duration"] = float(duration.value)
+            self.draft.duration = float(duration.value)
 
         @add_actor.on_click
         def _(e: Any) -> None:
@@ -523,9 +521,9 @@ class Director:
 
         @clear.on_click
         def _(e: Any) -> None:
-            self.draft = drafts.new_draft(name.value or "a new shot", float(duration.value))
+            self.draft = drafts.new_draft(name.value or drafts.NEW_SHOT_NAME, float(duration.value))
             if not compiled.value:
-                self.draft["solver"] = {"compiled": False}
+                drafts.set_compiled(self.draft, False)
             edited(e.client, "a new shot")
 
         @save.on_click
@@ -566,13 +564,7 @@ class Director:
                 fly.disabled = False
 
     def _draft_names(self, what: str) -> tuple[str, ...]:
-        return tuple(x["name"] for x in self.draft.get(what, [])) or ("-",)
-
-    def _draft_goal(self, drone: str, subject: str) -> dict[str, Any] | None:
-        for d in self.draft.get("drones", []):
-            if d["name"] == drone:
-                return next((f for f in d.get("framing", []) if f["subject"] == subject), None)
-        return None
+        return tuple(x.name for x in getattr(self.draft, what)) or ("-",)
 
     def draft_edited(self, text: str | None = None) -> None:
         """The draft changed: the summary, the drone and actor choices and (in the author mode) the scene follow."""
@@ -589,31 +581,20 @@ class Director:
             if self.mode == "author":
                 self._build_scene()
 
-    def _draft_intrinsics(self) -> tuple[float, ...]:
-        import msgspec
-
-        from vehicle.camera import intrinsics_of
-
-        try:
-            return intrinsics_of(msgspec.convert(self.draft.get("camera", {}), Camera))
-        except msgspec.ValidationError:
-            return self.intrinsics
-
-    def _draft_picture(self, d: dict[str, Any], intrinsics: tuple[float, ...]) -> np.ndarray:
+    def _draft_picture(self, d: Drone, intrinsics: tuple[float, ...]) -> np.ndarray:
         """What a draft drone's camera sees at the start of the shot, with its framing goals' crosshairs."""
         from studio.views import CameraRenderer, Ellipsoid, render_view
 
         renderer = CameraRenderer(intrinsics, VIEW_WIDTH_PX)
-        actors = {s["name"]: drafts.actor_position(s, 0.0) for s in self.draft.get("subjects", [])}
-        radii = {s["name"]: np.asarray(s.get("radii", (0.8, 0.8, 1.2)), dtype=float) for s in self.draft.get("subjects", [])}
-        bodies = [Ellipsoid(p, radii[n], ACTOR_COLORS[k % len(ACTOR_COLORS)], n) for k, (n, p) in enumerate(actors.items())]
-        others = [Ellipsoid(np.asarray(o["start"], dtype=float), np.full(3, float(o.get("radius", 0.4))),
-                            self._color(o["name"]), o["name"]) for o in self.draft.get("drones", []) if o is not d]
-        obstacles = [Ellipsoid(np.asarray(o["center"], dtype=float), np.asarray(o["radii"], dtype=float), OBSTACLE_COLOR)
-                     for o in self.draft.get("obstacles", [])]
-        framed = [(f["subject"], actors[f["subject"]], tuple(f.get("screen", (0.5, 0.5)))) for f in d.get("framing", [])
-                  if f["subject"] in actors and float(f.get("weight", 1.0)) > 0]
-        return render_view(renderer, d["name"], 0, 0.0, drafts.start_state(d), bodies + others + obstacles, framed,
+        actors = {s.name: np.asarray(s.position(0.0), dtype=float) for s in self.draft.subjects}
+        bodies = [Ellipsoid(actors[s.name], np.asarray(s.radii, dtype=float), ACTOR_COLORS[k % len(ACTOR_COLORS)], s.name)
+                  for k, s in enumerate(self.draft.subjects)]
+        others = [Ellipsoid(np.asarray(o.start, dtype=float), np.full(3, float(o.radius)), self._color(o.name), o.name)
+                  for o in self.draft.drones if o is not d]
+        obstacles = [Ellipsoid(np.asarray(o.center, dtype=float), np.asarray(o.radii, dtype=float), OBSTACLE_COLOR)
+                     for o in self.draft.obstacles]
+        framed = [(f.subject, actors[f.subject], tuple(f.screen)) for f in d.framing if f.subject in actors and f.weight > 0]
+        return render_view(renderer, d.name, 0, 0.0, drafts.start_state(d), bodies + others + obstacles, framed,
                            labelled=others).image
 
     def _on_draft_picture_click(self, drone: str, panel: picture.Panel, event: Any) -> None:
@@ -621,23 +602,23 @@ class Director:
         if hit is None:
             return
         subject = self._gui["a_subject"].value
-        d = next((x for x in self.draft.get("drones", []) if x["name"] == drone), None)
-        if d is not None and self._draft_goal(drone, subject) is None and d.get("framing"):
-            subject = d["framing"][0]["subject"] if subject == "-" else subject
+        d = next((x for x in self.draft.drones if x.name == drone), None)
+        if d is not None and self.draft.goal(drone, subject) is None and d.framing:
+            subject = d.framing[0].subject if subject == "-" else subject
         try:
             goal = drafts.set_goal(self.draft, drone, subject, screen=(round(hit[0], 3), round(hit[1], 3)))
         except edits.DirectorError as exc:
             self._say(event.client, str(exc))
             return
         self._gui["a_drone"].value = drone
-        self.draft_edited(f"{drone} frames {subject} at {goal['screen']}")
+        self.draft_edited(f"{drone} frames {subject} at {list(goal.screen)}")
 
     def _draft_summary(self) -> str:
         d = self.draft
-        drones = ", ".join(x["name"] for x in d.get("drones", [])) or "none"
-        subjects = ", ".join(x["name"] for x in d.get("subjects", [])) or "none"
-        return (f"**draft** {d.get('name', '')!r}: drones {drones}; actors {subjects}; "
-                f"{len(d.get('obstacles', []))} obstacle(s). Drag the gizmos to move rail points, starts, waypoints.")
+        drones = ", ".join(x.name for x in d.drones) or "none"
+        subjects = ", ".join(x.name for x in d.subjects) or "none"
+        return (f"**draft** {d.name!r}: drones {drones}; actors {subjects}; "
+                f"{len(d.obstacles)} obstacle(s). Drag the gizmos to move rail points, starts, waypoints.")
 
     def fly(self, shot: Shot) -> dict[str, Any]:
         """Fly `shot` as ``skyrail sim`` does and write its report into the studio's folder; returns the summary."""
@@ -701,18 +682,16 @@ class Director:
 
     # ------------------------------------------------------------------ live drawing
     def _color(self, drone: str) -> tuple[int, int, int]:
-        names = list(self.live.drones) if self.mode == "live" else [d["name"] for d in self.draft.get("drones", [])]
+        names = list(self.live.drones) if self.mode == "live" else [d.name for d in self.draft.drones]
         k = names.index(drone) if drone in names else len(names)
         return _rgb(DRONE_COLORS[k % len(DRONE_COLORS)])
 
-    def _draw_obstacles(self, obstacles: list) -> None:
+    def _draw_obstacles(self, obstacles: Sequence[Obstacle]) -> None:
         scene = self.server.scene
         for k, o in enumerate(obstacles):
-            center = o.center if hasattr(o, "center") else o["center"]
-            radii = o.radii if hasattr(o, "radii") else o["radii"]
             self._mode_nodes.append(scene.add_icosphere(f"/obstacles/{k}", radius=1.0, color=OBSTACLE_COLOR,
-                                                        scale=tuple(float(r) for r in radii), opacity=0.5,
-                                                        position=tuple(float(c) for c in center)))
+                                                        scale=tuple(float(r) for r in o.radii), opacity=0.5,
+                                                        position=tuple(float(c) for c in o.center)))
 
     def _subject_radii(self, name: str) -> tuple[float, float, float]:
         if self.shot is not None:
@@ -907,50 +886,47 @@ class Director:
                 return
             self.send_rail(name, pts, event.client)
         else:
-            for d in self.draft["drones"]:
-                if d["name"] == name:
-                    d["rail"] = [list(p) for p in edits.move_point(d["rail"], k, position)]
+            drafts.move_rail_point(self.draft, name, k, position)
             self._build_scene()
 
     # ------------------------------------------------------------------ the draft's scene
     def _draw_draft(self) -> None:
         scene = self.server.scene
-        intrinsics = self._draft_intrinsics()
-        for d in self.draft.get("drones", []):
-            color = self._color(d["name"])
-            self._draw_rail(d["name"], d["rail"], bool(d.get("closed", False)), color, live=False)
-            self._draft_gizmo(f"/draft/{d['name']}/start", d["start"], lambda p, d=d: d.__setitem__("start", p))
-            self._mode_nodes.append(scene.add_icosphere(f"/draft/{d['name']}/start/body", radius=0.25, color=color))
-            self._mode_nodes.append(scene.add_label(f"/draft/{d['name']}/start/label", d["name"], position=(0, 0, 0.4)))
+        intrinsics = intrinsics_of(self.draft.base.camera)
+        for d in self.draft.drones:
+            color = self._color(d.name)
+            self._draw_rail(d.name, d.rail, d.closed, color, live=False)
+            self._draft_gizmo(f"/draft/{d.name}/start", d.start, lambda p, name=d.name: drafts.move_start(self.draft, name, p))
+            self._mode_nodes.append(scene.add_icosphere(f"/draft/{d.name}/start/body", radius=0.25, color=color))
+            self._mode_nodes.append(scene.add_label(f"/draft/{d.name}/start/label", d.name, position=(0, 0, 0.4)))
             try:
                 panel = picture.camera_panel(drafts.start_state(d), intrinsics, PANEL_DEPTH_M)
                 seen = self._draft_picture(d, intrinsics)
             except (edits.DirectorError, KeyError, ValueError) as exc:
-                log.debug("no picture of %s: %s", d.get("name"), exc)
+                log.debug("no picture of %s: %s", d.name, exc)
                 continue
-            img = scene.add_image(f"/draft/{d['name']}/picture", seen, render_width=panel.width_m,
+            img = scene.add_image(f"/draft/{d.name}/picture", seen, render_width=panel.width_m,
                                   render_height=panel.height_m, position=panel.position, wxyz=panel.wxyz, format="jpeg")
-            img.on_click(lambda e, name=d["name"], panel=panel: self._on_draft_picture_click(name, panel, e))
+            img.on_click(lambda e, name=d.name, panel=panel: self._on_draft_picture_click(name, panel, e))
             self._mode_nodes.append(img)
-        for k, s in enumerate(self.draft.get("subjects", [])):
+        for k, s in enumerate(self.draft.subjects):
             color = _rgb(ACTOR_COLORS[k % len(ACTOR_COLORS)])
-            pts = np.asarray([w[1:] for w in s["path"]], dtype=np.float32)
+            pts = np.asarray([w[1:] for w in s.path], dtype=np.float32)
             if len(pts) >= 2:
-                self._mode_nodes.append(scene.add_line_segments(f"/draft/actors/{s['name']}/path",
+                self._mode_nodes.append(scene.add_line_segments(f"/draft/actors/{s.name}/path",
                                                                 np.stack([pts[:-1], pts[1:]], axis=1), color,
                                                                 thickness=0.03))
-            for j, w in enumerate(s["path"]):
-                self._draft_gizmo(f"/draft/actors/{s['name']}/w{j}", w[1:],
-                                  lambda p, s=s, j=j: s["path"].__setitem__(j, [s["path"][j][0], *p]))
-                self._mode_nodes.append(scene.add_icosphere(f"/draft/actors/{s['name']}/w{j}/body", radius=1.0,
-                                                            color=color, scale=tuple(s.get("radii", (0.6, 0.6, 1.0))),
-                                                            opacity=0.5 if j else 0.8))
-            self._mode_nodes.append(scene.add_label(f"/draft/actors/{s['name']}/label", s["name"],
-                                                    position=tuple(float(c) for c in s["path"][0][1:])))
-        obstacles = self.draft.get("obstacles", [])
-        self._draw_obstacles(obstacles)
-        for k, o in enumerate(obstacles):
-            self._draft_gizmo(f"/draft/obstacles/{k}", o["center"], lambda p, o=o: o.__setitem__("center", p))
+            for j, w in enumerate(s.path):
+                self._draft_gizmo(f"/draft/actors/{s.name}/w{j}", w[1:],
+                                  lambda p, name=s.name, j=j: drafts.move_waypoint(self.draft, name, j, p))
+                self._mode_nodes.append(scene.add_icosphere(f"/draft/actors/{s.name}/w{j}/body", radius=1.0,
+                                                            color=color, scale=tuple(s.radii), opacity=0.5 if j else 0.8))
+            self._mode_nodes.append(scene.add_label(f"/draft/actors/{s.name}/label", s.name,
+                                                    position=tuple(float(c) for c in s.path[0][1:])))
+        self._draw_obstacles(self.draft.obstacles)
+        for k in range(len(self.draft.obstacles)):
+            self._draft_gizmo(f"/draft/obstacles/{k}", self.draft.obstacles[k].center,
+                              lambda p, k=k: drafts.move_obstacle(self.draft, k, p))
 
     def _draft_gizmo(self, path: str, position, moved: Callable[[list[float]], None]) -> None:
         """A gizmo on a point of the draft: where it is let go, ``moved(new position)`` and the scene drawn again."""
