@@ -18,7 +18,10 @@ import numpy as np
 from studio.director.edits import Vec3, vec3
 from vehicle.camera import camera_axes, camera_pose
 
-__all__ = ["Panel", "camera_panel", "look_through", "panel_hit"]
+__all__ = ["PANEL_DEPTH_M", "VIEW_WIDTH_PX", "Panel", "camera_panel", "look_through", "panel_hit"]
+
+PANEL_DEPTH_M = 1.5   # how far in front of each camera its picture hangs in the studio
+VIEW_WIDTH_PX = 320   # the width the studio renders a camera's picture at
 
 
 @dataclass(frozen=True)
