@@ -234,6 +234,26 @@ def test_detour_moves_reference_points_out_of_an_ellipsoid_and_leaves_the_others
     np.testing.assert_allclose(moved[:, 0], points[:, 0])
 
 
+def test_a_rail_through_a_tall_thin_pillar_goes_round_it_not_over_it():
+    """The detour takes the short way out of an ellipsoid: a rail 0.8 m above the middle of a 4.2 m pillar (radius
+    0.3 m) and 0.13 m off its axis is moved aside at its height, not over the pillar's top (in the ellipsoid's
+    normalised coordinates the way out was up: 1.5 m)."""
+    from agent.mpcc.planner import detour
+
+    y = np.linspace(-2, 2, 81)
+    points = np.stack([np.full_like(y, 0.13), y, np.full_like(y, 2.9)], axis=1)
+    tangents = np.tile([0.0, -1.0, 0.0], (len(y), 1))
+    centre = np.tile([0.0, 0.0, 2.1], (len(y), 1))
+    radii = np.array([0.3, 0.3, 2.1])
+    moved = detour(points, tangents, centre, radii, 1.2)
+    assert np.all(np.linalg.norm((moved - centre) / radii, axis=1) >= 1.2 - 1e-9)
+    shift = moved - points
+    assert np.abs(shift).max() > 0.1                                      # some points were inside
+    assert np.abs(shift[:, 2]).max() < 0.1 and np.all(shift[:, 0] >= 0)   # aside (the side it was on), not up
+    assert np.linalg.norm(shift, axis=1).max() < 0.5
+    np.testing.assert_allclose(moved[:, 1], points[:, 1])                 # nothing moved along the rail
+
+
 def test_repeated_solver_failures_land_the_drone():
     """The bridge's safety policy, applied by the drone's brain: after 5 failed solves in a row it lands."""
     from agent.core import DroneBrain

@@ -25,9 +25,14 @@ def detour(points: np.ndarray, tangents: np.ndarray, centres: np.ndarray, radii,
     A rail that runs through an obstacle or an actor asks the drone to be where it may not be:
     the contour cost then pulls into the constraint and, on a straight approach, the drone
     stops in front of it (the constraint pushes straight back). Each reference point inside the
-    ellipsoid scaled by ``clearance`` is moved, in the ellipsoid's normalised coordinates,
-    perpendicular to the rail's tangent until it reaches that surface; a point on the axis goes
-    to the right of the rail (seen along it), so the detour is decided, not balanced.
+    ellipsoid scaled by ``clearance`` is moved the short way out: along the ellipsoid's outward
+    normal there (the gradient of its level set, in metres) with its part along the rail taken
+    out, until it reaches that surface; a point on the axis goes to the right of the rail (seen
+    along it), so the detour is decided, not balanced. Moving perpendicular to the rail in the
+    ellipsoid's normalised coordinates instead, as before, sends a rail through a tall thin
+    pillar over its top (a point 0.8 m above a 4.2 m pillar's middle and 0.13 m off its axis was
+    moved 1.5 m up rather than 0.2 m aside; on rotorpy with 100 ms the drone, climbing at its
+    limit, braked inside the pillar). For a sphere both are the same.
     ``points``, ``tangents``, ``centres``: (K, 3); ``radii``: (3,). Returns the moved points.
     """
     radii = np.asarray(radii, dtype=float)
@@ -35,17 +40,21 @@ def detour(points: np.ndarray, tangents: np.ndarray, centres: np.ndarray, radii,
     inside = np.einsum("ij,ij->i", q, q) < clearance ** 2
     if not inside.any():
         return points
-    t = tangents / radii
-    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-9)
-    along = np.einsum("ij,ij->i", q, t)
-    perp = q - along[:, None] * t
-    right = np.stack([tangents[:, 1], -tangents[:, 0], np.zeros(len(tangents))], axis=1) / radii
+    t = tangents / np.maximum(np.linalg.norm(tangents, axis=1, keepdims=True), 1e-9)
+    normal = (points - centres) / radii ** 2 * radii.min()     # outward, as long as q is for a sphere
+    normal -= np.einsum("ij,ij->i", normal, t)[:, None] * t
+    right = np.stack([t[:, 1], -t[:, 0], np.zeros(len(t))], axis=1)
     right -= np.einsum("ij,ij->i", right, t)[:, None] * t
     right /= np.maximum(np.linalg.norm(right, axis=1, keepdims=True), 1e-9)
-    n = perp + 0.05 * right                      # the tie-break only matters near the axis
+    n = normal + 0.05 * right                      # the tie-break only matters near the axis
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
-    side = np.sqrt(np.maximum(clearance ** 2 - np.minimum(along ** 2, clearance ** 2), 0.0))
-    moved = centres + radii * (along[:, None] * t + side[:, None] * n)
+    # the step s >= 0 along n to the surface: |q + s n / radii|^2 = clearance^2
+    m = n / radii
+    a = np.einsum("ij,ij->i", m, m)
+    b = 2 * np.einsum("ij,ij->i", q, m)
+    c = np.einsum("ij,ij->i", q, q) - clearance ** 2
+    step = (-b + np.sqrt(np.maximum(b * b - 4 * a * c, 0.0))) / (2 * a)
+    moved = points + step[:, None] * n
     return np.where(inside[:, None], moved, points)
 
 
