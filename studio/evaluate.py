@@ -156,7 +156,7 @@ def run_case(family: str, seed: int, out_dir: str | None, *, compiled: bool = Tr
     return the case's record with its verdict. ``mismatch`` (:class:`bebop_bridge.plant.Mismatch`): what flies
     the drones and what spoils their measurements (default the ideal twin, exact measurements)."""
     from agent.simulate import run_shot
-    from studio.metrics import compute_metrics, write_metrics
+    from studio.measure.metrics import compute_metrics, write_metrics
     from studio.scenarios import generate, variants_of
     from studio.scores import score_run
 

@@ -484,7 +484,7 @@ def _report(shot, shot_log, out: Path, stream, pictures: bool) -> dict:
 
     if pictures:
         return write_report(shot, shot_log, out, stream=stream)
-    from studio.metrics import compute_metrics, write_metrics
+    from studio.measure.metrics import compute_metrics, write_metrics
 
     metrics = compute_metrics(shot, shot_log)
     write_metrics(out / "metrics.json", metrics)

@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Ellipse
 
 from agent.records import ShotLog
-from studio.metrics import framing_errors, subject_positions
+from studio.measure.metrics import framing_errors, subject_positions
 from vehicle.camera import intrinsics_of
 from vehicle.model import PX, PZ
 from vehicle.rail import Rail

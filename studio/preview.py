@@ -7,9 +7,9 @@ the timeline where the director's bounds failed, judged on the simulated true st
 report's own measures:
 
 - ``safety``: a drone inside an actor's or obstacle's ellipsoid, or two drones closer than their
-  radii (:func:`studio.metrics.safety_samples`);
+  radii (:func:`studio.measure.metrics.safety_samples`);
 - ``framing``: a camera's framed actor more than :data:`FRAMING_BOUND_PX` off where the shot
-  wants it (:func:`studio.metrics.pictures_of`, as the cut judges a picture);
+  wants it (:func:`studio.measure.metrics.pictures_of`, as the cut judges a picture);
 - ``in view``: another drone in a camera's picture.
 
 One mark per stretch of failing samples (a stretch goes on over gaps shorter than
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from studio.metrics import ellipsoid_clearance, pictures_of, safety_samples, subject_positions
+from studio.measure.metrics import ellipsoid_clearance, pictures_of, safety_samples, subject_positions
 
 __all__ = ["FRAMING_BOUND_PX", "MERGE_S", "Mark", "Preview"]
 

@@ -236,13 +236,13 @@ def write_shotlog_mcap(shot: Any, shot_log: Any, path: str | os.PathLike, *, sta
     of this file feeds ``monitor`` and ``view``; plus the scene, with each tick's planned
     horizon from the log; and the cut (``CutMsg`` on ``cut``, as the scene publishes it live: the shot put on
     air at tick k logged with sample k + 1, the moment it pictures; ``cut``: the shot's cut if it is known,
-    :class:`studio.cut.CutEntry` s or ``metrics.json``'s entries, else it is made from the log).
+    :class:`studio.measure.cut.CutEntry` s or ``metrics.json``'s entries, else it is made from the log).
     `start_ns` defaults to now.
     """
     from protocol.runtime import CutMsg, ExtKeys, encode_ext
-    from studio.cut import CutEntry
-    from studio.live_cut import cut_message
-    from studio.metrics import cut_of, framing_errors, subject_positions
+    from studio.measure.cut import CutEntry
+    from studio.measure.live_cut import cut_message
+    from studio.measure.metrics import cut_of, framing_errors, subject_positions
     from vehicle.camera import intrinsics_of
 
     path = pathlib.Path(path)

@@ -14,7 +14,7 @@ from protocol.progress import ProgressBar, compile_notice
 from protocol.runtime import ExtKeys, RoundMsg, TraceMsg, decode_ext
 from protocol.shell import EXIT_BAD_INPUT
 from protocol.shot import resolve_shot
-from studio.metrics import compute_metrics, write_metrics
+from studio.measure.metrics import compute_metrics, write_metrics
 from studio.plots import write_pictures
 
 

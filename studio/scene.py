@@ -13,7 +13,7 @@ Protocol (see ``coordinator/service.py`` for the whole tick): on each ``TickMsg(
    ``--seed`` as ``sim`` seeds it);
 3. says it is ready: ``TokenDoneMsg(holder="scene", tick=i, seq=-1)`` on ``token_done/scene``.
 
-Beside the ticks it makes **the live cut** (:class:`studio.live_cut.LiveCut`): from every agent's
+Beside the ticks it makes **the live cut** (:class:`studio.measure.live_cut.LiveCut`): from every agent's
 ``TraceMsg`` and the actors it measures, the camera on air, one ``CutMsg`` on ``cut`` each time
 the shot on air changes (the report's cut of the same run, entry for entry); it serves
 ``cut_cmd``: a ``CutCmd`` takes a camera, hands back to the automatic cut or asks, answered by a
@@ -64,8 +64,8 @@ from protocol.runtime import (
     run_service,
 )
 from protocol.zenoh_glue import AsyncBridge, Request, ZenohConfig
-from studio.cut import CutEntry
-from studio.live_cut import LiveCut, cut_message
+from studio.measure.cut import CutEntry
+from studio.measure.live_cut import LiveCut, cut_message
 
 __all__ = ["SceneConfig", "Scene", "main"]
 

@@ -16,8 +16,8 @@ import math
 import numpy as np
 
 from agent.records import ShotLog
-from studio.metrics import contour_errors, cut_of, rail_track, safety_samples, smoothness, subject_positions
-from studio.pictures import spheres_in_frustum
+from studio.measure.metrics import contour_errors, cut_of, rail_track, safety_samples, smoothness, subject_positions
+from studio.measure.pictures import spheres_in_frustum
 from vehicle.camera import intrinsics_of, pixel_error, sphere_in_frustum
 from vehicle.model import PX, PZ
 from vehicle.rail import Rail
@@ -47,7 +47,7 @@ def _tick_positions(log: ShotLog) -> dict[str, np.ndarray]:
 
 def safety_violations(shot, log: ShotLog) -> dict[str, int]:
     """Samples with a drone inside an actor's or obstacle's ellipsoid (clearance < 1), or two drones closer than
-    the sum of their radii (the report's scorer, :func:`studio.metrics.safety_samples`, counted)."""
+    the sum of their radii (the report's scorer, :func:`studio.measure.metrics.safety_samples`, counted)."""
     return safety_samples(shot, log).violations()
 
 
@@ -203,7 +203,7 @@ def score_run(shot, log: ShotLog, *, settle_s: float = SETTLE_S) -> dict:
                      "p99": round(float(np.percentile(solve, 99)), 3) if solve else None},
         "failures": int(log.solver_failures),
         "qp_not_converged": int(sum(1 for d in log.drones for ok in d.qp_converged if not ok)),
-        # the cut (studio.cut): the share of the shot with a clean picture on air, and the best single camera's
+        # the cut (studio.measure.cut): the share of the shot with a clean picture on air, and the best single camera's
         "cut_clean_share": round(cut_share, 4),
         "best_single_camera_clean_share": round(best_share, 4),
         "cut_shots": len(cut),

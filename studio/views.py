@@ -30,7 +30,7 @@ from PIL import Image, ImageDraw, ImageFont
 
 from agent.records import ShotLog
 from studio.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR
-from studio.metrics import subject_positions
+from studio.measure.metrics import subject_positions
 from vehicle.camera import camera_axes, camera_pose, intrinsics_of, pixel_error, project
 from vehicle.model import PX, PZ
 
@@ -361,8 +361,8 @@ def write_visual_report(shot: Any, log: ShotLog, metrics: dict[str, Any] | None,
     evenly spaced ticks. ``index.html`` ties in metrics.json's figures (`metrics`, or the file in
     `out_dir`) and the pictures already in `out_dir`. Returns the paths written, in that order.
     """
-    from studio.cut import CutEntry, on_air
     from studio.html_report import write_index
+    from studio.measure.cut import CutEntry, on_air
     from studio.video import CutWriter
 
     out = pathlib.Path(out_dir)

@@ -1,6 +1,6 @@
 """Closed-loop properties over randomised shots, and the paper's figures on the shipped shots.
 
-Everything here is measured on the simulated twins' true states (``studio.metrics``), never
+Everything here is measured on the simulated twins' true states (``studio.measure.metrics``), never
 on the planner's own predictions.
 """
 
@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 from agent.simulate import run_shot
 from helpers import shipped, shot_from_toml
-from studio.metrics import compute_metrics, contour_errors
+from studio.measure.metrics import compute_metrics, contour_errors
 
 coord = st.floats(-6.0, 6.0, allow_nan=False)
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from studio.cut import BETTER_BY, CLEAN_PX, Cutter, Picture, clean_shares, cut_log, on_air, score
+from studio.measure.cut import BETTER_BY, CLEAN_PX, Cutter, Picture, clean_shares, cut_log, on_air, score
 
 DT = 0.05
 AHEAD = (1.0, 0.0, 0.0)
@@ -140,8 +140,8 @@ def feed(lc, shot, log, ticks, *, start=0, order=None, skip=(), late_mocap=False
 
 
 def test_the_live_cut_is_the_reports_cut_of_the_same_flight(four_cameras):
-    from studio.live_cut import LiveCut
-    from studio.metrics import cut_of
+    from studio.measure.live_cut import LiveCut
+    from studio.measure.metrics import cut_of
 
     shot, log = four_cameras
     report, _, _ = cut_of(shot, log)
@@ -154,7 +154,7 @@ def test_the_live_cut_is_the_reports_cut_of_the_same_flight(four_cameras):
 
 
 def test_the_live_cut_waits_for_every_drone_and_holds_one_that_did_not_plan(four_cameras):
-    from studio.live_cut import LiveCut
+    from studio.measure.live_cut import LiveCut
 
     shot, log = four_cameras
     lc = LiveCut(shot)
@@ -172,9 +172,9 @@ def test_the_live_cut_waits_for_every_drone_and_holds_one_that_did_not_plan(four
 
 
 def test_the_director_takes_a_camera_in_the_live_cut_and_hands_back(four_cameras):
-    from studio.cut import cut_log
-    from studio.live_cut import LiveCut
-    from studio.metrics import pictures_of
+    from studio.measure.cut import cut_log
+    from studio.measure.live_cut import LiveCut
+    from studio.measure.metrics import pictures_of
 
     shot, log = four_cameras
     lc = LiveCut(shot)

@@ -799,7 +799,7 @@ def test_compose_services_fly_the_demo_shot_as_local_processes(tmp_path):
     assert_the_cli_runs()
     from agent.landing import SafetyPolicy
     from studio.launcher import prebuild_solver
-    from studio.metrics import compute_metrics
+    from studio.measure.metrics import compute_metrics
 
     (shot_arg,) = {option(a, "--shot") for a in services_running("coordinator").values()}
     shot = load_shot(repo_path(shot_arg))

@@ -17,7 +17,7 @@ from test_distributed_support import short_shot, write_shot
 
 from agent.simulate import run_shot
 from helpers import reaped
-from studio.metrics import compute_metrics
+from studio.measure.metrics import compute_metrics
 
 pytestmark = pytest.mark.slow   # real processes over Zenoh
 

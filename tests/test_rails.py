@@ -10,7 +10,7 @@ import pytest
 from agent.simulate import run_shot
 from helpers import shot_from_toml
 from protocol.shot import ShotError, loads_shot
-from studio.metrics import compute_metrics
+from studio.measure.metrics import compute_metrics
 from vehicle.rail import Rail
 
 

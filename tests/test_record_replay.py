@@ -366,7 +366,7 @@ def test_a_sim_run_becomes_an_mcap_in_the_recording_format(tmp_path):
     assert first == 1_700_000_000_000_000_000 and last - first == pytest.approx(ticks * SHOT.dt * 1e9)
     # the cut, as the scene publishes it live, and the frame "program" on the camera on air
     from protocol.runtime import CutMsg, ExtKeys, decode_ext
-    from studio.metrics import cut_of
+    from studio.measure.metrics import cut_of
 
     cut_key = ExtKeys(K).cut
     recorded = [decode_ext(p, CutMsg) for p in payloads[cut_key]]

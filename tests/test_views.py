@@ -14,7 +14,7 @@ import pytest
 from scipy import ndimage
 
 from agent.simulate import run_shot
-from studio.metrics import compute_metrics, framing_errors, subject_positions, write_metrics
+from studio.measure.metrics import compute_metrics, framing_errors, subject_positions, write_metrics
 from studio.video import tile, video_frames, video_info
 from studio.views import MARKER_COLOR, TARGET_COLOR, CameraRenderer, Ellipsoid, render_shot, write_visual_report
 from tests.helpers import shot_from_toml
@@ -176,7 +176,7 @@ def test_the_cut_has_one_frame_per_tick_at_the_shot_rate_and_the_page_ties_it_to
     program = video_info(tmp_path / "program.mp4")
     assert program["frames"] == 20 and program["size"] == (428, 240)
     # the program shows, at each tick, the camera the cut put on air (the nearer of the two side-by-side pictures)
-    from studio.cut import CutEntry, on_air
+    from studio.measure.cut import CutEntry, on_air
     air = on_air([CutEntry(e["t"], e["camera"], e["reason"]) for e in metrics["cut"]], 20, SHOT.dt)
     names = [d.name for d in log.drones]
     split, prog = video_frames(tmp_path / "cameras.mp4"), video_frames(tmp_path / "program.mp4")

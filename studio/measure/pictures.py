@@ -1,9 +1,9 @@
 """Every camera's picture at one moment, for the cut: made the same way after the fact and live.
 
 :class:`PictureMaker` turns one moment of a shot (every drone's state and the framing in force,
-every actor's position) into a :class:`studio.cut.Picture` per camera: its framed actors' pixel
+every actor's position) into a :class:`studio.measure.cut.Picture` per camera: its framed actors' pixel
 errors, how many other drones and obstacles reach into it, how fast its actors cross it (against
-the moment before, which it remembers) and its optical axis. :func:`studio.metrics.pictures_of`
+the moment before, which it remembers) and its optical axis. :func:`studio.measure.metrics.pictures_of`
 feeds it a flown shot's log tick by tick (the report and the eval); :class:`studio.cut_service.LiveCut`
 feeds it the agents' traces and the motion capture as they arrive (the live cut). One maker, so the
 live cut is the recording's.
@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from studio.cut import Picture
+from studio.measure.cut import Picture
 from vehicle.camera import camera_axes, intrinsics_of, pixel_error, project
 from vehicle.model import PAN, PX, PZ, TILT, YAW
 

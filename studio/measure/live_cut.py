@@ -1,8 +1,8 @@
 """The cut made live: the agents' traces and the motion capture, as they arrive, into the shot on air.
 
 :class:`LiveCut` assembles the moments of a shot from what the studio hears and steps a
-:class:`studio.cut.Cutter` through them, moment after moment, exactly as the report cuts the
-flown log after the fact (:func:`studio.metrics.cut_of`): the cut's tick ``k`` (at ``k * dt``)
+:class:`studio.measure.cut.Cutter` through them, moment after moment, exactly as the report cuts the
+flown log after the fact (:func:`studio.measure.metrics.cut_of`): the cut's tick ``k`` (at ``k * dt``)
 pictures sample ``k + 1``, every drone's state after its turn of tick ``k`` (``TraceMsg.x_next``,
 the simulated twin's true state; a real drone's measured state at its turn) with the framing it
 flew in tick ``k``, and every actor where motion capture saw it at ``(k + 1) * dt``.
@@ -26,8 +26,8 @@ import numpy as np
 
 from agent.records import FramingSetpoint, shot_framing, wire_framing
 from protocol.runtime import CutMsg
-from studio.cut import CutEntry, Cutter
-from studio.pictures import PictureMaker
+from studio.measure.cut import CutEntry, Cutter
+from studio.measure.pictures import PictureMaker
 from vehicle import model
 
 __all__ = ["LiveCut", "cut_message"]

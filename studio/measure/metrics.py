@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 
 from agent.records import DroneTrace, ShotLog
-from studio.cut import Picture, clean_shares, cut_log
-from studio.pictures import PictureMaker
+from studio.measure.cut import Picture, clean_shares, cut_log
+from studio.measure.pictures import PictureMaker
 from vehicle.camera import camera_axes, intrinsics_of, pixel_error, project, sphere_in_frustum
 from vehicle.model import PAN, PITCH, PX, PZ, ROLL, TILT, VX, VY, YAW, input_bounds
 from vehicle.rail import Rail

@@ -13,7 +13,7 @@ any other); :class:`Cutter` applies the editor's rules tick by tick:
   :data:`SAME_LINE_DEG`: a jump cut), unless the picture on air is not clean and the other is;
 - the director may take a camera (it stays on air until handed back) and hand back to the cut.
 
-Pure: the pictures come from the caller (:func:`studio.metrics.pictures_of` makes them from a shot's
+Pure: the pictures come from the caller (:func:`studio.measure.metrics.pictures_of` makes them from a shot's
 log, on the true states, for the report and the eval).
 """
 
