@@ -378,7 +378,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from bebop_bridge import emulator, pilot
     from coordinator import router
-    from studio import certs, director, identify, record, replay, report, view
+    from studio import certs, director, identify, report
+    from studio.recording import record, replay, view
 
     # the commands whose module gives its own flags (add_arguments) and runs them (run)
     for name, mod, text in (

@@ -407,7 +407,7 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
             print(f"skyrail {cfg.label}: the director's studio on http://127.0.0.1:{cfg.director_port} (open it in a "
                   f"browser; it stops with the demo)", file=stream, flush=True)
         if cfg.report:  # every run is recorded to DIR/shot.mcap
-            from studio.record import record
+            from studio.recording.record import record
 
             Path(cfg.out).mkdir(parents=True, exist_ok=True)
             recording = asyncio.create_task(asyncio.to_thread(

@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from studio.foxglove_scene import ACTOR_COLORS, DRONE_COLORS
 from studio.preview import Preview
+from studio.recording.foxglove_scene import ACTOR_COLORS, DRONE_COLORS
 
 __all__ = ["PreviewPanel"]
 

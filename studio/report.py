@@ -58,7 +58,7 @@ def write_report(shot, log, out: Path, *, stream=None, slack_total: float | None
     from its log) and ``skyrail demo`` (the distributed run, which records ``shot.mcap`` live).
     Returns the metrics.
     """
-    from studio.record import write_shotlog_mcap
+    from studio.recording.record import write_shotlog_mcap
     from studio.views import write_visual_report
 
     stream = stream or sys.stdout
@@ -98,7 +98,7 @@ def log_of_recording(shot, path) -> ShotLog:
     """The report's log of a recording (``skyrail record``, a demo's ``shot.mcap``) of `shot`: every drone's turn
     records (``trace/<drone>``), plans and the coordinator's rounds read back and built by the same builder as the
     sim's and the demo's (:func:`agent.records.shot_log`). Raises ValueError if it holds no turn of the shot."""
-    from studio.replay import read_skyrail  # MCAP's reader: only for a recording's report
+    from studio.recording.replay import read_skyrail  # MCAP's reader: only for a recording's report
 
     keys = ShotKeys.for_shot(shot)
     ext = ExtKeys(keys)

@@ -29,8 +29,8 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from agent.records import ShotLog
-from studio.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR
 from studio.measure.metrics import subject_positions
+from studio.recording.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR
 from vehicle.camera import camera_axes, camera_pose, intrinsics_of, pixel_error, project
 from vehicle.model import PX, PZ
 

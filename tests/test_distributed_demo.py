@@ -151,7 +151,7 @@ def test_two_units_plan_at_the_same_time_and_fly_what_sim_flies(tmp_path):
     assert f"; {2 * shot.ticks} hand-over(s) agent to agent" in coord, coord[-600:]   # one per unit and tick
     # the units overlap in time: some tick has the second unit's first turn start before the first unit's last ends
     from protocol.runtime import TraceMsg, decode_ext
-    from studio.replay import read_skyrail
+    from studio.recording.replay import read_skyrail
 
     turns: dict[tuple[str, int], tuple[float, float]] = {}
     for _, kind, key, data in read_skyrail(out / "shot.mcap"):

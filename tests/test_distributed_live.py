@@ -119,7 +119,7 @@ def test_a_closed_rail_set_live_is_flown_as_a_loop(live):
 
 def test_every_operator_command_is_published_as_an_event_a_recorder_keeps(live, tmp_path):
     from protocol.runtime import CommandEventMsg, decode_ext
-    from studio.replay import read_skyrail
+    from studio.recording.replay import read_skyrail
 
     ext = live.watcher.ext
     path = tmp_path / "commands.mcap"

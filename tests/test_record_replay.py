@@ -1,4 +1,5 @@
-"""Tests of ``skyrail record`` and ``skyrail replay`` (studio/record.py, studio/replay.py) with real Zenoh sessions on loopback.
+"""Tests of ``skyrail record`` and ``skyrail replay`` (studio/recording/record.py, studio/recording/replay.py) with real Zenoh
+sessions on loopback.
 
 A router session in this process, clients for the publisher, the recorder and the
 subscribers; the MCAP files are read back with the ``mcap`` library's reader. Every wait is
@@ -24,11 +25,11 @@ from agent.simulate import run_shot
 from protocol import messages as m
 from protocol.keys import ShotKeys
 from protocol.zenoh_glue import AsyncBridge, open_bridge, open_session, zenoh_config
-from studio import record as rec_mod
-from studio import replay as replay_mod
-from studio.foxglove_scene import TOPIC_ACTORS, TOPIC_DRONES, TOPIC_HORIZONS, TOPIC_RAILS, TOPIC_TF, pose_topic
-from studio.record import Recorder, record, write_shotlog_mcap
-from studio.replay import read_skyrail, replay
+from studio.recording import record as rec_mod
+from studio.recording import replay as replay_mod
+from studio.recording.foxglove_scene import TOPIC_ACTORS, TOPIC_DRONES, TOPIC_HORIZONS, TOPIC_RAILS, TOPIC_TF, pose_topic
+from studio.recording.record import Recorder, record, write_shotlog_mcap
+from studio.recording.replay import read_skyrail, replay
 from tests.helpers import client_args, shot_from_toml
 
 WAIT = 5.0
@@ -386,7 +387,7 @@ class RoundLike(msgspec.Struct, tag="round", tag_field="type", kw_only=True):
 
 
 def test_keys_of_other_families_are_recorded_raw_and_mirrored_untyped_or_typed_once_registered(tmp_path):
-    from studio.foxglove_scene import register_kind
+    from studio.recording.foxglove_scene import register_kind
 
     key = f"{K.prefix}/round"
     payloads = [msgspec.msgpack.encode(RoundLike(tick=i, round_ms=1.5 * i)) for i in range(3)]

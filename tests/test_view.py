@@ -1,4 +1,5 @@
-"""Tests of ``skyrail view`` (studio/view.py): a real Foxglove WebSocket server fed by real Zenoh sessions, and a real WebSocket client.
+"""Tests of ``skyrail view`` (studio/recording/view.py): a real Foxglove WebSocket server fed by real Zenoh sessions, and a real
+WebSocket client.
 
 No WebSocket client library is installed, so the client below speaks RFC 6455 with the
 standard library (handshake with the ``foxglove.sdk.v1`` subprotocol, masked client frames,
@@ -25,9 +26,9 @@ import pytest
 from protocol import messages as m
 from protocol.keys import ShotKeys
 from protocol.zenoh_glue import open_bridge, open_session
-from studio import view as view_mod
-from studio.foxglove_scene import TOPIC_ACTORS, TOPIC_DRONES, TOPIC_RAILS, TOPIC_TF
-from studio.view import LiveView
+from studio.recording import view as view_mod
+from studio.recording.foxglove_scene import TOPIC_ACTORS, TOPIC_DRONES, TOPIC_RAILS, TOPIC_TF
+from studio.recording.view import LiveView
 from tests.helpers import client_args, shot_from_toml
 
 WAIT = 5.0
@@ -280,7 +281,7 @@ def test_view_cli_says_so_when_the_port_is_taken(router_ep, capsys):
 
 
 def test_scene_frusta_and_camera_frames_follow_the_pinhole_model():
-    from studio.foxglove_scene import camera_quaternion, frustum_points
+    from studio.recording.foxglove_scene import camera_quaternion, frustum_points
     from vehicle.camera import camera_axes, intrinsics_of, project
     from vehicle.model import hover_state
 

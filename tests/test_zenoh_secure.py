@@ -314,7 +314,7 @@ def test_router_command_enforces_the_shots_acl(certs, capsys):
 def test_set_monitor_and_record_work_over_the_secured_studio(studio, certs, tmp_path, capsys):
     from protocol.messages import CmdReply, encode
     from studio.cli import build_parser
-    from studio.record import record
+    from studio.recording.record import record
 
     ep, client = studio
     cam1 = client("cam1")

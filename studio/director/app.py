@@ -21,7 +21,7 @@ from studio.director.author import AuthorMode
 from studio.director.drawing import Drawing
 from studio.director.live import LiveMode
 from studio.director.page import HOME_VIEW, Page
-from studio.record import resolve_shot_arg, run_server_tool
+from studio.recording.record import resolve_shot_arg, run_server_tool
 from vehicle.camera import intrinsics_of
 
 __all__ = ["DEFAULT_PORT", "HOME_VIEW", "Director", "add_arguments", "run", "serve"]

@@ -25,8 +25,8 @@ from studio.director.drawing import Drawing, actor_color, drone_color
 from studio.director.edits import DirectorError
 from studio.director.page import Page
 from studio.director.picture import PANEL_DEPTH_M, VIEW_WIDTH_PX, Panel, camera_panel, panel_hit
-from studio.foxglove_scene import OBSTACLE_COLOR
 from studio.preview_panel import PreviewPanel
+from studio.recording.foxglove_scene import OBSTACLE_COLOR
 from studio.report import summary_lines, write_report
 from studio.views import CameraRenderer, Ellipsoid, render_view
 from vehicle.camera import intrinsics_of

@@ -13,7 +13,7 @@ import numpy as np
 from protocol.shot import Obstacle
 from studio.director.page import Page
 from studio.director.picture import Panel
-from studio.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR
+from studio.recording.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR
 from vehicle.rail import Rail
 
 __all__ = ["Drawing", "actor_color", "drone_color"]

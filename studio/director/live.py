@@ -30,7 +30,7 @@ from studio.director.edits import DirectorError, framing_command, insert_point, 
 from studio.director.live_scene import DroneLive, LiveScene
 from studio.director.page import Page
 from studio.director.picture import PANEL_DEPTH_M, VIEW_WIDTH_PX, Panel, camera_panel, look_through, panel_hit
-from studio.foxglove_scene import OBSTACLE_COLOR, kind_of_key
+from studio.recording.foxglove_scene import OBSTACLE_COLOR, kind_of_key
 from studio.setcmd import send_command, send_cut
 from studio.views import CameraRenderer, Ellipsoid, render_view
 

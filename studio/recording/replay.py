@@ -46,7 +46,7 @@ from protocol.zenoh_glue import (
     open_session,
     undeclare_all,
 )
-from studio.record import run_tool
+from studio.recording.record import run_tool
 
 __all__ = ["ReplaySummary", "add_arguments", "read_skyrail", "replay", "run", "skyrail_channels"]
 

@@ -1,6 +1,6 @@
 """``skyrail record FILE.mcap``: every skyrail message on Zenoh into an MCAP file, with a Foxglove 3D scene beside it.
 
-Format (see :mod:`studio.foxglove_scene` for the full table)
+Format (see :mod:`studio.recording.foxglove_scene` for the full table)
 -------------------------------------------------------------
 - One MCAP channel per Zenoh key expression, topic = the key (``skyrail/<shot>/plan/cam1``),
   message encoding ``msgpack``, the payload bytes exactly as they were on the wire; the schema
@@ -60,7 +60,7 @@ from protocol.zenoh_glue import (
     open_session,
     undeclare_all,
 )
-from studio.foxglove_scene import FoxgloveSink, SceneInfo
+from studio.recording.foxglove_scene import FoxgloveSink, SceneInfo
 
 __all__ = ["RecordSummary", "Recorder", "add_arguments", "record", "run", "write_shotlog_mcap"]
 

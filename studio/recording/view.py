@@ -2,7 +2,7 @@
 
 Open ``ws://127.0.0.1:8765`` in Foxglove (app.foxglove.dev or the desktop app, "Foxglove
 WebSocket" data source) and add a 3D panel. The server (the Foxglove SDK's) publishes the
-scene of :mod:`studio.foxglove_scene` (``/scene/*``, ``/tf``, ``/drones/<drone>/pose``) and a
+scene of :mod:`studio.recording.foxglove_scene` (``/scene/*``, ``/tf``, ``/drones/<drone>/pose``) and a
 JSON copy of every skyrail message on ``/`` + its key, built from Zenoh subscriptions on
 ``skyrail/**`` as they arrive. It works the same on a live shot and on ``skyrail replay``.
 Binds 127.0.0.1 unless ``--host`` says otherwise.
@@ -24,7 +24,7 @@ from foxglove import Context
 from protocol.cliargs import port
 from protocol.keys import ROOT
 from protocol.zenoh_glue import ZenohConfig, ZenohSession, add_zenoh_arguments, feed_queue, open_session, undeclare_all
-from studio.foxglove_scene import FoxgloveSink, SceneInfo
+from studio.recording.foxglove_scene import FoxgloveSink, SceneInfo
 
 __all__ = ["DEFAULT_PORT", "LiveView", "add_arguments", "run", "serve"]
 
@@ -155,7 +155,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int:
     """The CLI: serve until ctrl-C/SIGTERM; 0 on a clean stop, 2 on bad input, 1 if it cannot listen or reach Zenoh."""
-    from studio.record import resolve_shot_arg, run_server_tool
+    from studio.recording.record import resolve_shot_arg, run_server_tool
 
     shot = resolve_shot_arg(args.shot)
     return run_server_tool("view", args, stop,
