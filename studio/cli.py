@@ -54,7 +54,7 @@ SEQUENTIAL_HELP = ("every drone plans against every other in the shot's order ea
 
 
 def cmd_sim(args) -> int:
-    from studio.report import run_and_report
+    from studio.report.report import run_and_report
 
     mismatch = _mismatch(args)
     shot = resolve_shot(args.shot)
@@ -378,8 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     from bebop_bridge import emulator, pilot
     from coordinator import router
-    from studio import certs, director, identify, report
+    from studio import certs, director, identify
     from studio.recording import record, replay, view
+    from studio.report import report
 
     # the commands whose module gives its own flags (add_arguments) and runs them (run)
     for name, mod, text in (

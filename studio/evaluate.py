@@ -136,8 +136,8 @@ def _load(shot_dict: dict, source: str, compiled: bool):
 def _pictures(shot, log, folder: Path) -> list[str]:
     from PIL import Image
 
-    from studio.plots import write_top_view
-    from studio.views import _sheet_ticks, contact_sheet, render_shot
+    from studio.report.plots import write_top_view
+    from studio.report.views import _sheet_ticks, contact_sheet, render_shot
 
     n_ticks = min(len(d.states) - 1 for d in log.drones)
     ticks = _sheet_ticks(n_ticks, 6)
@@ -365,7 +365,7 @@ def format_table(summary: dict) -> str:
 def write_index(out: Path, summary: dict, records: list[dict], worst: int = 8) -> Path:
     import html
 
-    from studio.html_report import _CSS, _table
+    from studio.report.html_report import _CSS, _table
 
     parts = [f"<h1>skyrail eval</h1><p class='sub'>{summary['cases']} case(s), seeds {html.escape(summary['seeds_text'])},"
              f" plant {html.escape(summary['plant'])}; bounds: {html.escape(json.dumps(BOUNDS))}</p>",

@@ -480,7 +480,7 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
 
 
 def _report(shot, shot_log, out: Path, stream, pictures: bool) -> dict:
-    from studio.report import write_report
+    from studio.report.report import write_report
 
     if pictures:
         return write_report(shot, shot_log, out, stream=stream)

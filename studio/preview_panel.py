@@ -33,7 +33,7 @@ class PreviewPanel:
     """One flown shot's preview in a director's page: scene nodes under ``/preview``, widgets in ``folder``."""
 
     def __init__(self, server: Any, folder: Any, shot: Any, log: Any, preview: Preview | None = None) -> None:
-        from studio.views import CameraRenderer
+        from studio.report.views import CameraRenderer
         from vehicle.camera import intrinsics_of
 
         self.server, self.shot, self.log = server, shot, log
@@ -98,7 +98,7 @@ class PreviewPanel:
             return k
 
     def _pictures_at(self, k: int) -> dict[str, np.ndarray]:
-        from studio.views import render_shot
+        from studio.report.views import render_shot
 
         tick = max(0, k - 1)   # the report's frame k shows sample k + 1
         for _, views in render_shot(self.shot, self.log, width_px=VIEW_WIDTH_PX, ticks=[tick]):

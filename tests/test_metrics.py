@@ -12,7 +12,7 @@ import pytest
 from agent.records import DroneTrace, FramingSetpoint, ShotLog
 from protocol.shot import Camera, Drone, Framing, Obstacle, Shot, Subject, Vehicle
 from studio.measure.metrics import compute_metrics, write_metrics
-from studio.plots import write_pictures
+from studio.report.plots import write_pictures
 from vehicle.model import NU, hover_state, input_bounds
 
 CAM = Camera()

@@ -1,4 +1,5 @@
-"""Tests of the report's camera views (studio/views.py), the real-time cut (studio/video.py) and index.html (studio/html_report.py).
+"""Tests of the report's camera views (studio/report/views.py), the real-time cut (studio/report/video.py)
+and index.html (studio/report/html_report.py).
 
 The shot is short (20 ticks, uncompiled solver) but has what a view must show: two cameras,
 one framing one actor and one framing two, a static obstacle, and the other drone.
@@ -15,8 +16,8 @@ from scipy import ndimage
 
 from agent.simulate import run_shot
 from studio.measure.metrics import compute_metrics, framing_errors, subject_positions, write_metrics
-from studio.video import tile, video_frames, video_info
-from studio.views import MARKER_COLOR, TARGET_COLOR, CameraRenderer, Ellipsoid, render_shot, write_visual_report
+from studio.report.video import tile, video_frames, video_info
+from studio.report.views import MARKER_COLOR, TARGET_COLOR, CameraRenderer, Ellipsoid, render_shot, write_visual_report
 from tests.helpers import shot_from_toml
 from vehicle.camera import intrinsics_of, pixel_error, project
 from vehicle.model import hover_state
@@ -188,7 +189,7 @@ def test_the_cut_has_one_frame_per_tick_at_the_shot_rate_and_the_page_ties_it_to
 
     with Image.open(tmp_path / "contact_sheet.png") as sheet:
         assert sheet.size == (6 * 428 + 7 * 4, 2 * 240 + 3 * 4)
-    from studio.views import program_sheet_ticks
+    from studio.report.views import program_sheet_ticks
 
     with Image.open(tmp_path / "program_sheet.png") as sheet:   # one row: the cut's shots and evenly spaced moments
         assert len(program_sheet_ticks(air, 6)) == 6 and sheet.size == (6 * 428 + 7 * 4, 240 + 2 * 4)
@@ -214,7 +215,7 @@ def test_tile_lays_cameras_side_by_side_with_even_sizes():
 
 
 def test_the_program_sheet_shows_every_shot_on_air_and_fills_up_with_evenly_spaced_moments():
-    from studio.views import program_sheet_ticks
+    from studio.report.views import program_sheet_ticks
 
     air = ["a"] * 5 + ["b"] * 10 + ["a"] * 5
     ticks = program_sheet_ticks(air, 6)

@@ -27,8 +27,8 @@ from studio.director.page import Page
 from studio.director.picture import PANEL_DEPTH_M, VIEW_WIDTH_PX, Panel, camera_panel, panel_hit
 from studio.preview_panel import PreviewPanel
 from studio.recording.foxglove_scene import OBSTACLE_COLOR
-from studio.report import summary_lines, write_report
-from studio.views import CameraRenderer, Ellipsoid, render_view
+from studio.report.report import summary_lines, write_report
+from studio.report.views import CameraRenderer, Ellipsoid, render_view
 from vehicle.camera import intrinsics_of
 
 __all__ = ["AuthorMode"]

@@ -31,8 +31,8 @@ from studio.director.live_scene import DroneLive, LiveScene
 from studio.director.page import Page
 from studio.director.picture import PANEL_DEPTH_M, VIEW_WIDTH_PX, Panel, camera_panel, look_through, panel_hit
 from studio.recording.foxglove_scene import OBSTACLE_COLOR, kind_of_key
+from studio.report.views import CameraRenderer, Ellipsoid, render_view
 from studio.setcmd import send_command, send_cut
-from studio.views import CameraRenderer, Ellipsoid, render_view
 
 __all__ = ["LiveMode"]
 

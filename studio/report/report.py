@@ -15,7 +15,7 @@ from protocol.runtime import ExtKeys, RoundMsg, TraceMsg, decode_ext
 from protocol.shell import EXIT_BAD_INPUT
 from protocol.shot import resolve_shot
 from studio.measure.metrics import compute_metrics, write_metrics
-from studio.plots import write_pictures
+from studio.report.plots import write_pictures
 
 
 def summary_lines(metrics: dict) -> list[str]:
@@ -59,7 +59,7 @@ def write_report(shot, log, out: Path, *, stream=None, slack_total: float | None
     Returns the metrics.
     """
     from studio.recording.record import write_shotlog_mcap
-    from studio.views import write_visual_report
+    from studio.report.views import write_visual_report
 
     stream = stream or sys.stdout
     metrics = compute_metrics(shot, log, slack_total=slack_total)

@@ -361,9 +361,9 @@ def write_visual_report(shot: Any, log: ShotLog, metrics: dict[str, Any] | None,
     evenly spaced ticks. ``index.html`` ties in metrics.json's figures (`metrics`, or the file in
     `out_dir`) and the pictures already in `out_dir`. Returns the paths written, in that order.
     """
-    from studio.html_report import write_index
     from studio.measure.cut import CutEntry, on_air
-    from studio.video import CutWriter
+    from studio.report.html_report import write_index
+    from studio.report.video import CutWriter
 
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
