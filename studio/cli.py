@@ -259,13 +259,13 @@ def _service(module: str):
 
 
 def cmd_set(args) -> int:
-    from studio.setcmd import run
+    from studio.ops.setcmd import run
 
     return run(args)
 
 
 def cmd_monitor(args) -> int:
-    from studio.monitor import run
+    from studio.ops.monitor import run
 
     return run(args)
 
@@ -358,7 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from agent import service as agent_service
     from coordinator import service as coordinator_service
-    from studio import monitor, scene, setcmd
+    from studio import scene
+    from studio.ops import monitor, setcmd
 
     a = sub.add_parser("agent", help="one drone's agent process: its planner and its link, on Zenoh")
     agent_service.add_arguments(a)
@@ -378,7 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from bebop_bridge import emulator, pilot
     from coordinator import router
-    from studio import certs, director, identify
+    from studio import director, identify
+    from studio.ops import certs
     from studio.recording import record, replay, view
     from studio.report import report
 

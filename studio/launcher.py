@@ -386,7 +386,7 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
     await asyncio.to_thread(prebuild_solver, shot)
     certs = None
     if cfg.secure:
-        from studio.certs import make_studio
+        from studio.ops.certs import make_studio
 
         certs = Path(cfg.out) / "certs"
         await asyncio.to_thread(make_studio, certs, shot, force=True)

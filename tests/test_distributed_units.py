@@ -20,8 +20,8 @@ from protocol.messages import event_commands
 from protocol.runtime import EXT_VERSION, ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext, encode_ext
 from protocol.shot import builtin_shot, builtin_shot_names, load_shot, loads_shot
 from studio.launcher import shot_to_toml
-from studio.monitor import MonitorView
-from studio.setcmd import SetError, parse_points
+from studio.ops.monitor import MonitorView
+from studio.ops.setcmd import SetError, parse_points
 
 SUBJECTS = ["alice", "bob"]
 

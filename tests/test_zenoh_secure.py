@@ -25,8 +25,8 @@ from protocol.acl import ROLES, acl_for_shot, identities
 from protocol.keys import ROOT, ShotKeys
 from protocol.runtime import ExtKeys
 from protocol.zenoh_glue import SECURE_ENDPOINT, SessionError, config_from_flags, open_session, request, zenoh_config
-from studio.certs import make_studio
 from studio.launcher import free_port
+from studio.ops.certs import make_studio
 
 SHOT = shipped("demo")  # drones cam1, cam2; subjects alice, bob
 K = ShotKeys.for_shot(SHOT)
@@ -252,7 +252,7 @@ def test_a_revoked_identity_and_a_stranger_of_the_same_ca_get_nothing(certs):
     from cryptography import x509
     from cryptography.hazmat.primitives import serialization
 
-    from studio.certs import _key_pem, issue
+    from studio.ops.certs import _key_pem, issue
 
     ca_key = serialization.load_pem_private_key((certs / "ca.key").read_bytes(), password=None)
     ca_cert = x509.load_pem_x509_certificate((certs / "ca.pem").read_bytes())

@@ -5,7 +5,7 @@ Fed from Zenoh (``skyrail/**``, as ``skyrail view``) into the live scene on a wo
 renderer, a few frames a second), their planned horizons, rails, actors, obstacles, who holds the token and each
 drone's status. The page's panel: the program (the live cut, a camera taken or handed back), each drone's camera,
 framing goal sliders, rail points added or removed, look-through, land one or all; a rail's gizmo dragged and a click
-on a camera's picture. Every command goes the way ``skyrail set`` sends it (:func:`studio.setcmd.send_command`) and
+on a camera's picture. Every command goes the way ``skyrail set`` sends it (:func:`studio.ops.setcmd.send_command`) and
 its outcome, a refusal's reason included, is shown in the page.
 """
 
@@ -30,9 +30,9 @@ from studio.director.edits import DirectorError, framing_command, insert_point, 
 from studio.director.live_scene import DroneLive, LiveScene
 from studio.director.page import Page
 from studio.director.picture import PANEL_DEPTH_M, VIEW_WIDTH_PX, Panel, camera_panel, look_through, panel_hit
+from studio.ops.setcmd import send_command, send_cut
 from studio.recording.foxglove_scene import OBSTACLE_COLOR, kind_of_key
 from studio.report.views import CameraRenderer, Ellipsoid, render_view
-from studio.setcmd import send_command, send_cut
 
 __all__ = ["LiveMode"]
 

@@ -35,7 +35,7 @@ from protocol.messages import DroneStateMsg, SolveStatsMsg, TokenDoneMsg, TokenM
 from protocol.runtime import ExtKeys, HealthMsg, decode_ext
 from protocol.shell import STOP_SIGNALS
 from protocol.zenoh_glue import AsyncBridge, SessionError, open_session
-from studio.token_watch import TOKEN_FRESH_S, TokenWatch
+from studio.ops.token_watch import TOKEN_FRESH_S, TokenWatch
 
 __all__ = ["MonitorView", "add_arguments", "run"]
 
@@ -71,7 +71,7 @@ class MonitorView:
         self.states[msg.drone] = msg
 
     def feed_token(self, msg: TokenMsg | TokenDoneMsg, now: float) -> None:
-        """A token, or a done (which hands the token along its chain: :class:`studio.token_watch.TokenWatch`)."""
+        """A token, or a done (which hands the token along its chain: :class:`studio.ops.token_watch.TokenWatch`)."""
         self.token.feed(msg, now)
 
     def token_holder(self, now: float) -> str | None:
