@@ -83,7 +83,7 @@ class _Seeds(list):
 
 
 def _seed_list(text: str) -> list[int]:
-    from studio.evaluate import parse_seeds
+    from studio.evaluation.evaluate import parse_seeds
 
     try:
         seeds = _Seeds(parse_seeds(text))
@@ -94,7 +94,7 @@ def _seed_list(text: str) -> list[int]:
 
 
 def _family_list(text: str) -> list[str]:
-    from studio.evaluate import parse_families
+    from studio.evaluation.evaluate import parse_families
 
     try:
         return parse_families(text)
@@ -103,7 +103,7 @@ def _family_list(text: str) -> list[str]:
 
 
 def _override(text: str):
-    from studio.evaluate import parse_override
+    from studio.evaluation.evaluate import parse_override
 
     try:
         return parse_override(text)
@@ -124,7 +124,7 @@ def _eval_json(path: str) -> tuple[Path, dict]:
 
 
 def _compare_plants(base_path: str, other_path: str) -> None:
-    from studio.plantcheck import compare, format_comparison
+    from studio.evaluation.plantcheck import compare, format_comparison
 
     _, base = _eval_json(base_path)
     where, other = _eval_json(other_path)
@@ -136,15 +136,15 @@ def _compare_plants(base_path: str, other_path: str) -> None:
 
 
 def cmd_eval(args) -> int:
-    from studio.evaluate import main as eval_main
+    from studio.evaluation.evaluate import main as eval_main
 
     if args.compare:
         _compare_plants(*args.compare)
         return 0
     mismatch = _mismatch(args)
     if args.sweep:
-        from studio.sweep import conditions, parse_sweep
-        from studio.sweep import main as sweep_main
+        from studio.evaluation.sweep import conditions, parse_sweep
+        from studio.evaluation.sweep import main as sweep_main
 
         if args.baseline:
             raise BadInput("--sweep: not with --baseline (the sweep's first condition is its reference)")
@@ -330,7 +330,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where a turn's time goes (filters, preparation, the others' plans, the solver), in one process")
     b.set_defaults(func=cmd_bench)
 
-    from studio.evaluate import default_jobs
+    from studio.evaluation.evaluate import default_jobs
 
     ev = sub.add_parser("eval", help="the scenario benchmark: seeded families of shots flown in-process and scored")
     ev.add_argument("--families", type=_family_list, default="all",
@@ -379,7 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from bebop_bridge import emulator, pilot
     from coordinator import router
-    from studio import director, identify
+    from studio import director
+    from studio.evaluation import identify
     from studio.ops import certs
     from studio.recording import record, replay, view
     from studio.report import report

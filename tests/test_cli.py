@@ -123,7 +123,7 @@ def test_eval_refuses_bad_flags_with_one_line():
 
 
 def test_eval_settings_apply_to_every_case(tmp_path):
-    from studio.evaluate import apply_overrides, parse_override
+    from studio.evaluation.evaluate import apply_overrides, parse_override
 
     key = parse_override("weights.input_rate=[0, 0, 0, 0, 0, 0]")
     shot = apply_overrides({"name": "x", "weights": {"image": 3.0}}, [key, parse_override("options.mutual_visibility=false")])
@@ -136,7 +136,7 @@ def test_eval_builds_its_solvers_where_the_cases_will_look_for_them(tmp_path):
     built every shape into the default folder, from the family's file before the settings, and the cases then
     compiled their own again)."""
     from agent.codegen import default_cache_dir
-    from studio.evaluate import _builds, parse_override
+    from studio.evaluation.evaluate import _builds, parse_override
 
     plain = _builds(["occlusion", "crossing"], [0, 1])
     assert plain and {folder for _, folder in plain} == {""}

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import pytest
 
-from studio.evaluate import judge, run_case
-from studio.scores import BOUNDS
+from studio.evaluation.evaluate import judge, run_case
+from studio.evaluation.scores import BOUNDS
 
 CASES = [
     # family, seed, the variants it needs, what is judged
@@ -61,7 +61,7 @@ def test_an_orbit_crossing_a_dollys_line_of_sight_flies_on_with_the_visibility_t
 
 @pytest.mark.slow
 def test_the_input_rate_cost_makes_the_cut_smoother():
-    from studio.evaluate import parse_override
+    from studio.evaluation.evaluate import parse_override
 
     def jerk(overrides):
         record = run_case("mixed", 2, None, compiled=False, pictures=False, only=("main",), overrides=overrides)

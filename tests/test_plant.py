@@ -203,7 +203,7 @@ def test_a_wrong_plant_flag_is_one_line_and_exit_2(tmp_path, flags, words):
 
 
 def test_identification_finds_the_ideal_twins_own_parameters_again():
-    from studio.identify import identify
+    from studio.evaluation.identify import identify
 
     fits, flight = identify(Mismatch(), seconds=20.0, seed=3)
     got = {f.name: f.value for f in fits}

@@ -6,7 +6,7 @@ import json
 import subprocess
 import sys
 
-from studio.plantcheck import compare, format_comparison
+from studio.evaluation.plantcheck import compare, format_comparison
 
 
 def _doc(cams: dict, safety=None, plant="ideal", extra_case=False):

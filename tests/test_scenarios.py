@@ -10,7 +10,7 @@ import pytest
 
 from protocol.shot import builtin_shot, builtin_shot_names, load_shot, loads_shot
 from protocol.shot_toml import dumps, shot_to_dict
-from studio.scenarios import FAMILIES, Dropped, check, generate, meetings_of, variants_of
+from studio.evaluation.scenarios import FAMILIES, Dropped, check, generate, meetings_of, variants_of
 
 
 @pytest.mark.parametrize("family", list(FAMILIES))

@@ -7,7 +7,7 @@ import pytest
 from test_metrics import CAM, DT, make_log, make_trace
 
 from protocol.shot import Drone, Framing, Shot, Subject, Vehicle
-from studio.scores import score_run
+from studio.evaluation.scores import score_run
 
 
 def shot_of(drones, subject_at=(50.0, 50.0, 1.0)):
@@ -36,8 +36,8 @@ def test_safety_counts_samples_inside_an_actor_and_drones_too_close():
 def test_the_report_and_the_eval_judge_safety_with_one_scorer():
     """metrics.json's least clearance and separation and the eval's counts come from the same samples: a run is
     counted unsafe exactly where its report shows a figure past its bound, and the figures are the samples' own."""
+    from studio.evaluation.scores import safety_violations
     from studio.measure.metrics import compute_metrics, safety_samples
-    from studio.scores import safety_violations
 
     for gap in (0.5, 0.9):   # b alongside a: closer than their radii (0.8), then not
         a = [(float(x), 0.0, 1.0) for x in np.linspace(-5, 5, 41)]

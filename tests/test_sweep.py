@@ -1,4 +1,4 @@
-"""studio.sweep: the grid of conditions, its checks, and what it counts per condition."""
+"""studio.evaluation.sweep: the grid of conditions, its checks, and what it counts per condition."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from bebop_bridge.plant import Mismatch, PlantSpec
-from studio.sweep import CONTOUR_SLACK_M, conditions, format_sweep, parse_sweep, summarise_condition
+from studio.evaluation.sweep import CONTOUR_SLACK_M, conditions, format_sweep, parse_sweep, summarise_condition
 
 
 def test_parse_and_expand_the_grid_first_key_slowest():
@@ -71,7 +71,7 @@ def test_the_cli_refuses_a_bad_sweep_before_flying():
 
 
 def test_the_plot_draws_one_line_per_value_of_the_other_keys(tmp_path):
-    from studio.sweep import plot_sweep
+    from studio.evaluation.sweep import plot_sweep
 
     rows = [{"label": {"latency": lat, "wind": w},
              "summary": {"safe": 2 - (lat > 100), "cases": 2, "framed": 3, "on_contour": 3, "cameras": 3}}

@@ -1,15 +1,15 @@
 """``skyrail eval``: the scenario benchmark -- seeded families of shots flown in-process, scored, tabled.
 
-For every (family, seed) the generator (:mod:`studio.scenarios`) draws a case; each of the
+For every (family, seed) the generator (:mod:`studio.evaluation.scenarios`) draws a case; each of the
 family's variants (the shot as drawn, with the visibility term off as the reference for the
 cameras-in-view score, and with ``coordination = "priority"`` for the families about meetings)
 is written as a shot TOML, flown by the in-process simulator and scored on true states
-(:mod:`studio.scores`). Cases run in parallel processes. The output folder gets
+(:mod:`studio.evaluation.scores`). Cases run in parallel processes. The output folder gets
 ``cases/<family>/<seed>/`` (each variant's ``.toml``, ``metrics.json``, and for the main
 variant ``contact_sheet.png`` and ``top.png``), ``eval.json`` and ``index.html`` (the tables,
 and the contact sheets of the worst cases).
 
-A case is judged against the director's bounds (:data:`studio.scores.BOUNDS`), in the
+A case is judged against the director's bounds (:data:`studio.evaluation.scores.BOUNDS`), in the
 director's order: safety (no violation in any variant), framing (every camera's p90 and the
 median camera's rms after settling), the move (every camera on a rail with a speed makes at
 least 0.9 of the progress it allows, no stall), other cameras out of view (where the off-run
@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from studio.scores import BOUNDS
+from studio.evaluation.scores import BOUNDS
 
 __all__ = ["judge", "main", "parse_seeds", "run_case", "summarise"]
 
@@ -107,7 +107,7 @@ def apply_overrides(shot: dict, overrides) -> dict:
 
 
 def parse_families(text: str) -> list[str]:
-    from studio.scenarios import FAMILIES
+    from studio.evaluation.scenarios import FAMILIES
 
     if text.strip() == "all":
         return list(FAMILIES)
@@ -156,9 +156,9 @@ def run_case(family: str, seed: int, out_dir: str | None, *, compiled: bool = Tr
     return the case's record with its verdict. ``mismatch`` (:class:`bebop_bridge.plant.Mismatch`): what flies
     the drones and what spoils their measurements (default the ideal twin, exact measurements)."""
     from agent.simulate import run_shot
+    from studio.evaluation.scenarios import generate, variants_of
+    from studio.evaluation.scores import score_run
     from studio.measure.metrics import compute_metrics, write_metrics
-    from studio.scenarios import generate, variants_of
-    from studio.scores import score_run
 
     case = generate(family, seed)
     folder = Path(out_dir) / "cases" / family / f"{seed:03d}" if out_dir else None
@@ -395,7 +395,7 @@ def _builds(families: list[str], seeds: list[int], overrides=()) -> list[tuple]:
     """The compiled solvers the cases need, as (problem shape, cache folder): each case's shot as it will be flown
     (its overrides applied: a horizon or a cache folder set with ``--set`` is the one built for)."""
     from agent.mpcc.planner import PlannerConfig
-    from studio.scenarios import MAIN, generate, shipped_names
+    from studio.evaluation.scenarios import MAIN, generate, shipped_names
 
     builds = set()
     for fam in families:
@@ -442,7 +442,7 @@ def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, seeds_t
          compiled: bool = True, overrides=(), mismatch=None) -> dict:
     """Run the benchmark; print the table; write eval.json and index.html into `out`. Returns the summary."""
     from protocol.progress import ProgressBar
-    from studio.scenarios import generate, shipped_names, variants_of
+    from studio.evaluation.scenarios import generate, shipped_names, variants_of
 
     stream = stream or sys.stdout
     out.mkdir(parents=True, exist_ok=True)

@@ -9,7 +9,7 @@ variant) and scored against the director's bounds:
 
 - **safe**: cases without a safety violation (an actor's or obstacle's ellipsoid entered, two
   drones closer than their radii);
-- **framed**: cameras whose framing p90 is within the bound (``studio.scores.BOUNDS``);
+- **framed**: cameras whose framing p90 is within the bound (``studio.evaluation.scores.BOUNDS``);
 - **on contour**: cameras whose contour rms is within ``CONTOUR_SLACK_M`` of the same camera
   under the first condition (the reference: put the calm one first).
 
@@ -29,7 +29,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 
-from studio.scores import BOUNDS
+from studio.evaluation.scores import BOUNDS
 
 __all__ = ["SWEEP_KEYS", "CONTOUR_SLACK_M", "parse_sweep", "conditions", "summarise_condition", "main"]
 
@@ -172,7 +172,7 @@ def plot_sweep(rows: list[dict], keys: list[str], path: Path) -> Path:
 
 
 def _one(task):
-    from studio.evaluate import run_case
+    from studio.evaluation.evaluate import run_case
 
     index, family, seed, mismatch, compiled, overrides = task
     return index, run_case(family, seed, None, compiled=compiled, pictures=False, only=("main",), overrides=overrides,
@@ -183,8 +183,8 @@ def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, base, a
          overrides=(), stream=None) -> dict:
     """Fly every case under every condition; print the table; write sweep.json and sweep.png into ``out``."""
     from protocol.progress import ProgressBar
-    from studio.evaluate import _builds, _compile
-    from studio.scenarios import shipped_names
+    from studio.evaluation.evaluate import _builds, _compile
+    from studio.evaluation.scenarios import shipped_names
 
     stream = stream or sys.stdout
     conds = conditions(base, axes)
