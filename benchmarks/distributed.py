@@ -3,7 +3,7 @@
 Router, coordinator, scene and one agent per drone.
 
 For each drone count the shipped ``fig7-four-drones`` shot (cut as in :mod:`benchmarks.solve_time`)
-runs through :func:`studio.launcher.run_distributed` (lockstep unless ``realtime``), and from the
+runs through :func:`studio.run.launcher.run_distributed` (lockstep unless ``realtime``), and from the
 coordinator's round records and the agents' traces it prints, in ms, with the first tick left out:
 
 - ``round``: per-round time, the coordinator's first token hand-out to the tick's end (median, p99);
@@ -79,7 +79,7 @@ def round_figures(collector, ticks: int) -> dict:
 
 Fly = Callable[[Any, bool, Path], Any]
 """``fly(shot, realtime, workdir)``: the shot flown by real processes, returning what collected their traffic
-(``studio.launcher.fly_for_bench``, handed in by the CLI: the benchmark does not depend on the operator's side)."""
+(``studio.run.launcher.fly_for_bench``, handed in by the CLI: the benchmark does not depend on the operator's side)."""
 
 
 def run_one(fly: Fly, shot, realtime: bool, workdir: Path) -> dict:

@@ -68,7 +68,7 @@ def parallel_figures(collector, ticks: int) -> dict:
 
 Fly = Callable[..., Any]
 """``fly(shot, realtime, workdir, sequential=...)``: the shot flown by real processes, returning what collected
-their traffic (``studio.launcher.fly_for_bench``, handed in by the CLI)."""
+their traffic (``studio.run.launcher.fly_for_bench``, handed in by the CLI)."""
 
 
 def main(fly: Fly, drones=(2, 4, 8), horizon: int = 20, json_path: str | None = None, ticks: int = 200,

@@ -63,7 +63,7 @@ def cmd_sim(args) -> int:
 
 
 def cmd_soak(args) -> int:
-    from studio import soak
+    from studio.run import soak
 
     if not (0 < args.minutes <= soak.MAX_MINUTES):
         raise BadInput(f"--minutes: from more than 0 to {soak.MAX_MINUTES:g}, got {args.minutes:g}")
@@ -176,8 +176,8 @@ def shot_arg_for_children(arg: str | None) -> str:
 
 
 def cmd_demo(args) -> int:
-    from studio.launcher import DemoConfig, check_bebop_emulators, free_port
-    from studio.launcher import main as demo_main
+    from studio.run.launcher import DemoConfig, check_bebop_emulators, free_port
+    from studio.run.launcher import main as demo_main
 
     mismatch = _mismatch(args)
     if args.bebop_emulators and mismatch.latency_ms and mismatch.assume_latency_ms is None:
@@ -217,7 +217,7 @@ def cmd_bench(args) -> int:
         raise BadInput("--units: only with --distributed")
     if args.distributed and args.units:
         from benchmarks.parallel import main as units_main
-        from studio.launcher import fly_for_bench
+        from studio.run.launcher import fly_for_bench
 
         try:
             return units_main(fly_for_bench, drones=args.drones, horizon=args.horizon, json_path=args.json,
@@ -226,7 +226,7 @@ def cmd_bench(args) -> int:
             raise BadInput(str(exc)) from None
     if args.distributed:
         from benchmarks.distributed import main as dist_main
-        from studio.launcher import fly_for_bench
+        from studio.run.launcher import fly_for_bench
 
         return dist_main(fly_for_bench, drones=args.drones, horizon=args.horizon, json_path=args.json, ticks=args.ticks,
                          realtime=args.realtime)
@@ -358,8 +358,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     from agent import service as agent_service
     from coordinator import service as coordinator_service
-    from studio import scene
     from studio.ops import monitor, setcmd
+    from studio.run import scene
 
     a = sub.add_parser("agent", help="one drone's agent process: its planner and its link, on Zenoh")
     agent_service.add_arguments(a)
@@ -369,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.set_defaults(func=_service("coordinator.service"))
     sc = sub.add_parser("scene", help="the simulated set: actors as motion capture, the shot's events as commands")
     scene.add_arguments(sc)
-    sc.set_defaults(func=_service("studio.scene"))
+    sc.set_defaults(func=_service("studio.run.scene"))
     st = sub.add_parser("set", help="live operator edits: framing, rail, land (exit 2 if refused)")
     setcmd.add_arguments(st)
     st.set_defaults(func=cmd_set)

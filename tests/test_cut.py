@@ -197,7 +197,7 @@ def test_the_scene_answers_the_directors_cut_commands_and_refuses_bad_ones():
     from protocol.runtime import CutCmd, CutStatus, decode_ext, encode_ext
     from protocol.shot import builtin_shot, load_shot
     from protocol.zenoh_glue import ZenohConfig
-    from studio.scene import Scene, SceneConfig
+    from studio.run.scene import Scene, SceneConfig
 
     scene = Scene(SceneConfig(load_shot(builtin_shot("demo")), ZenohConfig()))
     st = scene.cut_command(CutCmd(action="take", camera="cam2"))

@@ -34,7 +34,7 @@ from ruamel.yaml import YAML
 from helpers import wait_until
 from protocol.shot import load_shot
 from protocol.zenoh_glue import zenoh_config
-from studio.launcher import free_port
+from studio.run.launcher import free_port
 
 pytestmark = pytest.mark.slow   # real processes over Zenoh
 
@@ -728,7 +728,7 @@ async def _fly(shot, port: int, log_dir: Path) -> dict[str, Any]:
     import zenoh
 
     from protocol.zenoh_glue import AsyncBridge
-    from studio.launcher import Collector
+    from studio.run.launcher import Collector
 
     ticks = shot.ticks
     (router_name,) = services_running("router")
@@ -798,8 +798,8 @@ def test_compose_services_fly_the_demo_shot_as_local_processes(tmp_path):
     nothing else changed), flies the demo shot to its end, and the safety figures hold on the true states."""
     assert_the_cli_runs()
     from agent.landing import SafetyPolicy
-    from studio.launcher import prebuild_solver
     from studio.measure.metrics import compute_metrics
+    from studio.run.launcher import prebuild_solver
 
     (shot_arg,) = {option(a, "--shot") for a in services_running("coordinator").values()}
     shot = load_shot(repo_path(shot_arg))

@@ -8,7 +8,7 @@ import json
 import pytest
 
 from benchmarks.distributed import main
-from studio.launcher import fly_for_bench
+from studio.run.launcher import fly_for_bench
 
 pytestmark = pytest.mark.slow   # real processes over Zenoh
 

@@ -167,7 +167,7 @@ def test_demo_fails_with_the_failing_childs_name_and_log(tmp_path):
     path = write_shot(tmp_path / "shot.toml", shot)
     # every agent refuses a link option at start: the demo names the child and quotes its log
     r = subprocess.run([sys.executable, "-c", (
-        "import sys; from pathlib import Path; from studio.launcher import DemoConfig, main; from protocol.shot import load_shot;"
+        "import sys; from pathlib import Path; from studio.run.launcher import DemoConfig, main; from protocol.shot import load_shot;"
         f"cfg = DemoConfig(shot=load_shot({str(path)!r}), shot_arg={str(path)!r}, out=Path({str(tmp_path / 'o')!r}),"
         " link='fake://?noise=-1'); sys.exit(main(cfg))")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 1, r.stdout + r.stderr
@@ -199,7 +199,7 @@ def test_service_commands_refuse_bad_input_with_one_line_and_exit_2(args, needle
 
 
 def test_set_with_nobody_listening_exits_2_and_says_so(tmp_path):
-    from studio.launcher import free_port
+    from studio.run.launcher import free_port
 
     port = free_port()
     router = subprocess.Popen([sys.executable, "-m", "studio.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"],

@@ -9,7 +9,7 @@ import pytest
 
 from benchmarks.parallel import main as units_main
 from benchmarks.solve_time import UNITS_APART_M, two_units_shot
-from studio.launcher import fly_for_bench
+from studio.run.launcher import fly_for_bench
 
 pytestmark = pytest.mark.slow   # real processes over Zenoh
 

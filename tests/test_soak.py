@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from protocol.shot import builtin_shot, load_shot
-from studio.soak import Sample, proc_sample, soak_shot, summarise
+from studio.run.soak import Sample, proc_sample, soak_shot, summarise
 
 
 def test_the_soak_shot_walks_every_actor_forth_and_back_without_a_jump():

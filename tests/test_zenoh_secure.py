@@ -25,8 +25,8 @@ from protocol.acl import ROLES, acl_for_shot, identities
 from protocol.keys import ROOT, ShotKeys
 from protocol.runtime import ExtKeys
 from protocol.zenoh_glue import SECURE_ENDPOINT, SessionError, config_from_flags, open_session, request, zenoh_config
-from studio.launcher import free_port
 from studio.ops.certs import make_studio
+from studio.run.launcher import free_port
 
 SHOT = shipped("demo")  # drones cam1, cam2; subjects alice, bob
 K = ShotKeys.for_shot(SHOT)

@@ -14,7 +14,7 @@ report's log holds it; a missing actor is where it was last seen, moved on by it
 velocity). :meth:`LiveCut.finish` cuts what is left when the shot ends. The
 director's take and hand-back (:meth:`take`, :meth:`release`) act from the next moment cut.
 
-Pure: the scene service (:mod:`studio.scene`) feeds it and publishes what it returns.
+Pure: the scene service (:mod:`studio.run.scene`) feeds it and publishes what it returns.
 """
 
 from __future__ import annotations

@@ -181,7 +181,7 @@ def plot(sampler: Sampler, warmup_s: float, path: Path) -> Path:
 def main(shot_arg: str, minutes: float, out: Path, *, json_path: Path | None = None,
          warmup_s: float = DEFAULT_WARMUP_S, period_s: float = SAMPLE_PERIOD_S, stream=None) -> int:
     from protocol.shot import resolve_shot
-    from studio.launcher import ChildFailed, DemoConfig, run_distributed, shot_to_toml
+    from studio.run.launcher import ChildFailed, DemoConfig, run_distributed, shot_to_toml
 
     stream = stream or sys.stdout
     shot = soak_shot(resolve_shot(shot_arg), minutes)
