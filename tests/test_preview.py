@@ -1,4 +1,4 @@
-"""The flown shot to scrub through (studio.preview): moments, trajectories, and the marks where a bound failed."""
+"""The flown shot to scrub through (studio.director.preview): moments, trajectories, and the marks where a bound failed."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from protocol.shot import builtin_shot, load_shot
-from studio.preview import MERGE_S, Mark, Preview, _stretches
+from studio.director.preview import MERGE_S, Mark, Preview, _stretches
 from vehicle import model
 
 

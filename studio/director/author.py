@@ -3,7 +3,7 @@
 Open a shot file (or start from nothing), add actors, drones and obstacles, drag their points (rail points, starts,
 waypoints, obstacles' centres), click on a drone's picture (what its camera sees at the start) to place the actor it
 frames there, save the shot as TOML and "fly it" in the in-process simulator (``skyrail sim``), its report and a
-preview to scrub through (:class:`studio.preview_panel.PreviewPanel`) shown in the page. The draft and its edits are
+preview to scrub through (:class:`studio.director.preview_panel.PreviewPanel`) shown in the page. The draft and its edits are
 :mod:`studio.director.drafts`.
 """
 
@@ -25,7 +25,7 @@ from studio.director.drawing import Drawing, actor_color, drone_color
 from studio.director.edits import DirectorError
 from studio.director.page import Page
 from studio.director.picture import PANEL_DEPTH_M, VIEW_WIDTH_PX, Panel, camera_panel, panel_hit
-from studio.preview_panel import PreviewPanel
+from studio.director.preview_panel import PreviewPanel
 from studio.recording.foxglove_scene import OBSTACLE_COLOR
 from studio.report.report import summary_lines, write_report
 from studio.report.views import CameraRenderer, Ellipsoid, render_view
@@ -229,7 +229,7 @@ class AuthorMode:
         return {"out": out, "metrics": metrics, "lines": summary_lines(metrics), "sheet": sheet, "log": log_}
 
     def show_preview(self, shot: Shot, log_: Any) -> None:
-        """The flown shot to scrub through (:class:`studio.preview_panel.PreviewPanel`), replacing the last one."""
+        """The flown shot to scrub through (:class:`studio.director.preview_panel.PreviewPanel`), replacing the last one."""
         with self.page.lock:
             if self.preview is not None:
                 self.preview.remove()

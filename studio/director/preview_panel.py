@@ -1,4 +1,4 @@
-"""The director's preview of a flown draft (the viser shell around :class:`studio.preview.Preview`).
+"""The director's preview of a flown draft (the viser shell around :class:`studio.director.preview.Preview`).
 
 After "Fly it" the author mode shows what was flown: each drone's flown trajectory in the scene,
 a marker on every drone and actor, and a timeline slider (with the moments where a bound failed
@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from studio.preview import Preview
+from studio.director.preview import Preview
 from studio.recording.foxglove_scene import ACTOR_COLORS, DRONE_COLORS
 
 __all__ = ["PreviewPanel"]
