@@ -16,6 +16,8 @@ import numpy as np
 
 from studio.director.preview import Preview
 from studio.recording.foxglove_scene import ACTOR_COLORS, DRONE_COLORS
+from studio.report.views import CameraRenderer, render_shot
+from vehicle.camera import intrinsics_of
 
 __all__ = ["PreviewPanel"]
 
@@ -33,9 +35,6 @@ class PreviewPanel:
     """One flown shot's preview in a director's page: scene nodes under ``/preview``, widgets in ``folder``."""
 
     def __init__(self, server: Any, folder: Any, shot: Any, log: Any, preview: Preview | None = None) -> None:
-        from studio.report.views import CameraRenderer
-        from vehicle.camera import intrinsics_of
-
         self.server, self.shot, self.log = server, shot, log
         self.preview = preview if preview is not None else Preview.of(shot, log)
         self.renderer = CameraRenderer(intrinsics_of(shot.camera), VIEW_WIDTH_PX)
@@ -98,8 +97,6 @@ class PreviewPanel:
             return k
 
     def _pictures_at(self, k: int) -> dict[str, np.ndarray]:
-        from studio.report.views import render_shot
-
         tick = max(0, k - 1)   # the report's frame k shows sample k + 1
         for _, views in render_shot(self.shot, self.log, width_px=VIEW_WIDTH_PX, ticks=[tick]):
             return {v.drone: v.image for v in views}

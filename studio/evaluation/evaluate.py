@@ -21,18 +21,39 @@ the deviation is the avoidance's alone).
 
 from __future__ import annotations
 
+import collections
+import copy
+import html
 import json
 import math
+import multiprocessing
 import os
+import re
 import sys
 import time
+import tomllib
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
+import msgspec
 import numpy as np
+from PIL import Image
 
-from studio.evaluation.scores import BOUNDS
+from agent.codegen import SolverCache
+from agent.codegen import build as build_solver
+from agent.mpcc.planner import PlannerConfig
+from agent.mpcc.solver import RtiSolver
+from agent.simulate import run_shot
+from protocol.progress import ProgressBar
+from protocol.shot import loads_shot
+from protocol.shot_toml import dumps
+from studio.evaluation.scenarios import FAMILIES, MAIN, generate, shipped_names, variants_of
+from studio.evaluation.scores import BOUNDS, score_run
+from studio.measure.metrics import compute_metrics, write_metrics
+from studio.report.html_report import _CSS, _table
+from studio.report.plots import write_top_view
+from studio.report.views import _sheet_ticks, contact_sheet, render_shot
 
 __all__ = ["judge", "main", "parse_seeds", "run_case", "summarise"]
 
@@ -76,8 +97,6 @@ def parse_seeds(text: str) -> list[int]:
 def parse_override(text: str) -> tuple[list[str], object]:
     """``TABLE.KEY=VALUE`` (VALUE in TOML, e.g. ``weights.visibility=0`` or ``weights.input_rate=[0,0,0,0,0,0]``):
     a shot-file setting applied to every case, for ablations and tuning."""
-    import tomllib
-
     if "=" not in text:
         raise ValueError(f"expected TABLE.KEY=VALUE, got {text!r}")
     key, value = text.split("=", 1)
@@ -93,8 +112,6 @@ def parse_override(text: str) -> tuple[list[str], object]:
 
 def apply_overrides(shot: dict, overrides) -> dict:
     """The shot (file form) with each override's table key set."""
-    import copy
-
     shot = copy.deepcopy(shot)
     for path, value in overrides or ():
         table = shot
@@ -107,8 +124,6 @@ def apply_overrides(shot: dict, overrides) -> dict:
 
 
 def parse_families(text: str) -> list[str]:
-    from studio.evaluation.scenarios import FAMILIES
-
     if text.strip() == "all":
         return list(FAMILIES)
     names = [t.strip() for t in text.split(",") if t.strip()]
@@ -121,11 +136,6 @@ def parse_families(text: str) -> list[str]:
 
 # --------------------------------------------------------------------------- one case
 def _load(shot_dict: dict, source: str, compiled: bool):
-    import msgspec
-
-    from protocol.shot import loads_shot
-    from protocol.shot_toml import dumps
-
     text = dumps(shot_dict)
     shot = loads_shot(text, source)
     if not compiled:
@@ -134,11 +144,6 @@ def _load(shot_dict: dict, source: str, compiled: bool):
 
 
 def _pictures(shot, log, folder: Path) -> list[str]:
-    from PIL import Image
-
-    from studio.report.plots import write_top_view
-    from studio.report.views import _sheet_ticks, contact_sheet, render_shot
-
     n_ticks = min(len(d.states) - 1 for d in log.drones)
     ticks = _sheet_ticks(n_ticks, 6)
     rows: dict[str, list] = {d.name: [] for d in log.drones}
@@ -155,11 +160,6 @@ def run_case(family: str, seed: int, out_dir: str | None, *, compiled: bool = Tr
     """Fly every variant of (family, seed) (or `only` those named), write its files under ``out_dir`` (if given),
     return the case's record with its verdict. ``mismatch`` (:class:`bebop_bridge.plant.Mismatch`): what flies
     the drones and what spoils their measurements (default the ideal twin, exact measurements)."""
-    from agent.simulate import run_shot
-    from studio.evaluation.scenarios import generate, variants_of
-    from studio.evaluation.scores import score_run
-    from studio.measure.metrics import compute_metrics, write_metrics
-
     case = generate(family, seed)
     folder = Path(out_dir) / "cases" / family / f"{seed:03d}" if out_dir else None
     if folder is not None:
@@ -336,9 +336,6 @@ def table_rows(summary: dict) -> list[list[str]]:
 
 def dropped_line(records: list[dict]) -> str:
     """One line on the draws the generator dropped as unfair, and the commonest reasons."""
-    import collections
-    import re
-
     reasons = collections.Counter()
     for r in records:
         for why in r["dropped"]:
@@ -363,10 +360,6 @@ def format_table(summary: dict) -> str:
 
 # --------------------------------------------------------------------------- the page
 def write_index(out: Path, summary: dict, records: list[dict], worst: int = 8) -> Path:
-    import html
-
-    from studio.report.html_report import _CSS, _table
-
     parts = [f"<h1>skyrail eval</h1><p class='sub'>{summary['cases']} case(s), seeds {html.escape(summary['seeds_text'])},"
              f" plant {html.escape(summary['plant'])}; bounds: {html.escape(json.dumps(BOUNDS))}</p>",
              "<h2>Families</h2>", _table(list(TABLE_HEADER), [[html.escape(c) for c in r] for r in table_rows(summary)])]
@@ -394,9 +387,6 @@ def write_index(out: Path, summary: dict, records: list[dict], worst: int = 8) -
 def _builds(families: list[str], seeds: list[int], overrides=()) -> list[tuple]:
     """The compiled solvers the cases need, as (problem shape, cache folder): each case's shot as it will be flown
     (its overrides applied: a horizon or a cache folder set with ``--set`` is the one built for)."""
-    from agent.mpcc.planner import PlannerConfig
-    from studio.evaluation.scenarios import MAIN, generate, shipped_names
-
     builds = set()
     for fam in families:
         for seed in (range(len(shipped_names())) if fam == "shipped" else seeds):
@@ -408,19 +398,12 @@ def _builds(families: list[str], seeds: list[int], overrides=()) -> list[tuple]:
 
 
 def _compile_one(build: tuple) -> float:
-    from agent.codegen import build as build_solver
-
     shape, cache_dir = build
     return build_solver(shape, cache_dir or None)
 
 
 def _compile(builds, stream, jobs: int = 1) -> None:
     """Build (or find in the cache) every compiled solver the cases need, `jobs` at a time, before the cases run."""
-    import multiprocessing
-
-    from agent.codegen import SolverCache
-    from agent.mpcc.solver import RtiSolver
-
     missing = [b for b in builds if not SolverCache(b[1] or None).has(b[0], RtiSolver.kind, "qp_model")]
     if not missing:
         return
@@ -441,9 +424,6 @@ def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, seeds_t
          plant: str = "ideal", stream=None, progress: Callable[[int, int], None] | None = None,
          compiled: bool = True, overrides=(), mismatch=None) -> dict:
     """Run the benchmark; print the table; write eval.json and index.html into `out`. Returns the summary."""
-    from protocol.progress import ProgressBar
-    from studio.evaluation.scenarios import generate, shipped_names, variants_of
-
     stream = stream or sys.stdout
     out.mkdir(parents=True, exist_ok=True)
     # the shipped shots are one case each, whatever the seeds
@@ -461,8 +441,6 @@ def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, seeds_t
             records.append(run_case(fam, seed, str(out), compiled=compiled, overrides=overrides, mismatch=mismatch))
             bar(len(records), len(tasks))
     else:
-        import multiprocessing
-
         with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
             futures = [pool.submit(run_case, fam, seed, str(out), compiled=compiled, overrides=overrides, mismatch=mismatch)
                        for fam, seed in tasks]

@@ -25,7 +25,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.optimize import least_squares
 
+from bebop_bridge import plant
+from bebop_bridge.fake import FakeLink
+from bebop_bridge.plant import from_args
+from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED
+from protocol.shot import Vehicle
 from vehicle import model
 
 __all__ = ["Fit", "excitation", "fit_first_order", "fit_drag", "identify", "add_arguments", "run"]
@@ -80,8 +86,6 @@ def fit_first_order(cmd: np.ndarray, angle: np.ndarray, dt: float) -> tuple[floa
     Fitted on the simulation error (the model run from the first sample on the commands alone, as the
     planner runs it over its horizon), started from the one-step least-squares solution; R^2 of that
     simulation against the measured angle."""
-    from scipy.optimize import least_squares
-
     cmd, angle = np.asarray(cmd, float), np.asarray(angle, float)
     if len(angle) != len(cmd) + 1 or len(cmd) < 10:
         raise ValueError("fit_first_order: angle has one sample more than cmd, and at least 10 steps")
@@ -120,9 +124,6 @@ def fit_drag(states: np.ndarray, dt: float) -> tuple[tuple[float, float], tuple[
 def identify(mismatch, *, seconds: float = 60.0, seed: int = 0, vehicle=None) -> tuple[list[Fit], dict]:
     """Fly the excitation on the mismatch's plant (through a lockstep ``fake://`` link) and fit; returns the fits
     and the flight's record (``inputs``, ``measured`` states)."""
-    from bebop_bridge.fake import FakeLink
-    from protocol.shot import Vehicle
-
     vehicle = vehicle or Vehicle()
     u = excitation(seconds, seed=seed)
     link = FakeLink(vehicle, dt_s=DT_S, x0=model.hover_state((0.0, 0.0, 6.0)), plant=mismatch.plant,
@@ -155,8 +156,6 @@ def vehicle_table(fits: list[Fit], *, comment: str = "") -> str:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from bebop_bridge import plant
-
     parser.add_argument("--seconds", type=float, default=60.0, help="length of the excitation flight, s (default 60)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the excitation, the noise and the gusts (default 0)")
     parser.add_argument("--out", default=None, metavar="FILE.toml", help="also write the [vehicle] table to this file")
@@ -164,10 +163,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from bebop_bridge.plant import from_args
-    from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED
-    from protocol.shot import Vehicle
-
     try:
         mismatch = from_args(args)
         if not (math.isfinite(args.seconds) and 10 <= args.seconds <= 3600):

@@ -20,11 +20,17 @@ pillars standing on rails; ``walk`` a walk-and-talk with a dolly abreast and a r
 from __future__ import annotations
 
 import math
+import tomllib
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from protocol.shot import builtin_shot, builtin_shot_names
+from vehicle.camera import desired_ray, project
+from vehicle.model import hover_state
+from vehicle.rail import Rail
 
 __all__ = ["FAMILIES", "Case", "Dropped", "Family", "Variant", "check", "generate"]
 
@@ -173,8 +179,6 @@ def _position(path, t: float) -> np.ndarray:
 
 
 def _rail_samples(d: dict, n: int = 120) -> np.ndarray:
-    from vehicle.rail import Rail
-
     return Rail(d["rail"], closed=d.get("closed", False)).sample(n)
 
 
@@ -242,8 +246,6 @@ def check(shot: dict) -> list[str]:
 def _expected_positions(d: dict, times: np.ndarray, subjects: dict) -> np.ndarray:
     """Where a drone is expected at each time: moving at its speed along its rail, or (speed 0) at the rail point
     nearest to its first subject's framing distance."""
-    from vehicle.rail import Rail
-
     rail = Rail(d["rail"], closed=d.get("closed", False))
     if d.get("speed", 0.0) > 0:
         theta = d["speed"] * times
@@ -262,8 +264,6 @@ def _expected_positions(d: dict, times: np.ndarray, subjects: dict) -> np.ndarra
 def _two_shot_attainable(d: dict, subjects: dict, duration: float) -> list[str]:
     """A camera framing two subjects: the angle between them, seen from where it will be, must match the angle
     between their screen targets (else no heading frames both)."""
-    from vehicle.camera import desired_ray
-
     intr = (WIDTH, HEIGHT, FX, FY, CX, CY)
     times = np.linspace(2.0, duration, 15)
     pos = _expected_positions(d, times, subjects)
@@ -498,8 +498,6 @@ def _obstacles(rng):
             rail = [[-length / 2, y, h], [0.0, y + bend, h], [length / 2, y, h]]
         if rng.random() < 0.5:
             rail = rail[::-1]
-        from vehicle.rail import Rail
-
         r = Rail(rail)
         speed = rng.uniform(0.6, 1.1)
         for _ in range(int(rng.integers(1, 3)) if n_drones == 1 else 1):
@@ -523,9 +521,6 @@ def _two_shot(rng, cam, a, b):
     """Screen targets for a and b seen from cam, consistent with the geometry (the camera aimed between them)."""
     mid = 0.5 * (a + b)
     yaw, tilt = look_at(cam, mid)
-    from vehicle.camera import project
-    from vehicle.model import hover_state
-
     x = hover_state(cam, yaw, tilt)
     intr = (WIDTH, HEIGHT, FX, FY, CX, CY)
     out = []
@@ -622,8 +617,6 @@ def _mixed(rng):
                              speed))
     if rng.random() < 0.4:
         d = drones[int(rng.integers(0, len(drones)))]
-        from vehicle.rail import Rail
-
         r = Rail(d["rail"])
         c = r.position(rng.uniform(0.35, 0.65) * r.length_m)
         top = c[2] + rng.uniform(1.0, 2.0)
@@ -656,8 +649,6 @@ FAMILIES: dict[str, Family] = {f.name: f for f in (
 
 def shipped_names() -> list[str]:
     """The shipped shots, in order: the ``shipped`` family's cases (its seed i is the i-th)."""
-    from protocol.shot import builtin_shot_names
-
     return builtin_shot_names()
 
 
@@ -675,10 +666,6 @@ def meetings_of(shot: dict) -> list[list[str]]:
 
 
 def _shipped(seed: int) -> Case:
-    import tomllib
-
-    from protocol.shot import builtin_shot
-
     names = shipped_names()
     if not 0 <= seed < len(names):
         raise Dropped(f"shipped: no shot number {seed} (there are {len(names)})")

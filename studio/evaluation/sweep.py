@@ -29,6 +29,9 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from pathlib import Path
 
+from protocol.progress import ProgressBar
+from studio.evaluation.evaluate import _builds, _compile, run_case
+from studio.evaluation.scenarios import shipped_names
 from studio.evaluation.scores import BOUNDS
 
 __all__ = ["SWEEP_KEYS", "CONTOUR_SLACK_M", "parse_sweep", "conditions", "summarise_condition", "main"]
@@ -141,6 +144,7 @@ def format_sweep(rows: list[dict], keys: list[str]) -> str:
 
 def plot_sweep(rows: list[dict], keys: list[str], path: Path) -> Path:
     """Safe, framed and on-contour shares against the first key, one line per combination of the others."""
+    # pyplot only when the sweep's figure is drawn: it picks the process's backend (a global) and costs start-up
     import matplotlib
 
     matplotlib.use("Agg")
@@ -172,8 +176,6 @@ def plot_sweep(rows: list[dict], keys: list[str], path: Path) -> Path:
 
 
 def _one(task):
-    from studio.evaluation.evaluate import run_case
-
     index, family, seed, mismatch, compiled, overrides = task
     return index, run_case(family, seed, None, compiled=compiled, pictures=False, only=("main",), overrides=overrides,
                            mismatch=mismatch)
@@ -182,10 +184,6 @@ def _one(task):
 def main(*, families: list[str], seeds: list[int], jobs: int, out: Path, base, axes, compiled: bool = True,
          overrides=(), stream=None) -> dict:
     """Fly every case under every condition; print the table; write sweep.json and sweep.png into ``out``."""
-    from protocol.progress import ProgressBar
-    from studio.evaluation.evaluate import _builds, _compile
-    from studio.evaluation.scenarios import shipped_names
-
     stream = stream or sys.stdout
     conds = conditions(base, axes)
     keys = [k for k, _ in axes]

@@ -31,6 +31,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from protocol.acl import identities
 from protocol.keys import check_name
 from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED
+from protocol.shot import ShotError, resolve_shot
 
 __all__ = ["add_arguments", "issue", "make_ca", "make_studio", "run"]
 
@@ -161,8 +162,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from protocol.shot import ShotError, resolve_shot
-
     try:
         if args.days < 1:
             raise ValueError(f"--days: must be >= 1, got {args.days}")

@@ -34,7 +34,8 @@ from protocol.keys import ShotKeys, parse
 from protocol.messages import DroneStateMsg, SolveStatsMsg, TokenDoneMsg, TokenMsg, TokenTraffic
 from protocol.runtime import ExtKeys, HealthMsg, decode_ext
 from protocol.shell import STOP_SIGNALS
-from protocol.zenoh_glue import AsyncBridge, SessionError, open_session
+from protocol.shot import ShotError, resolve_shot
+from protocol.zenoh_glue import AsyncBridge, SessionError, add_zenoh_arguments, open_session
 from studio.ops.token_watch import TOKEN_FRESH_S, TokenWatch
 
 __all__ = ["MonitorView", "add_arguments", "run"]
@@ -199,8 +200,6 @@ async def _watch(args: argparse.Namespace, out) -> int:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.zenoh_glue import add_zenoh_arguments
-
     parser.add_argument("--shot", default=None, help="only this shot (its name, file or shipped name; default: every shot)")
     parser.add_argument("--once", action="store_true", help="print one snapshot and exit")
     parser.add_argument("--json", action="store_true", help="print JSON (the contract object) instead of the table")
@@ -217,8 +216,6 @@ def run(args: argparse.Namespace, out=None) -> int:
             print(f"skyrail monitor: {flag}: must be a positive number of seconds, got {v}", file=sys.stderr)
             return 2
     if args.shot is not None:
-        from protocol.shot import ShotError, resolve_shot
-
         try:
             args.shot = resolve_shot(args.shot).name
         except ShotError:

@@ -19,6 +19,9 @@ from typing import Any, NamedTuple
 
 from protocol.keys import ShotKeys, check_name
 from protocol.messages import CmdReply, FramingCmd, LandCmd, RailCmd, decode, encode
+from protocol.runtime import CutCmd, CutStatus, ExtKeys, decode_ext, encode_ext
+from protocol.shot import ShotError, resolve_shot
+from protocol.zenoh_glue import SessionError, add_zenoh_arguments, open_session, request
 
 __all__ = ["Outcome", "add_arguments", "build_command", "parse_points", "run", "send_command", "shot_keys"]
 
@@ -50,8 +53,6 @@ def parse_points(text: str) -> list[tuple[float, float, float]]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.zenoh_glue import add_zenoh_arguments
-
     sub = parser.add_subparsers(dest="verb", required=True, metavar="framing|rail|land")
 
     def common(p: argparse.ArgumentParser) -> None:
@@ -90,8 +91,6 @@ def shot_keys(arg: str | None) -> ShotKeys:
     """The keys of the shot a ``--shot`` flag names (a file, a shipped shot or a shot's name), or of any shot."""
     if arg is None:
         return ShotKeys.any()
-    from protocol.shot import ShotError, resolve_shot
-
     try:
         return ShotKeys.for_shot(resolve_shot(arg))
     except ShotError:
@@ -100,8 +99,6 @@ def shot_keys(arg: str | None) -> ShotKeys:
 
 def run(args: argparse.Namespace, out=None, err=None) -> int:
     """Send the edit and print one line; 0 if applied, 2 if refused, nobody answered or a flag is bad."""
-    from protocol.zenoh_glue import SessionError, open_session
-
     out = out or sys.stdout
     err = err or sys.stderr
     prog = f"skyrail set {args.verb}"
@@ -146,8 +143,6 @@ def send_command(session, keys: ShotKeys, cmd, verb: str, *, timeout: float) -> 
     The one path of every operator edit (``skyrail set`` and ``skyrail director``): refused when
     any answering agent refused (its reasons), "nobody answered" when no agent replied in `timeout` s.
     """
-    from protocol.zenoh_glue import request
-
     drone = cmd.drone
     key = keys.cmd(drone, verb)
     replies = request(session, key, encode(cmd), timeout=timeout)
@@ -169,9 +164,6 @@ def send_command(session, keys: ShotKeys, cmd, verb: str, *, timeout: float) -> 
 def send_cut(session, keys: ShotKeys, action: str, camera: str = "", *, timeout: float) -> tuple[bool, str, Any]:
     """The director's word to the live cut (``take`` a camera, ``release`` to the automatic cut, ``status``), a
     query on ``cut_cmd`` answered by the scene: (applied, one line, the ``CutStatus`` or None)."""
-    from protocol.runtime import CutCmd, CutStatus, ExtKeys, decode_ext, encode_ext
-    from protocol.zenoh_glue import request
-
     key = ExtKeys(keys).cut_cmd
     replies = request(session, key, encode_ext(CutCmd(action=action, camera=camera)), timeout=timeout)
     answers = [a for a in (decode_ext(r.payload, CutStatus, key=str(r.key)) for r in replies if r.ok) if a is not None]

@@ -77,6 +77,7 @@ from protocol.runtime import CutMsg
 from protocol.shot import Camera, Subject
 from vehicle.camera import camera_axes, camera_pose, intrinsics_of
 from vehicle.model import PITCH, PX, PZ, ROLL, YAW
+from vehicle.rail import Rail
 
 __all__ = [
     "ACTOR_COLORS",
@@ -424,7 +425,6 @@ class SceneModel:
         key = tuple(tuple(p) for p in points)
         pts = self._smoothed.get(key)
         if pts is None:
-            from vehicle.rail import Rail  # scipy: only when a rail is drawn
             try:
                 pts = Rail(points).sample(100)
             except ValueError:

@@ -49,7 +49,9 @@ from foxglove import Context, open_mcap
 
 from protocol import messages as m
 from protocol.keys import ROOT, ShotKeys
+from protocol.runtime import CutMsg, ExtKeys, encode_ext
 from protocol.shell import EXIT_BAD_INPUT, EXIT_FAILED, stop_on_signals
+from protocol.shot import resolve_shot
 from protocol.zenoh_glue import (
     BoundedInbox,
     SessionError,
@@ -60,7 +62,11 @@ from protocol.zenoh_glue import (
     open_session,
     undeclare_all,
 )
+from studio.measure.cut import CutEntry
+from studio.measure.live_cut import cut_message
+from studio.measure.metrics import cut_of, framing_errors, subject_positions
 from studio.recording.foxglove_scene import FoxgloveSink, SceneInfo
+from vehicle.camera import intrinsics_of
 
 __all__ = ["RecordSummary", "Recorder", "add_arguments", "record", "run", "write_shotlog_mcap"]
 
@@ -239,12 +245,6 @@ def write_shotlog_mcap(shot: Any, shot_log: Any, path: str | os.PathLike, *, sta
     :class:`studio.measure.cut.CutEntry` s or ``metrics.json``'s entries, else it is made from the log).
     `start_ns` defaults to now.
     """
-    from protocol.runtime import CutMsg, ExtKeys, encode_ext
-    from studio.measure.cut import CutEntry
-    from studio.measure.live_cut import cut_message
-    from studio.measure.metrics import cut_of, framing_errors, subject_positions
-    from vehicle.camera import intrinsics_of
-
     path = pathlib.Path(path)
     keys = ShotKeys.for_shot(shot)
     dt = float(shot_log.dt_s)
@@ -304,8 +304,6 @@ def resolve_shot_arg(arg: str | None) -> Any:
     """The shot named by a `--shot` flag (a file or a shipped shot), or None; raises ShotError for a bad one."""
     if arg is None:
         return None
-    from protocol.shot import resolve_shot  # raises ShotError (a bad file: exit 2 in the CLI)
-
     return resolve_shot(arg)
 
 

@@ -25,6 +25,7 @@ from protocol.cliargs import port
 from protocol.keys import ROOT
 from protocol.zenoh_glue import ZenohConfig, ZenohSession, add_zenoh_arguments, feed_queue, open_session, undeclare_all
 from studio.recording.foxglove_scene import FoxgloveSink, SceneInfo
+from studio.recording.record import resolve_shot_arg, run_server_tool
 
 __all__ = ["DEFAULT_PORT", "LiveView", "add_arguments", "run", "serve"]
 
@@ -155,8 +156,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int:
     """The CLI: serve until ctrl-C/SIGTERM; 0 on a clean stop, 2 on bad input, 1 if it cannot listen or reach Zenoh."""
-    from studio.recording.record import resolve_shot_arg, run_server_tool
-
     shot = resolve_shot_arg(args.shot)
     return run_server_tool("view", args, stop,
                            lambda session, stop, on_ready: serve(session, host=args.host, port=args.port, shot=shot,

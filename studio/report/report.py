@@ -15,7 +15,10 @@ from protocol.runtime import ExtKeys, RoundMsg, TraceMsg, decode_ext
 from protocol.shell import EXIT_BAD_INPUT
 from protocol.shot import resolve_shot
 from studio.measure.metrics import compute_metrics, write_metrics
+from studio.recording.record import write_shotlog_mcap
+from studio.recording.replay import read_skyrail
 from studio.report.plots import write_pictures
+from studio.report.views import write_visual_report
 
 
 def summary_lines(metrics: dict) -> list[str]:
@@ -58,9 +61,6 @@ def write_report(shot, log, out: Path, *, stream=None, slack_total: float | None
     from its log) and ``skyrail demo`` (the distributed run, which records ``shot.mcap`` live).
     Returns the metrics.
     """
-    from studio.recording.record import write_shotlog_mcap
-    from studio.report.views import write_visual_report
-
     stream = stream or sys.stdout
     metrics = compute_metrics(shot, log, slack_total=slack_total)
     out.mkdir(parents=True, exist_ok=True)
@@ -98,8 +98,6 @@ def log_of_recording(shot, path) -> ShotLog:
     """The report's log of a recording (``skyrail record``, a demo's ``shot.mcap``) of `shot`: every drone's turn
     records (``trace/<drone>``), plans and the coordinator's rounds read back and built by the same builder as the
     sim's and the demo's (:func:`agent.records.shot_log`). Raises ValueError if it holds no turn of the shot."""
-    from studio.recording.replay import read_skyrail  # MCAP's reader: only for a recording's report
-
     keys = ShotKeys.for_shot(shot)
     ext = ExtKeys(keys)
     names = [d.name for d in shot.drones]

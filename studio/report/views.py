@@ -29,8 +29,10 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from agent.records import ShotLog
+from studio.measure.cut import CutEntry, on_air
 from studio.measure.metrics import subject_positions
 from studio.recording.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR
+from studio.report.html_report import write_index
 from vehicle.camera import camera_axes, camera_pose, intrinsics_of, pixel_error, project
 from vehicle.model import PX, PZ
 
@@ -361,9 +363,7 @@ def write_visual_report(shot: Any, log: ShotLog, metrics: dict[str, Any] | None,
     evenly spaced ticks. ``index.html`` ties in metrics.json's figures (`metrics`, or the file in
     `out_dir`) and the pictures already in `out_dir`. Returns the paths written, in that order.
     """
-    from studio.measure.cut import CutEntry, on_air
-    from studio.report.html_report import write_index
-    from studio.report.video import CutWriter
+    from studio.report.video import CutWriter  # imageio and its ffmpeg: start-up time, only when videos are written
 
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import io
 import json
 import logging
 import math
@@ -34,12 +35,18 @@ from typing import Any
 
 import msgspec
 
+from agent.codegen import prebuild
 from agent.records import RunRecords
-from bebop_bridge.link import is_simulated
+from bebop_bridge.link import is_simulated, parse_link_uri
 from protocol.keys import ShotKeys
 from protocol.messages import PlanMsg
+from protocol.progress import ProgressBar, compile_notice
 from protocol.runtime import ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext
 from protocol.zenoh_glue import AsyncBridge, SessionError, open_session, zenoh_config
+from studio.measure.metrics import compute_metrics, write_metrics
+from studio.ops.certs import make_studio
+from studio.recording.record import record
+from studio.report.report import write_report
 
 __all__ = ["ChildFailed", "Cluster", "Collector", "DemoConfig", "RunResult", "free_port", "run_distributed",
            "shot_to_toml", "main"]
@@ -353,9 +360,6 @@ def scene_flags(cfg: DemoConfig) -> list[str]:
 
 def prebuild_solver(shot, stream=None) -> None:
     """Build the compiled solver of the shot's problem shape once, before the agents start (a cached one is left)."""
-    from agent.codegen import prebuild
-    from protocol.progress import compile_notice
-
     prebuild(shot, compile_notice(stream))
 
 
@@ -375,8 +379,6 @@ async def _wait_router(endpoint: str, deadline: float, cluster: Cluster):
 
 async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
     """Run the shot with real processes over Zenoh and return its log (and the report's metrics if written)."""
-    from protocol.progress import ProgressBar
-
     stream = stream or sys.stdout
     shot = cfg.shot
     ticks = shot.ticks
@@ -386,8 +388,6 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
     await asyncio.to_thread(prebuild_solver, shot)
     certs = None
     if cfg.secure:
-        from studio.ops.certs import make_studio
-
         certs = Path(cfg.out) / "certs"
         await asyncio.to_thread(make_studio, certs, shot, force=True)
     cluster = Cluster(logs, secure=certs)
@@ -407,8 +407,6 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
             print(f"skyrail {cfg.label}: the director's studio on http://127.0.0.1:{cfg.director_port} (open it in a "
                   f"browser; it stops with the demo)", file=stream, flush=True)
         if cfg.report:  # every run is recorded to DIR/shot.mcap
-            from studio.recording.record import record
-
             Path(cfg.out).mkdir(parents=True, exist_ok=True)
             recording = asyncio.create_task(asyncio.to_thread(
                 record, session, Path(cfg.out) / "shot.mcap", stop_event=stop_recording, shot=shot, overwrite=True))
@@ -480,12 +478,8 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
 
 
 def _report(shot, shot_log, out: Path, stream, pictures: bool) -> dict:
-    from studio.report.report import write_report
-
     if pictures:
         return write_report(shot, shot_log, out, stream=stream)
-    from studio.measure.metrics import compute_metrics, write_metrics
-
     metrics = compute_metrics(shot, shot_log)
     write_metrics(out / "metrics.json", metrics)
     return metrics
@@ -494,10 +488,8 @@ def _report(shot, shot_log, out: Path, stream, pictures: bool) -> dict:
 def check_bebop_emulators() -> str | None:
     """Why ``--bebop-emulators`` cannot run here, or None if the link module supports ``bebop-emulator://``."""
     try:
-        from bebop_bridge.link import parse_link_uri
-
         parse_link_uri("bebop-emulator://")
-        import bebop_bridge.emulator  # noqa: F401
+        import bebop_bridge.emulator  # noqa: F401 - in the try: a missing or broken emulator is the reason said, not a crash
     except Exception as exc:  # noqa: BLE001 - any reason is a reason not to run
         return f"the bebop-emulator:// link is not available ({exc})"
     return None
@@ -536,8 +528,6 @@ def main(cfg: DemoConfig, stream=None) -> int:
 def fly_for_bench(shot, realtime: bool, workdir, *, sequential: bool = False) -> Collector:
     """``skyrail bench --distributed``'s run: the shot by real processes, no report; what collected their traffic
     (`sequential`: the coordinator plans every drone in one order, no parallel groups)."""
-    import io
-
     path = Path(workdir) / "shot.toml"
     path.write_text(shot_to_toml(shot))
     cfg = DemoConfig(shot=shot, shot_arg=str(path), out=Path(workdir), realtime=realtime, report=False, progress=False,

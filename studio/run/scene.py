@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from agent.world import World
+from bebop_bridge.plant import MAX_LATENCY_MS, MAX_NOISE
 from protocol.cliargs import finite
 from protocol.keys import ShotKeys, name_of
 from protocol.messages import (
@@ -63,7 +64,7 @@ from protocol.runtime import (
     reliable_publisher,
     run_service,
 )
-from protocol.zenoh_glue import AsyncBridge, Request, ZenohConfig
+from protocol.zenoh_glue import AsyncBridge, Request, ZenohConfig, add_zenoh_arguments, config_from_flags
 from studio.measure.cut import CutEntry
 from studio.measure.live_cut import LiveCut, cut_message
 
@@ -208,8 +209,6 @@ class Scene:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from protocol.zenoh_glue import add_zenoh_arguments
-
     parser.add_argument("--shot", required=True, help="shot file or shipped shot name")
     parser.add_argument("--noise", type=finite, default=0.0, metavar="SIGMA",
                         help="motion capture: std of the noise on the actors' positions, m (0-1; default 0)")
@@ -220,9 +219,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def config_from_args(args: argparse.Namespace, shot) -> SceneConfig:
-    from bebop_bridge.plant import MAX_LATENCY_MS, MAX_NOISE
-    from protocol.zenoh_glue import config_from_flags
-
     zcfg = config_from_flags(args)
     noise, latency, seed = float(args.noise), float(args.latency_ms), int(args.seed)
     if not 0.0 <= noise <= MAX_NOISE:

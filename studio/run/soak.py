@@ -33,6 +33,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import msgspec
+
+from protocol.shot import resolve_shot
+from studio.run.launcher import ChildFailed, DemoConfig, run_distributed, shot_to_toml
+
 __all__ = ["MAX_MINUTES", "Sample", "Sampler", "main", "proc_sample", "soak_shot", "summarise"]
 
 MAX_MINUTES = 24 * 60.0
@@ -43,8 +48,6 @@ LAUNCHER = "launcher"   # this process: the recorder and the trace collector
 
 def soak_shot(shot: Any, minutes: float) -> Any:
     """SHOT flown for ``minutes``: the duration changed, every actor's path walked forth and back (folded in time)."""
-    import msgspec
-
     if not (math.isfinite(minutes) and 0 < minutes <= MAX_MINUTES):
         raise ValueError(f"--minutes: from more than 0 to {MAX_MINUTES:g}, got {minutes!r}")
     duration = 60.0 * float(minutes)
@@ -155,6 +158,7 @@ def format_table(processes: dict[str, dict]) -> str:
 
 
 def plot(sampler: Sampler, warmup_s: float, path: Path) -> Path:
+    # pyplot only when the soak's figure is drawn: it picks the process's backend (a global) and costs start-up
     import matplotlib
 
     matplotlib.use("Agg")
@@ -180,9 +184,6 @@ def plot(sampler: Sampler, warmup_s: float, path: Path) -> Path:
 
 def main(shot_arg: str, minutes: float, out: Path, *, json_path: Path | None = None,
          warmup_s: float = DEFAULT_WARMUP_S, period_s: float = SAMPLE_PERIOD_S, stream=None) -> int:
-    from protocol.shot import resolve_shot
-    from studio.run.launcher import ChildFailed, DemoConfig, run_distributed, shot_to_toml
-
     stream = stream or sys.stdout
     shot = soak_shot(resolve_shot(shot_arg), minutes)
     out = Path(out)
