@@ -9,9 +9,21 @@ import os
 import sys
 from pathlib import Path
 
+from agent import service as agent_service
+from bebop_bridge import emulator, pilot
+from bebop_bridge import plant as plant_args
+from benchmarks import distributed, parallel, solve_time, turn_profile
+from coordinator import router
+from coordinator import service as coordinator_service
 from protocol.cliargs import finite, port
 from protocol.shell import EXIT_BAD_INPUT
 from protocol.shot import ShotError, builtin_shot_names, resolve_shot
+from studio import director
+from studio.evaluation import evaluate, identify, plantcheck, sweep
+from studio.ops import certs, monitor, setcmd
+from studio.recording import record, replay, view
+from studio.report import report
+from studio.run import launcher, scene, soak
 
 
 class BadInput(Exception):
@@ -41,10 +53,8 @@ def _bounded_int(lo: int, hi: int):
 
 
 def _mismatch(args):
-    from bebop_bridge.plant import from_args
-
     try:
-        return from_args(args)
+        return plant_args.from_args(args)
     except ValueError as exc:
         raise BadInput(str(exc)) from None
 
@@ -54,17 +64,13 @@ SEQUENTIAL_HELP = ("every drone plans against every other in the shot's order ea
 
 
 def cmd_sim(args) -> int:
-    from studio.report.report import run_and_report
-
     mismatch = _mismatch(args)
     shot = resolve_shot(args.shot)
-    run_and_report(shot, Path(args.out), mode="sim", mismatch=mismatch, seed=args.seed, sequential=args.sequential)
+    report.run_and_report(shot, Path(args.out), mode="sim", mismatch=mismatch, seed=args.seed, sequential=args.sequential)
     return 0
 
 
 def cmd_soak(args) -> int:
-    from studio.run import soak
-
     if not (0 < args.minutes <= soak.MAX_MINUTES):
         raise BadInput(f"--minutes: from more than 0 to {soak.MAX_MINUTES:g}, got {args.minutes:g}")
     warmup = args.warmup if args.warmup is not None else min(soak.DEFAULT_WARMUP_S, 12.0 * args.minutes)
@@ -83,10 +89,8 @@ class _Seeds(list):
 
 
 def _seed_list(text: str) -> list[int]:
-    from studio.evaluation.evaluate import parse_seeds
-
     try:
-        seeds = _Seeds(parse_seeds(text))
+        seeds = _Seeds(evaluate.parse_seeds(text))
         seeds.text = text
         return seeds
     except ValueError as exc:
@@ -94,19 +98,15 @@ def _seed_list(text: str) -> list[int]:
 
 
 def _family_list(text: str) -> list[str]:
-    from studio.evaluation.evaluate import parse_families
-
     try:
-        return parse_families(text)
+        return evaluate.parse_families(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _override(text: str):
-    from studio.evaluation.evaluate import parse_override
-
     try:
-        return parse_override(text)
+        return evaluate.parse_override(text)
     except ValueError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
@@ -124,43 +124,36 @@ def _eval_json(path: str) -> tuple[Path, dict]:
 
 
 def _compare_plants(base_path: str, other_path: str) -> None:
-    from studio.evaluation.plantcheck import compare, format_comparison
-
     _, base = _eval_json(base_path)
     where, other = _eval_json(other_path)
-    result = compare(base, other)
-    print(format_comparison(result))
+    result = plantcheck.compare(base, other)
+    print(plantcheck.format_comparison(result))
     out = where.parent / "compare.json"
     out.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
     print(f"compare.json: {out}")
 
 
 def cmd_eval(args) -> int:
-    from studio.evaluation.evaluate import main as eval_main
-
     if args.compare:
         _compare_plants(*args.compare)
         return 0
     mismatch = _mismatch(args)
     if args.sweep:
-        from studio.evaluation.sweep import conditions, parse_sweep
-        from studio.evaluation.sweep import main as sweep_main
-
         if args.baseline:
             raise BadInput("--sweep: not with --baseline (the sweep's first condition is its reference)")
         try:
-            axes = parse_sweep(args.sweep)
-            conditions(mismatch, axes)   # a value out of range is said before the run
+            axes = sweep.parse_sweep(args.sweep)
+            sweep.conditions(mismatch, axes)   # a value out of range is said before the run
         except ValueError as exc:
             raise BadInput(str(exc)) from None
-        sweep_main(families=args.families, seeds=list(args.seeds), jobs=args.jobs, out=Path(args.out), base=mismatch,
-                   axes=axes, compiled=not args.uncompiled, overrides=args.set)
+        sweep.main(families=args.families, seeds=list(args.seeds), jobs=args.jobs, out=Path(args.out), base=mismatch,
+               axes=axes, compiled=not args.uncompiled, overrides=args.set)
         return 0
     if args.baseline:
         _eval_json(args.baseline)   # a wrong baseline is said before the run, not after it
-    eval_main(families=args.families, seeds=list(args.seeds), jobs=args.jobs, out=Path(args.out),
-              seeds_text=getattr(args.seeds, "text", "") or ",".join(map(str, args.seeds)), plant=args.plant,
-              compiled=not args.uncompiled, overrides=args.set, mismatch=mismatch)
+    evaluate.main(families=args.families, seeds=list(args.seeds), jobs=args.jobs, out=Path(args.out),
+                  seeds_text=getattr(args.seeds, "text", "") or ",".join(map(str, args.seeds)), plant=args.plant,
+                  compiled=not args.uncompiled, overrides=args.set, mismatch=mismatch)
     if args.baseline:
         _compare_plants(args.baseline, args.out)
     return 0
@@ -176,9 +169,6 @@ def shot_arg_for_children(arg: str | None) -> str:
 
 
 def cmd_demo(args) -> int:
-    from studio.run.launcher import DemoConfig, check_bebop_emulators, free_port
-    from studio.run.launcher import main as demo_main
-
     mismatch = _mismatch(args)
     if args.bebop_emulators and mismatch.latency_ms and mismatch.assume_latency_ms is None:
         print("skyrail demo: --bebop-emulators --latency-ms: a Bebop's reports carry no time stamp, so the agents "
@@ -186,7 +176,7 @@ def cmd_demo(args) -> int:
     shot = resolve_shot(args.shot)
     link, realtime = "fake://", args.realtime
     if args.bebop_emulators:
-        why = check_bebop_emulators()
+        why = launcher.check_bebop_emulators()
         if why is not None:
             raise BadInput(f"--bebop-emulators: {why}")
         link = "bebop-emulator://"
@@ -201,13 +191,13 @@ def cmd_demo(args) -> int:
         print("skyrail demo: --director: the shot flies in wall-clock time, so that it can be watched and steered "
               "(--realtime)", flush=True)
         realtime = True
-    cfg = DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime, link=link,
-                     plant=mismatch.metrics(), secure=args.secure, seed=args.seed,
-                     coordinator_args=["--sequential"] if args.sequential else [],
-                     agent_args=[] if mismatch.assume_latency_ms is None
-                     else ["--assume-latency-ms", f"{mismatch.assume_latency_ms:g}"],
-                     director_port=(args.director_port or free_port()) if args.director else None)
-    return demo_main(cfg)
+    cfg = launcher.DemoConfig(shot=shot, shot_arg=shot_arg_for_children(args.shot), out=Path(args.out), realtime=realtime,
+                              link=link, plant=mismatch.metrics(), secure=args.secure, seed=args.seed,
+                              coordinator_args=["--sequential"] if args.sequential else [],
+                              agent_args=[] if mismatch.assume_latency_ms is None
+                              else ["--assume-latency-ms", f"{mismatch.assume_latency_ms:g}"],
+                              director_port=(args.director_port or launcher.free_port()) if args.director else None)
+    return launcher.main(cfg)
 
 
 def cmd_bench(args) -> int:
@@ -216,38 +206,25 @@ def cmd_bench(args) -> int:
     if args.units and not args.distributed:
         raise BadInput("--units: only with --distributed")
     if args.distributed and args.units:
-        from benchmarks.parallel import main as units_main
-        from studio.run.launcher import fly_for_bench
-
         try:
-            return units_main(fly_for_bench, drones=args.drones, horizon=args.horizon, json_path=args.json,
-                              ticks=args.ticks, realtime=args.realtime)
+            return parallel.main(launcher.fly_for_bench, drones=args.drones, horizon=args.horizon, json_path=args.json,
+                                 ticks=args.ticks, realtime=args.realtime)
         except ValueError as exc:
             raise BadInput(str(exc)) from None
     if args.distributed:
-        from benchmarks.distributed import main as dist_main
-        from studio.run.launcher import fly_for_bench
-
-        return dist_main(fly_for_bench, drones=args.drones, horizon=args.horizon, json_path=args.json, ticks=args.ticks,
-                         realtime=args.realtime)
+        return distributed.main(launcher.fly_for_bench, drones=args.drones, horizon=args.horizon, json_path=args.json,
+                                ticks=args.ticks, realtime=args.realtime)
     if args.realtime:
         raise BadInput("--realtime: only with --distributed")
     if args.profile:
-        from benchmarks.turn_profile import main as profile_main
-
-        return profile_main(drones=args.drones, horizon=args.horizon, ticks=args.ticks)
-    from benchmarks.solve_time import main as bench_main
-
-    return bench_main(drones=args.drones, horizon=args.horizon, json_path=args.json, ticks=args.ticks)
+        return turn_profile.main(drones=args.drones, horizon=args.horizon, ticks=args.ticks)
+    return solve_time.main(drones=args.drones, horizon=args.horizon, json_path=args.json, ticks=args.ticks)
 
 
-def _service(module: str):
+def _service(mod):
     """A sub-command running one service: shot and flags checked here (exit 2 with one line), then ``main(config)``."""
 
     def run(args) -> int:
-        import importlib
-
-        mod = importlib.import_module(module)
         shot = resolve_shot(args.shot)
         try:
             cfg = mod.config_from_args(args, shot)
@@ -259,23 +236,17 @@ def _service(module: str):
 
 
 def cmd_set(args) -> int:
-    from studio.ops.setcmd import run
-
-    return run(args)
+    return setcmd.run(args)
 
 
 def cmd_monitor(args) -> int:
-    from studio.ops.monitor import run
-
-    return run(args)
+    return monitor.run(args)
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="skyrail", description="Real-time multi-drone cinematography (Nägeli et al. 2017).")
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    from bebop_bridge import plant as plant_args
-
     d = sub.add_parser("demo", help="the main job: fly a shot with every drone simulated, write the report")
     d.add_argument("shot", nargs="?", default=None, help="shot file or shipped shot name (default: the built-in demo)")
     d.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
@@ -330,15 +301,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where a turn's time goes (filters, preparation, the others' plans, the solver), in one process")
     b.set_defaults(func=cmd_bench)
 
-    from studio.evaluation.evaluate import default_jobs
-
     ev = sub.add_parser("eval", help="the scenario benchmark: seeded families of shots flown in-process and scored")
     ev.add_argument("--families", type=_family_list, default="all",
                     help="comma-separated families, or all (default): cross, occlusion, swap, crossing, orbit, "
                          "obstacles, walk, mixed")
     ev.add_argument("--seeds", type=_seed_list, default="0-39", help="seeds: 0-39 (default), 1-79/2, 3,5,8, ...")
-    ev.add_argument("--jobs", type=_bounded_int(1, 64), default=default_jobs(),
-                    help=f"parallel processes (default {default_jobs()}: this machine's cores)")
+    ev.add_argument("--jobs", type=_bounded_int(1, 64), default=evaluate.default_jobs(),
+                    help=f"parallel processes (default {evaluate.default_jobs()}: this machine's cores)")
     plant_args.add_arguments(ev, pre_roll=True)
     ev.add_argument("--out", default="skyrail-eval", help="output folder (default ./skyrail-eval)")
     ev.add_argument("--set", type=_override, action="append", default=[], metavar="TABLE.KEY=VALUE",
@@ -356,34 +325,21 @@ def build_parser() -> argparse.ArgumentParser:
                     help="CasADi's own function evaluation instead of compiled C (no gcc, no compile step; slower)")
     ev.set_defaults(func=cmd_eval)
 
-    from agent import service as agent_service
-    from coordinator import service as coordinator_service
-    from studio.ops import monitor, setcmd
-    from studio.run import scene
-
     a = sub.add_parser("agent", help="one drone's agent process: its planner and its link, on Zenoh")
     agent_service.add_arguments(a)
-    a.set_defaults(func=_service("agent.service"))
+    a.set_defaults(func=_service(agent_service))
     c = sub.add_parser("coordinator", help="the token ring and the shot clock (lockstep or --realtime)")
     coordinator_service.add_arguments(c)
-    c.set_defaults(func=_service("coordinator.service"))
+    c.set_defaults(func=_service(coordinator_service))
     sc = sub.add_parser("scene", help="the simulated set: actors as motion capture, the shot's events as commands")
     scene.add_arguments(sc)
-    sc.set_defaults(func=_service("studio.run.scene"))
+    sc.set_defaults(func=_service(scene))
     st = sub.add_parser("set", help="live operator edits: framing, rail, land (exit 2 if refused)")
     setcmd.add_arguments(st)
     st.set_defaults(func=cmd_set)
     mo = sub.add_parser("monitor", help="a live table of every drone, from Zenoh (--once --json: one snapshot)")
     monitor.add_arguments(mo)
     mo.set_defaults(func=cmd_monitor)
-
-    from bebop_bridge import emulator, pilot
-    from coordinator import router
-    from studio import director
-    from studio.evaluation import identify
-    from studio.ops import certs
-    from studio.recording import record, replay, view
-    from studio.report import report
 
     # the commands whose module gives its own flags (add_arguments) and runs them (run)
     for name, mod, text in (
