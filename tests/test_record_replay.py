@@ -387,7 +387,7 @@ class RoundLike(msgspec.Struct, tag="round", tag_field="type", kw_only=True):
 
 
 def test_keys_of_other_families_are_recorded_raw_and_mirrored_untyped_or_typed_once_registered(tmp_path):
-    from studio.recording.foxglove_scene import register_kind
+    from studio.recording.foxglove_sink import register_kind
 
     key = f"{K.prefix}/round"
     payloads = [msgspec.msgpack.encode(RoundLike(tick=i, round_ms=1.5 * i)) for i in range(3)]

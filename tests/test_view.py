@@ -281,7 +281,7 @@ def test_view_cli_says_so_when_the_port_is_taken(router_ep, capsys):
 
 
 def test_scene_frusta_and_camera_frames_follow_the_pinhole_model():
-    from studio.recording.foxglove_scene import camera_quaternion, frustum_points
+    from studio.recording.frames import camera_quaternion, frustum_points
     from vehicle.camera import camera_axes, intrinsics_of, project
     from vehicle.model import hover_state
 

@@ -31,7 +31,8 @@ from studio.director.live_scene import DroneLive, LiveScene
 from studio.director.page import Page
 from studio.director.picture import PANEL_DEPTH_M, VIEW_WIDTH_PX, Panel, camera_panel, look_through, panel_hit
 from studio.ops.setcmd import send_command, send_cut
-from studio.recording.foxglove_scene import OBSTACLE_COLOR, kind_of_key
+from studio.recording.foxglove_scene import OBSTACLE_COLOR
+from studio.recording.foxglove_sink import kind_of_key
 from studio.report.views import CameraRenderer, Ellipsoid, render_view
 
 __all__ = ["LiveMode"]

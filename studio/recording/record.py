@@ -1,13 +1,13 @@
 """``skyrail record FILE.mcap``: every skyrail message on Zenoh into an MCAP file, with a Foxglove 3D scene beside it.
 
-Format (see :mod:`studio.recording.foxglove_scene` for the full table)
+Format (see :mod:`studio.recording.foxglove_sink` for the full table)
 -------------------------------------------------------------
 - One MCAP channel per Zenoh key expression, topic = the key (``skyrail/<shot>/plan/cam1``),
   message encoding ``msgpack``, the payload bytes exactly as they were on the wire; the schema
   (encoding ``jsonschema``, name ``skyrail.PlanMsg``, ...) is msgspec's JSON Schema of the
   Struct. Metadata ``zenoh_key``, ``zenoh_kind: put``. ``skyrail replay`` publishes these.
   Keys of families the protocol does not define (a service's own) are recorded the same way,
-  with an "any object" schema unless ``foxglove_scene.register_kind`` names their Struct.
+  with an "any object" schema unless ``foxglove_sink.register_kind`` names their Struct.
 - A JSON copy of every decodable message on ``/`` + key (encoding ``json``, same schema), because
   Foxglove does not decode msgpack: its Raw Messages and Plot panels read these.
 - Liveliness tokens (``agents/<drone>``): a channel per key (``zenoh_kind: liveliness``) with
@@ -65,7 +65,8 @@ from protocol.zenoh_glue import (
 from studio.measure.cut import CutEntry
 from studio.measure.live_cut import cut_message
 from studio.measure.metrics import cut_of, framing_errors, subject_positions
-from studio.recording.foxglove_scene import FoxgloveSink, SceneInfo
+from studio.recording.foxglove_scene import SceneInfo
+from studio.recording.foxglove_sink import FoxgloveSink
 from vehicle.camera import intrinsics_of
 
 __all__ = ["RecordSummary", "Recorder", "add_arguments", "record", "run", "write_shotlog_mcap"]

@@ -24,7 +24,8 @@ from foxglove import Context
 from protocol.cliargs import port
 from protocol.keys import ROOT
 from protocol.zenoh_glue import ZenohConfig, ZenohSession, add_zenoh_arguments, feed_queue, open_session, undeclare_all
-from studio.recording.foxglove_scene import FoxgloveSink, SceneInfo
+from studio.recording.foxglove_scene import SceneInfo
+from studio.recording.foxglove_sink import FoxgloveSink
 from studio.recording.record import resolve_shot_arg, run_server_tool
 
 __all__ = ["DEFAULT_PORT", "LiveView", "add_arguments", "run", "serve"]
