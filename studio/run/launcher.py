@@ -19,9 +19,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import io
-import json
 import logging
-import math
 import os
 import signal
 import socket
@@ -33,8 +31,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import msgspec
-
 from agent.codegen import prebuild
 from agent.records import RunRecords
 from bebop_bridge.link import is_simulated, parse_link_uri
@@ -42,6 +38,7 @@ from protocol.keys import ShotKeys
 from protocol.messages import PlanMsg
 from protocol.progress import ProgressBar, compile_notice
 from protocol.runtime import ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext
+from protocol.shot_toml import dumps, shot_to_dict
 from protocol.zenoh_glue import AsyncBridge, SessionError, open_session, zenoh_config
 from studio.measure.metrics import compute_metrics, write_metrics
 from studio.ops.certs import make_studio
@@ -66,50 +63,9 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if math.isnan(v):
-            return "nan"
-        if math.isinf(v):
-            return "inf" if v > 0 else "-inf"
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items() if x is not None) + " }"
-    raise TypeError(f"cannot write {type(v).__name__} as TOML")
-
-
-def _toml_table(prefix: str, data: dict[str, Any], lines: list[str]) -> None:
-    def is_tables(v: Any) -> bool:
-        return isinstance(v, list) and bool(v) and all(isinstance(x, dict) for x in v)
-
-    for k, v in data.items():
-        if v is None or isinstance(v, dict) or is_tables(v):
-            continue
-        lines.append(f"{k} = {_toml_value(v)}")
-    for k, v in data.items():
-        name = f"{prefix}.{k}" if prefix else k
-        if isinstance(v, dict):
-            lines.append(f"\n[{name}]")
-            _toml_table(name, v, lines)
-        elif is_tables(v):
-            for item in v:
-                lines.append(f"\n[[{name}]]")
-                _toml_table(name, item, lines)
-
-
 def shot_to_toml(shot) -> str:
     """A shot as a TOML file that :func:`protocol.shot.loads_shot` reads back to the same shot (for child processes)."""
-    lines: list[str] = []
-    _toml_table("", msgspec.to_builtins(shot), lines)
-    return "\n".join(lines) + "\n"
+    return dumps(shot_to_dict(shot))
 
 
 class ChildFailed(RuntimeError):
