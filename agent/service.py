@@ -42,6 +42,10 @@ it holds the token again. So ``skyrail demo`` reproduces ``skyrail sim``.
 
 A restarted agent with a simulated link asks ``state/<drone>`` (the scene keeps the newest
 state of every drone) and starts its twin where the drone was last reported.
+
+One idea, the process shell, in one file (about 690 lines, its command line included): the handlers of
+:class:`Agent` share the brain, the link and the turn lock that orders a turn against a command, a hover and a
+shutdown; the pure parts it wires are in their own modules already.
 """
 
 from __future__ import annotations

@@ -4,6 +4,10 @@ Every command and event is one row of :data:`MESSAGES` (name, ids, arguments, bu
 the command builders, :func:`decode_command`, the event classes and the emulator all read it.
 Sequence numbers, acks, duplicate filtering, retries and ping/pong are the session's
 (:mod:`bebop_bridge.session`); this module only turns values into bytes and back.
+
+One idea, one protocol's codec, in one file (about 1100 lines): its layers follow the ARSDK3 specification in order
+(frames, arguments, the table, the commands and events built from it, the handshake) and are read as one
+namespace (``arsdk.pcmd``, ``arsdk.decode_event``) by the link, the session and the emulator alike.
 """
 
 from __future__ import annotations

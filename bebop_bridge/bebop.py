@@ -13,6 +13,10 @@ A Bebop 2 reports no position: the estimate integrates ``SpeedChanged`` (x, y) a
 ``AltitudeChanged`` (z above the take-off point) until :meth:`BebopLink.set_position_fix`
 brings an external measurement (motion capture in a studio). Frames and signs:
 :mod:`bebop_bridge.mapping`.
+
+One idea, the link's socket shell, in one file (about 600 lines): its TCP handshake, its two threads and the
+commands that wait for the drone's answer share its sockets and its state under one lock; what is pure is in
+:mod:`bebop_bridge.telemetry` and :mod:`bebop_bridge.session` already.
 """
 
 from __future__ import annotations

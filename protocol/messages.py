@@ -29,6 +29,9 @@ checks them (an unknown subject, a rail with fewer than 2 points, a NaN) and ans
 ``CmdReply`` saying why it refused, so such a command must still decode.
 
 Units are SI (m, s, rad) unless a name says otherwise (``_ms``, ``_px``).
+
+One idea, the wire's language, in one file (about 520 lines): the messages and the one codec that gives them their
+tags, their version and a decode that never raises are one contract, read together with the rules above.
 """
 
 from __future__ import annotations
