@@ -23,7 +23,7 @@ from studio.evaluation import evaluate, identify, plantcheck, sweep
 from studio.ops import certs, monitor, setcmd
 from studio.recording import record, replay, view
 from studio.report import report
-from studio.run import launcher, scene, soak
+from studio.run import cluster, launcher, scene, soak
 
 
 class BadInput(Exception):
@@ -196,7 +196,7 @@ def cmd_demo(args) -> int:
                               coordinator_args=["--sequential"] if args.sequential else [],
                               agent_args=[] if mismatch.assume_latency_ms is None
                               else ["--assume-latency-ms", f"{mismatch.assume_latency_ms:g}"],
-                              director_port=(args.director_port or launcher.free_port()) if args.director else None)
+                              director_port=(args.director_port or cluster.free_port()) if args.director else None)
     return launcher.main(cfg)
 
 

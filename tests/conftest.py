@@ -16,7 +16,7 @@ import pytest
 from hypothesis import settings
 
 from protocol.zenoh_glue import open_session, zenoh_config
-from studio.run.launcher import free_port
+from studio.run.cluster import free_port
 
 settings.register_profile("ci", derandomize=True, database=None, max_examples=100, deadline=None, print_blob=True)
 settings.register_profile("dev", derandomize=False, deadline=None, print_blob=True)

@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from studio.run.launcher import free_port
+from studio.run.cluster import free_port
 
 CONTRACT_KEYS = {"shot", "ticks", "dt", "drones", "safety", "plant", "smoothness", "framing", "rails", "visibility",
                  "timing", "latency_ms", "margin_m", "cut", "cut_clean_share", "best_single_camera_clean_share"}

@@ -34,7 +34,7 @@ from ruamel.yaml import YAML
 from helpers import wait_until
 from protocol.shot import load_shot
 from protocol.zenoh_glue import zenoh_config
-from studio.run.launcher import free_port
+from studio.run.cluster import free_port
 
 pytestmark = pytest.mark.slow   # real processes over Zenoh
 

@@ -31,7 +31,7 @@ import pytest
 from test_distributed_support import Watcher, short_shot, write_shot
 
 from helpers import reaped, wait_until
-from studio.run.launcher import free_port
+from studio.run.cluster import free_port
 
 VIEWPORT = {"width": 1400, "height": 900}
 HOME = ((-9.0, -11.0, 9.0), (0.0, 0.0, 1.0), 0.9)   # studio.director.HOME_VIEW (checked below)

@@ -199,7 +199,7 @@ def test_service_commands_refuse_bad_input_with_one_line_and_exit_2(args, needle
 
 
 def test_set_with_nobody_listening_exits_2_and_says_so(tmp_path):
-    from studio.run.launcher import free_port
+    from studio.run.cluster import free_port
 
     port = free_port()
     router = subprocess.Popen([sys.executable, "-m", "studio.cli", "router", "--listen", f"tcp/127.0.0.1:{port}"],

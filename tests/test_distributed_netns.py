@@ -17,7 +17,7 @@ import time
 import pytest
 from test_distributed_support import short_shot, write_shot
 
-from studio.run.launcher import Cluster
+from studio.run.cluster import Cluster
 
 pytestmark = pytest.mark.slow   # real processes over Zenoh
 

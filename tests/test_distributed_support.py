@@ -2,7 +2,7 @@
 
 No tests here. :class:`System` starts a router on a free loopback port, the scene, one agent
 process per drone and the coordinator (``python -m studio.cli ...``, the launcher's
-:class:`~studio.run.launcher.Cluster`), and a :class:`Watcher` (a plain Zenoh client in the test
+:class:`~studio.run.cluster.Cluster`), and a :class:`Watcher` (a plain Zenoh client in the test
 process) records every round, stats, state, trace and health message with its arrival time.
 Every wait is bounded; everything is stopped in ``close()``.
 """
@@ -24,7 +24,8 @@ from protocol.keys import ShotKeys
 from protocol.runtime import ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext
 from protocol.shot import Event, FramingChange, builtin_shot, load_shot
 from protocol.zenoh_glue import zenoh_config
-from studio.run.launcher import Cluster, shot_to_toml
+from studio.run.cluster import Cluster
+from studio.run.launcher import shot_to_toml
 
 WAIT_ALIVE_S = 60.0
 

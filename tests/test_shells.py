@@ -12,7 +12,7 @@ import sys
 import pytest
 
 from helpers import wait_until
-from studio.run.launcher import free_port
+from studio.run.cluster import free_port
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 

@@ -41,7 +41,7 @@ from protocol.zenoh_glue import (
     request,
     zenoh_config,
 )
-from studio.run.launcher import free_port
+from studio.run.cluster import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 K = ShotKeys.for_shot("glue test")

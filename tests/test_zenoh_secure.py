@@ -26,7 +26,7 @@ from protocol.keys import ROOT, ShotKeys
 from protocol.runtime import ExtKeys
 from protocol.zenoh_glue import SECURE_ENDPOINT, SessionError, config_from_flags, open_session, request, zenoh_config
 from studio.ops.certs import make_studio
-from studio.run.launcher import free_port
+from studio.run.cluster import free_port
 
 SHOT = shipped("demo")  # drones cam1, cam2; subjects alice, bob
 K = ShotKeys.for_shot(SHOT)

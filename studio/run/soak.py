@@ -36,7 +36,8 @@ from typing import Any
 import msgspec
 
 from protocol.shot import resolve_shot
-from studio.run.launcher import ChildFailed, DemoConfig, run_distributed, shot_to_toml
+from studio.run.cluster import ChildFailed
+from studio.run.launcher import DemoConfig, run_distributed, shot_to_toml
 
 __all__ = ["MAX_MINUTES", "Sample", "Sampler", "main", "proc_sample", "soak_shot", "summarise"]
 
