@@ -4,7 +4,7 @@ Pure: no clocks but the solve timer, no I/O. The agent service and the in-proces
 both drive it the same way: ``plan(t, x_meas, subjects, neighbours)`` once per tick, and
 ``set_rail`` / ``set_framing`` / ``land`` for the operator's live edits (paper Algorithm 1).
 
-One idea, the planner, in one class (about 600 lines: its parameters, warm start, solve, recovery and fallbacks
+One idea, the planner, in one class (about 700 lines: its parameters, warm start, solve, recovery and fallbacks
 share its state); what it plans with and hands over is in :mod:`agent.mpcc.plans`, its rail heuristics (detours,
 the passing rule) in :mod:`agent.mpcc.passing`. Those names are importable from here as well.
 """
