@@ -182,6 +182,22 @@ def save_draft(page, target: Path) -> None:
     wait_until(target.exists, 10, "the saved shot file")
 
 
+def click_until(page, point, answer: str, *, tries: int = 4, each_ms: int = 5000) -> None:
+    """Click a point of the 3D scene until the page shows ``answer``: a node added a moment before (a camera's
+    picture) may not be drawn yet on a loaded machine, and a click that lands before it hits nothing (the click
+    it answers sets the same thing again, so a repeat changes nothing)."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout  # as the browser fixture: only where one runs
+
+    for k in range(tries):
+        page.mouse.click(*point)
+        try:
+            page.get_by_text(answer).wait_for(timeout=each_ms)
+            return
+        except PlaywrightTimeout:
+            if k == tries - 1:
+                raise
+
+
 def choose_mode(page, mode: str) -> None:
     page.get_by_role("combobox").first.click()   # the Mode dropdown
     page.get_by_role("option", name=mode).click()
@@ -351,8 +367,8 @@ def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp
     drafts.add_drone(draft)
     panel = picture.camera_panel(drafts.start_state(draft.drones[0]), intrinsics_of(Camera()), 1.5)
     axes = picture._rotation(panel.wxyz)
-    page.mouse.click(*screen_of(np.asarray(panel.position) + axes @ [-0.2 * panel.width_m, -0.1 * panel.height_m, 0.0]))
-    page.get_by_text("cam1 frames actor1 at").wait_for(timeout=10000)
+    click_until(page, screen_of(np.asarray(panel.position) + axes @ [-0.2 * panel.width_m, -0.1 * panel.height_m, 0.0]),
+                "cam1 frames actor1 at")
     target = tmp_path / "authored.toml"
     shoot(page, artefacts, "director-authoring.png")
     save_draft(page, target)
