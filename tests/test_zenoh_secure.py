@@ -339,19 +339,35 @@ def test_set_monitor_and_record_work_over_the_secured_studio(studio, certs, tmp_
 
     stop = threading.Event()
     cfg = zenoh_config(mode="client", connect=[ep], secure=certs, identity="observer")
-    t = threading.Thread(target=lambda: out.append(record(cfg, tmp_path / "r.mcap", stop_event=stop,
-                                                          on_ready=lambda _r: ready.set())))
     out: list = []
     ready = threading.Event()
+    recorders: list = []
+    t = threading.Thread(target=lambda: out.append(record(cfg, tmp_path / "r.mcap", stop_event=stop,
+                                                          on_ready=lambda r: (recorders.append(r), ready.set()))))
     t.start()
     assert ready.wait(WAIT)
-    cam1.put(K.plan("cam1"), b"own")
+    rec = recorders[0]
+
+    def plans_written() -> int:    # samples written that are not the liveliness of cam1's token
+        return rec.written - rec.liveliness_events
+
+    # the recorder's subscriptions are declared, but the router may take a moment to route to them: cam1's own plan
+    # until one is written, then the forged one, then cam1's own again (the positive control on the same path)
+    deadline = time.monotonic() + WAIT
+    while plans_written() < 1 and time.monotonic() < deadline:
+        cam1.put(K.plan("cam1"), b"own")
+        time.sleep(0.1)
+    time.sleep(0.3)                 # the last of them may still be on its way
+    before = plans_written()
+    assert before >= 1
     client("cam2").put(K.plan("cam1"), b"forged")
-    time.sleep(0.3)
+    cam1.put(K.plan("cam1"), b"own, after the forged one")
+    wait_until(lambda: plans_written() >= before + 1, WAIT, "cam1's own plan after the forged one")
+    time.sleep(0.3)                 # room for the forged one to arrive, were it let through
     stop.set()
     t.join(WAIT)
     summary = out[0]
-    assert summary.counts.get(K.plan("cam1")) == 1 and summary.liveliness_events == 1
+    assert summary.counts.get(K.plan("cam1")) == before + 1 and summary.liveliness_events == 1
     del token
 
 
