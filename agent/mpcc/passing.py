@@ -43,8 +43,7 @@ def detour(points: np.ndarray, tangents: np.ndarray, centres: np.ndarray, radii,
     t = tangents / np.maximum(np.linalg.norm(tangents, axis=1, keepdims=True), 1e-9)
     normal = (points - centres) / radii ** 2 * radii.min()     # outward, as long as q is for a sphere
     normal -= np.einsum("ij,ij->i", normal, t)[:, None] * t
-    right = np.stack([t[:, 1], -t[:, 0], np.zeros(len(t))], axis=1)
-    right -= np.einsum("ij,ij->i", right, t)[:, None] * t
+    right = np.stack([t[:, 1], -t[:, 0], np.zeros(len(t))], axis=1)   # horizontal, across the rail
     right /= np.maximum(np.linalg.norm(right, axis=1, keepdims=True), 1e-9)
     n = normal + 0.05 * right                      # the tie-break only matters near the axis
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)

@@ -433,9 +433,10 @@ class Planner:
             uu = np.concatenate([self.ubu, [vmax], np.full(nc, np.inf)])
             lbw = self._pack(np.tile(lx, (N + 1, 1)), np.tile(lu, (N, 1)))
             ubw = self._pack(np.tile(ux, (N + 1, 1)), np.tile(uu, (N, 1)))
-            # per stage: NXA dynamics rows (= 0), nc collision rows (>= 0), the speed row (<= 0), the two tilt rows
-            lbg = np.tile(np.concatenate([np.zeros(NXA), np.zeros(nc), [-np.inf], np.full(len(problem.TILT_DIRECTIONS), -1.0)]), N)
-            ubg = np.tile(np.concatenate([np.zeros(NXA), np.full(nc, np.inf), [0.0], np.ones(len(problem.TILT_DIRECTIONS))]), N)
+            # per stage: NXA dynamics rows (= 0), nc collision rows (>= 0), the speed row (<= 0), the tilt rows (in [-1, 1])
+            tilt = len(problem.TILT_DIRECTIONS)
+            lbg = np.tile(np.concatenate([np.zeros(NXA), np.zeros(nc), [-np.inf], np.full(tilt, -1.0)]), N)
+            ubg = np.tile(np.concatenate([np.zeros(NXA), np.full(nc, np.inf), [0.0], np.ones(tilt)]), N)
             self._bounds_template = (lbw, ubw, lbg, ubg)
             self._bounds_for = self.rail_version
         lbw, ubw, lbg, ubg = (a.copy() for a in self._bounds_template)

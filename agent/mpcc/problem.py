@@ -41,7 +41,7 @@ U_PREV = model.NX + 1       # first index of the previous input in the augmented
 NXA = model.NX + 1 + model.NU
 NU_BASE = model.NU + 1      # model input + theta_dot
 THETA_DOT = model.NU        # index of theta_dot in the augmented input
-PATH_ROWS_EXTRA = 1 + 6     # the speed row and the six tilt rows (TILT_DIRECTIONS), after the collision rows
+PATH_ROWS_EXTRA = 1 + len(TILT_DIRECTIONS)   # the speed row and the tilt rows, after the collision rows
 
 GLOBAL = Layout([
     ("w_lag", 1), ("w_contour", 1), ("contour_tol_m", 1), ("w_contour_out", 1),
@@ -74,7 +74,7 @@ class Shape:
 
     @property
     def n_path_rows(self) -> int:
-        """Inequality rows per stage: the collision rows, the speed row and the two tilt rows."""
+        """Inequality rows per stage: the collision rows, the speed row and the tilt rows."""
         return self.n_constraints + PATH_ROWS_EXTRA
 
     @property
