@@ -15,7 +15,7 @@ from typing import Any
 
 import msgspec
 
-__all__ = ["dumps", "shot_to_dict"]
+__all__ = ["dumps", "shot_to_dict", "shot_to_toml"]
 
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
 
@@ -86,3 +86,8 @@ def shot_to_dict(shot) -> dict:
         return v
 
     return clean(msgspec.to_builtins(shot))
+
+
+def shot_to_toml(shot) -> str:
+    """A :class:`protocol.shot.Shot` as TOML text that :func:`protocol.shot.loads_shot` reads back to the same shot."""
+    return dumps(shot_to_dict(shot))

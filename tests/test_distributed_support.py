@@ -23,9 +23,9 @@ from protocol import messages as m
 from protocol.keys import ShotKeys
 from protocol.runtime import ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext
 from protocol.shot import Event, FramingChange, builtin_shot, load_shot
+from protocol.shot_toml import shot_to_toml
 from protocol.zenoh_glue import zenoh_config
 from studio.run.cluster import Cluster
-from studio.run.launcher import shot_to_toml
 
 WAIT_ALIVE_S = 60.0
 

@@ -19,9 +19,9 @@ from protocol.keys import ShotKeys
 from protocol.messages import event_commands
 from protocol.runtime import EXT_VERSION, ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext, encode_ext
 from protocol.shot import builtin_shot, builtin_shot_names, load_shot, loads_shot
+from protocol.shot_toml import shot_to_toml
 from studio.ops.monitor import MonitorView
 from studio.ops.setcmd import SetError, parse_points
-from studio.run.launcher import shot_to_toml
 
 SUBJECTS = ["alice", "bob"]
 

@@ -35,7 +35,7 @@ from protocol.keys import ShotKeys
 from protocol.messages import PlanMsg
 from protocol.progress import ProgressBar, compile_notice
 from protocol.runtime import ExtKeys, HealthMsg, RoundMsg, TraceMsg, decode_ext
-from protocol.shot_toml import dumps, shot_to_dict
+from protocol.shot_toml import shot_to_toml
 from protocol.zenoh_glue import AsyncBridge, SessionError, open_session
 from studio.measure.metrics import compute_metrics, write_metrics
 from studio.ops.certs import make_studio
@@ -43,16 +43,11 @@ from studio.recording.record import record
 from studio.report.report import write_report
 from studio.run.cluster import ChildFailed, Cluster
 
-__all__ = ["Collector", "DemoConfig", "RunResult", "run_distributed", "shot_to_toml", "main"]
+__all__ = ["Collector", "DemoConfig", "RunResult", "run_distributed", "main"]
 
 log = logging.getLogger(__name__)
 
 START_TIMEOUT_S = 120.0
-
-
-def shot_to_toml(shot) -> str:
-    """A shot as a TOML file that :func:`protocol.shot.loads_shot` reads back to the same shot (for child processes)."""
-    return dumps(shot_to_dict(shot))
 
 
 # --------------------------------------------------------------------------- the collector

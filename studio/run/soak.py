@@ -36,8 +36,9 @@ from typing import Any
 import msgspec
 
 from protocol.shot import resolve_shot
+from protocol.shot_toml import shot_to_toml
 from studio.run.cluster import ChildFailed
-from studio.run.launcher import DemoConfig, run_distributed, shot_to_toml
+from studio.run.launcher import DemoConfig, run_distributed
 
 __all__ = ["MAX_MINUTES", "Sample", "Sampler", "main", "proc_sample", "soak_shot", "summarise"]
 
