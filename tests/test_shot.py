@@ -1,4 +1,4 @@
-"""Tests of the shot-file schema and loader (protocol/shot.py) and of the shipped shots."""
+"""Tests of the shot-file schema (protocol/shot_schema.py) and loader (protocol/shot.py) and of the shipped shots."""
 
 from __future__ import annotations
 
