@@ -1,10 +1,11 @@
 """One end of an ARSDK3 link (controller or drone) without I/O: sequence numbers, framing, duplicate filtering, acks, ping/pong and retries.
 
 The pieces (:class:`SeqCounters`, :class:`Deduplicator`, :class:`AckTracker`, the ack and pong
-builders) are usable alone; :class:`ArsdkEndpoint` puts them together. The socket shells
-(:mod:`bebop_bridge.bebop`, :mod:`bebop_bridge.emulator`) hand every received datagram to
-:meth:`ArsdkEndpoint.receive` and send back what it returns; what to *do* with the data frames
-(events or commands) is theirs. The bytes themselves are :mod:`bebop_bridge.arsdk`'s.
+builders) are usable alone; :class:`ArsdkEndpoint` puts them together. The link's socket shell
+(:mod:`bebop_bridge.bebop`) and the emulated drone (:mod:`bebop_bridge.emulator_core`, behind the
+emulator's sockets) hand every received datagram to :meth:`ArsdkEndpoint.receive` and send back what
+it returns; what to *do* with the data frames (events or commands) is theirs. The bytes themselves
+are :mod:`bebop_bridge.arsdk`'s.
 """
 
 from __future__ import annotations
