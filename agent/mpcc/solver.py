@@ -9,6 +9,7 @@ default options, nothing compiled.
 from __future__ import annotations
 
 import logging
+import threading
 import time
 from dataclasses import dataclass
 
@@ -69,25 +70,78 @@ class RtiSolver:
             "hpipm": {"mode": "speed_abs", "iter_max": int(qp_iter_max), "warm_start": 0,
                       "res_g_max": qp_tol, "res_b_max": qp_tol, "res_d_max": qp_tol, "res_m_max": qp_tol},
         })
+        self._local = threading.local()   # each thread's buffers (:class:`_RtiBuffers`)
         self.build_s = time.perf_counter() - t0
+
+    def _buffers(self) -> _RtiBuffers:
+        buffers = getattr(self._local, "buffers", None)
+        if buffers is None:
+            buffers = self._local.buffers = _RtiBuffers(self.model, self.qp)
+        return buffers
 
     def solve(self, w0, p, lbw, ubw, lbg, ubg) -> SolveResult:
         t = time.perf_counter()
-        w0 = np.asarray(w0, dtype=float)
-        try:
-            _, grad, g, jac, hess = self.model(w0, p)
-            g = np.asarray(g).reshape(-1)
-            sol = self.qp(h=hess, g=grad, a=jac, lba=lbg - g, uba=ubg - g, lbx=lbw - w0, ubx=ubw - w0)
-        except RuntimeError as exc:  # CasADi raises on evaluation errors (NaN in a function, ...)
-            return SolveResult(w0, False, f"error: {exc}", time.perf_counter() - t, False, 0)
+        b = self._buffers()
+        b.w[:] = w0
+        b.p[:] = p
+        b.evaluate_model()
+        if b.model.ret() != 0:   # an evaluation error (NaN in a function, ...)
+            return SolveResult(b.w.copy(), False, f"error: {self.model.name()} failed ({b.model.ret()})",
+                               time.perf_counter() - t, False, 0)
+        np.subtract(lbg, b.g, out=b.lba)
+        np.subtract(ubg, b.g, out=b.uba)
+        np.subtract(lbw, b.w, out=b.lbx)
+        np.subtract(ubw, b.w, out=b.ubx)
+        qp = b.solve_qp()
         dt = time.perf_counter() - t
-        w = w0 + np.asarray(sol["x"]).reshape(-1)
-        stats = self.qp.stats()
+        if qp.ret() != 0:
+            return SolveResult(b.w.copy(), False, f"error: {self.qp.name()} failed ({qp.ret()})", dt, False, 0)
+        w = b.w + b.step
+        stats = qp.stats()
         code = int(stats.get("return_status", -1))
         status = HPIPM_STATUS.get(code, f"hpipm-{code}")
         finite = bool(np.all(np.isfinite(w)))
         return SolveResult(w, finite and code != 3, status if finite else "nan", dt, code == 0,
                            int(stats.get("iter_count", 0)))
+
+
+class _RtiBuffers:
+    """One thread's buffers of a :class:`RtiSolver`: the QP model and the QP solver evaluated on NumPy arrays in
+    place (CasADi's buffer interface), the model's outputs bound as the QP's inputs, so a solve converts nothing.
+
+    The numbers are those of calling the functions on CasADi matrices (the same nonzeros, the same sparsity)."""
+
+    def __init__(self, model: ca.Function, qp: ca.Function) -> None:
+        self.w, self.p = np.zeros(model.nnz_in(0)), np.zeros(model.nnz_in(1))
+        # the model's outputs in its order: f, grad, g, jac_g, hess (problem.qp_model_function)
+        self.f, self.grad, self.g, self.jac, self.hess = (np.zeros(model.nnz_out(i)) for i in range(5))
+        self.lba, self.uba = np.zeros(self.g.size), np.zeros(self.g.size)
+        self.lbx, self.ubx = np.zeros(self.w.size), np.zeros(self.w.size)
+        self.model, self.evaluate_model = model.buffer()
+        for i, a in enumerate((self.w, self.p)):
+            self.model.set_arg(i, memoryview(a))
+        for i, a in enumerate((self.f, self.grad, self.g, self.jac, self.hess)):
+            self.model.set_res(i, memoryview(a))
+        self.step = np.zeros(qp.nnz_out(qp.index_out("x")))
+        given = {"h": self.hess, "g": self.grad, "a": self.jac, "lba": self.lba, "uba": self.uba, "lbx": self.lbx,
+                 "ubx": self.ubx}   # the rest (the initial guess and multipliers) zero, as when not given
+        self._qp_args = [given.get(qp.name_in(i), np.zeros(qp.nnz_in(i))) for i in range(qp.n_in())]
+        self._qp_res = [self.step if qp.name_out(i) == "x" else np.zeros(qp.nnz_out(i)) for i in range(qp.n_out())]
+        self._qp = qp
+
+    def solve_qp(self) -> ca.FunctionBuffer:
+        """Solve the QP at the bound data (the step into ``step``); the evaluation's buffer (its ``ret()``, ``stats()``).
+
+        A new buffer each time, on zeroed outputs, as a call on CasADi matrices has them: HPIPM's interface leaves
+        something in its work vectors that a reused buffer would carry into the next QP (not the same numbers)."""
+        buf, evaluate = self._qp.buffer()
+        for i, a in enumerate(self._qp_args):
+            buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._qp_res):
+            a.fill(0.0)
+            buf.set_res(i, memoryview(a))
+        evaluate()
+        return buf
 
 
 class IpoptSolver:
