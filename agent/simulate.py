@@ -4,7 +4,8 @@ This is ``skyrail sim`` and the reference that the distributed run must reproduc
 agents' own closed-loop step, run one after the other over lockstep ``fake://`` links (the
 twins the agents fly in ``skyrail demo``). Each tick: due ``[[events]]`` are applied as the
 operator commands the scene service would send; the scripted actors are "measured" by motion
-capture (both by :class:`agent.world.World`, which the scene service runs too); every drone
+capture (both by :class:`agent.world.World`, which the scene service runs too) and every drone's
+filters take in what it measured (before the round: an agent does it while the others plan); every drone
 takes its turn in the shot's order against the newest plans of the others in its group
 (consensus, priority or none); then every link is simulated to the end of the tick. The groups
 are the coordinator's (:func:`vehicle.reach.groups`, from where each drone measured itself in its
@@ -76,6 +77,9 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
             seen = world.measure(t)
             mocap = {m.name: np.asarray(m.position) for m in seen}
             ages = {m.name: m.age(t) for m in seen}
+            # each drone's observations into its filters before the round, as an agent takes them in while the
+            # drones before it plan (no turn changes what another drone measures: the links fly after the round)
+            observed = {name: loops[name].observe(i, mocap, ages) for name in order}
             t_round = time.perf_counter()
             turns = {}
             group_of = {n: set(g) for g in ((order,) if sequential else grouper.groups()) for n in g}
@@ -83,17 +87,18 @@ def run_shot(shot, *, solver_kind: str = "rti", progress: Callable[[int, int], N
                 lp = loops[name]
                 nb = select_neighbours(shot.options.coordination, order, name, newest,
                                        mutual_visibility=shot.options.mutual_visibility, group=group_of[name])
-                obs, plan, plan_ms = lp.step(i, t, mocap, nb, ages)
-                grouper.measured(name, obs.x[model.PX:model.PZ + 1])   # what its hand-back says
+                plan, plan_ms = lp.plan(t, nb)
+                grouper.measured(name, observed[name].x[model.PX:model.PZ + 1])   # what its hand-back says
                 lp.fly(plan)
                 newest[name] = plan
-                turns[name] = (obs, plan, plan_ms, lp.setpoints(), lp.cost(obs, plan))
+                turns[name] = (plan, plan_ms)
             round_ms = (time.perf_counter() - t_round) * 1e3
             rounds.append(round_ms)
             missed += round_ms > dt * 1e3
-            for name in order:
+            for name in order:   # after the round, as an agent does it once the token is handed on
                 lp = loops[name]
-                obs, plan, plan_ms, setp, cost = turns[name]
+                obs, (plan, plan_ms) = observed[name], turns[name]
+                setp, cost = lp.setpoints(), lp.cost(obs, plan)
                 x_next = lp.advance(i)
                 lp.predict(i)
                 records[(name, i)] = lp.record(obs, t, plan, setp, x_next=x_next, plan_ms=plan_ms, cost=cost)

@@ -197,10 +197,9 @@ class DroneLoop:
             token_at=float(token_at), done_at=float(done_at), age_ms=1e3 * float(obs.link_state.age_s),
             margin_m=float(plan.margin_m), out_of_bounds=bool(plan.out_of_bounds), failed=bool(plan.failed))
 
-    def step(self, tick: int, t: float, seen: Mapping[str, Any], neighbours: Mapping[str, Neighbour],
-             ages: Mapping[str, float] | None = None) -> tuple[Observation, Plan, float]:
-        """Observe, prepare and finish in one go (no other drone plans in between); the plan and what the record needs."""
-        obs = self.observe(tick, seen, ages)
+    def plan(self, t: float, neighbours: Mapping[str, Neighbour]) -> tuple[Plan, float]:
+        """Prepare and finish in one go, after this tick's :meth:`observe` (no other drone plans in between); the plan
+        and the time it took (ms)."""
         t0 = time.perf_counter()
         plan = self.finish(self.prepare(t), neighbours)
-        return obs, plan, (time.perf_counter() - t0) * 1e3
+        return plan, (time.perf_counter() - t0) * 1e3

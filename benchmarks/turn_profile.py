@@ -1,13 +1,16 @@
 """``skyrail bench --profile``: where a turn's time goes, in one process.
 
 The Fig. 7 shot is flown closed loop with skyrail's solver (as ``skyrail bench`` flies it) while a
-few methods of the turn are timed: the filters (``observe``), the planner's preparation and, inside
-its finish, the other drones' plans into the parameters (``_with_neighbours``) and the solver calls
-(``solve``: the model's evaluation, the QP and the conversions). Each part is a wall-clock sum per
-turn (a drone's plan in one tick), its median and p99 over the turns, and its share of the round;
-"rest of the round" is what the round took besides the drones' turns (the simulated links, the
-records). The timers wrap whole calls (a few per turn), so they add microseconds, not the
-per-line overhead of a profiler. The first tick (the cold start) is left out.
+few methods of the turn are timed: the planner's preparation and, inside its finish, the other
+drones' plans into the parameters (``_with_neighbours``) and the solver calls (``solve``: the
+model's evaluation, the QP and the conversions). Each part is a wall-clock sum per turn (a
+drone's plan in one tick), its median and p99 over the turns, and its share of the round; "rest
+of the round" is what the round took besides the drones' turns (choosing the neighbours, the
+inputs to the links). The filters (``observe``) take each drone's observations before the round,
+as an agent takes them in while the drones before it plan: they are timed per call, with their
+sum as a fraction of the rounds' (what they would add to a round taken in line). The timers wrap
+whole calls (a few per turn), so they add microseconds, not the per-line overhead of a profiler.
+The first tick (the cold start) is left out.
 """
 
 from __future__ import annotations
@@ -27,22 +30,25 @@ from agent.step import DroneLoop
 from benchmarks.solve_time import bench_shot
 from protocol.progress import compile_notice
 
-# (label, class, method): nested parts are listed after the part that holds them
+# (label, class, method): nested parts are listed after the part that holds them; the first is the turn
 PARTS = (
-    ("turn", DroneLoop, "step"),
-    ("  observe (filters)", DroneLoop, "observe"),
+    ("turn", DroneLoop, "plan"),
     ("  prepare", Planner, "prepare"),
     ("  finish", Planner, "finish"),
     ("    other drones' plans into the parameters", Planner, "_with_neighbours"),
     ("    solver calls", RtiSolver, "solve"),
 )
+BESIDES = (("observe (filters), before the round", DroneLoop, "observe"),)
+"""Parts timed per call outside the turns: each drone's observations into its filters, taken before the round."""
 
 
 class TurnTimer:
-    """Per-turn sums of the time spent in each part, a turn being one call of :meth:`DroneLoop.step`."""
+    """Per-turn sums of the time spent in each part, a turn being one call of :meth:`DroneLoop.plan`; the parts
+    besides the turns, per call."""
 
     def __init__(self) -> None:
         self.turns: list[dict[str, float]] = []
+        self.besides: dict[str, list[float]] = defaultdict(list)
         self._open: dict[str, float] | None = None
 
     def timed(self, label: str, fn: Callable) -> Callable:
@@ -55,6 +61,8 @@ class TurnTimer:
             finally:
                 if self._open is not None:
                     self._open[label] += time.perf_counter() - t0
+                else:
+                    self.besides[label].append(time.perf_counter() - t0)
                 if label == PARTS[0][0] and self._open is not None:
                     self.turns.append(dict(self._open))
                     self._open = None
@@ -62,9 +70,9 @@ class TurnTimer:
 
     @contextmanager
     def installed(self) -> Iterator[TurnTimer]:
-        saved = [(cls, name, getattr(cls, name)) for _, cls, name in PARTS]
+        saved = [(cls, name, getattr(cls, name)) for _, cls, name in PARTS + BESIDES]
         try:
-            for label, cls, name in PARTS:
+            for label, cls, name in PARTS + BESIDES:
                 setattr(cls, name, self.timed(label, getattr(cls, name)))
             yield self
         finally:
@@ -92,11 +100,17 @@ def profile(drones: int, horizon: int, ticks: int) -> dict:
         med, p99 = _ms(per_turn)
         parts[label.strip()] = {"median_ms": round(med, 3), "p99_ms": round(p99, 3),
                                 "share": round(sum(per_turn) / rounds_s, 3) if rounds_s else None}
+    besides = {}
+    for label, _, _ in BESIDES:
+        per_call = timer.besides[label][drones:]
+        med, p99 = _ms(per_call)
+        besides[label] = {"median_ms": round(med, 3), "p99_ms": round(p99, 3),
+                          "of_round": round(sum(per_call) / rounds_s, 3) if rounds_s else None}
     solve_med = float(np.median([ms for d in log.drones for ms in d.solve_ms[1:]]))
     round_med = float(np.median(log.round_ms[1:]))
     return {"drones": drones, "ticks": ticks, "round_ms_median": round(round_med, 3),
             "solve_ms_median": round(solve_med, 3), "round_over_solves": round(round_med / (drones * solve_med), 3),
-            "parts": parts}
+            "parts": parts, "besides": besides}
 
 
 def main(drones=(4,), horizon: int = 20, ticks: int = 200, stream=None) -> int:
@@ -114,6 +128,10 @@ def main(drones=(4,), horizon: int = 20, ticks: int = 200, stream=None) -> int:
             print(f"  {label:<46} {p['median_ms']:>7.3f} {p['p99_ms']:>7.3f} {share:>13}", file=stream, flush=True)
         turn_share = r["parts"]["turn"]["share"]
         if turn_share is not None:
-            print(f"  {'rest of the round (links, records, cost)':<46} {'':>7} {'':>7} {100 * (1 - turn_share):>11.0f} %",
+            print(f"  {'rest of the round (neighbours, inputs sent)':<46} {'':>7} {'':>7} {100 * (1 - turn_share):>11.0f} %",
                   file=stream)
+        for label, _, _ in BESIDES:
+            p = r["besides"][label]
+            size = "-" if p["of_round"] is None else f"{100 * p['of_round']:.0f} % more"
+            print(f"  {label:<46} {p['median_ms']:>7.3f} {p['p99_ms']:>7.3f} {size:>13}", file=stream, flush=True)
     return 0
