@@ -157,6 +157,24 @@ class Planner:
         self.subject_margins: dict[str, float] = {}
         self._inflation: np.ndarray | None = None   # per collision row: its keep-out with the margins / without
         self._candidates: tuple | None = None   # (theta, rail version, places to clear a picture from) of this tick
+        # the parameters' columns by subject, obstacle and other drone (looked up once, not by name each tick)
+        L = self.layout
+        self._subject_cols = [self._fields(f"subject{i}") for i in range(len(self.subject_names))]
+        self._neighbour_cols = [self._fields(f"neighbour{j}") for j in range(len(self.others))]
+        self._obstacle_radii_cols = np.array([np.arange(L[f"obstacle{i}.radii"].start, L[f"obstacle{i}.radii"].stop)
+                                              for i in range(len(config.obstacles))], dtype=int).reshape(-1)
+        self._obstacle_radii = np.array([np.asarray(ob.radii, dtype=float) for ob in config.obstacles]).reshape(-1)
+        self._template: np.ndarray | None = None   # the stage parameters that change only with an edit ...
+        self._template_key: tuple | None = None     # ... (edits, which subjects are seen) they were built for
+        self._tan_half_fov = camera.half_fov_tans(self.intrinsics)
+        # the solver's parameter vector, built in place: the globals, then the stage parameters (N+1, L.size) as a view
+        self._p = np.zeros(self.shape.n_params)
+        self._P = self._p[GLOBAL.size:].reshape(self.N + 1, L.size)
+
+    def _fields(self, prefix: str) -> dict[str, slice]:
+        """The columns of one subject's or other drone's fields in the stage parameters, by field (``pos``, ...)."""
+        return {name.split(".", 1)[1]: self.layout[name] for name in self.layout.names
+                if name.startswith(prefix + ".")}
 
     # ----- operator edits -------------------------------------------------------------
     def set_rail(self, points, closed: bool = False) -> None:
@@ -242,90 +260,108 @@ class Planner:
 
     def _own_params(self, x_guess: np.ndarray, subjects: list[SubjectPrediction]) -> _OwnParams:
         """Every stage parameter that does not depend on the other drones' plans."""
-        L, N = self.layout, self.N
-        P = np.zeros((N + 1, L.size))
+        L = self.layout
+        by_name = {s.name: s for s in subjects}
+        seen = tuple(name in by_name for name in self.subject_names)
+        P = self._own_template(seen).copy()
         theta_bar = x_guess[:, THETA]
         s0, s1, s2 = self.rail.expansion(theta_bar)
         P[:, L["rail.p_bar"]] = x_guess[:, model.PX:model.PZ + 1]
         P[:, L["rail.heading_bar"]] = (x_guess[:, model.YAW] + x_guess[:, model.PAN])[:, None]
         P[:, L["rail.tilt_bar"]] = x_guess[:, model.TILT][:, None]
-        P[:, L["rail.vis_along"]] = 0.0 if self.drone.speed > 0 else 1.0
-        P[1:, L["speed_row"]] = 1.0
-        by_name = {s.name: s for s in subjects}
         for i, name in enumerate(self.subject_names):
             pred = by_name.get(name)
             if pred is not None:
-                P[:, L[f"subject{i}.pos"]] = pred.positions[: N + 1]
-                P[:, L[f"subject{i}.radii"]] = (np.asarray(pred.radii, dtype=float) + self.margin_m
-                                                + self.subject_margins.get(name, 0.0))
-                P[:, L[f"subject{i}.active"]] = 1.0
-            else:  # not seen yet: no constraint, no framing
-                P[:, L[f"subject{i}.radii"]] = 1.0
-            goal = self.framing.get(name)
-            if goal is not None and pred is not None and goal.weight > 0:
-                P[:, L[f"framing{i}.ray"]] = camera.desired_ray(goal.screen, self.intrinsics)
-                P[:, L[f"framing{i}.distance"]] = goal.distance_m
-                P[:, L[f"framing{i}.weight"]] = goal.weight
-            else:
-                P[:, L[f"framing{i}.ray"]] = (0.0, 0.0, 1.0)
-                P[:, L[f"framing{i}.distance"]] = 1.0
-        for i, ob in enumerate(self.config.obstacles):
-            P[:, L[f"obstacle{i}.center"]] = ob.center
-            P[:, L[f"obstacle{i}.radii"]] = np.asarray(ob.radii, dtype=float) + self.margin_m
-            P[:, L[f"obstacle{i}.active"]] = 1.0
+                P[:, self._subject_cols[i]["pos"]] = pred.positions[: self.N + 1]
+                P[:, self._subject_cols[i]["radii"]] = (np.asarray(pred.radii, dtype=float) + self.margin_m
+                                                        + self.subject_margins.get(name, 0.0))
+        if self.config.obstacles:
+            P[:, self._obstacle_radii_cols] = self._obstacle_radii + self.margin_m
         tangent = s1 / np.maximum(np.linalg.norm(s1, axis=1, keepdims=True), 1e-9)
         return _OwnParams(P, s0, s1, s2, theta_bar, tangent)
 
+    def _own_template(self, seen: tuple[bool, ...]) -> np.ndarray:
+        """The stage parameters that change only with an edit or with which subjects are seen (framing, obstacles'
+        centres, the switches), built once for each; :meth:`_own_params` fills in the rest each tick."""
+        key = (self.edits, seen)
+        if self._template_key != key:
+            L, N = self.layout, self.N
+            P = np.zeros((N + 1, L.size))
+            P[:, L["rail.vis_along"]] = 0.0 if self.drone.speed > 0 else 1.0
+            P[1:, L["speed_row"]] = 1.0
+            for i, name in enumerate(self.subject_names):
+                if seen[i]:
+                    P[:, L[f"subject{i}.active"]] = 1.0
+                else:  # not seen yet: no constraint, no framing
+                    P[:, L[f"subject{i}.radii"]] = 1.0
+                goal = self.framing.get(name)
+                if goal is not None and seen[i] and goal.weight > 0:
+                    P[:, L[f"framing{i}.ray"]] = camera.desired_ray(goal.screen, self.intrinsics)
+                    P[:, L[f"framing{i}.distance"]] = goal.distance_m
+                    P[:, L[f"framing{i}.weight"]] = goal.weight
+                else:
+                    P[:, L[f"framing{i}.ray"]] = (0.0, 0.0, 1.0)
+                    P[:, L[f"framing{i}.distance"]] = 1.0
+            for i, ob in enumerate(self.config.obstacles):
+                P[:, L[f"obstacle{i}.center"]] = ob.center
+                P[:, L[f"obstacle{i}.active"]] = 1.0
+            self._template, self._template_key = P, key
+        return self._template
+
     def _with_neighbours(self, own: _OwnParams, x_guess: np.ndarray, neighbours: dict[str, Neighbour],
                          t: float) -> np.ndarray:
-        """The whole stage parameter matrix: `own` plus the other drones' plans, the passing offsets and detours."""
-        L, N = self.layout, self.N
-        P = own.P.copy()
+        """The whole stage parameter matrix: `own` plus the other drones' plans, the passing offsets and detours (written
+        in place: the stages of the solver's parameter vector)."""
+        L = self.layout
+        P = self._P
+        P[:] = own.P
         s0 = own.s0
         passing = []
         pair_margins = np.zeros(len(self.others))
         for j, name in enumerate(self.others):
+            cols = self._neighbour_cols[j]
             nb = neighbours.get(name)
             if nb is None:
-                P[:, L[f"neighbour{j}.pos"]] = (1e3 * (j + 1), 1e3, 1e3)
-                P[:, L[f"neighbour{j}.radius"]] = 0.1
+                P[:, cols["pos"]] = (1e3 * (j + 1), 1e3, 1e3)
+                P[:, cols["radius"]] = 0.1
                 continue
+            states = nb.plan.states
             exact = (t - nb.plan.t0) / self.dt
             offset = int(round(exact))
-            idx = np.minimum(np.maximum(self._stages + offset, 0), len(nb.plan.states) - 1)
-            P[:, L[f"neighbour{j}.pos"]] = nb.plan.positions[idx]
-            P[:, L[f"neighbour{j}.heading"]] = nb.plan.headings[idx][:, None]
-            P[:, L[f"neighbour{j}.tilt"]] = nb.plan.tilts[idx][:, None]
+            idx = np.minimum(np.maximum(self._stages + offset, 0), len(states) - 1)
+            other = states[idx]   # its plan at my stages' times
+            P[:, cols["pos"]] = other[:, model.PX:model.PZ + 1]
+            P[:, cols["heading"]] = (other[:, model.YAW] + other[:, model.PAN])[:, None]
+            P[:, cols["tilt"]] = other[:, model.TILT][:, None]
             radius_j = nb.plan.radius_m * (1.0 if nb.reciprocal else 1.0 + UNYIELDING_MARGIN)
             # both drones' tracking margins, and the relative speed over what rounding the plans' times leaves
-            v_rel = np.hypot(*(x_guess[0, model.VX:model.VY + 1] - nb.plan.states[idx[0], model.VX:model.VY + 1]))
+            v_rel = np.hypot(*(x_guess[0, model.VX:model.VY + 1] - other[0, model.VX:model.VY + 1]))
             pm = self.margin_m + nb.plan.margin_m
             pair_margins[j] = pm
             radius_j += pm + v_rel * abs(exact - offset) * self.dt
-            P[:, L[f"neighbour{j}.radius"]] = radius_j
-            P[:, L[f"neighbour{j}.collide"]] = 1.0 if nb.collide else 0.0
-            engaged = np.zeros(N + 1)
+            P[:, cols["radius"]] = radius_j
+            P[:, cols["collide"]] = 1.0 if nb.collide else 0.0
+            engaged = None
             if nb.collide:
                 radius_sum = (self.drone.radius + radius_j) * (1 + self.config.weights.margin)
-                offset, sense, engaged = self.passing.offsets(name, x_guess, nb.plan.states[idx], radius_sum,
+                offset, sense, engaged = self.passing.offsets(name, x_guess, other, radius_sum,
                                                               share=0.5 if nb.reciprocal else 1.0)
                 if sense:   # a pass not engaged adds nothing (its offset is zero)
                     passing.append(offset)
-                P[:, L[f"neighbour{j}.sense"]] = sense
+                P[:, cols["sense"]] = sense
             if nb.visibility:
                 # two drones passing each other: getting through comes first, they may see each other meanwhile
-                free = (1.0 - engaged)[:, None]
-                theirs, mine = self._clearability(name, x_guess, nb.plan.states[idx], nb.plan.radius_m,
-                                                  not nb.reciprocal)
-                P[:, L[f"neighbour{j}.vis_theirs"]] = free * theirs
-                P[:, L[f"neighbour{j}.vis_mine"]] = 0.0 if nb.reciprocal else free * mine
+                free = 1.0 if engaged is None else (1.0 - engaged)[:, None]
+                theirs, mine = self._clearability(name, x_guess, other, nb.plan.radius_m, not nb.reciprocal)
+                P[:, cols["vis_theirs"]] = free * theirs
+                P[:, cols["vis_mine"]] = 0.0 if nb.reciprocal else free * mine
         s0 = s0 + PassingRule.combine(passing)
         clearance = (1 + self.config.weights.margin) * DETOUR_CLEARANCE
         tangent = own.tangent
         before = s0
-        for i in range(len(self.subject_names)):
-            if P[0, L.index(f"subject{i}.active")] > 0:
-                s0 = detour(s0, tangent, P[:, L[f"subject{i}.pos"]], P[0, L[f"subject{i}.radii"]], clearance)
+        for cols in self._subject_cols:
+            if P[0, cols["active"]][0] > 0:
+                s0 = detour(s0, tangent, P[:, cols["pos"]], P[0, cols["radii"]], clearance)
         for ob in self.config.obstacles:
             s0 = detour(s0, tangent, np.broadcast_to(np.asarray(ob.center, dtype=float), s0.shape),
                         np.asarray(ob.radii, dtype=float) + self.margin_m, clearance)
@@ -333,9 +369,9 @@ class Planner:
         # held back in front of a pillar by another's picture would stop its move)
         rounding = np.minimum(np.linalg.norm(s0 - before, axis=1) / DETOUR_ENGAGED_M, 1.0)
         if rounding.any():
-            for j in range(len(self.others)):
-                for col in (f"neighbour{j}.vis_theirs", f"neighbour{j}.vis_mine"):
-                    P[:, L[col]] *= (1.0 - rounding)[:, None]
+            for cols in self._neighbour_cols:
+                for field in ("vis_theirs", "vis_mine"):
+                    P[:, cols[field]] *= (1.0 - rounding)[:, None]
         self._inflation = self._row_inflation(P, pair_margins)
         P[:, L["rail.s0"]] = s0
         P[:, L["rail.s1"]] = own.s1
@@ -346,17 +382,16 @@ class Planner:
     def _row_inflation(self, P: np.ndarray, pair_margins: np.ndarray) -> np.ndarray:
         """Per collision row (subjects, obstacles, neighbours): how much the measured margins enlarge its keep-out
         (the smallest ratio of the radius with them to the radius without, over the axes)."""
-        L = self.layout
         out = []
         for i, name in enumerate(self.subject_names):
-            R = P[0, L[f"subject{i}.radii"]]
+            R = P[0, self._subject_cols[i]["radii"]]
             m = self.margin_m + self.subject_margins.get(name, 0.0)
             out.append(float(np.min(R / np.maximum(R - m, 1e-3))))
         for ob in self.config.obstacles:
             r = np.maximum(np.asarray(ob.radii, dtype=float), 1e-3)
             out.append(float(np.min((r + self.margin_m) / r)))
         for j in range(len(self.others)):
-            R = self.drone.radius + float(P[0, L.index(f"neighbour{j}.radius")])
+            R = self.drone.radius + float(P[0, self._neighbour_cols[j]["radius"]][0])
             out.append(R / max(R - float(pair_margins[j]), 1e-3))
         return np.asarray(out, dtype=float)
 
@@ -387,7 +422,7 @@ class Planner:
         """(gate for "I am in its picture", gate for "it is in mine"): 1 while the picture can be cleared within this
         drone's reach (a place within reach, at the horizon's end, out of the picture), easing to 0 where it cannot:
         a camera that cannot get out of a picture keeps to its framing instead of straining against a rail's end."""
-        tx, ty = camera.half_fov_tans(self.intrinsics)
+        tx, ty = self._tan_half_fov
         theta = float(x_guess[-1, THETA])
         if self._candidates is None or self._candidates[:2] != (theta, self.rail_version):
             self._candidates = (theta, self.rail_version, self._clear_candidates(theta))   # the same for every drone
@@ -603,9 +638,9 @@ class Planner:
             own = None  # a further (warm-up) iteration starts from its own guess
             if relax_stages:
                 P[1:relax_stages + 1, self.layout["speed_row"]] = 0.0
-            p = np.concatenate([self._globals, P.reshape(-1)])
-            self._last_stage0 = P[0]
-            res = self.solver.solve(w, p, lbw_i, ubw_i, lbg, ubg)
+            self._p[:GLOBAL.size] = self._globals
+            self._last_stage0 = P[0].copy()
+            res = self.solver.solve(w, self._p, lbw_i, ubw_i, lbg, ubg)
             total_s += res.solve_s
             if not res.ok:
                 break
