@@ -84,18 +84,20 @@ class RtiSolver:
         b = self._buffers()
         b.w[:] = w0
         b.p[:] = p
-        b.evaluate_model()
-        if b.model.ret() != 0:   # an evaluation error (NaN in a function, ...)
-            return SolveResult(b.w.copy(), False, f"error: {self.model.name()} failed ({b.model.ret()})",
-                               time.perf_counter() - t, False, 0)
-        np.subtract(lbg, b.g, out=b.lba)
-        np.subtract(ubg, b.g, out=b.uba)
-        np.subtract(lbw, b.w, out=b.lbx)
-        np.subtract(ubw, b.w, out=b.ubx)
-        qp = b.solve_qp()
+        try:   # CasADi raises on an ill-posed QP (NaN bounds, ...)
+            b.evaluate_model()
+            if b.model.ret() != 0:   # an evaluation error (NaN in a function, ...)
+                raise RuntimeError(f"{self.model.name()} failed ({b.model.ret()})")
+            np.subtract(lbg, b.g, out=b.lba)
+            np.subtract(ubg, b.g, out=b.uba)
+            np.subtract(lbw, b.w, out=b.lbx)
+            np.subtract(ubw, b.w, out=b.ubx)
+            qp = b.solve_qp()
+            if qp.ret() != 0:
+                raise RuntimeError(f"{self.qp.name()} failed ({qp.ret()})")
+        except RuntimeError as exc:
+            return SolveResult(b.w.copy(), False, f"error: {exc}", time.perf_counter() - t, False, 0)
         dt = time.perf_counter() - t
-        if qp.ret() != 0:
-            return SolveResult(b.w.copy(), False, f"error: {self.qp.name()} failed ({qp.ret()})", dt, False, 0)
         w = b.w + b.step
         stats = qp.stats()
         code = int(stats.get("return_status", -1))
