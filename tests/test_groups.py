@@ -170,12 +170,12 @@ def test_two_chains_in_one_tick_each_hand_on_within_their_group():
 
 # --------------------------------------------------------------------------- who holds the token, for the watchers
 def test_the_watchers_follow_every_groups_token_along_its_chain():
-    """The monitor and the director's studio share one model of the token (studio/ops/token_watch.py): it follows the
+    """The monitor and the director's studio share one model of the token (studio/live/token_watch.py): it follows the
     hand-backs along each chain (the director used to show the first holder until the next token), a token per
     group with parallel turns, a token sent again within a group replacing that group's chain."""
     from studio.director.live_scene import LiveScene
+    from studio.live.token_watch import TokenWatch
     from studio.ops.monitor import MonitorView
-    from studio.ops.token_watch import TokenWatch
 
     w = TokenWatch(fresh_s=1.0)
     w.feed(m.TokenMsg(shot="s", tick=3, holder="a", seq=1, deadline_s=0.1, chain=["c"], group=["a", "c"]), 0.0)

@@ -12,7 +12,7 @@ from protocol import messages as m
 from protocol.runtime import CutMsg, CutStatus, TraceMsg
 from protocol.shot import Shot
 from studio.director.edits import Vec3, vec3
-from studio.ops.token_watch import TokenWatch
+from studio.live.token_watch import TokenWatch
 from vehicle.model import PX, PZ
 
 __all__ = ["DroneLive", "LiveScene"]

@@ -36,7 +36,7 @@ from protocol.runtime import ExtKeys, HealthMsg, decode_ext
 from protocol.shell import STOP_SIGNALS
 from protocol.shot import ShotError, resolve_shot
 from protocol.zenoh_glue import AsyncBridge, SessionError, add_zenoh_arguments, open_session
-from studio.ops.token_watch import TOKEN_FRESH_S, TokenWatch
+from studio.live.token_watch import TOKEN_FRESH_S, TokenWatch
 
 __all__ = ["MonitorView", "add_arguments", "run"]
 
@@ -72,7 +72,7 @@ class MonitorView:
         self.states[msg.drone] = msg
 
     def feed_token(self, msg: TokenMsg | TokenDoneMsg, now: float) -> None:
-        """A token, or a done (which hands the token along its chain: :class:`studio.ops.token_watch.TokenWatch`)."""
+        """A token, or a done (which hands the token along its chain: :class:`studio.live.token_watch.TokenWatch`)."""
         self.token.feed(msg, now)
 
     def token_holder(self, now: float) -> str | None:

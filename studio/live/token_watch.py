@@ -1,4 +1,5 @@
-"""Who holds the planning token, for whoever watches a shot (the monitor, the director's studio): one model of it.
+"""Who holds the planning token, for whoever watches a shot (the live scene of the monitor, the director's studio and
+the Foxglove scene): one model of it.
 
 Pure: fed the token traffic in order (the coordinator's ``TokenMsg`` s and every holder's
 ``TokenDoneMsg``) with the time ``now``. A token names its holder and the chain after it; each

@@ -1,0 +1,156 @@
+"""The one live scene (studio/live/scene.py): messages in, state out, the time passed in."""
+
+from __future__ import annotations
+
+import math
+
+from protocol import messages as m
+from protocol.runtime import CutMsg, CutStatus, HealthMsg, RoundMsg, TraceMsg
+from studio.live.scene import DRONE_FRESH_S, Change, LiveScene
+from studio.live.token_watch import TOKEN_FRESH_S
+from tests.helpers import shot_from_toml
+from vehicle.model import hover_state
+
+SHOT = shot_from_toml("""
+name = "live scene"
+dt = 0.05
+horizon = 8
+
+[[subjects]]
+name = "alice"
+radii = [0.6, 0.6, 1.0]
+
+[[subjects]]
+name = "bob"
+
+[[drones]]
+name = "cam1"
+start = [-4.0, 0.0, 2.0]
+radius = 0.5
+rail = [[-4.0, -2.0, 2.0], [-4.0, 2.0, 2.0]]
+[[drones.framing]]
+subject = "alice"
+
+[[drones]]
+name = "cam2"
+start = [0.0, -4.0, 2.0]
+rail = [[-2.0, -4.0, 2.0], [2.0, -4.0, 2.0]]
+[[drones.framing]]
+subject = "bob"
+
+[[events]]
+at = 1.0
+drone = "cam1"
+rail = [[-4.0, -2.0, 3.0], [-4.0, 2.0, 3.0]]
+
+[[events]]
+at = 1.0
+drone = "cam2"
+rail = [[-2.0, -4.0, 3.0], [2.0, -4.0, 3.0]]
+""")
+X = [float(v) for v in hover_state((1.0, 2.0, 3.0))]
+
+
+def state(drone: str, tick: int, x=X) -> m.DroneStateMsg:
+    return m.DroneStateMsg(drone=drone, tick=tick, t=tick * 0.05, x=list(x), flying_state="flying")
+
+
+def stats(drone: str, tick: int, solve_ms: float = 2.0) -> m.SolveStatsMsg:
+    return m.SolveStatsMsg(drone=drone, tick=tick, solve_ms=solve_ms, framing_px=9.0)
+
+
+def trace(drone: str, tick: int, rail, version: int = 1, closed: bool = False) -> TraceMsg:
+    return TraceMsg(drone=drone, tick=tick, t=tick * 0.05, x_meas=X, u=[0.0] * 6, status="ok", slack_max=0.0,
+                    solve_ms=1.0, plan_ms=1.0, cost=0.0, framing=[("alice", 0.3, 0.6, 3.9, 1.0)], rail_version=version,
+                    rail=[tuple(p) for p in rail], rail_closed=closed)
+
+
+def test_a_relayed_chain_moves_the_token_along_its_drones_and_a_silent_holder_is_nobodys():
+    live = LiveScene(SHOT)
+    tok = m.TokenMsg(shot="s", tick=7, t=0.35, holder="cam1", seq=10, deadline_s=0.05, chain=["cam2", "cam3"])
+    assert live.on_message(tok, 5.0) == [Change("token")]
+    assert live.holder(5.0) == "cam1" and live.tick == 7
+    assert live.on_message(m.TokenDoneMsg(holder="cam1", tick=7, seq=10), 5.01) == [Change("token")]
+    assert live.holders(5.02) == ("cam2",)                      # relayed: no new token from the coordinator
+    assert live.on_message(m.TokenDoneMsg(holder="cam1", tick=6, seq=3), 5.02) == []   # an old tick's: nothing
+    assert live.on_message(m.TokenDoneMsg(holder="cam3", tick=7, seq=12), 5.03) == []  # not the holder's
+    live.on_message(m.TokenDoneMsg(holder="cam2", tick=7, seq=11), 5.04)
+    assert live.holder(5.05) == "cam3"
+    assert live.holder(5.04 + TOKEN_FRESH_S + 0.01) is None    # cam3 holds it but is not heard of: nobody's
+    live.on_message(m.TokenDoneMsg(holder="cam3", tick=7, seq=12), 5.06)
+    assert live.holder(5.07) is None                            # the chain's end: back with the coordinator
+    assert set(live.drones) == {"cam1", "cam2"}                 # the token names drones; it does not make them
+
+
+def test_a_drone_alive_but_not_heard_of_goes_stale_and_one_heard_again_is_fresh():
+    live = LiveScene(SHOT)
+    assert live.on_liveliness("skyrail/live-scene/agents/cam1", True, 10.0) == Change("alive", "cam1")
+    assert live.on_liveliness("skyrail/live-scene/alive/scene", True, 10.0) is None    # not an agent
+    assert live.on_liveliness("not a key", True, 10.0) is None
+    assert not live.stale("cam1", 10.0 + DRONE_FRESH_S)              # its token appearing counts as heard
+    assert live.stale("cam1", 10.0 + DRONE_FRESH_S + 0.01)
+    live.on_message(state("cam1", 40), 11.5)
+    assert not live.stale("cam1", 12.0) and live.stale("cam1", 12.6)
+    live.on_message(stats("cam1", 41), 12.4)                        # any of its messages
+    assert not live.stale("cam1", 12.6)
+    live.on_alive("cam1", False, 20.0)
+    assert not live.stale("cam1", 30.0) and not live.drones["cam1"].alive   # gone is not stale
+    assert not live.stale("cam2", 30.0) and not live.stale("nobody", 30.0)
+
+
+def test_a_drones_newest_state_tick_plan_stats_and_radius():
+    live = LiveScene(SHOT)
+    d = live.drones["cam1"]
+    assert d.radius_m == 0.5 and live.drones["cam2"].radius_m == 0.4 and d.status is None and d.tick == -1
+    assert live.on_message(state("cam1", 4), 1.0) == [Change("state", "cam1")]
+    assert d.x[2] == 3.0 and d.tick == 4 and d.flying_state == "flying"
+    assert live.on_message(state("cam1", 5, [math.nan] * 10), 1.1) == []   # no usable state: it stays where it was
+    assert d.x[2] == 3.0 and d.t_s == 0.2 and d.tick == 5 and d.state.tick == 5
+    live.on_message(stats("cam1", 3, 2.5), 1.2)                      # a late one does not take the tick back
+    assert d.tick == 5 and d.status == "ok" and d.solve_ms == 2.5 and d.framing_px == 9.0
+    states = [[0.0] * 10 for _ in range(9)]
+    for k, row in enumerate(states):
+        row[0] = float(k)
+    plan = m.PlanMsg(drone="cam1", tick=6, t0=0.3, dt=0.05, n=8, states=[v for r in states for v in r],
+                     inputs=[0.0] * 48, theta=[0.0] * 9, radius_m=0.7)
+    assert live.on_message(plan, 1.3) == [Change("plan", "cam1")]
+    assert d.horizon.shape == (9, 3) and d.horizon[8, 0] == 8.0 and d.radius_m == 0.7 and d.tick == 6
+    assert live.on_message(state("cam9", 1), 1.4) == [Change("state", "cam9")]   # a drone not in the shot
+    assert live.drone_place("cam9") == 2 and live.drone_place("cam1") == 0 and live.drones["cam9"].radius_m == 0.4
+
+
+def test_the_rail_in_force_is_the_shots_with_its_events_until_the_agents_trace_says_its_own():
+    live = LiveScene(SHOT)
+    assert live.drones["cam1"].rail[0] == (-4.0, -2.0, 2.0)
+    assert live.on_message(m.TickMsg(tick=19, t=0.95, dt=0.05), 0.0) == [Change("tick")]
+    assert live.drones["cam1"].rail[0][2] == 2.0
+    own = [(-4.0, -2.0, 2.5), (0.0, 0.0, 2.5), (-4.0, 2.0, 2.5)]
+    assert live.on_message(trace("cam1", 19, own, version=1, closed=True), 0.0) == [Change("rail", "cam1")]
+    assert live.on_message(trace("cam1", 19, own, version=1, closed=True), 0.0) == []   # nothing new
+    # the shot clock reaches the events: cam2 (no trace yet) takes its event's rail, cam1 keeps its agent's own
+    assert live.on_message(state("cam2", 20), 0.0) == [Change("state", "cam2"), Change("rail", "cam2")]
+    assert live.drones["cam2"].rail[0] == (-2.0, -4.0, 3.0) and live.drones["cam1"].rail == own
+    assert live.drones["cam1"].closed and live.drones["cam1"].framing == {"alice": (0.3, 0.6, 3.9, 1.0)}
+    assert live.on_message(m.TickMsg(tick=10, t=0.5, dt=0.05), 0.0) == [Change("tick")]   # no event twice
+    assert live.tick == 19
+
+
+def test_actors_rounds_the_cut_and_health():
+    live = LiveScene(SHOT)
+    assert live.on_message(m.MocapMsg(name="bob", t=0.1, position=(1.0, 2.0, 1.0)), 0.0) == [Change("actor", "bob")]
+    live.on_message(m.MocapMsg(name="zed", t=0.1, position=(0.0, 0.0, 1.0)), 0.0)
+    live.on_message(m.MocapMsg(name="alice", t=0.1, position=(0.0, 1.0, 1.0)), 0.0)
+    # colours by place: the shot's order (alice, bob) whatever came first, then as first heard
+    assert [live.actor_place(n) for n in ("alice", "bob", "zed")] == [0, 1, 2]
+    assert live.radii_of("alice") == (0.6, 0.6, 1.0) and live.radii_of("bob") == live.radii_of("zed") == (0.8, 0.8, 1.2)
+    rnd = RoundMsg(tick=8, t=0.4, mode="lockstep", round_ms=4.5, wall_start=0.0, planned=["cam1", "cam2"])
+    assert live.on_message(rnd, 0.0) == [Change("round")]
+    assert live.on_message(RoundMsg(tick=7, t=0.35, mode="lockstep", round_ms=1.0, wall_start=0.0, planned=[]), 0.0) == []
+    assert live.round.tick == 8
+    assert live.on_message(CutMsg(t=0.5, tick=10, camera="cam1", reason="clean"), 0.0) == [Change("cut")]
+    assert live.on_message(CutMsg(t=0.25, tick=5, camera="cam2", reason="late"), 0.0) == []
+    live.on_message(CutStatus(applied=True, taken="cam2", on_air="cam1", cut=list(live.cut)), 0.0)
+    assert live.on_air == "cam1" and live.taken == "cam2"
+    live.on_message(HealthMsg(process="scene", pid=1, dropped=3), 0.0)
+    assert live.health["scene"].dropped == 3
+    assert live.on_message(m.CmdReply(request_id="r", drone="cam1", applied=True), 0.0) == []
