@@ -216,17 +216,18 @@ def test_the_scene_answers_the_directors_cut_commands_and_refuses_bad_ones():
 def test_the_studio_shows_the_cut_it_hears_and_what_the_director_took():
     from protocol.runtime import CutMsg, CutStatus
     from protocol.shot import builtin_shot, load_shot
-    from studio.director.live_scene import LiveScene
+    from studio.director.live_scene import program_markdown
+    from studio.live.scene import Change, LiveScene
 
     live = LiveScene(load_shot(builtin_shot("demo")))
-    assert live.on_air is None and "no cut yet" in live.program_markdown()
-    assert live.on_message(CutMsg(t=0.0, tick=0, camera="cam1", reason="the best picture (clean)")) == "cut"
-    assert live.on_air == "cam1" and "cam1 since 0.00 s (automatic cut)" in live.program_markdown()
+    assert live.on_air is None and "no cut yet" in program_markdown(live)
+    assert live.on_message(CutMsg(t=0.0, tick=0, camera="cam1", reason="the best picture (clean)")) == [Change("cut")]
+    assert live.on_air == "cam1" and "cam1 since 0.00 s (automatic cut)" in program_markdown(live)
     live.on_message(CutStatus(applied=True, taken="cam2", on_air="cam1", cut=list(live.cut)))
-    assert "the director took cam2: on air from the next moment" in live.program_markdown()
+    assert "the director took cam2: on air from the next moment" in program_markdown(live)
     live.on_message(CutMsg(t=1.0, tick=20, camera="cam2", reason="the director took it", taken=True))
-    assert live.on_air == "cam2" and "(taken by the director)" in live.program_markdown()
-    live.on_message(CutMsg(t=0.5, tick=10, camera="cam1", reason="late"))   # an old one arriving late changes nothing
+    assert live.on_air == "cam2" and "(taken by the director)" in program_markdown(live)
+    assert live.on_message(CutMsg(t=0.5, tick=10, camera="cam1", reason="late")) == []   # an old one arriving late
     assert live.on_air == "cam2" and len(live.cut) == 2
     live.on_message(CutStatus(applied=True, taken=None, on_air="cam2", cut=list(live.cut)))
-    assert "(automatic cut)" in live.program_markdown()
+    assert "(automatic cut)" in program_markdown(live)

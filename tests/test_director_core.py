@@ -13,10 +13,10 @@ from hypothesis import strategies as st
 from msgspec.structs import replace
 
 from protocol import messages as m
-from protocol.runtime import TraceMsg
 from protocol.shot import Camera, Framing, builtin_shot_names, loads_shot, resolve_shot
 from studio.director import drafts, edits, live_scene, picture
 from studio.director.edits import DirectorError
+from studio.live.scene import LiveScene
 from vehicle.camera import camera_axes, camera_pose, intrinsics_of, project
 from vehicle.model import hover_state
 
@@ -112,28 +112,21 @@ def test_looking_through_a_camera_centres_its_picture_and_fills_the_height_by_th
 
 
 # --------------------------------------------------------------------------- the live scene
-def test_the_live_scene_follows_states_plans_stats_the_token_and_the_rail_and_framing_in_force():
+def test_the_directors_table_and_labels_are_a_view_of_the_live_scene():
+    """The director's status table (live_scene.py) over the one live scene (studio/live/scene.py, tested in
+    tests/test_live_scene.py): alive, stale, tick, status, solve time, framing error and the token."""
     shot = resolve_shot("demo")
-    live = live_scene.LiveScene(shot)
-    assert set(live.drones) == {"cam1", "cam2"} and live.drones["cam1"].rail == [(-5.0, 4.5, 2.0), (5.0, 4.5, 2.0)]
+    live = LiveScene(shot)
     x = list(hover_state((1.0, 2.0, 3.0)))
-    assert live.on_message(m.DroneStateMsg(drone="cam1", tick=4, t=0.2, x=x, flying_state="hovering")) == "cam1"
-    assert live.drones["cam1"].x[2] == 3.0 and live.drones["cam1"].tick == 4
-    assert live.on_message(m.DroneStateMsg(drone="cam1", tick=5, t=0.25, x=[math.nan] * 10)) is None
-    assert live.on_message(m.TokenMsg(shot="s", tick=5, holder="cam2", seq=1, deadline_s=0.05)) == "token"
-    assert live.token_holder == "cam2"
-    assert live.on_message(m.SolveStatsMsg(drone="cam2", tick=5, solve_ms=3.5, status="ok", framing_px=12.0)) == "cam2"
-    assert live.on_message(m.MocapMsg(name="alice", t=0.25, position=(0.0, 1.0, 1.0))) == "actors"
-    trace = TraceMsg(drone="cam1", tick=6, t=0.3, incarnation="i", x_meas=x, u=[0.0] * 6, status="ok", slack_max=0.0,
-                     solve_ms=1.0, plan_ms=1.0, cost=0.0, framing=[("alice", 0.3, 0.6, 3.9, 1.0)], rail_version=1,
-                     rail=[(-5.0, 5.0, 2.0), (5.0, 4.5, 2.0)])
-    assert live.on_message(trace) == "cam1"
-    assert live.drones["cam1"].rail[0] == (-5.0, 5.0, 2.0) and live.drones["cam1"].framing["alice"] == (0.3, 0.6, 3.9, 1.0)
-    assert live.on_message(trace) is None    # nothing new
-    live.on_alive("cam1", True)
-    table = live.status_markdown()
+    live.on_message(m.DroneStateMsg(drone="cam1", tick=4, t=0.2, x=x, flying_state="hovering"), 10.0)
+    live.on_message(m.TokenMsg(shot="s", tick=5, holder="cam2", seq=1, deadline_s=0.05), 10.0)
+    live.on_message(m.SolveStatsMsg(drone="cam2", tick=5, solve_ms=3.5, status="ok", framing_px=12.0), 10.0)
+    live.on_alive("cam1", True, 10.0)
+    table = live_scene.status_markdown(live, 10.1)
     assert "**token:** cam2" in table and "| cam2 (token) | no | 5 | ok | 3.5 | 12 |" in table
-    assert "| cam1 | yes | 4 |" in table
+    assert "| cam1 | yes | 4 | - | - | - |" in table
+    later = live_scene.status_markdown(live, 11.5)     # cam1 alive but silent, the token not heard of: nobody's
+    assert "**token:** -" in later and "| cam1 | stale | 4 |" in later and "| cam2 | no | 5 |" in later
 
 
 # --------------------------------------------------------------------------- drafts

@@ -145,30 +145,32 @@ def test_parse_points_refuses_malformed_points(text):
 def test_monitor_view_snapshot_is_the_contract_object():
     v = MonitorView()
     assert v.snapshot(0.0)["drones"] == {} and v.snapshot(0.0)["token_holder"] is None
-    v.feed_live("skyrail/s/agents/cam1", True)
+    v.feed_live("skyrail/s/agents/cam1", True, 10.0)
     v.feed_live("skyrail/s/agents/cam2", True)
     v.feed_live("skyrail/s/agents/cam2", False)
     v.feed_live("not a key", True)
-    v.feed_stats(m.SolveStatsMsg(drone="cam1", tick=812, solve_ms=2.1, status="ok", slack_max=0.0, framing_px=11.0))
-    v.feed_token(m.TokenMsg(shot="s", tick=812, holder="cam1", seq=3, deadline_s=0.1), now=10.0)
+    v.feed(m.SolveStatsMsg(drone="cam1", tick=812, solve_ms=2.1, status="ok", slack_max=0.0, framing_px=11.0), 10.0)
+    v.feed(m.TokenMsg(shot="s", tick=812, holder="cam1", seq=3, deadline_s=0.1), now=10.0)
     snap = v.snapshot(10.5)
     assert snap["token_holder"] == "cam1"
     contract = {"alive": True, "tick": 812, "solve_ms": 2.1, "status": "ok", "slack_max": 0.0, "framing_px": 11.0}
     assert {k: snap["drones"]["cam1"][k] for k in contract} == contract
     assert "cam2" not in snap["drones"] and snap["alive"] == ["cam1"]
     assert v.snapshot(12.0)["token_holder"] is None  # a token older than a second: nobody holds it
+    assert not snap["drones"]["cam1"]["stale"] and v.snapshot(12.0)["drones"]["cam1"]["stale"]  # alive, silent 2 s
+    assert "cam1       stale" in v.table(12.0) and snap["round"] is None
     assert "cam1" in v.table(10.5) and "token: cam1" in v.table(10.5)
 
 
 def test_monitor_view_follows_the_token_along_its_chain():
     v = MonitorView()
-    v.feed_token(m.TokenMsg(shot="s", tick=5, holder="cam1", seq=3, deadline_s=0.1, chain=["cam2", "cam3"]), now=1.0)
-    v.feed_token(m.TokenDoneMsg(holder="cam1", tick=5, seq=3), now=1.01)
+    v.feed(m.TokenMsg(shot="s", tick=5, holder="cam1", seq=3, deadline_s=0.1, chain=["cam2", "cam3"]), now=1.0)
+    v.feed(m.TokenDoneMsg(holder="cam1", tick=5, seq=3), now=1.01)
     assert v.token_holder(1.02) == "cam2"
-    v.feed_token(m.TokenDoneMsg(holder="cam1", tick=4, seq=1), now=1.02)  # stale: ignored
+    v.feed(m.TokenDoneMsg(holder="cam1", tick=4, seq=1), now=1.02)  # stale: ignored
     assert v.token_holder(1.02) == "cam2"
-    v.feed_token(m.TokenDoneMsg(holder="cam2", tick=5, seq=4), now=1.03)
-    v.feed_token(m.TokenDoneMsg(holder="cam3", tick=5, seq=5), now=1.04)
+    v.feed(m.TokenDoneMsg(holder="cam2", tick=5, seq=4), now=1.03)
+    v.feed(m.TokenDoneMsg(holder="cam3", tick=5, seq=5), now=1.04)
     assert v.token_holder(1.05) is None  # back with the coordinator
 
 

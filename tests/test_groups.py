@@ -170,10 +170,11 @@ def test_two_chains_in_one_tick_each_hand_on_within_their_group():
 
 # --------------------------------------------------------------------------- who holds the token, for the watchers
 def test_the_watchers_follow_every_groups_token_along_its_chain():
-    """The monitor and the director's studio share one model of the token (studio/live/token_watch.py): it follows the
+    """The monitor and the director's studio share one model of the token (studio/live/token_watch.py, in the live scene): it follows the
     hand-backs along each chain (the director used to show the first holder until the next token), a token per
     group with parallel turns, a token sent again within a group replacing that group's chain."""
-    from studio.director.live_scene import LiveScene
+    from studio.director.live_scene import status_markdown
+    from studio.live.scene import LiveScene
     from studio.live.token_watch import TokenWatch
     from studio.ops.monitor import MonitorView
 
@@ -196,10 +197,10 @@ def test_the_watchers_follow_every_groups_token_along_its_chain():
     traffic = [m.TokenMsg(shot="s", tick=5, holder="cam1", seq=1, deadline_s=0.1, chain=["cam2"]),
                m.TokenDoneMsg(holder="cam1", tick=5, seq=1)]
     for msg in traffic:
-        live.on_message(msg)
-        view.feed_token(msg, 1.0)
-    assert live.token_holder == view.token_holder(1.0) == "cam2"
-    assert "**token:** cam2" in live.status_markdown() and view.snapshot(1.0)["token_holders"] == ["cam2"]
+        live.on_message(msg, 1.0)
+        view.feed(msg, 1.0)
+    assert live.holder(1.0) == view.token_holder(1.0) == "cam2"
+    assert "**token:** cam2" in status_markdown(live, 1.0) and view.snapshot(1.0)["token_holders"] == ["cam2"]
 
 
 def test_a_drone_plans_against_its_own_group_only():

@@ -1,13 +1,22 @@
-"""The one live scene (studio/live/scene.py): messages in, state out, the time passed in."""
+"""The one live scene (studio/live/scene.py): messages in, state out, the time passed in; the monitor, a view over it,
+end to end over Zenoh."""
 
 from __future__ import annotations
 
+import argparse
+import io
+import json
 import math
+import threading
+import time
 
 from protocol import messages as m
-from protocol.runtime import CutMsg, CutStatus, HealthMsg, RoundMsg, TraceMsg
+from protocol.keys import ShotKeys
+from protocol.runtime import CutMsg, CutStatus, ExtKeys, HealthMsg, RoundMsg, TraceMsg, encode_ext
+from protocol.zenoh_glue import open_session, zenoh_config
 from studio.live.scene import DRONE_FRESH_S, Change, LiveScene
 from studio.live.token_watch import TOKEN_FRESH_S
+from studio.ops import monitor
 from tests.helpers import shot_from_toml
 from vehicle.model import hover_state
 
@@ -154,3 +163,48 @@ def test_actors_rounds_the_cut_and_health():
     live.on_message(HealthMsg(process="scene", pid=1, dropped=3), 0.0)
     assert live.health["scene"].dropped == 3
     assert live.on_message(m.CmdReply(request_id="r", drone="cam1", applied=True), 0.0) == []
+
+
+def test_the_monitor_over_zenoh_shows_the_relayed_holder_a_stale_drone_and_the_round(router_ep):
+    """``skyrail monitor --once --json`` against real Zenoh sessions on loopback: two agents' liveliness tokens, cam1
+    publishing states and stats, the coordinator's token to cam1 relayed to cam2 by cam1's done, cam2 silent."""
+    keys = ShotKeys.for_shot(SHOT)
+    ext = ExtKeys(keys)
+    session = open_session(zenoh_config(connect=[router_ep]))
+    stop = threading.Event()
+
+    def publish() -> None:
+        tick = 0
+        while not stop.is_set():
+            tick += 1
+            session.put(keys.state("cam1"), m.encode(state("cam1", tick)))
+            session.put(keys.stats("cam1"), m.encode(stats("cam1", tick)))
+            session.put(keys.token, m.encode(m.TokenMsg(shot=SHOT.name, tick=tick, holder="cam1", seq=2 * tick,
+                                                        deadline_s=0.05, chain=["cam2"])))
+            session.put(keys.token_done("cam1"), m.encode(m.TokenDoneMsg(holder="cam1", tick=tick, seq=2 * tick)))
+            session.put(ext.round, encode_ext(RoundMsg(tick=tick - 1, t=0.0, mode="lockstep", round_ms=3.0,
+                                                       wall_start=0.0, planned=["cam1", "cam2"])))
+            time.sleep(0.05)
+
+    tokens = [session.liveliness().declare_token(keys.agent(name)) for name in ("cam1", "cam2")]
+    worker = threading.Thread(target=publish, daemon=True)
+    worker.start()
+    try:
+        out = io.StringIO()
+        parser = argparse.ArgumentParser()
+        monitor.add_arguments(parser)
+        args = parser.parse_args(["--once", "--json", "--wait", "1.6", "--shot", SHOT.name, "--connect", router_ep])
+        assert monitor.run(args, out) == 0
+        snap = json.loads(out.getvalue())
+    finally:
+        stop.set()
+        worker.join(5)
+        for t in tokens:
+            t.undeclare()
+        session.close()
+    assert snap["token_holder"] == "cam2" and snap["token_holders"] == ["cam2"]    # relayed, not cam1
+    assert snap["alive"] == ["cam1", "cam2"] and set(snap["drones"]) == {"cam1", "cam2"}
+    cam1, cam2 = snap["drones"]["cam1"], snap["drones"]["cam2"]
+    assert cam1["alive"] and not cam1["stale"] and cam1["tick"] > 5 and cam1["status"] == "ok"
+    assert cam2["alive"] and cam2["stale"] and cam2["tick"] is None and cam2["status"] is None
+    assert snap["round"]["tick"] >= 5 and snap["round"]["round_ms"] == 3.0

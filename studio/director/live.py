@@ -27,9 +27,10 @@ from protocol.shot import Shot
 from protocol.zenoh_glue import ZenohSession, feed_queue, undeclare_all
 from studio.director.drawing import Drawing, actor_color, drone_color
 from studio.director.edits import DirectorError, framing_command, insert_point, land_command, move_point, rail_command, remove_point
-from studio.director.live_scene import DroneLive, LiveScene
+from studio.director.live_scene import program_markdown, status_markdown
 from studio.director.page import Page
 from studio.director.picture import PANEL_DEPTH_M, VIEW_WIDTH_PX, Panel, camera_panel, look_through, panel_hit
+from studio.live.scene import Change, DroneLive, LiveScene
 from studio.ops.setcmd import send_command, send_cut
 from studio.recording.foxglove_scene import OBSTACLE_COLOR
 from studio.recording.foxglove_sink import kind_of_key
@@ -50,6 +51,13 @@ NOT_CONNECTED = ("**not connected to a studio** (the author mode on its own: no 
 
 def _rid() -> str:
     return f"director-{uuid.uuid4().hex[:12]}"
+
+
+def _dirty_of(change: Change) -> str | None:
+    """What a change of the live scene makes the page draw again: a drone, the actors, the token or the cut."""
+    if change.kind in ("state", "plan", "stats", "rail", "alive"):
+        return change.name
+    return {"actor": "actors", "token": "token", "cut": "cut"}.get(change.kind)
 
 
 class LiveMode:
@@ -104,7 +112,7 @@ class LiveMode:
         return m.decode(payload, kind, key=key)
 
     def _drain(self) -> None:
-        last_scene = last_view = 0.0
+        last_scene = last_view = last_status = 0.0
         if self.session is not None and self.shot is not None:
             try:   # a page opened mid-shot: the cut so far
                 self.cut_command("status")
@@ -134,22 +142,33 @@ class LiveMode:
                     log.exception("director: scene update failed")
                 if now - last_view >= VIEW_PERIOD_S:
                     last_view = now
+            elif self.page.mode == "live" and now - last_status >= STATUS_PERIOD_S:
+                last_status = now
+                try:   # nothing new: the table still ages (a token or a drone not heard of goes stale)
+                    with self.page.lock:
+                        if self.page.mode == "live":
+                            self._show_status(self._status_markdown())
+                except Exception:  # noqa: BLE001
+                    log.exception("director: status update failed")
 
     def _take(self, item: Any) -> None:
         what, key, value, _t_ns = item
-        parts = key.split("/")
+        now = time.monotonic()
         if what == "live":
-            if len(parts) == 4 and parts[2] == "agents":
-                with self.page.lock:
-                    self._dirty.add(self.live.on_alive(parts[3], value))
+            with self.page.lock:
+                self._mark(self.live.on_liveliness(key, value, now))
             return
         msg = self._decode(key, value)
         if msg is None:
             return
         with self.page.lock:
-            changed = self.live.on_message(msg)
-            if changed is not None:
-                self._dirty.add(changed)
+            for change in self.live.on_message(msg, now):
+                self._mark(change)
+
+    def _mark(self, change: Change | None) -> None:
+        dirty = None if change is None else _dirty_of(change)
+        if dirty is not None:
+            self._dirty.add(dirty)
 
     # ------------------------------------------------------------------ commands (the path of `skyrail set`)
     def send(self, cmd: Any, verb: str, client: Any = None) -> tuple[bool, str]:
@@ -184,7 +203,7 @@ class LiveMode:
             applied, line, st = send_cut(self.session, self.keys, action, camera, timeout=COMMAND_TIMEOUT_S)
         if st is not None:
             with self.page.lock:
-                self.live.on_message(st)
+                self.live.on_message(st, time.monotonic())
                 self._dirty.add("cut")
         if action != "status":
             self._outcome(f"cut {action}", f"cut {action}", applied, line, client,
@@ -207,7 +226,7 @@ class LiveMode:
         with folder:
             self._gui["status"] = gui.add_markdown(self._status_markdown())
             with gui.add_folder("Program"):
-                self._gui["program"] = gui.add_markdown(self.live.program_markdown())
+                self._gui["program"] = gui.add_markdown(program_markdown(self.live))
                 self._gui["program/image"] = gui.add_image(np.zeros((2, 2, 3), np.uint8), label="program", format="jpeg")
                 cams = tuple(self.live.drones) or ("-",)
                 take_cam = gui.add_dropdown("Camera to take", cams)
@@ -315,15 +334,8 @@ class LiveMode:
     def _color(self, drone: str) -> tuple[int, int, int]:
         return drone_color(list(self.live.drones), drone)
 
-    def _subject_radii(self, name: str) -> tuple[float, float, float]:
-        if self.shot is not None:
-            for s in self.shot.subjects:
-                if s.name == name:
-                    return tuple(float(r) for r in s.radii)  # type: ignore[return-value]
-        return (0.6, 0.6, 1.0)
-
     def _status_markdown(self) -> str:
-        return self.live.status_markdown() if self.session is not None else NOT_CONNECTED
+        return status_markdown(self.live, time.monotonic()) if self.session is not None else NOT_CONNECTED
 
     def draw(self) -> None:
         """The live scene drawn afresh (the mode shown, or drawn again): the obstacles now, the rest on the next update."""
@@ -333,20 +345,24 @@ class LiveMode:
         self._dirty.update(self.live.drones)
         self._dirty.add("actors")
 
+    def _show_status(self, status: str) -> None:
+        """The status table shown, if it changed and was not shown in the last ``STATUS_PERIOD_S``."""
+        now = time.monotonic()
+        if self._gui.get("status") is not None and status != self._status_shown and now - self._status_at >= STATUS_PERIOD_S:
+            self._gui["status"].content = self._status_shown = status
+            self._status_at = now
+
     def _update(self, views: bool) -> None:
         with self.page.lock:
             dirty, self._dirty = self._dirty, set()
             drones = {n: self.live.drones[n] for n in list(self.live.drones)}
             actors = dict(self.live.actors)
             status = self._status_markdown()
-        now = time.monotonic()
-        if status != self._status_shown and now - self._status_at >= STATUS_PERIOD_S:
-            self._gui["status"].content = self._status_shown = status
-            self._status_at = now
+        self._show_status(status)
         if "actors" in dirty:
-            for k, (name, p) in enumerate(actors.items()):
-                self.drawing.actor(name, p, actor_color(k), self._subject_radii(name))
-        program = self.live.program_markdown()
+            for name, p in actors.items():
+                self.drawing.actor(name, p, actor_color(self.live.actor_place(name)), self.live.radii_of(name))
+        program = program_markdown(self.live)
         if self._gui.get("program") is not None and self._gui["program"].content != program:
             self._gui["program"].content = program
         for name, d in drones.items():
@@ -376,8 +392,8 @@ class LiveMode:
         self._panels[name] = panel
         self.drawing.drone(name, d.x, panel, color, self.intrinsics, inside=name in self.follow.values(),
                            on_click=lambda e, name=name: self._on_picture_click(name, e))
-        holder = " ● token" if name in self.live.token.holders() else ""
-        self.drawing.drone_label(name, f"{name} {d.status}{holder}")
+        holder = " ● token" if name in self.live.holders(time.monotonic()) else ""
+        self.drawing.drone_label(name, f"{name} {d.status or '-'}{holder}")
         if views:
             image = self._render(d)
             self.drawing.drone_picture(name, image)
@@ -401,10 +417,11 @@ class LiveMode:
     def _render(self, d: DroneLive) -> np.ndarray:
         with self.page.lock:
             actors = dict(self.live.actors)
-            others = [(o.name, o.x) for o in self.live.drones.values() if o.name != d.name and o.x is not None]
+            others = [(o.name, o.x, o.radius_m) for o in self.live.drones.values() if o.name != d.name and o.x is not None]
             framing = dict(d.framing)
-        bodies = [Ellipsoid(p, np.asarray(self._subject_radii(n)), actor_color(k), n) for k, (n, p) in enumerate(actors.items())]
-        drones = [Ellipsoid(np.asarray(x[:3]), np.full(3, 0.4), self._color(n), n) for n, x in others]
+            bodies = [Ellipsoid(p, np.asarray(self.live.radii_of(n)), actor_color(self.live.actor_place(n)), n)
+                      for n, p in actors.items()]
+        drones = [Ellipsoid(np.asarray(x[:3]), np.full(3, r), self._color(n), n) for n, x, r in others]
         obstacles = [Ellipsoid(np.asarray(o.center), np.asarray(o.radii), OBSTACLE_COLOR)
                      for o in (self.shot.obstacles if self.shot is not None else [])]
         framed = [(s, actors[s], (g[0], g[1])) for s, g in framing.items() if g[3] > 0 and s in actors]

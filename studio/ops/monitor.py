@@ -1,9 +1,11 @@
 """``skyrail monitor``: a live terminal table of every drone, from plain Zenoh subscriptions.
 
-It subscribes to ``stats/*``, ``state/*``, ``token``, the agents' liveliness tokens and the
-processes' ``health/*`` (of one shot with ``--shot``, else of every shot) and shows, per drone:
-alive, tick, solve time, solver status, largest slack, framing error, clearances; who holds the
-token; who is alive; and how many undecodable payloads each process dropped.
+It subscribes to ``stats/*``, ``state/*``, ``token``, ``round``, the agents' liveliness tokens and the
+processes' ``health/*`` (of one shot with ``--shot``, else of every shot), folds them into the one model
+of the live scene (:class:`studio.live.scene.LiveScene`, its rules: who is alive or stale, whose token)
+and shows, per drone: alive (or stale), tick, solve time, solver status, largest slack, framing error,
+clearances; who holds the token; who is alive; the newest round; and how many undecodable payloads each
+process dropped.
 
 ``--once --json`` prints one snapshot, the contract object::
 
@@ -11,9 +13,11 @@ token; who is alive; and how many undecodable payloads each process dropped.
      "drones": {"cam1": {"alive": true, "tick": 812, "solve_ms": 2.1, "status": "ok",
                          "slack_max": 0.0, "framing_px": 11.0, ...}}}
 
-(extended with ``min_subject_clearance``, ``min_obstacle_clearance``, ``min_drone_separation_m``
-and ``failures`` per drone; at the top ``alive``, ``dropped``: the undecodable payloads each process
-reports in its health message, and ``dropped_here``: those the monitor itself dropped), after gathering for at
+(extended with ``min_subject_clearance``, ``min_obstacle_clearance``, ``min_drone_separation_m``,
+``failures`` and ``stale`` (alive, not heard of for ``DRONE_FRESH_S``) per drone; at the top
+``token_holders``, ``alive``, ``dropped``: the undecodable payloads each process reports in its health
+message, ``dropped_here``: those the monitor itself dropped, and ``round``: ``{"tick", "round_ms",
+"missed_deadlines"}`` of the coordinator's newest round, null before one), after gathering for at
 most ``--wait`` seconds (less once every live drone has reported); with nothing alive the
 ``drones`` object is empty.
 """
@@ -26,17 +30,16 @@ import json
 import math
 import sys
 import time
-from dataclasses import dataclass, field
 from typing import Any
 
 from protocol import messages
-from protocol.keys import ShotKeys, parse
-from protocol.messages import DroneStateMsg, SolveStatsMsg, TokenDoneMsg, TokenMsg, TokenTraffic
-from protocol.runtime import ExtKeys, HealthMsg, decode_ext
+from protocol.keys import ShotKeys
+from protocol.messages import DroneStateMsg, SolveStatsMsg, TokenTraffic
+from protocol.runtime import ExtKeys, HealthMsg, RoundMsg, decode_ext
 from protocol.shell import STOP_SIGNALS
 from protocol.shot import ShotError, resolve_shot
 from protocol.zenoh_glue import AsyncBridge, SessionError, add_zenoh_arguments, open_session
-from studio.live.token_watch import TOKEN_FRESH_S, TokenWatch
+from studio.live.scene import LiveScene
 
 __all__ = ["MonitorView", "add_arguments", "run"]
 
@@ -47,49 +50,39 @@ def _num(v: Any, nd: int = 3) -> float | None:
     return round(v, nd) if math.isfinite(v) else None
 
 
-@dataclass
 class MonitorView:
-    """What the monitor knows; fed by :meth:`feed_*`, rendered by :meth:`snapshot` and :meth:`table`."""
+    """What the monitor shows, a view over the one model of the live scene (:class:`studio.live.scene.LiveScene`):
+    fed by :meth:`feed` and :meth:`feed_live`, rendered by :meth:`snapshot` and :meth:`table`."""
 
-    alive: dict[str, bool] = field(default_factory=dict)
-    stats: dict[str, SolveStatsMsg] = field(default_factory=dict)
-    states: dict[str, DroneStateMsg] = field(default_factory=dict)
-    token: TokenWatch = field(default_factory=lambda: TokenWatch(TOKEN_FRESH_S))
-    health: dict[str, HealthMsg] = field(default_factory=dict)
+    def __init__(self, scene: LiveScene | None = None) -> None:
+        self.scene = scene if scene is not None else LiveScene()
 
-    def feed_live(self, key: str, alive: bool) -> None:
-        try:
-            info = parse(key)
-        except ValueError:
-            return
-        if info.family == "agents" and info.name:
-            self.alive[info.name] = alive
+    def feed_live(self, key: str, alive: bool, now: float = 0.0) -> None:
+        self.scene.on_liveliness(key, alive, now)
 
-    def feed_stats(self, msg: SolveStatsMsg) -> None:
-        self.stats[msg.drone] = msg
-
-    def feed_state(self, msg: DroneStateMsg) -> None:
-        self.states[msg.drone] = msg
-
-    def feed_token(self, msg: TokenMsg | TokenDoneMsg, now: float) -> None:
-        """A token, or a done (which hands the token along its chain: :class:`studio.live.token_watch.TokenWatch`)."""
-        self.token.feed(msg, now)
+    def feed(self, msg: Any, now: float = 0.0) -> None:
+        """Any decoded message (state, stats, token traffic, round, health, ...)."""
+        self.scene.on_message(msg, now)
 
     def token_holder(self, now: float) -> str | None:
-        return self.token.holder(now)
+        return self.scene.holder(now)
 
     def drone_names(self) -> list[str]:
-        names = [n for n, a in self.alive.items() if a] + list(self.stats)
-        return sorted(dict.fromkeys(names))
+        """The drones shown: those alive and those that reported stats."""
+        return sorted(n for n, d in self.scene.drones.items() if d.alive or d.stats is not None)
+
+    def reported(self, drone: str) -> bool:
+        d = self.scene.drones.get(drone)
+        return d is not None and d.stats is not None
 
     def snapshot(self, now: float) -> dict[str, Any]:
         drones = {}
         for name in self.drone_names():
-            s = self.stats.get(name)
-            st = self.states.get(name)
+            d = self.scene.drones[name]
+            s = d.stats
             drones[name] = {
-                "alive": bool(self.alive.get(name, False)),
-                "tick": s.tick if s is not None else (st.tick if st is not None else None),
+                "alive": d.alive,
+                "tick": d.tick if d.tick >= 0 else None,
                 "solve_ms": _num(s.solve_ms) if s else None,
                 "status": s.status if s else None,
                 "slack_max": _num(s.slack_max, 4) if s else None,
@@ -98,11 +91,15 @@ class MonitorView:
                 "min_obstacle_clearance": _num(s.min_obstacle_clearance) if s else None,
                 "min_drone_separation_m": _num(s.min_drone_separation_m) if s else None,
                 "failures": s.failures if s else None,
+                "stale": self.scene.stale(name, now),
             }
-        return {"token_holder": self.token_holder(now), "token_holders": list(self.token.holders(now)), "drones": drones,
-                "alive": [n for n, a in sorted(self.alive.items()) if a],
-                "dropped": {p: h.dropped for p, h in sorted(self.health.items())},
-                "dropped_here": messages.STATS.total}
+        r = self.scene.round
+        return {"token_holder": self.token_holder(now), "token_holders": list(self.scene.holders(now)), "drones": drones,
+                "alive": sorted(n for n, d in self.scene.drones.items() if d.alive),
+                "dropped": {p: h.dropped for p, h in sorted(self.scene.health.items())},
+                "dropped_here": messages.STATS.total,
+                "round": None if r is None else {"tick": r.tick, "round_ms": _num(r.round_ms),
+                                                 "missed_deadlines": r.missed_deadlines}}
 
     def table(self, now: float) -> str:
         snap = self.snapshot(now)
@@ -113,13 +110,17 @@ class MonitorView:
         lines = [f"{'drone':<10} {'alive':<5} {'tick':>6} {'solve ms':>8} {'status':<15} {'slack':>6} "
                  f"{'framing px':>10} {'subj clr':>8} {'obst clr':>8} {'sep m':>6}"]
         for name, d in snap["drones"].items():
-            lines.append(f"{name:<10} {'yes' if d['alive'] else 'no':<5} {f(d['tick'], 'd'):>6} {f(d['solve_ms'], '.2f'):>8} "
+            alive = ("stale" if d["stale"] else "yes") if d["alive"] else "no"
+            lines.append(f"{name:<10} {alive:<5} {f(d['tick'], 'd'):>6} {f(d['solve_ms'], '.2f'):>8} "
                          f"{(d['status'] or '-'):<15} {f(d['slack_max'], '.2f'):>6} {f(d['framing_px'], '.1f'):>10} "
                          f"{f(d['min_subject_clearance'], '.2f'):>8} {f(d['min_obstacle_clearance'], '.2f'):>8} "
                          f"{f(d['min_drone_separation_m'], '.2f'):>6}")
         if not snap["drones"]:
             lines.append("(no drone alive)")
         lines.append(f"token: {', '.join(snap['token_holders']) or '-'}    alive: {', '.join(snap['alive']) or '-'}")
+        if snap["round"] is not None:
+            r = snap["round"]
+            lines.append(f"round: tick {r['tick']}, {f(r['round_ms'], '.1f')} ms, {r['missed_deadlines']} missed deadline(s)")
         if snap["dropped"]:
             lines.append("undecodable payloads dropped: " + ", ".join(f"{p} {n}" for p, n in snap["dropped"].items()))
         return "\n".join(lines)
@@ -138,23 +139,22 @@ async def _watch(args: argparse.Namespace, out) -> int:
             states = bridge.subscribe(keys.all_states, DroneStateMsg)
             token = bridge.subscribe(keys.token_traffic, TokenTraffic)
             health = bridge.subscribe(ext.all_health)
+            rounds = bridge.subscribe(ext.round)
 
             def drain() -> None:
                 now = loop.time()
                 while not live.empty():
                     ev = live.get_nowait()
-                    view.feed_live(ev.key, ev.alive)
-                while not stats.empty():
-                    view.feed_stats(stats.get_nowait().payload)
-                while not states.empty():
-                    view.feed_state(states.get_nowait().payload)
-                while not token.empty():
-                    view.feed_token(token.get_nowait().payload, now)
-                while not health.empty():
-                    key, data = health.get_nowait()
-                    msg = decode_ext(data, HealthMsg, key=key)
-                    if msg is not None:
-                        view.health[msg.process] = msg
+                    view.feed_live(ev.key, ev.alive, now)
+                for q in (stats, states, token):
+                    while not q.empty():
+                        view.feed(q.get_nowait().payload, now)
+                for q, kind in ((health, HealthMsg), (rounds, RoundMsg)):
+                    while not q.empty():
+                        key, data = q.get_nowait()
+                        msg = decode_ext(data, kind, key=key)
+                        if msg is not None:
+                            view.feed(msg, now)
 
             if args.once:
                 start = loop.time()
@@ -162,9 +162,9 @@ async def _watch(args: argparse.Namespace, out) -> int:
                     await asyncio.sleep(0.05)
                     drain()
                     elapsed = loop.time() - start
-                    alive = [n for n, a in view.alive.items() if a]
-                    complete = elapsed >= 0.3 and all(n in view.stats for n in alive)
-                    if complete and (not alive or view.token is not None or elapsed >= 0.6):
+                    alive = [n for n, d in view.scene.drones.items() if d.alive]
+                    complete = elapsed >= 0.3 and all(view.reported(n) for n in alive)
+                    if complete and (not alive or view.scene.token.tick >= 0 or elapsed >= 0.6):
                         break
                     if elapsed >= args.wait:
                         break
