@@ -1,5 +1,5 @@
-"""The one live scene (studio/live/scene.py): messages in, state out, the time passed in; the monitor, a view over it,
-end to end over Zenoh."""
+"""The one live scene (studio/live/scene.py): messages in, state out, the time passed in; and its three views (the
+director's table, the monitor's snapshot, the Foxglove scene) agreeing on it, the monitor end to end over Zenoh."""
 
 from __future__ import annotations
 
@@ -7,18 +7,25 @@ import argparse
 import io
 import json
 import math
+import struct
 import threading
 import time
+
+import foxglove
+from mcap.reader import make_reader
 
 from protocol import messages as m
 from protocol.keys import ShotKeys
 from protocol.runtime import CutMsg, CutStatus, ExtKeys, HealthMsg, RoundMsg, TraceMsg, encode_ext
 from protocol.zenoh_glue import open_session, zenoh_config
+from studio.director.live_scene import status_markdown
 from studio.live.scene import DRONE_FRESH_S, Change, LiveScene
 from studio.live.token_watch import TOKEN_FRESH_S
 from studio.ops import monitor
+from studio.recording.foxglove_scene import TOPIC_RAILS, SceneInfo, SceneModel
 from tests.helpers import shot_from_toml
 from vehicle.model import hover_state
+from vehicle.rail import Rail
 
 SHOT = shot_from_toml("""
 name = "live scene"
@@ -58,6 +65,7 @@ drone = "cam2"
 rail = [[-2.0, -4.0, 3.0], [2.0, -4.0, 3.0]]
 """)
 X = [float(v) for v in hover_state((1.0, 2.0, 3.0))]
+OWN = [(-4.0, -2.0, 2.0), (7.125, 0.0, 2.0), (-4.0, 2.0, 2.0)]   # an agent's own rail, a loop
 
 
 def state(drone: str, tick: int, x=X) -> m.DroneStateMsg:
@@ -163,6 +171,47 @@ def test_actors_rounds_the_cut_and_health():
     live.on_message(HealthMsg(process="scene", pid=1, dropped=3), 0.0)
     assert live.health["scene"].dropped == 3
     assert live.on_message(m.CmdReply(request_id="r", drone="cam1", applied=True), 0.0) == []
+
+
+def test_the_three_views_show_one_scene(tmp_path):
+    """The director's table, the monitor's snapshot and the Foxglove scene, fed one stream, agree on it: the token's
+    holder through a relay, who is stale, a drone's tick; the Foxglove rail the agent's own (closed, drawn closed)."""
+    stream = [
+        (state("cam1", 30), 1.0), (stats("cam1", 30), 1.0), (state("cam2", 30), 1.0), (stats("cam2", 30), 1.0),
+        (m.TokenMsg(shot="s", tick=31, t=1.55, holder="cam1", seq=5, deadline_s=0.05, chain=["cam2"]), 1.5),
+        (m.TokenDoneMsg(holder="cam1", tick=31, seq=5), 1.6), (state("cam1", 31), 2.0),
+        (trace("cam1", 31, OWN, closed=True), 2.0),
+    ]
+    director = LiveScene(SHOT)
+    view = monitor.MonitorView()
+    for msg, now in stream:
+        director.on_message(msg, now)
+        view.feed(msg, now)
+    for name in ("cam1", "cam2"):
+        director.on_alive(name, True, 0.5)
+        view.feed_live(f"skyrail/live-scene/agents/{name}", True, 0.5)
+    now = 2.05
+    table, snap = status_markdown(director, now), view.snapshot(now)
+    assert snap["token_holder"] == director.holder(now) == "cam2" and "| cam2 (token) | stale | 30 |" in table
+    assert snap["drones"]["cam2"]["stale"] and not snap["drones"]["cam1"]["stale"] and "| cam1 | yes | 31 |" in table
+    assert snap["drones"]["cam1"]["tick"] == 31 and snap["drones"]["cam2"]["tick"] == 30
+    assert "cam2       stale" in view.table(now)
+
+    path = tmp_path / "scene.mcap"
+    context = foxglove.Context()
+    writer = foxglove.open_mcap(path, context=context)
+    scene = SceneModel(context, SceneInfo.from_shot(SHOT))
+    for msg, now in stream:
+        scene.on_message(msg, round(now * 1e9))
+    assert scene.live.drones["cam1"].closed and scene.live.holder(2.05) == "cam2"
+    scene.close()
+    writer.close()
+    with open(path, "rb") as f:
+        rails = [msg.data for _, ch, msg in make_reader(f).iter_messages(log_time_order=True) if ch.topic == TOPIC_RAILS]
+    loop, open_ = Rail(OWN, closed=True).sample(100), Rail(OWN).sample(100)
+    # the shot's events (at 1 s) logged the rails once; the agent's trace changed cam1's: logged again at once
+    assert [struct.pack("<d", loop[60][0]) in r for r in rails] == [False] * (len(rails) - 1) + [True]
+    assert struct.pack("<d", open_[60][0]) not in rails[-1]  # the loop drawn as the planner flies it
 
 
 def test_the_monitor_over_zenoh_shows_the_relayed_holder_a_stale_drone_and_the_round(router_ep):

@@ -7,11 +7,13 @@ x right, y down, z forward) and, on each ``cut``, ``<drone>/camera`` -> ``progra
 pose (``/drones/<drone>/pose``). The colours are the studio's: the plots, the rendered views and the director
 draw with them too.
 
-Rails, obstacles, actor radii and the camera intrinsics are not on the wire: they come from the
-shot when one is given (:class:`SceneInfo`), else defaults (no rails, no obstacles, the shot
-schema's default actor radii and Bebop 2 camera). Static entities (rails, obstacles) are logged
-again every ``static_period_s`` so a late WebSocket client or a seek in a recording finds them.
-World frame: ``world``, z up, metres, as in the shot file.
+What it draws is a view over the one model of the live scene (:class:`studio.live.scene.LiveScene`, its rules:
+the rail in force, a drone's radius, the camera on air, the colours' order), which the messages feed. Obstacles and
+the camera intrinsics are not on the wire, nor the rails, actor radii and drone radii before the agents say them:
+they come from the shot when one is given (:class:`SceneInfo`), else defaults (no rails, no obstacles, the shot
+schema's default radii and Bebop 2 camera). Static entities (rails, obstacles) are logged again every
+``static_period_s`` so a late WebSocket client or a seek in a recording finds them. World frame: ``world``, z up,
+metres, as in the shot file.
 """
 
 from __future__ import annotations
@@ -42,9 +44,8 @@ from foxglove.messages import (
     Vector3,
 )
 
-from protocol import messages as m
-from protocol.runtime import CutMsg
-from protocol.shot import Camera, Subject
+from protocol.shot import Camera
+from studio.live.scene import Change, LiveScene
 from studio.recording.frames import body_quaternion, camera_rotation, frustum_points, quaternion_from_matrix
 from vehicle.camera import intrinsics_of
 from vehicle.model import PX, PZ
@@ -128,18 +129,12 @@ def pose_topic(drone: str) -> str:
 # --------------------------------------------------------------------------- what the wire does not carry
 @dataclass
 class SceneInfo:
-    """Static knowledge for the scene: from a shot when there is one, else defaults."""
+    """Static knowledge for the scene: the camera, the obstacles and the shot the live scene is seeded from (its
+    rails, events, radii and orders), from a shot when there is one, else defaults."""
 
     intrinsics: tuple[float, float, float, float, float, float] = field(default_factory=lambda: intrinsics_of(Camera()))
-    subject_radii: dict[str, tuple[float, float, float]] = field(default_factory=dict)
-    drone_radii: dict[str, float] = field(default_factory=dict)
-    drone_order: list[str] = field(default_factory=list)
-    subject_order: list[str] = field(default_factory=list)
-    rails: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)
-    rail_events: list[tuple[float, str, list[tuple[float, float, float]]]] = field(default_factory=list)  # (at, drone, rail)
     obstacles: list[tuple[tuple[float, float, float], tuple[float, float, float]]] = field(default_factory=list)
-    default_subject_radii: tuple[float, float, float] = tuple(Subject(name="x").radii)  # type: ignore[assignment]
-    default_drone_radius_m: float = 0.4
+    shot: Any = None
 
     @classmethod
     def from_shot(cls, shot: Any) -> SceneInfo:
@@ -147,14 +142,8 @@ class SceneInfo:
             return cls()
         return cls(
             intrinsics=intrinsics_of(shot.camera),
-            subject_radii={s.name: tuple(float(r) for r in s.radii) for s in shot.subjects},
-            drone_radii={d.name: float(d.radius) for d in shot.drones},
-            drone_order=[d.name for d in shot.drones],
-            subject_order=[s.name for s in shot.subjects],
-            rails={d.name: [tuple(map(float, p)) for p in d.rail] for d in shot.drones},
-            rail_events=sorted(((float(e.at), e.drone, [tuple(map(float, p)) for p in e.rail])
-                                for e in shot.events if e.rail is not None), key=lambda e: e[0]),
             obstacles=[(tuple(map(float, o.center)), tuple(map(float, o.radii))) for o in shot.obstacles],
+            shot=shot,
         )
 
 
@@ -173,11 +162,7 @@ class SceneModel:
         self.info = info if info is not None else SceneInfo()
         self.frustum_depth_m = frustum_depth_m
         self.static_period_ns = int(static_period_s * 1e9)
-        self.rails: dict[str, list[tuple[float, float, float]]] = dict(self.info.rails)
-        self._next_rail_event = 0
-        self._drone_index = {name: i for i, name in enumerate(self.info.drone_order)}
-        self._subject_index = {name: i for i, name in enumerate(self.info.subject_order)}
-        self._radius: dict[str, float] = dict(self.info.drone_radii)
+        self.live = LiveScene(self.info.shot)
         self._last_static_ns: int | None = None
         self._smoothed: dict[tuple, np.ndarray] = {}
         self.channels = {topic: SceneUpdateChannel(topic, context=context)
@@ -186,47 +171,34 @@ class SceneModel:
         self.poses: dict[str, PoseInFrameChannel] = {}
         self.updates = 0
         # smooth every rail now (and import scipy now), not on the first message of a burst
-        for points in [*self.rails.values(), *(rail for _, _, rail in self.info.rail_events)]:
-            self._smooth_rail(points)
+        for points, closed in [*((d.rail, d.closed) for d in self.live.drones.values()),
+                               *((rail, closed) for _, _, rail, closed in self.live.rail_events)]:
+            self._smooth_rail(points, closed)
 
     # -- bookkeeping
     def drone_color(self, name: str) -> tuple[int, int, int]:
-        i = self._drone_index.setdefault(name, len(self._drone_index))
-        return DRONE_COLORS[i % len(DRONE_COLORS)]
+        return DRONE_COLORS[self.live.drone_place(name) % len(DRONE_COLORS)]
 
     def actor_color(self, name: str) -> tuple[int, int, int]:
-        i = self._subject_index.setdefault(name, len(self._subject_index))
-        return ACTOR_COLORS[i % len(ACTOR_COLORS)]
+        return ACTOR_COLORS[self.live.actor_place(name) % len(ACTOR_COLORS)]
 
     def _log(self, topic: str, entities: list[SceneEntity], t_ns: int) -> None:
         self.channels[topic].log(SceneUpdate(entities=entities), log_time=int(t_ns))
         self.updates += 1
 
     # -- static entities
-    def shot_time(self, t_s: float, t_ns: int) -> None:
-        """The shot clock reached `t_s`: apply the shot's rail events that are due (re-logging the rails)."""
-        changed = False
-        events = self.info.rail_events
-        while self._next_rail_event < len(events) and events[self._next_rail_event][0] <= t_s + 1e-9:
-            _, drone, rail = events[self._next_rail_event]
-            self.rails[drone] = rail
-            self._next_rail_event += 1
-            changed = True
-        if changed:
-            self.log_static(t_ns)
-
     def maybe_static(self, t_ns: int) -> None:
         """Log the static entities if they never were, or not for ``static_period_s``."""
         if self._last_static_ns is None or t_ns - self._last_static_ns >= self.static_period_ns:
             self.log_static(t_ns)
 
     def log_static(self, t_ns: int) -> None:
-        """Rails and obstacles, now."""
+        """Rails (in force) and obstacles, now."""
         self._last_static_ns = int(t_ns)
         ts = _ts(t_ns)
         rails = []
-        for name, points in self.rails.items():
-            pts = self._smooth_rail(points)
+        for name, d in list(self.live.drones.items()):
+            pts = self._smooth_rail(d.rail, d.closed)
             if pts is None:
                 continue
             rails.append(SceneEntity(
@@ -247,12 +219,12 @@ class SceneModel:
             ))
         self._log(TOPIC_OBSTACLES, obstacles, t_ns)
 
-    def _smooth_rail(self, points: Sequence[Sequence[float]]) -> np.ndarray | None:
-        key = tuple(tuple(p) for p in points)
+    def _smooth_rail(self, points: Sequence[Sequence[float]], closed: bool = False) -> np.ndarray | None:
+        key = (tuple(tuple(p) for p in points), bool(closed))
         pts = self._smoothed.get(key)
         if pts is None:
             try:
-                pts = Rail(points).sample(100)
+                pts = Rail(points, closed=closed).sample(100)
             except ValueError:
                 return None
             self._smoothed[key] = pts
@@ -267,7 +239,7 @@ class SceneModel:
         ts = _ts(t_ns)
         color = self.drone_color(name)
         p = x[PX:PZ + 1]
-        r = self._radius.get(name, self.info.default_drone_radius_m)
+        r = self.live.drone(name).radius_m
         qb = body_quaternion(x)
         rot = camera_rotation(x)
         fr = frustum_points(x, self.info.intrinsics, self.frustum_depth_m, rot)
@@ -296,7 +268,7 @@ class SceneModel:
         """A drone's planned horizon: positions (N+1, 3), as a line strip with a dot per stage."""
         pts = np.asarray(positions, dtype=float).reshape(-1, 3)
         if radius_m is not None and math.isfinite(radius_m) and radius_m > 0:
-            self._radius[name] = float(radius_m)
+            self.live.drone(name).radius_m = float(radius_m)
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         if len(pts) < 2:
             return
@@ -314,7 +286,7 @@ class SceneModel:
         p = np.asarray(position, dtype=float).reshape(3)
         if not _finite(p):
             return
-        radii = self.info.subject_radii.get(name, self.info.default_subject_radii)
+        radii = self.live.radii_of(name)
         color = self.actor_color(name)
         entity = SceneEntity(
             timestamp=_ts(t_ns), frame_id=WORLD, id=f"actor/{name}",
@@ -325,26 +297,29 @@ class SceneModel:
         self._log(TOPIC_ACTORS, [entity], t_ns)
 
     def on_message(self, msg: Any, t_ns: int) -> None:
-        """Update the scene from one decoded skyrail message (other message types change nothing)."""
-        match msg:
-            case m.DroneStateMsg():
-                self.shot_time(msg.t, t_ns)
-                self.drone_state(msg.drone, msg.x, t_ns)
-            case m.PlanMsg():
-                try:
-                    states = msg.states_array()
-                except ValueError:
-                    return
-                self.horizon(msg.drone, states[:, PX:PZ + 1], t_ns, radius_m=msg.radius_m)
-            case m.MocapMsg():
-                self.actor(msg.name, msg.position, t_ns)
-            case m.TickMsg():
-                self.shot_time(msg.t, t_ns)
-            case CutMsg():
-                self.program(msg.camera, t_ns)
-            case _:
-                pass
+        """Update the scene from one decoded skyrail message (`t_ns` the live scene's time too; what it does not
+        draw changes nothing here)."""
+        changes = self.live.on_message(msg, t_ns / 1e9)
+        for change in changes:
+            self._draw(change, t_ns)
+        if any(c.kind == "rail" for c in changes):
+            self.log_static(t_ns)      # once for every rail the message changed
         self.maybe_static(t_ns)
+
+    def _draw(self, change: Change, t_ns: int) -> None:
+        kind, name = change
+        if kind == "state":
+            x = self.live.drones[name].x
+            if x is not None:
+                self.drone_state(name, x, t_ns)
+        elif kind == "plan":
+            horizon = self.live.drones[name].horizon
+            if horizon is not None:
+                self.horizon(name, horizon, t_ns)
+        elif kind == "actor":
+            self.actor(name, self.live.actors[name], t_ns)
+        elif kind == "cut" and self.live.on_air is not None:
+            self.program(self.live.on_air, t_ns)
 
     def program(self, camera: str, t_ns: int) -> None:
         """The live cut put `camera` on air: the frame ``program`` is its camera's from now on (a 3D panel whose
