@@ -507,3 +507,37 @@ def test_a_drone_pushed_diagonally_to_its_nose_holds_its_tilt_limit_in_every_dir
     assert tilts.max() <= t / np.cos(np.pi / 16) + 1e-6              # and no further than the 16-gon's corner
     flown = np.array([np.hypot(p.u0[model.U_ROLL], p.u0[model.U_PITCH]) for p in plans])
     assert flown.max() <= t / np.cos(np.pi / 16) + 1e-6
+
+
+def test_a_camera_held_up_on_its_rail_lets_go_of_other_pictures_and_takes_them_up_again_when_it_moves():
+    """The visibility term never stalls a move: a drone on a rail with a speed that has not made half of it
+    over a second eases its will to keep pictures clear to 0, and back to 1 once it moves (not at the start,
+    not at an open rail's end, not on a rail without a speed)."""
+    shot = shot_from_toml(HOVER_SHOT.replace('yaw = 1.5707963267948966', 'yaw = 1.5707963267948966\nspeed = 0.8'))
+    planner = Planner.for_shot(shot, "cam")
+    x = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
+    gates = []
+    for i in range(40):   # held where it is for 2 s (a plant that does not follow)
+        planner.plan(i * shot.dt, x, predictions(shot, i * shot.dt))
+        gates.append(planner.move_gate)
+    assert gates[int(0.9 / shot.dt)] == 1.0        # a second is needed to judge
+    assert gates[-1] < 0.05
+    for i in range(40, 80):   # now moving east along the rail at its speed
+        x = x.copy()
+        x[model.PX] += 0.8 * shot.dt
+        x[model.VX] = 0.8
+        planner.plan(i * shot.dt, x, predictions(shot, i * shot.dt))
+        gates.append(planner.move_gate)
+    assert gates[-1] > 0.95
+
+    arrived = Planner.for_shot(shot, "cam")    # at the rail's end, stopping is arriving
+    x = model.hover_state((2.9, -4.0, 1.5), yaw=np.pi / 2)
+    for i in range(40):
+        arrived.plan(i * shot.dt, x, predictions(shot, i * shot.dt))
+    assert arrived.move_gate == 1.0
+
+    free = Planner.for_shot(shot_from_toml(HOVER_SHOT), "cam")    # speed 0: the drone follows its subject
+    x = model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2)
+    for i in range(40):
+        free.plan(i * shot.dt, x, predictions(shot, i * shot.dt))
+    assert free.move_gate == 1.0

@@ -12,6 +12,7 @@ the passing rule) in :mod:`agent.mpcc.passing`. Those names are importable from 
 from __future__ import annotations
 
 import logging
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,6 +35,11 @@ DETOUR_ENGAGED_M = 0.3    # a rail reference moved this far round an obstacle: t
 CLEAR_REACH_FREE_M = 5.0   # how far along a free rail (speed 0) a camera looks for a place out of another's picture
 CLEAR_REACH_TIMED_M = 0.5  # ... along a rail with a speed (its timing)
 CLEAR_GATE_RATE = 0.25     # how fast the will to clear a picture follows whether it can be cleared (per tick)
+STALL_WINDOW_S = 1.0       # a camera on a rail with a speed that went less than STALL_FRACTION of it over this long
+STALL_FRACTION = 0.5       # ... is held up: its will to keep pictures clear fades (the move ranks above them), and
+                           # comes back at the same rate once it moves again (CLEAR_GATE_RATE per tick)
+PROGRESS_WINDOW_M = 2.0    # ... its place along the rail found within this of where it was
+STALL_END_M = 0.3          # ... at an open rail's end stopping is arriving
 WARMUP_ITERATIONS = 8
 NEAR_STAGES = 5   # the stages (0.25 s at 20 Hz) whose collision slack says a conflict is at hand
 UNYIELDING_MARGIN = 0.3   # a drone that does not plan against me (priority) is kept this much further away (a fraction
@@ -147,6 +153,9 @@ class Planner:
         self._stage_cost = dynamics.NumericCall(problem.stage_cost_function(self.shape))
         self.passing = PassingRule()
         self._clear_gate: dict[tuple[str, str], float] = {}   # (other drone, "theirs" | "mine") -> [0, 1]
+        self._progress: deque[tuple[float, float]] = deque()   # (t, theta) of recent plans: is the move held up?
+        self._progress_rail: int | None = None   # the rail version those thetas are on
+        self._move_gate = 1.0   # [0, 1]: the will to keep pictures clear, given the move (see STALL_WINDOW_S)
         self._bounds_for: int | None = None   # rail version the cached bounds were built for
         self._bounds_template: tuple = ()
         self._last_stage0: np.ndarray | None = None
@@ -351,7 +360,7 @@ class Planner:
                 P[:, cols["sense"]] = sense
             if nb.visibility:
                 # two drones passing each other: getting through comes first, they may see each other meanwhile
-                free = 1.0 if engaged is None else (1.0 - engaged)[:, None]
+                free = (1.0 if engaged is None else (1.0 - engaged)[:, None]) * self._move_gate
                 theirs, mine = self._clearability(name, x_guess, other, nb.plan.radius_m, not nb.reciprocal)
                 P[:, cols["vis_theirs"]] = free * theirs
                 P[:, cols["vis_mine"]] = 0.0 if nb.reciprocal else free * mine
@@ -408,6 +417,32 @@ class Planner:
         contour band."""
         reach = CLEAR_REACH_TIMED_M if self.drone.speed > 0 else CLEAR_REACH_FREE_M
         return self.rail.around(theta, reach, 0.95 * self.config.weights.contour_tolerance)
+
+    @property
+    def move_gate(self) -> float:
+        """[0, 1]: how much of the visibility term this drone's move leaves it (0 while it is held up)."""
+        return self._move_gate
+
+    def _watch_progress(self, t: float, p: np.ndarray, theta_plan: float, first: bool) -> None:
+        """Follow this drone's progress along a rail with a speed; the visibility term's gates are eased to 0
+        while it is held up (less than STALL_FRACTION of its speed over STALL_WINDOW_S, short of an open rail's
+        end), back to 1 once it moves: keeping another camera's picture clear never stalls the move."""
+        speed = self.drone.speed
+        if first or not self._progress or self._progress_rail != self.rail_version:
+            self._progress.clear()
+            self._progress_rail = self.rail_version
+            theta = self.rail.project(p, self.rail.clamp(theta_plan), PROGRESS_WINDOW_M)
+        else:   # where the drone is along its rail (the plan's theta runs on ahead of a drone held up)
+            theta = self.rail.unwrap_near(self.rail.project(p, self.rail.clamp(self._progress[-1][1]),
+                                                            PROGRESS_WINDOW_M), self._progress[-1][1])
+        self._progress.append((t, theta))
+        while len(self._progress) > 1 and self._progress[1][0] <= t - STALL_WINDOW_S:
+            self._progress.popleft()
+        t_a, theta_a = self._progress[0]
+        at_end = not self.rail.closed and theta >= self.rail.length_m - STALL_END_M
+        slow = t - t_a >= STALL_WINDOW_S - 1e-9 and theta - theta_a < STALL_FRACTION * speed * (t - t_a)
+        held = speed > 0 and not self.descending and not at_end and slow
+        self._move_gate += CLEAR_GATE_RATE * ((0.0 if held else 1.0) - self._move_gate)
 
     def _clear_gate_for(self, name: str, which: str, clearable: bool) -> float:
         """The will to clear another drone's picture (or it out of mine), eased towards whether it can be done."""
@@ -546,6 +581,7 @@ class Planner:
             theta0 = float(self.prev.theta[min(k, len(self.prev.theta) - 1)])
             if not self.rail.closed:
                 theta0 = float(np.clip(theta0, 0, self.rail.length_m))
+        self._watch_progress(t, p_m, theta0, first)
         x0a = np.concatenate([x_m, [theta0], u_prev])
         W0["x"][0] = x0a
         w0 = self._pack(W0["x"], W0["u"])
