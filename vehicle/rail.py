@@ -145,8 +145,9 @@ class Rail:
         s0 = self._spline(t) + (theta_bar - t)[..., None] * d1 / np.linalg.norm(d1, axis=-1, keepdims=True)
         return s0, d1, np.where(inside, self._d2(t), 0.0)
 
-    def _candidates(self, p: np.ndarray, theta_guess: float | None, window_m: float | None):
-        """(thetas, squared distances) of the best few local minima of |s(theta) - p| on the grid, refined."""
+    def _window(self, theta_guess: float | None, window_m: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """(thetas, points) of the rail's samples within window_m of theta_guess (all of them without a window, or
+        where fewer than two lie in it)."""
         grid, pts = self._grid, self._grid_points
         if theta_guess is not None and window_m is not None:
             if self.closed:
@@ -156,6 +157,18 @@ class Rail:
                 sel = np.abs(grid - theta_guess) <= window_m
             if np.count_nonzero(sel) >= 2:
                 grid, pts = grid[sel], pts[sel]
+        return grid, pts
+
+    def locate(self, p, theta_guess: float, window_m: float) -> float:
+        """The theta of the rail's sample nearest to p within window_m of theta_guess: :meth:`project` to the
+        sampling's resolution (5 cm), without its refinement, for following a drone along its rail every tick."""
+        grid, pts = self._window(theta_guess, window_m)
+        d = pts - np.asarray(p, dtype=float)
+        return float(grid[int(np.argmin(np.einsum("ij,ij->i", d, d)))])
+
+    def _candidates(self, p: np.ndarray, theta_guess: float | None, window_m: float | None):
+        """(thetas, squared distances) of the best few local minima of |s(theta) - p| on the grid, refined."""
+        grid, pts = self._window(theta_guess, window_m)
         d2 = np.sum((pts - p) ** 2, axis=1)
         # start from the grid's best few local minima: where the rail passes close to itself the
         # nearest grid point can lie on the other branch

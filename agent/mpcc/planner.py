@@ -431,10 +431,10 @@ class Planner:
         if first or not self._progress or self._progress_rail != self.rail_version:
             self._progress.clear()
             self._progress_rail = self.rail_version
-            theta = self.rail.project(p, self.rail.clamp(theta_plan), PROGRESS_WINDOW_M)
+            theta = self.rail.locate(p, self.rail.clamp(theta_plan), PROGRESS_WINDOW_M)
         else:   # where the drone is along its rail (the plan's theta runs on ahead of a drone held up)
-            theta = self.rail.unwrap_near(self.rail.project(p, self.rail.clamp(self._progress[-1][1]),
-                                                            PROGRESS_WINDOW_M), self._progress[-1][1])
+            theta = self.rail.unwrap_near(self.rail.locate(p, self.rail.clamp(self._progress[-1][1]),
+                                                           PROGRESS_WINDOW_M), self._progress[-1][1])
         self._progress.append((t, theta))
         while len(self._progress) > 1 and self._progress[1][0] <= t - STALL_WINDOW_S:
             self._progress.popleft()
