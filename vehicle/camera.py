@@ -8,11 +8,17 @@ elevation ``tilt``; image x runs right and image y down, as in the Bebop 2's cal
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import casadi as ca
 import numpy as np
+from numpy.typing import ArrayLike
 
 from vehicle.model import NX, PAN, PX, PZ, TILT, YAW
+from vehicle.spec import CameraSpec
+
+Intrinsics = tuple[float, float, float, float, float, float]
+"""A camera's (width, height, fx, fy, cx, cy) in px (:func:`intrinsics_of`)."""
 
 
 def camera_axes(heading, tilt):
@@ -47,7 +53,7 @@ def desired_ray(screen, intrinsics):
     return ray / np.linalg.norm(ray)
 
 
-def intrinsics_of(camera) -> tuple[float, float, float, float, float, float]:
+def intrinsics_of(camera: CameraSpec) -> Intrinsics:
     """(width, height, fx, fy, cx, cy) of a shot's ``[camera]`` table."""
     return (float(camera.width), float(camera.height), camera.fx, camera.fy, camera.cx, camera.cy)
 
@@ -65,14 +71,14 @@ def _make_projection() -> ca.Function:
 PROJECT = _make_projection()
 
 
-def project(x: np.ndarray, p_world, intrinsics) -> tuple[float, float, float]:
+def project(x: np.ndarray, p_world: np.ndarray | Sequence[float], intrinsics: Intrinsics) -> tuple[float, float, float]:
     """Pixel (u, v) and depth (m, > 0 in front) of world point p_world seen by a drone in state x."""
     _, _, fx, fy, cx, cy = intrinsics
     u, v, depth = PROJECT(x, p_world, [fx, fy, cx, cy])
     return float(u), float(v), float(depth)
 
 
-def pixel_error(x: np.ndarray, p_world, screen, intrinsics) -> float:
+def pixel_error(x: np.ndarray, p_world: np.ndarray | Sequence[float], screen: Sequence[float], intrinsics: Intrinsics) -> float:
     """Pixel distance between where p_world appears and where it should (screen fractions).
 
     Behind the camera it is the image diagonal, and it never exceeds the diagonal (a subject
@@ -86,7 +92,7 @@ def pixel_error(x: np.ndarray, p_world, screen, intrinsics) -> float:
     return min(diagonal, float(np.hypot(u - screen[0] * width, v - screen[1] * height)))
 
 
-def sphere_in_frustum(x: np.ndarray, center, radius_m: float, intrinsics) -> bool:
+def sphere_in_frustum(x: np.ndarray, center: ArrayLike, radius_m: float, intrinsics: Intrinsics) -> bool:
     """Whether a sphere reaches into the image frustum in front of the camera of a drone in state x."""
     width, height, fx, fy, cx, cy = intrinsics
     c = np.asarray(to_camera_frame(x, np.asarray(center, dtype=float))).reshape(3)
@@ -105,13 +111,13 @@ def sphere_in_frustum(x: np.ndarray, center, radius_m: float, intrinsics) -> boo
     return True
 
 
-def half_fov_tans(intrinsics) -> tuple[float, float]:
+def half_fov_tans(intrinsics: Intrinsics) -> tuple[float, float]:
     """Tangents of the half fields of view (horizontal, vertical), on the wider side of the principal point."""
     width, height, fx, fy, cx, cy = intrinsics
     return max(cx, width - cx) / fx, max(cy, height - cy) / fy
 
 
-def in_pyramid(cam_pos, heading: float, tilt: float, centers, radius_m: float, tan_x: float, tan_y: float,
+def in_pyramid(cam_pos: ArrayLike, heading: float, tilt: float, centers: ArrayLike, radius_m: float, tan_x: float, tan_y: float,
                margin: float = 0.0, margin_m: float = 0.0) -> np.ndarray:
     """Which spheres reach into a camera's image pyramid (NumPy; cam_pos or centers may be arrays of points).
 

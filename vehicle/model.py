@@ -20,6 +20,9 @@ dynamics themselves (paper Appendix B) are in :mod:`vehicle.dynamics`.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+from vehicle.spec import VehicleSpec
 
 NX = 10
 NU = 6
@@ -37,7 +40,7 @@ STATE_NAMES = ("px", "py", "pz", "vx", "vy", "roll", "pitch", "yaw", "tilt", "pa
 INPUT_NAMES = ("vz", "roll_cmd", "pitch_cmd", "yaw_rate", "tilt_rate", "pan_rate")
 
 
-def model_params(vehicle) -> np.ndarray:
+def model_params(vehicle: VehicleSpec) -> np.ndarray:
     """The model-parameter vector ``mp`` from a shot's ``[vehicle]`` table."""
     return np.array(
         [vehicle.tau_roll, vehicle.tau_pitch, vehicle.gain_roll, vehicle.gain_pitch, vehicle.drag_x, vehicle.drag_y],
@@ -45,7 +48,7 @@ def model_params(vehicle) -> np.ndarray:
     )
 
 
-def input_bounds(vehicle) -> tuple[np.ndarray, np.ndarray]:
+def input_bounds(vehicle: VehicleSpec) -> tuple[np.ndarray, np.ndarray]:
     """Box bounds on ``u`` from the vehicle limits."""
     ub = np.array(
         [vehicle.max_vz, vehicle.max_tilt, vehicle.max_tilt, vehicle.max_yaw_rate, vehicle.max_gimbal_rate, vehicle.max_gimbal_rate]
@@ -53,7 +56,7 @@ def input_bounds(vehicle) -> tuple[np.ndarray, np.ndarray]:
     return -ub, ub
 
 
-def state_bounds(vehicle) -> tuple[np.ndarray, np.ndarray]:
+def state_bounds(vehicle: VehicleSpec) -> tuple[np.ndarray, np.ndarray]:
     """Box bounds on ``x`` (position and yaw free but for the height band)."""
     inf = np.inf
     roll_max = vehicle.gain_roll * vehicle.max_tilt * 1.05
@@ -65,7 +68,7 @@ def state_bounds(vehicle) -> tuple[np.ndarray, np.ndarray]:
     return lb, ub
 
 
-def hover_state(position, yaw: float = 0.0, tilt: float = 0.0) -> np.ndarray:
+def hover_state(position: ArrayLike, yaw: float = 0.0, tilt: float = 0.0) -> np.ndarray:
     """A drone at rest at ``position`` with the given yaw and camera tilt."""
     x = np.zeros(NX)
     x[PX:PZ + 1] = position

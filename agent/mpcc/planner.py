@@ -14,7 +14,6 @@ from __future__ import annotations
 import logging
 from collections import deque
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -24,8 +23,10 @@ from agent.mpcc.plans import FramingGoal, Neighbour, Plan, Prepared, SubjectPred
 from agent.mpcc.plans import OwnParams as _OwnParams
 from agent.mpcc.problem import GLOBAL, NU_BASE, NXA, THETA, THETA_DOT, Shape
 from agent.mpcc.solver import get_solver
+from agent.mpcc.spec import DroneSpec, ObstacleSpec, SolverSpec, WeightsSpec
 from vehicle import camera, dynamics, model
 from vehicle.rail import Rail
+from vehicle.spec import CameraSpec, VehicleSpec
 
 log = logging.getLogger(__name__)
 
@@ -60,20 +61,21 @@ RECOVER_SPEED_FRACTION = 0.9   # a failed solve is tried again without the trust
 class PlannerConfig:
     """What one drone's planner is told: its drone (rail, framing, radius, start), the scene's fixed parts, weights and limits.
 
-    The shot's parts are passed as they are (``protocol.shot`` records: read by attribute, the
-    planner imports nothing of the project); :meth:`from_shot` picks them out of a whole shot.
+    The shot's parts are passed as they are (``protocol.shot`` records, typed by what the planner reads of them:
+    :mod:`agent.mpcc.spec`, :mod:`vehicle.spec`; the planner imports no schema); :meth:`from_shot` picks them out of a
+    whole shot.
     """
 
-    drone: Any                 # name, rail, closed, framing, radius, start, yaw, gimbal_tilt
+    drone: DroneSpec
     others: tuple[str, ...]    # the other drones, in the shot's order
     subjects: tuple[str, ...]
-    obstacles: tuple[Any, ...]  # center, radii
+    obstacles: tuple[ObstacleSpec, ...]
     horizon: int
     dt: float
-    camera: Any
-    vehicle: Any
-    weights: Any
-    solver: Any                # compiled, qp_iter_max, qp_tol
+    camera: CameraSpec
+    vehicle: VehicleSpec
+    weights: WeightsSpec
+    solver: SolverSpec
     mutual_visibility: bool = True
 
     @property
