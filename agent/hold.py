@@ -21,6 +21,7 @@ import math
 import numpy as np
 
 from vehicle import model
+from vehicle.spec import VehicleSpec
 
 __all__ = ["HOLD_GAINS", "PRE_ROLL_S", "hold_input"]
 
@@ -33,7 +34,7 @@ HOLD_GAINS = (2.5, 3.0, 1.0, 1.5)
 """(position 1/s^2, velocity 1/s, height 1/s, heading 1/s): a hold damped against the attitude lag."""
 
 
-def hold_input(x, dist, goal, yaw_goal: float, mp, vehicle, gains=HOLD_GAINS) -> np.ndarray:
+def hold_input(x, dist, goal, yaw_goal: float, mp, vehicle: VehicleSpec, gains=HOLD_GAINS) -> np.ndarray:
     """The input (NU,) that brings the state ``x`` (NX,) to rest at ``goal`` (3,) heading ``yaw_goal``.
 
     ``dist`` (NDIST,): the estimated disturbance (world-frame push m/s^2, climb-rate bias m/s);

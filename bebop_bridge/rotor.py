@@ -31,6 +31,7 @@ import numpy as np
 
 from bebop_bridge.safety import sanitize_inputs
 from vehicle import model
+from vehicle.spec import VehicleSpec
 
 __all__ = ["BEBOP2", "ATTITUDE_TAU_S", "VZ_GAIN", "VZ_INTEGRAL_GAIN", "GIMBAL_TAU_S", "SUBSTEP_S", "Autopilot", "Gusts", "RotorpyDrone",
            "euler_to_quat", "quat_to_euler"]
@@ -118,7 +119,7 @@ class Autopilot:
     which are rotorpy's (body x forward, y left, z up) Z-Y-X Euler angles.
     """
 
-    def __init__(self, vehicle, *, yaw: float = 0.0, roll: float = 0.0, pitch: float = 0.0, lag: float = 1.0,
+    def __init__(self, vehicle: VehicleSpec, *, yaw: float = 0.0, roll: float = 0.0, pitch: float = 0.0, lag: float = 1.0,
                  mass: float = BEBOP2["mass"]) -> None:
         self.max_tilt = float(vehicle.max_tilt)
         self.max_vz = float(vehicle.max_vz)
@@ -178,7 +179,7 @@ class RotorpyDrone:
     machine, ``measure`` adds the configured noise to positions and velocities.
     """
 
-    def __init__(self, x0, vehicle, *, spec, noise_std: float = 0.0, seed: int = 0, ground_z: float = 0.0):
+    def __init__(self, x0, vehicle: VehicleSpec, *, spec, noise_std: float = 0.0, seed: int = 0, ground_z: float = 0.0):
         from rotorpy.vehicles.multirotor import Multirotor  # imported here: a URI or a flag does not need it
 
         x0 = np.array(x0, dtype=float).reshape(model.NX)

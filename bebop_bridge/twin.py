@@ -12,12 +12,13 @@ import numpy as np
 
 from bebop_bridge.safety import sanitize_inputs
 from vehicle import dynamics, model
+from vehicle.spec import VehicleSpec
 
 
 class SimulatedDrone:
     """A drone in simulation: true state, inputs clipped to the vehicle limits, ground at z = ground_z."""
 
-    def __init__(self, x0, vehicle, *, noise_std: float = 0.0, seed: int = 0, ground_z: float = 0.0):
+    def __init__(self, x0, vehicle: VehicleSpec, *, noise_std: float = 0.0, seed: int = 0, ground_z: float = 0.0):
         self.x = np.array(x0, dtype=float).reshape(model.NX)
         self.vehicle = vehicle
         self.mp = model.model_params(vehicle)
