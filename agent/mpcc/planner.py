@@ -13,16 +13,19 @@ from __future__ import annotations
 
 import logging
 from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from agent.mpcc import problem
 from agent.mpcc.passing import KEEP_RIGHT_M, PassingRule, detour
 from agent.mpcc.plans import FramingGoal, Neighbour, Plan, Prepared, SubjectPrediction
 from agent.mpcc.plans import OwnParams as _OwnParams
 from agent.mpcc.problem import GLOBAL, NU_BASE, NXA, THETA, THETA_DOT, Shape
-from agent.mpcc.solver import get_solver
+from agent.mpcc.solver import IpoptSolver, RtiSolver, SolveResult, get_solver
 from agent.mpcc.spec import DroneSpec, ObstacleSpec, SolverSpec, WeightsSpec
 from vehicle import camera, dynamics, model
 from vehicle.rail import Rail
@@ -85,7 +88,7 @@ class PlannerConfig:
                      neighbours=len(self.others))
 
     @classmethod
-    def from_shot(cls, shot, drone_name: str) -> PlannerConfig:
+    def from_shot(cls, shot: Any, drone_name: str) -> PlannerConfig:   # a protocol.shot Shot (the core imports no schema)
         names = [d.name for d in shot.drones]
         if drone_name not in names:
             raise KeyError(f"unknown drone {drone_name!r} (shot has {', '.join(names)})")
@@ -104,11 +107,12 @@ class Planner:
     """
 
     @classmethod
-    def for_shot(cls, shot, drone_name: str, **kwargs) -> Planner:
+    def for_shot(cls, shot: Any, drone_name: str, **kwargs: Any) -> Planner:
         """The planner of `drone_name` in a whole shot (its :class:`PlannerConfig` picked out of it)."""
         return cls(PlannerConfig.from_shot(shot, drone_name), **kwargs)
 
-    def __init__(self, config: PlannerConfig, *, solver_kind: str = "rti", solver=None, compiler=None):
+    def __init__(self, config: PlannerConfig, *, solver_kind: str = "rti", solver: RtiSolver | IpoptSolver | None = None,
+                 compiler: Callable[..., Any] | None = None) -> None:
         self.config = config
         self.drone = config.drone
         self.name = config.drone.name
@@ -119,7 +123,7 @@ class Planner:
         self._stages = np.arange(config.horizon + 1)
         settings = config.solver
         if solver is None:
-            kwargs = {}
+            kwargs: dict[str, Any] = {}
             if solver_kind == "rti":
                 kwargs = dict(compiler=compiler if settings.compiled else None, qp_iter_max=settings.qp_iter_max,
                               qp_tol=settings.qp_tol)
@@ -134,7 +138,7 @@ class Planner:
         self.rail_version = 0
         self.edits = 0  # counts the operator's edits (rail, framing, land): a prepared step older than one is redone
         self.framing: dict[str, FramingGoal] = {
-            f.subject: FramingGoal(tuple(f.screen), f.distance, f.weight) for f in self.drone.framing
+            f.subject: FramingGoal((float(f.screen[0]), float(f.screen[1])), f.distance, f.weight) for f in self.drone.framing
         }
         self.landing = False
         self.descending = False   # landing, and still planning: down a vertical rail, still clear of everything
@@ -188,7 +192,7 @@ class Planner:
                 if name.startswith(prefix + ".")}
 
     # ----- operator edits -------------------------------------------------------------
-    def set_rail(self, points, closed: bool = False) -> None:
+    def set_rail(self, points: Sequence[Sequence[float]], closed: bool = False) -> None:
         """Replace the rail while flying; the warm start's progress is re-projected onto the new rail."""
         rail = Rail(points, closed=closed)
         self.rail = rail
@@ -207,13 +211,14 @@ class Planner:
             if self.prev is not None:
                 self.prev.theta = W["x"][:, THETA].copy()
 
-    def set_framing(self, subject: str, screen=None, distance_m=None, weight=None) -> None:
+    def set_framing(self, subject: str, screen: tuple[float, float] | None = None, distance_m: float | None = None,
+                    weight: float | None = None) -> None:
         """Change (or add) the framing goal of one subject; None keeps the current value."""
         if subject not in self.subject_names:
             raise KeyError(f"unknown subject {subject!r}")
         cur = self.framing.get(subject, FramingGoal((0.5, 0.5), 4.0, 0.0 if weight is None else weight))
         self.framing[subject] = FramingGoal(
-            tuple(screen) if screen is not None else cur.screen,
+            (screen[0], screen[1]) if screen is not None else cur.screen,
             float(distance_m) if distance_m is not None else cur.distance_m,
             float(weight) if weight is not None else (cur.weight if subject in self.framing else 1.0),
         )
@@ -317,7 +322,9 @@ class Planner:
                 P[:, L[f"obstacle{i}.center"]] = ob.center
                 P[:, L[f"obstacle{i}.active"]] = 1.0
             self._template, self._template_key = P, key
-        return self._template
+        template = self._template
+        assert template is not None   # built with its key above
+        return template
 
     def _with_neighbours(self, own: _OwnParams, x_guess: np.ndarray, neighbours: dict[str, Neighbour],
                          t: float) -> np.ndarray:
@@ -327,7 +334,7 @@ class Planner:
         P = self._P
         P[:] = own.P
         s0 = own.s0
-        passing = []
+        passing: list[np.ndarray] = []
         pair_margins = np.zeros(len(self.others))
         for j, name in enumerate(self.others):
             cols = self._neighbour_cols[j]
@@ -355,10 +362,10 @@ class Planner:
             engaged = None
             if nb.collide:
                 radius_sum = (self.drone.radius + radius_j) * (1 + self.config.weights.margin)
-                offset, sense, engaged = self.passing.offsets(name, x_guess, other, radius_sum,
-                                                              share=0.5 if nb.reciprocal else 1.0)
+                pass_offset, sense, engaged = self.passing.offsets(name, x_guess, other, radius_sum,
+                                                                   share=0.5 if nb.reciprocal else 1.0)
                 if sense:   # a pass not engaged adds nothing (its offset is zero)
-                    passing.append(offset)
+                    passing.append(pass_offset)
                 P[:, cols["sense"]] = sense
             if nb.visibility:
                 # two drones passing each other: getting through comes first, they may see each other meanwhile
@@ -402,8 +409,8 @@ class Planner:
             r = np.maximum(np.asarray(ob.radii, dtype=float), 1e-3)
             out.append(float(np.min((r + self.margin_m) / r)))
         for j in range(len(self.others)):
-            R = self.drone.radius + float(P[0, self._neighbour_cols[j]["radius"]][0])
-            out.append(R / max(R - float(pair_margins[j]), 1e-3))
+            r_pair = self.drone.radius + float(P[0, self._neighbour_cols[j]["radius"]][0])
+            out.append(r_pair / max(r_pair - float(pair_margins[j]), 1e-3))
         return np.asarray(out, dtype=float)
 
     def _true_slack(self, slack: np.ndarray) -> np.ndarray:
@@ -486,7 +493,7 @@ class Planner:
         N = self.N
         return np.concatenate([np.hstack([x[:N], u]).reshape(-1), x[N]])
 
-    def _bounds(self, x0: np.ndarray):
+    def _bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(lbw, ubw, lbg, ubg) for this tick: the box and row bounds, with stage 0 fixed to x0.
 
         Everything but x0 depends only on the limits and the rail (its length, whether it is
@@ -530,19 +537,19 @@ class Planner:
         u = np.vstack([W["u"][k:], np.repeat(W["u"][-1:], k, axis=0)])
         return self._pack(x, u)
 
-    def _measured(self, x_meas: np.ndarray) -> np.ndarray:
+    def _measured(self, x_meas: ArrayLike) -> np.ndarray:
         x = np.array(x_meas, dtype=float).reshape(model.NX)
         if self.prev is not None:  # unwrap yaw onto the plan's branch
             ref = self.prev.states[min(1, len(self.prev.states) - 1), model.YAW]
             x[model.YAW] = ref + (x[model.YAW] - ref + np.pi) % (2 * np.pi) - np.pi
         return np.clip(x, self.lbx, self.ubx)
 
-    def plan(self, t: float, x_meas, subjects: list[SubjectPrediction],
+    def plan(self, t: float, x_meas: ArrayLike, subjects: list[SubjectPrediction],
              neighbours: dict[str, Neighbour] | None = None) -> Plan:
         """Plan from time t and measured state x_meas; returns a plan whose first input is safe to apply."""
         return self.finish(self.prepare(t, x_meas, subjects), neighbours)
 
-    def prepare(self, t: float, x_meas, subjects: list[SubjectPrediction]) -> Prepared:
+    def prepare(self, t: float, x_meas: ArrayLike, subjects: list[SubjectPrediction]) -> Prepared:
         """The part of :meth:`plan` that does not need the other drones' plans (done while they plan).
 
         ``finish(prepare(...), neighbours)`` is exactly ``plan(...)``; a prepared step is stale
@@ -569,7 +576,11 @@ class Planner:
         first = self._w is None or self.prev is None or k > MAX_WARM_SHIFT
         self._globals[GLOBAL["disturbance"]] = self.disturbance
         u_prev = np.clip(self.u_applied, self.lbu, self.ubu)
-        w0 = self._initial_guess(np.concatenate([x_m, [0.0], u_prev])) if first else self._shifted(self._w, k)
+        if first:
+            w0 = self._initial_guess(np.concatenate([x_m, [0.0], u_prev]))
+        else:
+            assert self._w is not None   # not first: a warm start
+            w0 = self._shifted(self._w, k)
         W0 = self._stage_view(w0)
         p_m = x_m[model.PX:model.PZ + 1]
         if first:
@@ -580,6 +591,7 @@ class Planner:
                 theta0 = self.rail.project_start(p_m)
             W0["x"][:, THETA] = theta0
         else:
+            assert self.prev is not None   # not first: a previous plan
             theta0 = float(self.prev.theta[min(k, len(self.prev.theta) - 1)])
             if not self.rail.closed:
                 theta0 = float(np.clip(theta0, 0, self.rail.length_m))
@@ -649,10 +661,11 @@ class Planner:
         return plan
 
     def _solve(self, prep: Prepared, neighbours: dict[str, Neighbour], relax_stages: int = 0,
-               trust_region: bool = True):
+               trust_region: bool = True) -> tuple[SolveResult, float]:
         """The QP iterations of one tick (several warm-up ones on a first plan); ``relax_stages``: the speed
         limit lifted on stages 1..relax_stages, ``trust_region=False``: the turn rates free of the trust region
         (a recovery solve). Returns the last result and the time spent."""
+        assert prep.bounds is not None and prep.w is not None   # prepared for a solve (not an early step)
         lbw, ubw, lbg, ubg = prep.bounds
         w = prep.w
         if relax_stages:  # the horizontal velocity of stages 1..relax_stages unbounded (w is stage by stage)
@@ -662,7 +675,7 @@ class Planner:
             lbw[at], ubw[at] = -np.inf, np.inf
         own = prep.own
         total_s = 0.0
-        res = None
+        res: SolveResult | None = None
         rates = self._rate_idx
         step = self._rate_step if trust_region else np.inf
         for _ in range(WARMUP_ITERATIONS if prep.first else 1):
@@ -683,6 +696,7 @@ class Planner:
             if not res.ok:
                 break
             w = res.w
+        assert res is not None   # at least one iteration
         return res, total_s
 
     def _near_speed_limit(self, x_m: np.ndarray) -> bool:
@@ -702,7 +716,7 @@ class Planner:
         braking = model.GRAVITY * np.tan(v.max_tilt)
         return min(self.N - 1, self._lag_stages() + int(np.ceil(excess / braking / self.dt)))
 
-    def stage_cost(self, x_true, u_applied) -> float:
+    def stage_cost(self, x_true: ArrayLike, u_applied: ArrayLike) -> float:
         """The stage cost (no slack) of a true state and the input applied, under this tick's parameters.
 
         Summed over a shot, this is the closed-loop cost that compares solvers.
