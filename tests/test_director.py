@@ -6,7 +6,8 @@ process per drone of the demo shot's two, and the studio as a process of its own
 operator's identity) with a :class:`test_distributed_support.Watcher` (the observer) on its router. The browser loads the page while the
 shot flies, drags a rail control point's gizmo and the agent flies the new
 rail; it looks through a camera, clicks on that camera's picture, and the agent applies the
-framing goal; it authors a two-drone shot and saves it, and ``skyrail sim`` flies the file.
+framing goal; it authors a two-drone shot and saves it, and ``skyrail sim`` flies the file; two pages of
+one studio edit and save two drafts.
 Screenshots are kept as test artefacts: in pytest's tmp folder, and in ``$SKYRAIL_SCREENSHOTS``
 when that names a folder. Playwright's own browser download is not reachable here: the
 system's ``chromium`` is used (``$SKYRAIL_CHROMIUM`` names another); the tests skip, saying
@@ -24,6 +25,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -210,6 +212,28 @@ def shoot(page, artefacts, name: str) -> None:
         time.sleep(0.3)
     for folder in artefacts:
         page.screenshot(path=str(folder / name))
+
+
+@contextmanager
+def author_studio(shot: str, out: Path):
+    """``skyrail director SHOT --author`` on a free port with no Zenoh flag (no router): ``(proc, url, line)``, `line`
+    the one that says where the studio is; killed on the way out if still running (:func:`stopped` stops it)."""
+    port = free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "studio.cli", "director", shot, "--author", "--port", str(port),
+                             "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    with reaped(proc):
+        line = proc.stdout.readline()
+        while line and "studio on" not in line:   # viser's own banner comes first
+            line = proc.stdout.readline()
+        yield proc, f"http://127.0.0.1:{port}", line
+
+
+def stopped(proc) -> str:
+    """The studio stopped with ctrl-C, as a director would; what it wrote on stderr, once it stopped cleanly."""
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    return err
 
 
 def test_the_home_view_the_test_projects_with_is_the_studios():
@@ -400,18 +424,11 @@ def test_the_author_mode_opens_with_no_router_says_so_and_saves_a_shot_without_a
     warnings (viser's "already removed node" ones came from removing a gizmo before the nodes under it)."""
     from protocol.shot import load_shot
 
-    port = free_port()
-    out = tmp_path / "o"
-    proc = subprocess.Popen([sys.executable, "-m", "studio.cli", "director", "fig4-crossing", "--author", "--port",
-                             str(port), "--out", str(out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    with reaped(proc):
-        first = proc.stdout.readline()
-        while first and "studio on" not in first:   # viser's own banner comes first
-            first = proc.stdout.readline()
+    with author_studio("fig4-crossing", tmp_path / "o") as (proc, url, first):
         assert "no Zenoh session" in first, first + proc.stderr.read() if proc.poll() is not None else first
         pg = browser.new_page(viewport=VIEWPORT)
         try:
-            pg.goto(f"http://127.0.0.1:{port}")
+            pg.goto(url)
             pg.get_by_text(re.compile(r"'crossing rails': drones cam1, cam2")).wait_for(timeout=30000)
             choose_mode(pg, "live")   # it says it is not connected, and how to go live
             pg.get_by_text("not connected to a studio").wait_for(timeout=10000)
@@ -425,9 +442,7 @@ def test_the_author_mode_opens_with_no_router_says_so_and_saves_a_shot_without_a
             assert shot.duration == 3.5 and [d.name for d in shot.drones] == ["cam1", "cam2"]
         finally:
             pg.close()
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
+        err = stopped(proc)
     assert "Warning" not in err and "Traceback" not in err, err
 
 
@@ -435,17 +450,10 @@ def test_the_author_mode_opens_with_no_router_says_so_and_saves_a_shot_without_a
 def test_a_flown_draft_is_previewed_with_its_trajectories_a_timeline_to_scrub_and_play(browser, tmp_path, artefacts):
     """After "Fly it" the author mode shows what was flown: the preview's timeline (the moments a bound failed listed
     and marked) moves every drone, actor and camera picture to the moment asked for, and plays to the end."""
-    port = free_port()
-    proc = subprocess.Popen([sys.executable, "-m", "studio.cli", "director", "fig6-mutual-visibility", "--author",
-                             "--port", str(port), "--out", str(tmp_path / "o")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    with reaped(proc):
-        line = proc.stdout.readline()
-        while line and "studio on" not in line:
-            line = proc.stdout.readline()
+    with author_studio("fig6-mutual-visibility", tmp_path / "o") as (proc, url, _):
         pg = browser.new_page(viewport=VIEWPORT)
         try:
-            pg.goto(f"http://127.0.0.1:{port}")
+            pg.goto(url)
             pg.get_by_text(re.compile(r"drones cam1, cam2")).wait_for(timeout=30000)
             pg.get_by_label("Duration s").fill("2")
             pg.get_by_label("Duration s").press("Enter")
@@ -474,7 +482,43 @@ def test_a_flown_draft_is_previewed_with_its_trajectories_a_timeline_to_scrub_an
             pg.get_by_text(re.compile(r"t = 2\.00 s of 2\.00 s")).wait_for(timeout=20000)   # played to the end
         finally:
             pg.close()
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
+        err = stopped(proc)
     assert "Traceback" not in err, err
+
+
+def test_two_pages_edit_two_drafts_each_saved_to_its_own_file(browser, tmp_path, artefacts):
+    """Each page of an author studio has a draft of its own: an actor added and the shot renamed on page A are not on
+    page B (neither in its panel nor in what it saves), each page saves its own file, and the page says so."""
+    from protocol.shot import load_shot
+
+    with author_studio("fig4-crossing", tmp_path / "o") as (proc, url, _):
+        a, b = browser.new_page(viewport=VIEWPORT), browser.new_page(viewport=VIEWPORT)
+        try:
+            for pg in (a, b):
+                pg.goto(url)
+                pg.get_by_text(re.compile(r"'crossing rails': drones cam1, cam2; actors alice, bob;")).wait_for(timeout=30000)
+                pg.get_by_text("each page edits its own draft").wait_for(timeout=10000)
+            a.get_by_role("button", name="Add actor").click()
+            a.get_by_text(re.compile(r"actors alice, bob, actor1;")).wait_for(timeout=10000)
+            name = text_input(a, "Name")
+            name.fill("page A's shot")
+            name.press("Enter")
+            b.get_by_label("Duration s").fill("4.5")
+            b.get_by_label("Duration s").press("Enter")
+            time.sleep(1.0)   # page A's edits had time to reach page B, were they shared
+            assert b.get_by_text(re.compile(r"actors alice, bob, actor1")).count() == 0
+            assert text_input(b, "Name").input_value() == "crossing rails"
+            assert a.get_by_label("Duration s").input_value() != "4.5"
+            shoot(a, artefacts, "director-page-a.png")
+            shoot(b, artefacts, "director-page-b.png")
+            save_draft(a, tmp_path / "a.toml")
+            save_draft(b, tmp_path / "b.toml")
+        finally:
+            a.close()
+            b.close()
+        err = stopped(proc)
+    assert "Warning" not in err and "Traceback" not in err, err
+    shot_a, shot_b = load_shot(tmp_path / "a.toml"), load_shot(tmp_path / "b.toml")
+    assert shot_a.name == "page A's shot" and [s.name for s in shot_a.subjects] == ["alice", "bob", "actor1"]
+    assert shot_b.name == "crossing rails" and [s.name for s in shot_b.subjects] == ["alice", "bob"]
+    assert shot_b.duration == 4.5 and shot_a.duration != 4.5

@@ -3,8 +3,10 @@
 Open the printed URL in a browser. **Live** (:mod:`studio.director.live`): a shot flying, fed from Zenoh, its
 drones, cameras, rails and actors in the scene; drag a rail's points, click on a camera's picture to frame, take a
 camera into the cut, land. **Author** (:mod:`studio.director.author`): open or draft a shot, drag its points, save it
-as TOML and fly it in the in-process simulator. This is the shell: the server, the page's top (the mode, the last
-command), the mode switch that draws the scene (:mod:`studio.director.drawing`) again, and the CLI.
+as TOML and fly it in the in-process simulator. The live mode is one for every open page (one shot flies); the mode
+shown is too; each page has a draft of its own (its author panel and scene are that page's viser client's). This is
+the shell: the server, the page's top (the mode, the last command), a page's author mode made as it connects and
+dropped as it goes, the mode switch that draws the scene (:mod:`studio.director.drawing`) again, and the CLI.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from protocol.zenoh_glue import ZenohSession, add_zenoh_arguments
 from studio.director.author import AuthorMode
 from studio.director.drawing import Drawing
 from studio.director.live import LiveMode
-from studio.director.page import HOME_VIEW, Page
+from studio.director.page import HOME_VIEW, ClientPage, Page
 from studio.recording.record import resolve_shot_arg, run_server_tool
 from vehicle.camera import intrinsics_of
 
@@ -28,12 +30,17 @@ __all__ = ["DEFAULT_PORT", "HOME_VIEW", "Director", "add_arguments", "run", "ser
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8080
+PAGES_NOTE = ("**each page edits its own draft** (its own Save and Fly it; a reloaded page starts again from the "
+              "shot); the mode is every page's")
 HOW_TO_GO_LIVE = ("start a shot with its studio (skyrail demo SHOT --realtime --director), or connect to a running "
                   "one's router with --connect ENDPOINT (the demo prints it); author a shot on its own with --author")
 
 
 class Director:
-    """The viser server, its page in two modes and its Zenoh feed; ``start()`` then ``stop()``."""
+    """The viser server, its page in two modes and its Zenoh feed; ``start()`` then ``stop()``.
+
+    `authors` holds each open page's author mode by its viser client id; page k (counted from 1 as pages connect)
+    saves to and flies into ``out_dir/page-k``."""
 
     def __init__(self, session: ZenohSession | None, shot: Shot | None, *, host: str = DEFAULT_HOST,
                  port: int = DEFAULT_PORT, out_dir: Path = Path("skyrail-director"), mode: str | None = None) -> None:
@@ -42,7 +49,9 @@ class Director:
         self.drawing = Drawing(self.page)
         intrinsics = intrinsics_of(shot.camera if shot is not None else Camera())
         self.live = LiveMode(self.page, self.drawing, session, shot, intrinsics)
-        self.author = AuthorMode(self.page, self.drawing, shot, Path(out_dir), redraw=self.draw)
+        self.shot, self.out_dir = shot, Path(out_dir)
+        self.authors: dict[int, AuthorMode] = {}
+        self._pages_opened = 0
         self._mode: Any = None   # the mode's dropdown
         self._folders: dict[str, Any] = {}
 
@@ -68,18 +77,20 @@ class Director:
         # no image-based lighting and no shadows: both cost a browser without a GPU seconds of work per page
         server.scene.configure_environment_map(None)
         server.scene.configure_default_lights(True, cast_shadow=False)
-        server.on_client_connect(self.page.show_home)
-        server.on_client_disconnect(lambda c: self.live.follow.pop(c.client_id, None))
         server.scene.add_grid("/grid", width=30.0, height=30.0, cell_size=1.0, section_size=5.0)
         self._build_gui()
         self.draw()
+        server.on_client_connect(self._connected)    # after the panel: a page's author mode goes in its folder
+        server.on_client_disconnect(self._disconnected)
         self.live.start()
         return self
 
     def stop(self) -> None:
         self.live.stop()
         with self.page.lock:   # a page's callback under way (a save redrawing the scene) ends first
-            self.author.close()
+            for author in self.authors.values():
+                author.close()
+            self.authors.clear()
             if self.page.server is not None:
                 self.page.server.stop()
                 self.page.server = None
@@ -104,8 +115,40 @@ class Director:
         self.page.last = gui.add_markdown("**last command** -")
         self._folders = {"live": gui.add_folder("Live"), "author": gui.add_folder("Author", visible=False)}
         self.live.build_gui(self._folders["live"])
-        self.author.build_gui(self._folders["author"])
+        with self._folders["author"]:
+            gui.add_markdown(PAGES_NOTE)
         self.set_mode(self.page.mode)
+
+    # ------------------------------------------------------------------ a page's own draft
+    def _connected(self, client: Any) -> None:
+        """A page opened: its home view, and its author mode (a draft of its own) in the author folder."""
+        self.page.show_home(client)
+        with self.page.lock:
+            if self.page.server is None:   # stopped meanwhile
+                return
+            self._pages_opened += 1
+            page = ClientPage(self.page, client)
+            author = AuthorMode(page, Drawing(page), self.shot, self.out_dir / f"page-{self._pages_opened}",
+                                redraw=lambda: self._draw_author(author))
+            author.build_gui(self._folders["author"])
+            self.authors[client.client_id] = author
+            self._draw_author(author)
+
+    def _disconnected(self, client: Any) -> None:
+        self.live.follow.pop(client.client_id, None)
+        with self.page.lock:
+            author = self.authors.pop(client.client_id, None)
+            if author is not None:
+                author.close(page_gone=True)   # its preview's player stopped; its nodes and widgets went with it
+
+    def _draw_author(self, author: AuthorMode) -> None:
+        """One page's draft drawn again on its own scene (nothing of it in the live mode)."""
+        with self.page.lock:
+            if self.page.server is None:
+                return
+            author.drawing.clear()
+            if self.page.mode == "author":
+                author.draw()
 
     def set_mode(self, mode: str) -> None:
         self.page.mode = mode
@@ -122,9 +165,9 @@ class Director:
             if self.page.server is None:   # stopped meanwhile
                 return
             self.drawing.clear()
-            if self.page.mode == "author":
-                self.author.draw()
-            else:
+            for author in self.authors.values():
+                self._draw_author(author)
+            if self.page.mode != "author":
                 self.live.draw()
 
 

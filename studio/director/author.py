@@ -3,8 +3,9 @@
 Open a shot file (or start from nothing), add actors, drones and obstacles, drag their points (rail points, starts,
 waypoints, obstacles' centres), click on a drone's picture (what its camera sees at the start) to place the actor it
 frames there, save the shot as TOML and "fly it" in the in-process simulator (``skyrail sim``), its report and a
-preview to scrub through (:class:`studio.director.preview_panel.PreviewPanel`) shown in the page. The draft and its edits are
-:mod:`studio.director.drafts`.
+preview to scrub through (:class:`studio.director.preview_panel.PreviewPanel`) shown in the page. Each browser page has
+an author mode of its own (on a :class:`studio.director.page.ClientPage`): its draft, panel, scene, Save and Fly it are
+that page's only. The draft and its edits are :mod:`studio.director.drafts`.
 """
 
 from __future__ import annotations
@@ -38,7 +39,10 @@ log = logging.getLogger(__name__)
 
 
 class AuthorMode:
-    """The author mode of a page: its draft, its panel and its scene; ``redraw()`` draws the page's scene again."""
+    """The author mode of a page: its draft, its panel and its scene; ``redraw()`` draws the page's scene again.
+
+    On a :class:`studio.director.page.ClientPage` all of it is that browser page's own; `out_dir` is this page's
+    (its default file to save to, and the report of its flights)."""
 
     def __init__(self, page: Page, drawing: Drawing, shot: Shot | None, out_dir: Path, redraw: Callable[[], None]) -> None:
         self.page, self.drawing, self.out_dir, self.redraw = page, drawing, Path(out_dir), redraw
@@ -49,8 +53,9 @@ class AuthorMode:
 
     # ------------------------------------------------------------------ the panel
     def build_gui(self, folder: Any) -> None:
-        gui = self.page.server.gui
+        gui = self.page.gui
         with folder:
+            self.page.last = gui.add_markdown("**last edit** -")
             self._build_gui(gui)
 
     def _build_gui(self, gui: Any) -> None:
@@ -234,13 +239,16 @@ class AuthorMode:
             if self.preview is not None:
                 self.preview.remove()
             folder = self._gui["preview"]
-            self.preview = PreviewPanel(self.page.server, folder, shot, log_)
+            self.preview = PreviewPanel(self.page, folder, shot, log_)
             folder.visible = True
 
-    def close(self) -> None:
-        """The preview out of the page (the studio stopping)."""
+    def close(self, *, page_gone: bool = False) -> None:
+        """The preview out of the page (the studio stopping), or only stopped (`page_gone`: it went with its page)."""
         if self.preview is not None:
-            self.preview.remove()
+            if page_gone:
+                self.preview.stop()
+            else:
+                self.preview.remove()
             self.preview = None
 
     # ------------------------------------------------------------------ the draft's scene

@@ -57,7 +57,7 @@ class Drawing:
 
     @property
     def scene(self) -> Any:
-        return self.page.server.scene
+        return self.page.scene   # the server's (every page's) or one browser page's own
 
     def _keep(self, node: Any, key: str | None = None) -> Any:
         if key is None:

@@ -1,5 +1,6 @@
 """What the rooms of the director's studio share: the viser server, the lock the page's callbacks and the feed take,
-the mode shown, the line that tells the last command or edit, notifications, and the view a page opens on."""
+the mode shown, the line that tells the last command or edit, notifications, and the view a page opens on; and one
+browser page's own GUI and scene (:class:`ClientPage`, where its draft lives)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import logging
 import threading
 from typing import Any
 
-__all__ = ["HOME_VIEW", "Page"]
+__all__ = ["HOME_VIEW", "ClientPage", "Page"]
 
 log = logging.getLogger(__name__)
 
@@ -22,6 +23,16 @@ class Page:
         self.lock = threading.RLock()
         self.mode = mode
         self.last: Any = None   # the markdown of the last command or edit, once the page is built
+
+    @property
+    def gui(self) -> Any:
+        """Where the page's panel is added: the server's, seen by every open page."""
+        return self.server.gui
+
+    @property
+    def scene(self) -> Any:
+        """Where the page's scene is drawn: the server's, seen by every open page."""
+        return self.server.scene
 
     def tell(self, text: str) -> None:
         """The last-command line says `text`."""
@@ -51,3 +62,32 @@ class Page:
             client.camera.up_direction = (0.0, 0.0, 1.0)
             client.camera.position = position
             client.camera.look_at = look_at
+
+
+class ClientPage(Page):
+    """One browser page (a viser client): the studio's server, lock and mode, this page's own GUI and scene (what is
+    added there only this page sees), and its own last-edit line (`last`, set once its panel is built)."""
+
+    def __init__(self, studio: Page, client: Any) -> None:   # noqa: D107 - Page.__init__ is the studio's, not called
+        self.studio, self.client = studio, client
+        self.last = None
+
+    @property  # type: ignore[override]
+    def server(self) -> Any:
+        return self.studio.server
+
+    @property  # type: ignore[override]
+    def lock(self) -> Any:
+        return self.studio.lock
+
+    @property  # type: ignore[override]
+    def mode(self) -> str:
+        return self.studio.mode
+
+    @property
+    def gui(self) -> Any:
+        return self.client.gui
+
+    @property
+    def scene(self) -> Any:
+        return self.client.scene

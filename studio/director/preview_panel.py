@@ -32,10 +32,11 @@ def _rgb(c) -> tuple[int, int, int]:
 
 
 class PreviewPanel:
-    """One flown shot's preview in a director's page: scene nodes under ``/preview``, widgets in ``folder``."""
+    """One flown shot's preview in a director's page: scene nodes under ``/preview``, widgets in ``folder``; `page` is
+    where they go (anything with viser's ``.scene`` and ``.gui``: the server, or one browser page's own)."""
 
-    def __init__(self, server: Any, folder: Any, shot: Any, log: Any, preview: Preview | None = None) -> None:
-        self.server, self.shot, self.log = server, shot, log
+    def __init__(self, page: Any, folder: Any, shot: Any, log: Any, preview: Preview | None = None) -> None:
+        self.shot, self.log = shot, log
         self.preview = preview if preview is not None else Preview.of(shot, log)
         self.renderer = CameraRenderer(intrinsics_of(shot.camera), VIEW_WIDTH_PX)
         self.lock = threading.RLock()
@@ -45,7 +46,7 @@ class PreviewPanel:
         self._widgets: list[Any] = []
         self.shown_index = -1
         p = self.preview
-        scene, gui = server.scene, server.gui
+        scene, gui = page.scene, page.gui
         names = list(p.drones)
         self._drone_color = {n: _rgb(DRONE_COLORS[k % len(DRONE_COLORS)]) for k, n in enumerate(names)}
         self._actor_color = {n: _rgb(ACTOR_COLORS[k % len(ACTOR_COLORS)]) for k, n in enumerate(p.subjects)}
@@ -126,11 +127,15 @@ class PreviewPanel:
                 self.play.value = False
                 return
 
-    def remove(self) -> None:
-        """Take the preview out of the page (a new flight replaces it)."""
+    def stop(self) -> None:
+        """Stop playing (its page gone: nothing left to take out of it)."""
         self._stop.set()
         if self._player is not None:
             self._player.join(2.0)
+
+    def remove(self) -> None:
+        """Take the preview out of the page (a new flight replaces it)."""
+        self.stop()
         for node in self._nodes:
             try:
                 node.remove()
