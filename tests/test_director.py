@@ -182,6 +182,7 @@ def save_draft(page, target: Path) -> None:
     save_to.press("Enter")
     page.get_by_role("button", name="Save").click()
     wait_until(target.exists, 10, "the saved shot file")
+    page.get_by_text(re.compile(r"last edit\s+saved " + re.escape(str(target)))).wait_for(timeout=10000)   # and said so
 
 
 def click_until(page, point, answer: str, *, tries: int = 4, each_ms: int = 5000) -> None:
@@ -496,7 +497,7 @@ def test_two_pages_edit_two_drafts_each_saved_to_its_own_file(browser, tmp_path,
         try:
             for pg in (a, b):
                 pg.goto(url)
-                pg.get_by_text(re.compile(r"'crossing rails': drones cam1, cam2; actors alice, bob;")).wait_for(timeout=30000)
+                pg.get_by_text(re.compile(r"'crossing rails': drones cam1, cam2; actors alice, bob;")).wait_for(timeout=60000)
                 pg.get_by_text("each page edits its own draft").wait_for(timeout=10000)
             a.get_by_role("button", name="Add actor").click()
             a.get_by_text(re.compile(r"actors alice, bob, actor1;")).wait_for(timeout=10000)

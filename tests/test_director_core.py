@@ -222,3 +222,27 @@ def test_in_a_secured_studio_the_director_presents_the_operators_certificate():
     assert args.default_identity == "operator" and args.identity is None
     args = build_parser().parse_args(["demo", "--director", "--director-port", "0"])
     assert args.director and args.director_port == 0
+
+
+def test_a_page_of_its_own_draws_on_its_client_shares_the_mode_and_shows_nothing_once_gone():
+    from types import SimpleNamespace
+
+    from studio.director.page import ClientPage, Page
+
+    studio = Page("author")
+    studio.server = SimpleNamespace(gui="every page's panel", scene="every page's scene")
+    client = SimpleNamespace(gui="its panel", scene="its scene")
+    page = ClientPage(studio, client)
+    page.last = SimpleNamespace(content="**last edit** -")
+    assert (page.gui, page.scene, studio.gui, studio.scene) == ("its panel", "its scene", "every page's panel",
+                                                                "every page's scene")
+    assert page.lock is studio.lock and page.server is studio.server
+    studio.mode = "live"
+    assert page.mode == "live"
+    page.tell("**last edit** saved a.toml")
+    assert page.last.content == "**last edit** saved a.toml" and studio.last is None   # its own line, not the studio's
+    page.gone = True
+    page.tell("**last edit** saved b.toml")
+    assert not page.open and page.last.content == "**last edit** saved a.toml"
+    page.gone, studio.server = False, None
+    assert not page.open   # the studio stopped

@@ -139,12 +139,13 @@ class Director:
         with self.page.lock:
             author = self.authors.pop(client.client_id, None)
             if author is not None:
+                author.page.gone = True   # a callback of the page still under way shows nothing more
                 author.close(page_gone=True)   # its preview's player stopped; its nodes and widgets went with it
 
     def _draw_author(self, author: AuthorMode) -> None:
         """One page's draft drawn again on its own scene (nothing of it in the live mode)."""
         with self.page.lock:
-            if self.page.server is None:
+            if not author.page.open:
                 return
             author.drawing.clear()
             if self.page.mode == "author":

@@ -186,17 +186,23 @@ class AuthorMode:
             report.content = f"flying {shot.name!r} in the in-process simulator ..."
             try:
                 self.flown = self.fly(shot)
+            except Exception as exc:  # noqa: BLE001 - shown in the page
+                log.exception("fly it")
+                self.flown = None
+                failed = f"**the flight failed:** {exc}"
+            with self.page.lock:
+                if not self.page.open:   # the page closed while it flew: nothing to show it on
+                    return
+                fly.disabled = False
+                if self.flown is None:
+                    report.content = failed
+                    return
                 lines = self.flown["lines"]
                 report.content = "**report** (" + str(self.flown["out"]) + ")\n\n" + "\n".join(f"- {ln}" for ln in lines)
                 if self.flown.get("sheet") is not None:
                     sheet.image = self.flown["sheet"]
                     sheet.visible = True
                 self.show_preview(shot, self.flown["log"])
-            except Exception as exc:  # noqa: BLE001 - shown in the page
-                log.exception("fly it")
-                report.content = f"**the flight failed:** {exc}"
-            finally:
-                fly.disabled = False
 
     def _names(self, what: str) -> tuple[str, ...]:
         return tuple(x.name for x in getattr(self.draft, what)) or ("-",)
@@ -211,7 +217,7 @@ class AuthorMode:
     def edited(self, text: str | None = None) -> None:
         """The draft changed: the summary, the drone and actor choices and (in the author mode) the scene follow."""
         with self.page.lock:
-            if self.page.server is None:   # stopped meanwhile: nothing to show it on
+            if not self.page.open:   # stopped, or the page closed, meanwhile: nothing to show it on
                 return
             self._gui["info"].content = (f"{text}\n\n" if text else "") + self._summary()
             for key, what in (("drone", "drones"), ("subject", "subjects")):

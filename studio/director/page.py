@@ -25,6 +25,11 @@ class Page:
         self.last: Any = None   # the markdown of the last command or edit, once the page is built
 
     @property
+    def open(self) -> bool:
+        """Whether the page can be shown anything: the studio is serving."""
+        return self.server is not None
+
+    @property
     def gui(self) -> Any:
         """Where the page's panel is added: the server's, seen by every open page."""
         return self.server.gui
@@ -66,11 +71,26 @@ class Page:
 
 class ClientPage(Page):
     """One browser page (a viser client): the studio's server, lock and mode, this page's own GUI and scene (what is
-    added there only this page sees), and its own last-edit line (`last`, set once its panel is built)."""
+    added there only this page sees), and its own last-edit line (`last`, set once its panel is built). `gone` once
+    the page closed: viser has closed its connection by then, and its handles take no more writes."""
 
-    def __init__(self, studio: Page, client: Any) -> None:   # noqa: D107 - Page.__init__ is the studio's, not called
+    def __init__(self, studio: Page, client: Any) -> None:   # not Page's: the studio's lock and mode are shared
         self.studio, self.client = studio, client
         self.last = None
+        self.gone = False
+
+    @property
+    def open(self) -> bool:
+        return self.studio.open and not self.gone
+
+    def tell(self, text: str) -> None:
+        with self.lock:
+            if self.open:
+                super().tell(text)
+
+    def notify(self, client: Any, title: str, body: str, ok: bool) -> None:
+        if self.open:
+            super().notify(client, title, body, ok)
 
     @property  # type: ignore[override]
     def server(self) -> Any:
