@@ -5,6 +5,10 @@ every run (derandomised, no example database), a fixed budget, no per-example de
 busy machine is not a failure) and the failing example's blob printed for ``@reproduce_failure``.
 ``HYPOTHESIS_PROFILE=dev`` searches randomly instead, with the example database, to find new
 counterexamples. A test's own ``@settings(max_examples=...)`` still sets its budget.
+
+Every skip is listed with its reason at the end of the run. Under ``SKYRAIL_STRICT_SKIPS`` (CI's ``.ci/run`` sets it)
+a skip for any reason but a missing Docker engine or browser (``helpers.MISSING_ENGINE``, ``helpers.MISSING_BROWSER``)
+fails the run: what the README says is run may not quietly not run.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from collections.abc import Iterator
 import pytest
 from hypothesis import settings
 
+from helpers import MISSING_BROWSER, MISSING_ENGINE
 from protocol.zenoh_glue import open_session, zenoh_config
 from studio.run.cluster import free_port
 
@@ -45,3 +50,44 @@ def solver_cache(tmp_path_factory) -> Iterator[object]:
         yield where
     finally:
         os.environ.pop("SKYRAIL_CACHE", None)
+
+
+_SKIPS: list[tuple[str, str]] = []   # (test id, reason) of every skipped test of this run, in order
+
+
+def _skip_reason(report: pytest.TestReport) -> str:
+    longrepr = report.longrepr
+    if isinstance(longrepr, tuple):   # (path, line, "Skipped: reason")
+        return str(longrepr[2]).removeprefix("Skipped: ")
+    return str(longrepr)
+
+
+def _not_allowed(skips: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    return [(test, why) for test, why in skips if not why.startswith((MISSING_ENGINE, MISSING_BROWSER))]
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    if report.skipped and not hasattr(report, "wasxfail"):
+        _SKIPS.append((report.nodeid, _skip_reason(report)))
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    if os.environ.get("SKYRAIL_STRICT_SKIPS") and _not_allowed(_SKIPS) and exitstatus == pytest.ExitCode.OK:
+        session.exitstatus = pytest.ExitCode.TESTS_FAILED
+
+
+@pytest.hookimpl(trylast=True)
+def pytest_terminal_summary(terminalreporter, exitstatus: int) -> None:
+    write = terminalreporter.write_line
+    if not _SKIPS:
+        write("skips: none")
+        return
+    reasons: dict[str, int] = {}
+    for _, why in _SKIPS:
+        reasons[why] = reasons.get(why, 0) + 1
+    write(f"skips: {len(_SKIPS)}: " + "; ".join(f"{n} x {why}" for why, n in reasons.items()))
+    if os.environ.get("SKYRAIL_STRICT_SKIPS") and (bad := _not_allowed(_SKIPS)):
+        write(f"SKYRAIL_STRICT_SKIPS: {len(bad)} test(s) skipped for a reason other than a missing engine or browser "
+              "(the run fails):", red=True)
+        for test, why in bad:
+            write(f"  {test}: {why}", red=True)

@@ -11,6 +11,11 @@ import msgspec
 
 from protocol.shot import builtin_shot, load_shot, loads_shot
 
+# The only reasons a test may skip where CI's .ci/run runs (SKYRAIL_STRICT_SKIPS, checked in conftest.py): a skip's
+# reason starts with one of these, and any other skip fails the run there.
+MISSING_ENGINE = "missing Docker engine"
+MISSING_BROWSER = "missing browser"
+
 
 def shot_from_toml(text: str, *, compiled: bool = False):
     """A shot from TOML text; tests use the uncompiled solver (same functions, no gcc) unless compiled=True."""

@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 from test_distributed_support import Watcher, short_shot, write_shot
 
-from helpers import reaped, wait_until
+from helpers import MISSING_BROWSER, reaped, wait_until
 from studio.run.cluster import free_port
 
 VIEWPORT = {"width": 1400, "height": 900}
@@ -47,7 +47,7 @@ def _chromium() -> str | None:
 
 
 CHROMIUM = _chromium()
-NO_CHROMIUM = "no chromium installed (apt-get install chromium, or set SKYRAIL_CHROMIUM to a Chromium binary)"
+NO_CHROMIUM = f"{MISSING_BROWSER}: no chromium installed (apt-get install chromium, or set SKYRAIL_CHROMIUM to a Chromium binary)"
 if CHROMIUM is None and os.environ.get("SKYRAIL_REQUIRE_CHROMIUM"):   # CI (.ci/run): a missing browser is a failure
     raise RuntimeError(f"{NO_CHROMIUM}; SKYRAIL_REQUIRE_CHROMIUM is set, so the browser tests may not skip")
 pytestmark = [pytest.mark.skipif(CHROMIUM is None, reason=NO_CHROMIUM), pytest.mark.slow]   # a browser and a studio

@@ -2,7 +2,8 @@
 
 Marked ``docker``; it runs wherever an engine answers (``source ../shared/tools/docker-engine.sh``
 starts one on this machine kind, see deploy/README.md) and is skipped, saying so, only where none
-is reachable.
+is reachable, except under ``SKYRAIL_REQUIRE_DOCKER`` (CI's ``.ci/run`` sets it when it has an engine): there a missing
+engine is a failure.
 """
 
 from __future__ import annotations
@@ -14,6 +15,8 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from helpers import MISSING_ENGINE
 
 ROOT = Path(__file__).resolve().parent.parent
 COMPOSE = ROOT / "deploy" / "docker-compose.yml"
@@ -28,13 +31,13 @@ pytestmark = [pytest.mark.docker, pytest.mark.slow]
 def _engine() -> str | None:
     """Why no engine can be used here, or None."""
     if shutil.which("docker") is None:
-        return "no docker CLI (source ../shared/tools/docker-engine.sh installs and starts one)"
+        return f"{MISSING_ENGINE}: no docker CLI (source ../shared/tools/docker-engine.sh installs and starts one)"
     r = subprocess.run(["docker", "version", "--format", "{{.Server.Version}}"], capture_output=True, text=True,
                        timeout=30)
     if r.returncode != 0:
-        return f"no Docker engine reachable ({(r.stderr.strip().splitlines() or ['?'])[-1]})"
+        return f"{MISSING_ENGINE}: none reachable ({(r.stderr.strip().splitlines() or ['?'])[-1]})"
     if subprocess.run(["docker", "compose", "version"], capture_output=True, timeout=30).returncode != 0:
-        return "no Compose v2 plugin"
+        return f"{MISSING_ENGINE}: no Compose v2 plugin"
     return None
 
 
@@ -51,6 +54,8 @@ def _make_certs() -> None:
 @pytest.mark.parametrize("secure", [False, True], ids=["plain", "secure"])
 def test_the_compose_demo_flies_the_demo_shot_to_its_end_in_containers(secure):
     why = _engine()
+    if why is not None and os.environ.get("SKYRAIL_REQUIRE_DOCKER"):   # CI (.ci/run) started an engine: it must answer
+        pytest.fail(f"{why}; SKYRAIL_REQUIRE_DOCKER is set, so the docker tests may not skip")
     if why is not None:
         pytest.skip(why)
     if secure and os.geteuid() != 0:
