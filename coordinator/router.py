@@ -26,6 +26,8 @@ __all__ = ["add_arguments", "main", "run"]
 
 log = logging.getLogger(__name__)
 
+CLOSE_S = 5.0   # a clean close takes milliseconds; a router asked to stop does not wait on one longer than this
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The router's flags: the common Zenoh ones without ``--mode`` (it is always a router), and ``--shot`` for ``--secure``."""
@@ -74,9 +76,19 @@ def run(args: argparse.Namespace, *, stop: threading.Event | None = None) -> int
             while not stop.wait(0.5):
                 pass
         finally:
-            session.close()
+            if not _close(session):
+                print(f"skyrail router: the Zenoh session did not close within {CLOSE_S:g} s; stopping without it",
+                      file=sys.stderr, flush=True)
         log.info("router stopped")
         return 0
+
+
+def _close(session) -> bool:
+    """Close the session, waiting at most CLOSE_S; False if it did not close by then (it goes on in the background)."""
+    closing = threading.Thread(target=session.close, name="router-close", daemon=True)
+    closing.start()
+    closing.join(CLOSE_S)
+    return not closing.is_alive()
 
 
 def main(argv: list[str] | None = None) -> int:

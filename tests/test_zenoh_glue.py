@@ -498,7 +498,7 @@ def test_router_bad_input_exits_2_and_busy_port_exits_1(children, tmp_path, caps
     r.wait_line("skyrail router:")
     assert router.run(argparse.Namespace(connect=None, listen=[ep], config=None)) == 1
     assert "Address already in use" in capsys.readouterr().err
-    assert r.stop() == 0
+    assert r.stop(timeout=3 * WAIT) == 0   # its session's close is bounded (router.CLOSE_S), then it exits anyway
 
 
 def test_open_session_takes_overrides_with_flags_only(router_ep):
@@ -509,3 +509,26 @@ def test_open_session_takes_overrides_with_flags_only(router_ep):
         open_session(zenoh_config(connect=[router_ep]), lease_ms=2000)
     with pytest.raises(ValueError, match="lease_ms"):
         open_session(ns, lease_ms=-5)
+
+
+def test_a_router_whose_session_will_not_close_stops_all_the_same(monkeypatch):
+    """A router asked to stop waits at most router.CLOSE_S on its Zenoh session's close (one took over 5 s once, in
+    a full run): the close is given its time, and a close that returns in time is reported as closed."""
+    monkeypatch.setattr(router, "CLOSE_S", 0.2)
+    release = threading.Event()
+
+    class Stuck:
+        def close(self) -> None:
+            release.wait(10)
+
+    class Prompt:
+        closed = False
+
+        def close(self) -> None:
+            Prompt.closed = True
+
+    t0 = time.monotonic()
+    assert router._close(Stuck()) is False
+    assert time.monotonic() - t0 < 5
+    release.set()
+    assert router._close(Prompt()) is True and Prompt.closed
