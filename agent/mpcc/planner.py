@@ -435,9 +435,16 @@ class Planner:
     def _watch_progress(self, t: float, p: np.ndarray, theta_plan: float, first: bool) -> None:
         """Follow this drone's progress along a rail with a speed; the visibility term's gates are eased to 0
         while it is held up (less than STALL_FRACTION of its speed over STALL_WINDOW_S, short of an open rail's
-        end), back to 1 once it moves: keeping another camera's picture clear never stalls the move."""
+        end), back to 1 once it moves: keeping another camera's picture clear never stalls the move. A rail without
+        a speed has no move to hold up (its gate stays 1); a tick prepared again (an edit between prepare and
+        finish) is not watched twice."""
         speed = self.drone.speed
-        if first or not self._progress or self._progress_rail != self.rail_version:
+        if speed <= 0:
+            return
+        same_rail = bool(self._progress) and self._progress_rail == self.rail_version
+        if same_rail and t <= self._progress[-1][0]:
+            return
+        if first or not same_rail:
             self._progress.clear()
             self._progress_rail = self.rail_version
             theta = self.rail.locate(p, self.rail.clamp(theta_plan), PROGRESS_WINDOW_M)
@@ -450,7 +457,7 @@ class Planner:
         t_a, theta_a = self._progress[0]
         at_end = not self.rail.closed and theta >= self.rail.length_m - STALL_END_M
         slow = t - t_a >= STALL_WINDOW_S - 1e-9 and theta - theta_a < STALL_FRACTION * speed * (t - t_a)
-        held = speed > 0 and not self.descending and not at_end and slow
+        held = not self.descending and not at_end and slow
         self._move_gate += CLEAR_GATE_RATE * ((0.0 if held else 1.0) - self._move_gate)
 
     def _clear_gate_for(self, name: str, which: str, clearable: bool) -> float:
