@@ -68,6 +68,8 @@ class BebopEmulator:
         # or not an int), and how many handshakes came without it
         self.qos_mode: int | None = None
         self.handshakes_without_qos = 0
+        self._cut = threading.Event()   # the radio link cut: every datagram in and out lost (the drone flies on)
+        self.lost_while_cut = 0
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> BebopEmulator:
@@ -114,6 +116,19 @@ class BebopEmulator:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+    def cut_link(self, cut: bool = True) -> None:
+        """Cut the radio link (`cut`) or restore it: while cut, every datagram either way is lost, as out of WiFi
+        range; the drone itself flies on (no PCMD arrives: it hovers after :data:`PCMD_HOLD_S`)."""
+        if cut:
+            self._cut.set()
+        else:
+            self._cut.clear()
+        log.info("bebop emulator: link %s", "cut" if cut else "restored")
+
+    @property
+    def link_cut(self) -> bool:
+        return self._cut.is_set()
 
     # ------------------------------------------------------------------ observation
     @property
@@ -173,6 +188,9 @@ class BebopEmulator:
     def _send(self, frames: list[Frame]) -> None:
         udp, dest = self._udp, self.controller
         if not frames or udp is None or dest is None:
+            return
+        if self._cut.is_set():
+            self.lost_while_cut += len(frames)
             return
         try:
             udp.sendto(arsdk.encode_datagram(frames), dest)
@@ -249,6 +267,9 @@ class BebopEmulator:
                     try:
                         data: bytes | None = udp.recvfrom(65535)[0]
                     except OSError:
+                        data = None
+                    if data is not None and self._cut.is_set():
+                        self.lost_while_cut += 1
                         data = None
                     if data is not None:  # an empty datagram is garbage too: counted by the core
                         with self._lock:

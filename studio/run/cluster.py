@@ -107,9 +107,18 @@ class Cluster:
             cmd += ["--connect", self.endpoint]
         if self.secure is not None:
             cmd += ["--secure", str(self.secure)]
-        log_path = self.log_dir / f"{name}.log"
+        return self._spawn(name, cmd, self.log_dir / f"{name}.log", " ".join(cmd))
+
+    def restart(self, name: str) -> Child:
+        """Start `name` again with the command it last ran (it must have exited; its log goes on)."""
+        old = self.children[name]
+        if old.proc.poll() is None:
+            raise RuntimeError(f"{name} is still running")
+        return self._spawn(name, list(old.args), old.log_path, "restarted: " + " ".join(old.args))
+
+    def _spawn(self, name: str, cmd: list[str], log_path: Path, header: str) -> Child:
         with open(log_path, "ab") as fh:
-            fh.write(f"--- {time.strftime('%H:%M:%S')} {' '.join(cmd)}\n".encode())
+            fh.write(f"--- {time.strftime('%H:%M:%S')} {header}\n".encode())
             fh.flush()
             proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=fh, stderr=subprocess.STDOUT, env=self.env,
                                     start_new_session=True)

@@ -123,6 +123,7 @@ class DemoConfig:
     """Mutual TLS: certificates made in ``OUT/certs``, every process on its own identity, the router enforcing the ACL."""
     director_port: int | None = None   # also run `skyrail director` on the shot, serving on this port
     agent_args: list[str] = field(default_factory=list)   # more flags for every agent (e.g. --assume-latency-ms)
+    agent_links: dict[str, str] | None = None   # a link per drone (e.g. bebop://HOST:PORT of its own drone), else `link`
     seed: int = 0   # the run's seed: drone i's link flies seed + i, the scene's motion capture seed (as in sim)
     watch: Any = None   # called with the Cluster and the Collector as the run waits for its shot (often: skyrail soak)
 
@@ -212,7 +213,8 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
             cluster.start("scene", ["scene", "--shot", cfg.shot_arg, *scene_flags(cfg)])
             for i, name in enumerate(order):
                 cluster.start(f"agent-{name}", ["agent", "--drone", name, "--shot", cfg.shot_arg,
-                                                "--link", seeded_link(cfg.link, cfg.seed + i), *cfg.agent_args])
+                                                "--link", seeded_link((cfg.agent_links or {}).get(name, cfg.link), cfg.seed + i),
+                                                *cfg.agent_args])
             end = time.monotonic() + START_TIMEOUT_S
             while not (col.alive >= set(order) and col.scene_alive):
                 await asyncio.sleep(0.05)
