@@ -23,7 +23,7 @@ from studio.evaluation import evaluate, identify, plantcheck, sweep
 from studio.ops import certs, monitor, setcmd
 from studio.recording import record, replay, view
 from studio.report import report
-from studio.run import cluster, launcher, scene, soak
+from studio.run import chaos, cluster, launcher, scene, soak
 
 
 class BadInput(Exception):
@@ -80,6 +80,23 @@ def cmd_soak(args) -> int:
         raise BadInput(f"--every: from 0.5 to 600 s, got {args.every:g}")
     return soak.main(args.shot, args.minutes, Path(args.out), json_path=Path(args.json) if args.json else None,
                      warmup_s=warmup, period_s=args.every)
+
+
+def cmd_chaos(args) -> int:
+    if not (0 < args.minutes <= soak.MAX_MINUTES):
+        raise BadInput(f"--minutes: from more than 0 to {soak.MAX_MINUTES:g}, got {args.minutes:g}")
+    if args.faults < 1:
+        raise BadInput(f"--faults: at least 1, got {args.faults}")
+    shot = resolve_shot(args.shot)
+    if args.drones is not None and not 1 <= args.drones <= len(shot.drones):
+        raise BadInput(f"--drones: from 1 to the shot's {len(shot.drones)}, got {args.drones}")
+    names = [d.name for d in shot.drones][:args.drones]
+    try:
+        chaos.chaos_schedule(args.seed, args.faults, 60.0 * args.minutes, names)   # too many faults: said before the run
+    except ValueError as exc:
+        raise BadInput(str(exc)) from None
+    return chaos.main(args.shot, seed=args.seed, faults=args.faults, minutes=args.minutes, out=Path(args.out),
+                      json_path=Path(args.json) if args.json else None, drones=args.drones)
 
 
 class _Seeds(list):
@@ -285,6 +302,20 @@ def build_parser() -> argparse.ArgumentParser:
                     help="growth is judged after this many seconds (default 60, or a fifth of a short soak)")
     so.add_argument("--every", type=finite, default=5.0, metavar="S", help="sample every S seconds (default 5)")
     so.set_defaults(func=cmd_soak)
+
+    ch = sub.add_parser("chaos", help="fly a shot in real time on emulated drones through a seeded schedule of faults "
+                                      "(agents, coordinator, router, recorder, links, motion capture) and check the "
+                                      "invariants on the true states")
+    ch.add_argument("shot", help="shot file or shipped shot name")
+    ch.add_argument("--seed", type=_bounded_int(0, 2**31 - 1), required=True, help="the schedule's seed")
+    ch.add_argument("--faults", type=_bounded_int(1, 10000), required=True, help="how many faults")
+    ch.add_argument("--minutes", type=finite, default=5.0, help="how long to fly (default 5; the actors walk their "
+                                                                 "paths forth and back)")
+    ch.add_argument("--drones", type=_bounded_int(1, 64), default=None, help="fly only the shot's first N drones")
+    ch.add_argument("--out", default="skyrail-chaos", help="output folder (default ./skyrail-chaos): chaos.json, "
+                                                           "shot*.mcap, logs")
+    ch.add_argument("--json", default=None, metavar="FILE", help="also write the figures to FILE")
+    ch.set_defaults(func=cmd_chaos)
 
     b = sub.add_parser("bench", help="solve-time benchmark (paper Fig. 7) against a baseline measured in the same run")
     b.add_argument("--drones", type=_positive_int_list, default=[1, 2, 3, 4], help="drone counts (default 1,2,3,4)")
