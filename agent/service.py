@@ -237,8 +237,12 @@ class Agent:
         return is_simulated(self.cfg.link_uri)
 
     async def _resume_x0(self, bridge: AsyncBridge):
-        """Where a simulated twin starts: where the drone was last reported (by the scene's memory), else the shot's start."""
-        if not (self.cfg.resume and self._simulated()):
+        """Where the drone is taken to be at the link's start: where it was last reported (by the scene's memory), else
+        the shot's start. A simulated twin starts there; a Bebop's link (which hears no position and no absolute
+        heading from the drone) calibrates its heading and height to it and dead-reckons from it until motion capture
+        fixes it, so an agent restarted mid-shot takes up its drone where it is, not at the shot's start (``skyrail
+        chaos`` found one doing so: its heading off by the yaw its drone had turned, it flew loops at full speed)."""
+        if not self.cfg.resume:
             return self.x0
         try:
             replies = await bridge.query(self.keys.state(self.name), timeout=0.5)
@@ -251,7 +255,8 @@ class Agent:
             msg = decode(r.payload, DroneStateMsg, key=self.keys.state(self.name))
             if msg is not None and msg.drone == self.name and msg.tick >= 0 and len(msg.x) == len(self.x0) \
                     and finite(msg.x):
-                log.warning("%s: resuming the simulated drone where it was last reported (tick %d)", self.name, msg.tick)
+                log.warning("%s: resuming the %sdrone where it was last reported (tick %d)", self.name,
+                            "simulated " if self._simulated() else "", msg.tick)
                 self.last_tick = int(msg.tick)
                 return np.asarray(msg.x, dtype=float)
         return self.x0
@@ -654,7 +659,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--link", default="fake://", metavar="URI",
                         help="fake:// (default, a simulated twin), bebop://HOST[:PORT] or bebop-emulator://")
     parser.add_argument("--no-resume", action="store_true",
-                        help="start a simulated twin at the shot's start even if the drone was reported elsewhere")
+                        help="take the drone to be at the shot's start even if it was reported elsewhere (a simulated "
+                             "twin starts there; a Bebop's link calibrates its heading and height to it)")
     parser.add_argument("--land-after", type=positive, default=LAND_AFTER_S, metavar="S",
                         help=f"no token or tick for S seconds while flying (the coordinator or the router gone): "
                              f"land (it hovers at once; default {LAND_AFTER_S:g})")
