@@ -235,8 +235,9 @@ class Segment:
 @dataclass
 class ChaosRun:
     """Everything the checker needs of a run; times are Unix seconds but for faults and commands (run seconds from
-    ``t0``). ``plans``: per drone, ``(arrival, wall time of states[0], dt, positions (n+1, 3))`` in arrival order;
-    ``resumed``: per fault index and drone, the run time of its first plan after the fault was mended."""
+    ``t0``); ``end``: the wall time of the shot's last tick (the coordinator's clock). ``plans``: per drone,
+    ``(arrival, wall time of states[0], dt, positions (n+1, 3))`` in arrival order; ``resumed``: per fault index
+    and drone, the run time of its first plan after the fault was mended."""
 
     t0: float
     end: float
@@ -637,8 +638,10 @@ class Driver:
     # -------------------------------------------------------------- after the run
     def chaos_run(self, shot: Any) -> ChaosRun:
         assert self.t0 is not None
-        end = self.end or time.time()
         rounds = sorted(self.collector.rounds.values(), key=lambda r: r.wall_start)
+        # the run's end: its last tick as the coordinator clocked it (this process may see that round late, or never
+        # when the coordinator exits after its last tick: the time it noticed is not the end)
+        end = rounds[-1].wall_start + shot.dt if rounds else (self.end or time.time())
         r_wall = np.array([r.wall_start for r in rounds], dtype=float)
         r_t = np.array([r.t for r in rounds], dtype=float)
         by_tick = {r.tick: r for r in rounds}
