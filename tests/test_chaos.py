@@ -293,3 +293,52 @@ def test_a_short_seeded_chaos_run_of_two_emulated_drones_keeps_every_invariant(t
     j = got["judged"]
     assert j["on_plan"] > 0.5 * j["samples"] and j["hovering_in_windows"] > 0
     assert "every invariant held" in r.stdout
+
+
+# --------------------------------------------------------------------------- what the long run found
+class _Reply:
+    def __init__(self, payload: bytes) -> None:
+        self.ok, self.payload = True, payload
+
+
+class _MemoryBridge:
+    """The scene's memory of the drones' last reported states, answering the agent's query as the scene does."""
+
+    def __init__(self, states: dict) -> None:
+        self.states = states
+        self.asked: list[str] = []
+
+    async def query(self, key: str, timeout: float) -> list[_Reply]:
+        from protocol.messages import encode
+
+        self.asked.append(key)
+        msg = self.states.get(key.rsplit("/", 1)[-1])
+        return [] if msg is None else [_Reply(encode(msg))]
+
+
+@pytest.mark.parametrize("link", ["bebop://127.0.0.1:44444", "fake://", "bebop-emulator://"])
+def test_an_agent_started_again_mid_shot_takes_its_drone_to_be_where_it_was_last_reported(link):
+    """A Bebop's link calibrates its heading and height to the start state it is given: an agent started again must
+    give it where the drone is (``skyrail chaos`` found a restarted agent given the shot's start, its heading off by
+    the yaw its drone had turned: it flew loops into its neighbours). ``--no-resume``: the shot's start."""
+    import asyncio
+
+    from agent.service import Agent, AgentConfig
+    from protocol.keys import ShotKeys
+    from protocol.messages import DroneStateMsg
+
+    shot = load_shot(builtin_shot("demo"))
+    turned = model.hover_state((1.0, -2.0, 2.5), 2.0)
+    memory = _MemoryBridge({"cam1": DroneStateMsg(drone="cam1", tick=812, t=40.6, x=[float(v) for v in turned],
+                                                  flying_state="flying")})
+    agent = Agent.__new__(Agent)   # only what choosing the start state needs: no solver, no Zenoh
+    agent.name, agent.keys, agent.last_tick = "cam1", ShotKeys.for_shot(shot), -1
+    d = shot.drone("cam1")
+    agent.x0 = model.hover_state(d.start, d.yaw, d.gimbal_tilt)
+    agent.cfg = AgentConfig(shot=shot, drone="cam1", zenoh=None, link_uri=link)
+    x0 = asyncio.run(agent._resume_x0(memory))
+    assert np.allclose(x0, turned) and agent.last_tick == 812
+    agent.cfg = AgentConfig(shot=shot, drone="cam1", zenoh=None, link_uri=link, resume=False)
+    assert np.allclose(asyncio.run(agent._resume_x0(memory)), agent.x0)
+    agent.cfg = AgentConfig(shot=shot, drone="cam1", zenoh=None, link_uri=link)
+    assert np.allclose(asyncio.run(agent._resume_x0(_MemoryBridge({}))), agent.x0)   # nothing reported: the start
