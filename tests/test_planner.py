@@ -541,3 +541,56 @@ def test_a_camera_held_up_on_its_rail_lets_go_of_other_pictures_and_takes_them_u
     for i in range(40):
         free.plan(i * shot.dt, x, predictions(shot, i * shot.dt))
     assert free.move_gate == 1.0
+
+
+ROUNDING_SHOT = """
+name = "rounding a pillar in another's picture"
+duration = 3.0
+[[subjects]]
+name = "alice"
+path = [[0.0, 0.0, 0.0, 1.5]]
+[[obstacles]]
+center = [0.0, -4.0, 1.5]
+radii = [0.3, 0.3, 2.0]
+[[drones]]
+name = "cam"
+start = [-0.1, -4.0, 1.5]
+yaw = 1.5707963267948966
+rail = [[-8.0, -4.0, 1.5], [8.0, -4.0, 1.5]]
+[[drones.framing]]
+subject = "alice"
+distance = 4.0
+[[drones]]
+name = "other"
+start = [0.0, -9.0, 1.5]
+yaw = 1.5707963267948966
+rail = [[-3.0, -9.0, 1.5], [3.0, -9.0, 1.5]]
+[[drones.framing]]
+subject = "alice"
+distance = 9.0
+"""
+
+
+def test_a_drone_rounding_a_pillar_on_its_rail_still_keeps_out_of_another_cameras_picture():
+    """The rail's reference is bent round an obstacle on it, and the drone rounding it keeps its will to clear the
+    picture it stands in (``other``, behind, films the same actor past the pillar; ``cam``'s free rail has places
+    out of it): it is not let off while it rounds (a camera held back there lets go by the held-up watch instead),
+    and the places it looks for one out of the picture reach the edge of the contour band."""
+    from agent.mpcc.planner import Neighbour
+
+    shot = shot_from_toml(ROUNDING_SHOT)
+    other = Planner.for_shot(shot, "other")
+    seen = other.plan(0.0, model.hover_state((0.0, -9.0, 1.5), yaw=np.pi / 2), predictions(shot))
+    cam = Planner.for_shot(shot, "cam")
+    x = model.hover_state((-0.1, -4.0, 1.5), yaw=np.pi / 2)
+    assert camera.in_pyramid(seen.states[-1, :3], np.pi / 2, seen.states[-1, model.TILT], x[:3], 0.4,
+                             *cam._tan_half_fov)[0]   # it stands in the other's picture
+    cam.plan(0.0, x, predictions(shot), {"other": Neighbour(seen)})
+    P, cols = cam._P, cam._neighbour_cols[0]
+    s0 = P[:, cam.layout["rail.s0"]]
+    bent = np.abs(s0[:, 1] + 4.0) > 0.2          # stages whose reference goes round the pillar
+    assert bent.any()
+    assert np.all(P[bent, cols["vis_theirs"]] > 0.9)
+    band = cam._clear_candidates(1.0)
+    off = np.linalg.norm(band[:, [1, 2]] - [-4.0, 1.5], axis=1)
+    assert off.max() == pytest.approx(shot.weights.contour_tolerance)
