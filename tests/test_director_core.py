@@ -246,3 +246,170 @@ def test_a_page_of_its_own_draws_on_its_client_shares_the_mode_and_shows_nothing
     assert not page.open and page.last.content == "**last edit** saved a.toml"
     page.gone, studio.server = False, None
     assert not page.open   # the studio stopped
+
+
+# --------------------------------------------------------------------------- every field of a draft, checked by the loader
+def _two_point_draft():
+    draft = drafts.new_draft("fields", 4.0)
+    drafts.add_drone(draft)
+    drafts.add_obstacle(draft)
+    return draft
+
+
+def test_a_drones_values_are_set_and_a_bad_one_is_refused_with_the_loaders_line_leaving_the_draft_as_it_was():
+    draft = _two_point_draft()
+    d = drafts.set_drone(draft, "cam1", radius=0.55, yaw=0.3, gimbal_tilt=-0.4, speed=1.5)
+    assert (d.radius, d.yaw, d.gimbal_tilt, d.speed) == (0.55, 0.3, -0.4, 1.5)
+    before = drafts.draft_shot(draft)
+    with pytest.raises(DirectorError, match=r"^the draft: drones\[0\]\.radius: expected float > 0\.0, got -1\.0$"):
+        drafts.set_drone(draft, "cam1", radius=-1.0)
+    with pytest.raises(DirectorError, match=r"drones\[0\]\.gimbal_tilt: must be within the vehicle's gimbal range"):
+        drafts.set_drone(draft, "cam1", gimbal_tilt=1.0)
+    with pytest.raises(DirectorError, match="not one of its values"):
+        drafts.set_drone(draft, "cam1", start=(0.0, 0.0, 2.0))
+    assert drafts.draft_shot(draft) == before
+
+
+def test_a_rail_is_closed_once_it_has_three_points_and_then_keeps_them():
+    draft = _two_point_draft()
+    with pytest.raises(DirectorError, match=r"drones\[0\]\.rail: a closed rail needs at least 3 distinct points, got 2"):
+        drafts.set_drone(draft, "cam1", closed=True)
+    assert not draft.drones[0].closed
+    assert drafts.add_rail_point(draft, "cam1") == 2
+    assert drafts.set_drone(draft, "cam1", closed=True).closed
+    with pytest.raises(DirectorError, match="closed rail keeps at least 3"):
+        drafts.remove_rail_point(draft, "cam1", 0)
+    shot = loads_shot(drafts.draft_toml(draft))
+    assert shot.drones[0].closed and len(shot.drones[0].rail) == 3
+
+
+def test_actor_radii_waypoint_times_and_obstacle_radii_are_set_and_checked():
+    draft = _two_point_draft()
+    assert drafts.set_subject(draft, "actor1", radii=(0.5, 0.6, 1.1)).radii == (0.5, 0.6, 1.1)
+    drafts.set_waypoint_time(draft, "actor1", 1, 3.0)
+    assert drafts.set_obstacle(draft, 0, radii=(1.0, 2.0, 0.5)).radii == (1.0, 2.0, 0.5)
+    shot = drafts.draft_shot(draft)
+    assert shot.subjects[0].radii == (0.5, 0.6, 1.1) and shot.subjects[0].path[1][0] == 3.0
+    assert shot.obstacles[0].radii == (1.0, 2.0, 0.5)
+    with pytest.raises(DirectorError, match=r"subjects\[0\]\.radii\[2\]: expected float > 0\.0, got 0\.0"):
+        drafts.set_subject(draft, "actor1", radii=(0.5, 0.5, 0.0))
+    with pytest.raises(DirectorError, match=r"subjects\[0\]\.path\[1\]\[0\]: waypoint times must be strictly increasing"):
+        drafts.set_waypoint_time(draft, "actor1", 1, 0.0)
+    with pytest.raises(DirectorError, match=r"subjects\[0\]\.path\[0\]\[0\]: expected float >= 0\.0"):
+        drafts.set_waypoint_time(draft, "actor1", 0, -1.0)
+    with pytest.raises(DirectorError, match=r"obstacles\[0\]\.radii\[0\]: expected float > 0\.0"):
+        drafts.set_obstacle(draft, 0, radii=(-1.0, 1.0, 1.0))
+    with pytest.raises(DirectorError, match="no obstacle 3"):
+        drafts.set_obstacle(draft, 3, radii=(1.0, 1.0, 1.0))
+    assert drafts.draft_shot(draft) == shot
+    drafts.remove_obstacle(draft, 0)
+    assert drafts.draft_shot(draft).obstacles == []
+
+
+def test_a_framing_goals_screen_target_outside_the_picture_is_refused():
+    draft = _two_point_draft()
+    assert drafts.set_goal(draft, "cam1", "actor1", screen=(0.3, 0.6)).screen == (0.3, 0.6)
+    with pytest.raises(DirectorError, match=r"drones\[0\]\.framing\[0\]\.screen\[0\]: expected float <= 1\.0, got 1\.5"):
+        drafts.set_goal(draft, "cam1", "actor1", screen=(1.5, 0.5))
+    with pytest.raises(DirectorError, match=r"drones\[0\]\.framing\[0\]\.distance: expected float > 0\.0"):
+        drafts.set_goal(draft, "cam1", "actor1", distance=0.0)
+    assert draft.goal("cam1", "actor1").screen == (0.3, 0.6)
+
+
+def test_camera_intrinsics_vehicle_limits_and_the_other_settings_are_set_as_the_loader_reads_them():
+    draft = _two_point_draft()
+    assert drafts.set_setting(draft, "camera", "fx", 500) == 500.0          # as the file's 500 reads
+    assert drafts.set_setting(draft, "camera", "width", 640) == 640
+    assert drafts.set_setting(draft, "vehicle", "max_speed", 1.5) == 1.5
+    assert drafts.set_setting(draft, "weights", "input", [1, 2, 3, 4, 5, 6]) == (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+    assert drafts.set_setting(draft, "options", "coordination", "priority") == "priority"
+    assert drafts.set_setting(draft, "", "horizon", 15) == 15
+    assert drafts.setting_choices("options", "coordination") == ("consensus", "priority", "none")
+    assert drafts.setting_choices("camera", "fx") is None
+    shot = drafts.draft_shot(draft)
+    assert (shot.camera.fx, shot.camera.width, shot.vehicle.max_speed, shot.horizon) == (500.0, 640, 1.5, 15)
+    for table, name, value, line in [
+            ("camera", "width", 640.5, r"camera\.width: expected int, got float"),
+            ("camera", "fy", 0.0, r"camera\.fy: expected float > 0\.0, got 0\.0"),
+            ("vehicle", "z_min", 20.0, r"vehicle\.z_min: must be less than z_max \(12\.0\), got 20\.0"),
+            ("vehicle", "max_tilt", math.inf, r"vehicle\.max_tilt: must be a finite number"),
+            ("options", "coordination", "vote", r"options\.coordination: invalid enum value 'vote'"),
+            ("weights", "input", [1, 2], r"weights\.input: expected array of length 6, got 2"),
+            ("", "dt", 5.0, r"dt: expected float <= 1\.0, got 5\.0"),
+            ("", "horizon", 1, r"horizon: expected int >= 2, got 1")]:
+        with pytest.raises(DirectorError, match=r"^the draft: " + line):
+            drafts.set_setting(draft, table, name, value)
+    with pytest.raises(DirectorError, match="no setting"):
+        drafts.set_setting(draft, "camera", "zoom", 2.0)
+    assert drafts.draft_shot(draft) == shot
+    assert loads_shot(drafts.draft_toml(draft)) == shot
+
+
+def test_a_draft_with_no_drone_yet_still_has_its_values_checked():
+    draft = drafts.new_draft("empty", 4.0)
+    drafts.add_subject(draft)
+    with pytest.raises(DirectorError, match=r"subjects\[0\]\.radii\[0\]: expected float > 0\.0"):
+        drafts.set_subject(draft, "actor1", radii=(-1.0, 1.0, 1.0))
+    with pytest.raises(DirectorError, match=r"camera\.fx: expected float > 0\.0"):
+        drafts.set_setting(draft, "camera", "fx", -2.0)
+    assert drafts.set_setting(draft, "camera", "fx", 600.0) == 600.0   # kept, though the draft does not load yet
+
+
+def test_events_are_added_by_time_checked_by_the_loader_removed_and_go_with_their_drone():
+    draft = _two_point_draft()
+    drafts.add_drone(draft)
+    assert drafts.add_event(draft, 3.0, "cam1", "land") == 0
+    assert drafts.add_event(draft, 1.0, "cam2", "framing", subject="actor1", screen=(0.7, 0.5), distance=3.0) == 0
+    assert drafts.add_event(draft, 2.0, "cam1", "rail back") == 1
+    shot = loads_shot(drafts.draft_toml(draft))
+    assert [(e.at, e.drone) for e in shot.events] == [(1.0, "cam2"), (2.0, "cam1"), (3.0, "cam1")]
+    assert shot.events[0].framing[0].screen == (0.7, 0.5) and shot.events[0].framing[0].distance == 3.0
+    assert shot.events[1].rail == list(reversed(shot.drones[0].rail)) and shot.events[2].land
+    assert drafts.event_line(shot.events[0]) == "1 s cam2: frame actor1 screen [0.7, 0.5], distance 3 m"
+    assert drafts.event_line(shot.events[2]) == "3 s cam1: land"
+    with pytest.raises(DirectorError, match=r"events\[3\]\.at: must be at most duration \(4\.0 s\), got 9\.0"):
+        drafts.add_event(draft, 9.0, "cam1", "land")
+    with pytest.raises(DirectorError, match=r"events\[0\]\.at: expected float >= 0\.0"):
+        drafts.add_event(draft, -1.0, "cam1", "land")
+    with pytest.raises(DirectorError, match=r"events\[1\]\.framing\[0\]\.subject: unknown subject 'zed'"):
+        drafts.add_event(draft, 1.5, "cam1", "framing", subject="zed")
+    with pytest.raises(DirectorError, match=r"events\[1\]\.framing\[0\]\.screen\[1\]: expected float <= 1\.0"):
+        drafts.add_event(draft, 1.5, "cam1", "framing", subject="actor1", screen=(0.5, 2.0))
+    with pytest.raises(DirectorError, match="command is one of"):
+        drafts.add_event(draft, 1.5, "cam1", "dance")
+    with pytest.raises(DirectorError, match="no drone 'cam9'"):
+        drafts.add_event(draft, 1.5, "cam9", "land")
+    assert drafts.draft_shot(draft) == shot
+    drafts.remove_event(draft, 1)
+    assert [e.at for e in drafts.draft_shot(draft).events] == [1.0, 3.0]
+    drafts.remove_drone(draft, "cam2")   # its events go with it: what is left loads
+    assert [(e.at, e.drone) for e in drafts.draft_shot(draft).events] == [(3.0, "cam1")]
+    with pytest.raises(DirectorError, match="no event 5"):
+        drafts.remove_event(draft, 5)
+
+
+@pytest.mark.parametrize("name", builtin_shot_names())
+def test_every_shipped_shot_round_trips_through_every_setting_set_to_its_own_value(name):
+    """Open -> save gives the same shot (above); so does setting each value of the page to what it shows (the
+    setter reads a value as the loader does, so the page's own value never changes the shot)."""
+    shot = resolve_shot(name)
+    draft = drafts.draft_from_shot(shot)
+    for table, names in drafts.SETTINGS.items():
+        for n in names:
+            value = getattr(getattr(shot, table), n) if table else getattr(shot, n)
+            drafts.set_setting(draft, table, n, value)
+    for d in shot.drones:
+        drafts.set_drone(draft, d.name, **{f: getattr(d, f) for f in drafts.DRONE_FIELDS})
+    assert loads_shot(drafts.draft_toml(draft)) == shot
+
+
+def test_a_marker_on_a_picture_is_at_its_goals_screen_and_let_go_gives_the_screen_it_is_at():
+    x = hover_state((0.0, 0.0, 2.0), 0.4, -0.3)
+    panel = picture.camera_panel(x, INTR, 1.5)
+    local = picture.on_panel(panel, (0.3, 0.62))
+    assert picture.screen_on_panel(panel, local) == pytest.approx((0.3, 0.62))
+    # in the world, the marker sits where a click on the picture at that screen would land
+    world = np.asarray(panel.position) + picture._rotation(panel.wxyz) @ np.array([local[0], local[1], 0.0])  # on it
+    origin, direction = _ray_through_pixel(x, 0.3 * INTR[0], 0.62 * INTR[1])
+    assert picture.panel_hit(panel, origin, world - origin) == pytest.approx((0.3, 0.62), abs=1e-3)
+    assert picture.screen_on_panel(panel, (panel.width_m, -panel.height_m, 0.0)) == (1.0, 0.0)   # kept on the picture

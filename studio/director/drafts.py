@@ -5,25 +5,45 @@ A :class:`Draft` holds the actors, drones and obstacles as the schema's frozen S
 when edited, so every default is the schema's; its other settings are those of the shot it was opened from (or the
 schema's). A draft is unchecked (it may have no drone yet): :func:`draft_shot` checks it with the shot loader, whose
 one-line errors name the key, and :func:`draft_toml` writes the TOML that ``skyrail sim`` reads. Pure: no server.
+
+The edits of a field (a drone's radius, a camera intrinsic, a vehicle limit, an obstacle's radii, a waypoint's time,
+a framing goal, an event, ...) are checked by the shot loader as they are made (:func:`_edit`): an edit the loader
+refuses raises DirectorError with the loader's own line and leaves the draft as it was.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from dataclasses import dataclass, field
+import typing
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, fields
+from dataclasses import replace as copy_draft
+from typing import Any
 
 import numpy as np
 from msgspec.structs import replace
 
-from protocol.shot import Drone, Framing, Obstacle, Shot, ShotError, Subject, loads_shot, shot_from_dict
+from protocol.shot import (
+    Drone,
+    Event,
+    Framing,
+    FramingChange,
+    Obstacle,
+    Shot,
+    ShotError,
+    Subject,
+    loads_shot,
+    shot_from_dict,
+)
 from protocol.shot_toml import dumps, shot_to_dict
-from studio.director.edits import DirectorError, move_point, vec3
+from studio.director.edits import DirectorError, insert_point, move_point, remove_point, vec3
 from vehicle.model import hover_state
 
-__all__ = ["Draft", "add_drone", "add_obstacle", "add_subject", "draft_from_shot", "draft_shot", "draft_toml", "move_obstacle",
-           "move_rail_point", "move_start", "move_waypoint", "new_draft", "remove_drone", "set_compiled", "set_goal",
-           "start_state"]
+__all__ = ["DRONE_FIELDS", "EVENT_COMMANDS", "SETTINGS", "Draft", "add_drone", "add_event", "add_obstacle", "add_rail_point",
+           "add_subject", "draft_from_shot", "draft_shot", "draft_toml", "event_line", "move_obstacle", "move_rail_point",
+           "move_start", "move_waypoint", "new_draft", "remove_drone", "remove_event", "remove_obstacle", "remove_rail_point",
+           "set_compiled", "set_drone", "set_goal", "set_obstacle", "set_setting", "set_subject", "set_waypoint_time",
+           "setting_choices", "start_state"]
 
 # what the page gives what it adds (the director's choices; the rest is the schema's defaults)
 NEW_SHOT_NAME = "a new shot"
@@ -133,15 +153,48 @@ def add_obstacle(draft: Draft, center: Sequence[float] = (0.0, 4.0, 1.0)) -> int
 
 
 def remove_drone(draft: Draft, name: str) -> None:
-    """The draft without drone `name`."""
+    """The draft without drone `name` (and without its events)."""
     k, _ = draft.drone(name)
     del draft.drones[k]
+    draft.base = replace(draft.base, events=[e for e in draft.base.events if e.drone != name])
+
+
+# --------------------------------------------------------------------------- edits of a field, checked by the loader
+def _loaded(draft: Draft, first: str) -> Shot | str:
+    """The draft as the shot loader reads it, or the loader's line on it, the edited top-level key `first` read first
+    (the loader says the first problem it meets; ``drones`` last, so that a draft with no drone yet has the rest checked)."""
+    data = shot_to_dict(draft.unchecked())
+    order = [first, *(k for k in data if k not in (first, "drones")), "drones"]
+    try:
+        return shot_from_dict({k: data[k] for k in order if k in data}, source="the draft")
+    except ShotError as exc:
+        return str(exc)
+
+
+def _edit(draft: Draft, key: str, change: Callable[[Draft], None]) -> Shot | None:
+    """`change` made to a copy of the draft, kept unless the shot loader finds a problem the draft did not have before
+    (DirectorError with the loader's line; the draft unchanged). `key`: the top-level key of the shot it edits.
+    Returns the edited draft as loaded (None: it does not load yet, for a problem it had before)."""
+    edited = copy_draft(draft, subjects=list(draft.subjects), drones=list(draft.drones), obstacles=list(draft.obstacles))
+    change(edited)
+    after = _loaded(edited, key)
+    if isinstance(after, str) and after != _loaded(draft, key):
+        raise DirectorError(after)
+    for f in fields(Draft):
+        setattr(draft, f.name, getattr(edited, f.name))
+    return None if isinstance(after, str) else after
+
+
+def _index(items: Sequence[Any], index: int, what: str) -> int:
+    if not 0 <= index < len(items):
+        raise DirectorError(f"the draft has no {what} {index} (it has {len(items)})")
+    return index
 
 
 def set_goal(draft: Draft, drone: str, subject: str, *, screen: Sequence[float] | None = None,
              distance: float | None = None, weight: float | None = None) -> Framing:
     """Change (or add, the schema's defaults for the rest) `drone`'s framing goal of `subject`: only the given fields;
-    returns the goal."""
+    returns the goal. Checked by the loader (a screen outside the picture, a distance not above 0, ...)."""
     k, d = draft.drone(drone)
     draft.subject(subject)
     old = draft.goal(drone, subject)
@@ -153,8 +206,176 @@ def set_goal(draft: Draft, drone: str, subject: str, *, screen: Sequence[float] 
     if weight is not None:
         goal = replace(goal, weight=float(weight))
     framing = [goal if f is old else f for f in d.framing] if old is not None else [*d.framing, goal]
-    draft.drones[k] = replace(d, framing=framing)
+
+    def change(e: Draft) -> None:
+        e.drones[k] = replace(d, framing=framing)
+    _edit(draft, "drones", change)
     return goal
+
+
+DRONE_FIELDS = ("radius", "yaw", "gimbal_tilt", "speed", "closed")
+"""A drone's fields edited as values (its start, rail and framing are edited by dragging and clicking)."""
+
+
+def set_drone(draft: Draft, name: str, **values: Any) -> Drone:
+    """Drone `name` with the given fields (of :data:`DRONE_FIELDS`: radius m, yaw rad, gimbal_tilt rad, speed, closed
+    rail) set, checked by the loader; returns it."""
+    k, d = draft.drone(name)
+    bad = [f for f in values if f not in DRONE_FIELDS]
+    if bad:
+        raise DirectorError(f"a drone's {bad[0]!r} is not one of its values ({', '.join(DRONE_FIELDS)})")
+    new = replace(d, **values)
+
+    def change(e: Draft) -> None:
+        e.drones[k] = new
+    shot = _edit(draft, "drones", change)
+    if shot is not None:                       # as the loader reads it (a radius of 1 is 1.0)
+        draft.drones[k] = shot.drones[k]
+    return draft.drones[k]
+
+
+def set_subject(draft: Draft, name: str, *, radii: Sequence[float]) -> Subject:
+    """Actor `name` with its collision ellipsoid's semi-axes `radii` (m), checked by the loader; returns it."""
+    k, s = draft.subject(name)
+    new = replace(s, radii=tuple(float(r) for r in radii))
+
+    def change(e: Draft) -> None:
+        e.subjects[k] = new
+    _edit(draft, "subjects", change)
+    return draft.subjects[k]
+
+
+def set_waypoint_time(draft: Draft, subject: str, index: int, t_s: float) -> None:
+    """Waypoint `index` of the actor's path at time `t_s` (its place kept), checked by the loader (times increase)."""
+    k, s = draft.subject(subject)
+    path = list(s.path)
+    j = _index(path, index, f"waypoint of {subject!r} numbered")
+    path[j] = (float(t_s), *path[j][1:])
+
+    def change(e: Draft) -> None:
+        e.subjects[k] = replace(s, path=path)
+    _edit(draft, "subjects", change)
+
+
+def set_obstacle(draft: Draft, index: int, *, radii: Sequence[float]) -> Obstacle:
+    """Obstacle `index` with the semi-axes `radii` (m), checked by the loader; returns it."""
+    k = _index(draft.obstacles, index, "obstacle")
+    new = replace(draft.obstacles[k], radii=tuple(float(r) for r in radii))
+
+    def change(e: Draft) -> None:
+        e.obstacles[k] = new
+    _edit(draft, "obstacles", change)
+    return draft.obstacles[k]
+
+
+def remove_obstacle(draft: Draft, index: int) -> None:
+    del draft.obstacles[_index(draft.obstacles, index, "obstacle")]
+
+
+_TABLES = ("camera", "vehicle", "weights", "options", "solver", "cut")
+SETTINGS: dict[str, tuple[str, ...]] = {"": ("dt", "horizon"),
+                                        **{t: tuple(typing.get_type_hints(Shot)[t].__struct_fields__) for t in _TABLES}}
+"""The shot's settings edited as values: its own (table ""), and each of its tables' fields."""
+
+
+def setting_choices(table: str, name: str) -> tuple[str, ...] | None:
+    """The values a setting may take when they are a few words (``options.coordination``), else None."""
+    if not table:
+        return None
+    hint = typing.get_type_hints(typing.get_type_hints(Shot)[table])[name]
+    return tuple(typing.get_args(hint)) if typing.get_origin(hint) is typing.Literal else None
+
+
+def set_setting(draft: Draft, table: str, name: str, value: Any) -> Any:
+    """A setting of the shot (``dt``, ``horizon``: `table` ""), or of one of its tables (``camera.fx``,
+    ``vehicle.max_speed``, ``weights.input``, ``options.coordination``, ``solver.qp_tol``, ``cut.min_hold_s``, ...),
+    checked by the loader as the file's value would be; returns it as the loader reads it."""
+    if table not in SETTINGS or name not in SETTINGS[table]:
+        raise DirectorError(f"the shot has no setting {f'{table}.{name}' if table else name!r}")
+    value = list(value) if isinstance(value, tuple) else value
+
+    def change(e: Draft) -> None:
+        e.base = replace(e.base, **({table: replace(getattr(e.base, table), **{name: value})} if table else {name: value}))
+    shot = _edit(draft, table or name, change)
+    if shot is not None:   # as the loader reads it (a list of numbers a tuple, 856.0 px refused, 500 px 500.0)
+        draft.base = replace(draft.base, **({table: getattr(shot, table)} if table else {name: getattr(shot, name)}))
+    return getattr(getattr(draft.base, table), name) if table else getattr(draft.base, name)
+
+
+def add_rail_point(draft: Draft, drone: str, after: int | None = None) -> int:
+    """A point added to the drone's rail after point `after` (default: its last; half-way to the next one, or one
+    segment on past the last), checked by the loader; returns its index."""
+    k, d = draft.drone(drone)
+    index = len(d.rail) - 1 if after is None else after
+    rail = insert_point(d.rail, index)
+
+    def change(e: Draft) -> None:
+        e.drones[k] = replace(d, rail=rail)
+    _edit(draft, "drones", change)
+    return index + 1
+
+
+def remove_rail_point(draft: Draft, drone: str, index: int) -> None:
+    """The drone's rail without point `index` (a rail keeps 2 points, a closed one 3), checked by the loader."""
+    k, d = draft.drone(drone)
+    rail = remove_point(d.rail, index, d.closed)
+
+    def change(e: Draft) -> None:
+        e.drones[k] = replace(d, rail=rail)
+    _edit(draft, "drones", change)
+
+
+# --------------------------------------------------------------------------- events
+EVENT_COMMANDS = ("land", "framing", "rail back")
+"""What an event the page adds does: land; frame a subject (at a screen target, from a distance); fly the drone's
+rail back the other way (from the time it is sent)."""
+
+
+def add_event(draft: Draft, at_s: float, drone: str, command: str, *, subject: str | None = None,
+              screen: Sequence[float] | None = None, distance: float | None = None) -> int:
+    """An event at `at_s` s sending `drone` a command (of :data:`EVENT_COMMANDS`; ``framing``: `subject` framed at
+    `screen` from `distance` m, those given), checked by the loader; returns its index (events are kept by time)."""
+    _, d = draft.drone(drone)
+    if command == "land":
+        event = Event(at=float(at_s), drone=drone, land=True)
+    elif command == "framing":
+        if subject is None:
+            raise DirectorError("a framing event needs the subject it frames")
+        change = FramingChange(subject=subject, screen=None if screen is None else (float(screen[0]), float(screen[1])),
+                               distance=None if distance is None else float(distance))
+        event = Event(at=float(at_s), drone=drone, framing=[change])
+    elif command == "rail back":
+        event = Event(at=float(at_s), drone=drone, rail=list(reversed(d.rail)), closed=d.closed)
+    else:
+        raise DirectorError(f"an event's command is one of {', '.join(EVENT_COMMANDS)}, got {command!r}")
+    events = sorted([*draft.base.events, event], key=lambda e: e.at)
+    index = max(k for k, e in enumerate(events) if e is event)
+
+    def edit(e: Draft) -> None:
+        e.base = replace(e.base, events=events)
+    _edit(draft, "events", edit)
+    return index
+
+
+def remove_event(draft: Draft, index: int) -> None:
+    events = list(draft.base.events)
+    del events[_index(events, index, "event")]
+    draft.base = replace(draft.base, events=events)
+
+
+def event_line(event: Event) -> str:
+    """One line saying what an event does."""
+    what = []
+    if event.rail is not None:
+        what.append(f"rail of {len(event.rail)} points{' (closed)' if event.closed else ''}")
+    for f in event.framing or []:
+        parts = [f"screen {list(f.screen)}" if f.screen is not None else "",
+                 f"distance {f.distance:g} m" if f.distance is not None else "",
+                 f"weight {f.weight:g}" if f.weight is not None else ""]
+        what.append(f"frame {f.subject} " + ", ".join(p for p in parts if p))
+    if event.land:
+        what.append("land")
+    return f"{event.at:g} s {event.drone}: " + "; ".join(what)
 
 
 def set_compiled(draft: Draft, compiled: bool) -> None:

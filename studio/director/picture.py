@@ -18,7 +18,7 @@ import numpy as np
 from studio.director.edits import Vec3, vec3
 from vehicle.camera import camera_axes, camera_pose
 
-__all__ = ["PANEL_DEPTH_M", "VIEW_WIDTH_PX", "Panel", "camera_panel", "look_through", "panel_hit"]
+__all__ = ["PANEL_DEPTH_M", "VIEW_WIDTH_PX", "Panel", "camera_panel", "look_through", "on_panel", "panel_hit", "screen_on_panel"]
 
 PANEL_DEPTH_M = 1.5   # how far in front of each camera its picture hangs in the studio
 VIEW_WIDTH_PX = 320   # the width the studio renders a camera's picture at
@@ -105,3 +105,17 @@ def look_through(x: Sequence[float], intrinsics: Sequence[float], depth_m: float
     fov = 2.0 * math.atan(margin * height / (2.0 * fy))
     return vec3(p), panel.position, vec3(-r[:, 1]), fov
 
+
+
+def on_panel(panel: Panel, screen: Sequence[float]) -> Vec3:
+    """Where a framing goal's `screen` (fractions of width, height) lies on the panel, in the panel's local frame (its
+    marker, hung as a child of the picture, a little in front of it towards the camera)."""
+    a, b = float(screen[0]), float(screen[1])
+    return ((a - 0.5) * panel.width_m, (b - 0.5) * panel.height_m, -0.01)
+
+
+def screen_on_panel(panel: Panel, local: Sequence[float]) -> tuple[float, float]:
+    """The `screen` of a point of the panel given in its local frame (a marker let go there), kept inside the picture."""
+    a = float(local[0]) / panel.width_m + 0.5
+    b = float(local[1]) / panel.height_m + 0.5
+    return min(max(a, 0.0), 1.0), min(max(b, 0.0), 1.0)
