@@ -185,6 +185,19 @@ def save_draft(page, target: Path) -> None:
     page.get_by_text(re.compile(r"last edit\s+saved " + re.escape(str(target)))).wait_for(timeout=10000)   # and said so
 
 
+def a_short_draft(page, drones: int) -> None:
+    """A new draft of half a second, flown with the interpreted solver (no compile step), with `drones` drones added
+    (each framing the first actor, added with the first)."""
+    page.get_by_role("button", name="New shot").click()
+    page.get_by_label("Duration s").fill("0.5")
+    page.get_by_label("Duration s").press("Enter")
+    page.get_by_label("Compiled solver").uncheck()
+    for _ in range(drones):
+        page.get_by_role("button", name="Add drone").click()
+    names = ", ".join(f"cam{k + 1}" for k in range(drones))
+    page.get_by_text(f"drones {names};").wait_for(timeout=10000)
+
+
 def click_until(page, point, answer: str, *, tries: int = 4, each_ms: int = 5000) -> None:
     """Click a point of the 3D scene until the page shows ``answer``: a node added a moment before (a camera's
     picture) may not be drawn yet on a loaded machine, and a click that lands before it hits nothing (the click
@@ -379,13 +392,7 @@ def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp
     page.get_by_role("button", name="Open").click()
     page.get_by_text("opened fig4-crossing").wait_for(timeout=10000)
     page.get_by_text(re.compile(r"'crossing rails': drones cam1, cam2; actors alice, bob")).wait_for(timeout=10000)
-    page.get_by_role("button", name="New shot").click()
-    page.get_by_label("Duration s").fill("0.5")
-    page.get_by_label("Duration s").press("Enter")
-    page.get_by_label("Compiled solver").uncheck()
-    page.get_by_role("button", name="Add drone").click()
-    page.get_by_role("button", name="Add drone").click()
-    page.get_by_text("drones cam1, cam2").wait_for(timeout=10000)
+    a_short_draft(page, 2)
     # cam1's picture hangs where the draft's own functions put it: click 30 % across, 40 % down
     draft = drafts.new_draft()
     drafts.add_drone(draft)
@@ -523,3 +530,63 @@ def test_two_pages_edit_two_drafts_each_saved_to_its_own_file(browser, tmp_path,
     assert shot_a.name == "page A's shot" and [s.name for s in shot_a.subjects] == ["alice", "bob", "actor1"]
     assert shot_b.name == "crossing rails" and [s.name for s in shot_b.subjects] == ["alice", "bob"]
     assert shot_b.duration == 4.5 and shot_a.duration != 4.5
+
+
+def combobox(page, label: str):
+    """The dropdown of a labelled row of the panel."""
+    return page.locator("label", has_text=label).locator("xpath=ancestor::div[.//*[@role='combobox']][1]//*[@role='combobox']")
+
+
+def test_a_radius_a_closed_rail_a_screen_target_and_an_event_authored_in_the_page_are_flown_as_set(browser, tmp_path,
+                                                                                                  artefacts):
+    """The values of a shot's fields edited in the page, each checked by the shot loader (a refused one is said with
+    the loader's line and leaves the draft as it was); what is saved is flown with them (``skyrail sim``'s run_shot)."""
+    from agent.simulate import run_shot
+    from protocol.shot import load_shot
+
+    with author_studio("fig4-crossing", tmp_path / "o") as (proc, url, _):
+        pg = browser.new_page(viewport=VIEWPORT)
+        try:
+            pg.goto(url)
+            pg.get_by_text(re.compile(r"'crossing rails': drones cam1, cam2")).wait_for(timeout=30000)
+            a_short_draft(pg, 1)
+
+            def enter(box, value: str, answer: str) -> None:
+                box.fill(value)
+                box.press("Enter")
+                pg.get_by_text(answer).first.wait_for(timeout=10000)
+
+            radius = pg.get_by_label("Radius m")
+            enter(radius, "-1", "drones[0].radius: expected float > 0.0, got -1.0")   # the loader's line
+            wait_until(lambda: radius.input_value() == "0.4", 10, "the radius shown back as the draft's")
+            enter(radius, "0.55", "cam1: radius 0.55")
+            pg.get_by_role("button", name="Add rail point").click()
+            pg.get_by_text("cam1: rail point 2 added").wait_for(timeout=10000)
+            pg.get_by_label("Closed rail").check()
+            pg.get_by_text("cam1: closed True").wait_for(timeout=10000)
+            screen = text_input(pg, "Goal screen")
+            enter(screen.nth(0), "0.3", "cam1 frames actor1 at [0.3, 0.5]")
+            enter(screen.nth(1), "0.6", "cam1 frames actor1 at [0.3, 0.6]")
+            pg.get_by_text("Events", exact=True).click()   # its folder open
+            enter(pg.get_by_label("Event time s"), "0.25", "Event time s")
+            combobox(pg, "Event command").click()
+            pg.get_by_role("option", name="framing").click()
+            enter(text_input(pg, "Event screen").nth(0), "0.7", "Event screen")
+            time.sleep(0.3)
+            pg.get_by_role("button", name="Add event").click()
+            pg.get_by_text("event 0: 0.25 s cam1: frame actor1 screen [0.7, 0.5], distance 4 m").first.wait_for(timeout=10000)
+            shoot(pg, artefacts, "director-fields.png")
+            target = tmp_path / "fields.toml"
+            save_draft(pg, target)
+        finally:
+            pg.close()
+        err = stopped(proc)
+    assert "Traceback" not in err, err
+    shot = load_shot(target)
+    d = shot.drones[0]
+    assert d.radius == 0.55 and d.closed and len(d.rail) == 3 and d.framing[0].screen == (0.3, 0.6)
+    assert [(e.at, e.drone, e.framing[0].subject, e.framing[0].screen) for e in shot.events] == [
+        (0.25, "cam1", "actor1", (0.7, 0.5))]
+    trace = run_shot(shot).drones[0]                          # what `skyrail sim` flies
+    assert trace.radius_m == 0.55 and trace.rails_closed[trace.rail_index[0]]
+    assert [f.screen for f in trace.framing[0]] == [(0.3, 0.6)] and [f.screen for f in trace.framing[-1]] == [(0.7, 0.5)]

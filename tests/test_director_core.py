@@ -413,3 +413,20 @@ def test_a_marker_on_a_picture_is_at_its_goals_screen_and_let_go_gives_the_scree
     origin, direction = _ray_through_pixel(x, 0.3 * INTR[0], 0.62 * INTR[1])
     assert picture.panel_hit(panel, origin, world - origin) == pytest.approx((0.3, 0.62), abs=1e-3)
     assert picture.screen_on_panel(panel, (panel.width_m, -panel.height_m, 0.0)) == (1.0, 0.0)   # kept on the picture
+
+
+def test_a_setting_is_shown_and_typed_as_the_shot_file_holds_it():
+    draft = _two_point_draft()
+    assert drafts.setting_text(draft, "camera", "fx") == "537.3" and drafts.setting_text(draft, "solver", "cache_dir") == ""
+    assert drafts.setting_text(draft, "weights", "input") == "[1.0, 5.0, 5.0, 0.5, 0.5, 0.5]"
+    assert drafts.set_setting_text(draft, "vehicle", "max_speed", "1.8") == 1.8
+    assert drafts.set_setting_text(draft, "weights", "input_rate", "[1, 1, 1, 1, 1, 1]") == (1.0,) * 6
+    assert drafts.set_setting_text(draft, "options", "mutual_visibility", "false") is False
+    assert drafts.set_setting_text(draft, "options", "coordination", "none") == "none"
+    assert drafts.set_setting_text(draft, "solver", "cache_dir", "/tmp/c") == "/tmp/c"
+    assert drafts.set_setting_text(draft, "solver", "cache_dir", "") is None
+    with pytest.raises(DirectorError, match=r"^the draft: camera\.height: expected int, got float$"):
+        drafts.set_setting_text(draft, "camera", "height", "480.5")
+    with pytest.raises(DirectorError, match=r"^vehicle\.max_vz: not a value a shot file holds: 'fast'$"):
+        drafts.set_setting_text(draft, "vehicle", "max_vz", "fast")
+    assert drafts.draft_shot(draft).vehicle.max_speed == 1.8

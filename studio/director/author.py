@@ -22,10 +22,11 @@ from PIL import Image
 from agent.simulate import run_shot
 from protocol.shot import Drone, Shot, ShotError, resolve_shot
 from studio.director import drafts
+from studio.director.author_fields import FieldsPanel
 from studio.director.drawing import Drawing, actor_color, drone_color
 from studio.director.edits import DirectorError
 from studio.director.page import Page
-from studio.director.picture import PANEL_DEPTH_M, VIEW_WIDTH_PX, Panel, camera_panel, panel_hit
+from studio.director.picture import PANEL_DEPTH_M, VIEW_WIDTH_PX, Panel, camera_panel, on_panel, panel_hit, screen_on_panel
 from studio.director.preview_panel import PreviewPanel
 from studio.recording.foxglove_scene import OBSTACLE_COLOR
 from studio.report.report import summary_lines, write_report
@@ -50,6 +51,7 @@ class AuthorMode:
         self.flown: dict[str, Any] | None = None
         self.preview: PreviewPanel | None = None   # the last flight's
         self._gui: dict[str, Any] = {}
+        self.fields = FieldsPanel(self)
 
     # ------------------------------------------------------------------ the panel
     def build_gui(self, folder: Any) -> None:
@@ -113,6 +115,7 @@ class AuthorMode:
                 return
             self.edited(f"removed {goal_drone.value}")
 
+        self.fields.build(gui)   # every other field of the draft, each an input
         clear = gui.add_button("New shot")
         save_to = gui.add_text("Save to", str(self.out_dir / "shot.toml"))
         save = gui.add_button("Save")
@@ -226,6 +229,7 @@ class AuthorMode:
                     keep = handle.value if handle.value in names else names[0]
                     handle.options = names
                     handle.value = keep
+            self.fields.show()
             if self.page.mode == "author":
                 self.redraw()
 
@@ -287,6 +291,10 @@ class AuthorMode:
                 continue
             draw.picture(f"/draft/{d.name}/picture", seen, panel,
                          lambda e, name=d.name, panel=panel: self._on_picture_click(name, panel, e))
+            for f in d.framing:   # each goal's marker on the picture, dragged to move its screen target
+                if f.weight > 0:
+                    draw.marker(f"/draft/{d.name}/picture/{f.subject}", on_panel(panel, f.screen), panel,
+                                lambda p, name=d.name, s=f.subject, panel=panel: self._on_marker(name, s, panel, p))
         for k, s in enumerate(draft.subjects):
             color = actor_color(k)
             draw.path(f"/draft/actors/{s.name}/path", [w[1:] for w in s.path], color)
@@ -318,6 +326,15 @@ class AuthorMode:
         framed = [(f.subject, actors[f.subject], tuple(f.screen)) for f in d.framing if f.subject in actors and f.weight > 0]
         return render_view(renderer, d.name, 0, 0.0, drafts.start_state(d), bodies + others + obstacles, framed,
                            labelled=others).image
+
+    def _on_marker(self, drone: str, subject: str, panel: Panel, local: list[float]) -> None:
+        try:
+            goal = drafts.set_goal(self.draft, drone, subject, screen=tuple(round(c, 3) for c in screen_on_panel(panel, local)))
+        except DirectorError as exc:
+            self.page.say(None, str(exc))
+            self.redraw()   # the marker back where the goal is
+            return
+        self.edited(f"{drone} frames {subject} at {list(goal.screen)}")
 
     def _on_picture_click(self, drone: str, panel: Panel, event: Any) -> None:
         hit = panel_hit(panel, event.ray_origin, event.ray_direction)

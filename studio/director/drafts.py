@@ -14,6 +14,7 @@ refuses raises DirectorError with the loader's own line and leaves the draft as 
 from __future__ import annotations
 
 import math
+import tomllib
 import typing
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, fields
@@ -42,8 +43,8 @@ from vehicle.model import hover_state
 __all__ = ["DRONE_FIELDS", "EVENT_COMMANDS", "SETTINGS", "Draft", "add_drone", "add_event", "add_obstacle", "add_rail_point",
            "add_subject", "draft_from_shot", "draft_shot", "draft_toml", "event_line", "move_obstacle", "move_rail_point",
            "move_start", "move_waypoint", "new_draft", "remove_drone", "remove_event", "remove_obstacle", "remove_rail_point",
-           "set_compiled", "set_drone", "set_goal", "set_obstacle", "set_setting", "set_subject", "set_waypoint_time",
-           "setting_choices", "start_state"]
+           "set_compiled", "set_drone", "set_goal", "set_obstacle", "set_setting", "set_setting_text", "set_subject",
+           "set_waypoint_time", "setting_choices", "setting_text", "start_state"]
 
 # what the page gives what it adds (the director's choices; the rest is the schema's defaults)
 NEW_SHOT_NAME = "a new shot"
@@ -323,6 +324,26 @@ def remove_rail_point(draft: Draft, drone: str, index: int) -> None:
     def change(e: Draft) -> None:
         e.drones[k] = replace(d, rail=rail)
     _edit(draft, "drones", change)
+
+
+def setting_text(draft: Draft, table: str, name: str) -> str:
+    """A setting as the shot file writes its value (``537.3``, ``[1.0, 5.0, ...]``, ``true``, ``"priority"``; "" for none)."""
+    value = getattr(getattr(draft.base, table), name) if table else getattr(draft.base, name)
+    return "" if value is None else dumps({"v": value}).split(" = ", 1)[1].strip()
+
+
+def set_setting_text(draft: Draft, table: str, name: str, text: str) -> Any:
+    """A setting from its value as a shot file holds it (TOML: ``500``, ``[1, 2, 3, 4, 5, 6]``, ``true``; a word of
+    ``setting_choices`` or a ``solver.cache_dir`` bare; "" for none), then as :func:`set_setting`."""
+    text = text.strip()
+    if name == "cache_dir" or setting_choices(table, name) is not None:
+        value: Any = text.strip('"') or None
+    else:
+        try:
+            value = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            raise DirectorError(f"{f'{table}.{name}' if table else name}: not a value a shot file holds: {text!r}") from None
+    return set_setting(draft, table, name, value)
 
 
 # --------------------------------------------------------------------------- events

@@ -179,6 +179,19 @@ class Drawing:
         g.on_update(on_update)
         self._keep(g)
 
+    def marker(self, path: str, local: Sequence[float], panel: Panel, on_release: Callable[[list[float]], None]) -> None:
+        """A framing goal's marker on a camera's picture (`path` under the picture's, `local` in its frame): dragged
+        in the picture's plane only, within it; where it is let go, ``on_release(local position)``."""
+        w, h = panel.width_m / 2, panel.height_m / 2
+        g = self.scene.add_transform_controls(path, scale=0.25, disable_rotations=True, active_axes=(True, True, False),
+                                              position=_xyz(local), translation_limits=((-w, w), (-h, h), (-1.0, 1.0)))
+
+        def on_update(e: Any) -> None:
+            if e.phase == "end":
+                on_release([float(c) for c in e.target.position])
+        g.on_update(on_update)
+        self._keep(g)
+
     def body(self, path: str, color: Color, *, radius: float, scale: float | Sequence[float] = 1.0,
              opacity: float | None = None) -> None:
         scale = scale if isinstance(scale, float) else _xyz(scale)
