@@ -171,8 +171,9 @@ def page(browser, studio):
 
 
 def text_input(page, label: str):
-    """The text box of a labelled row of the panel (viser's text inputs are not tied to their labels)."""
-    return page.locator("label", has_text=label).locator("xpath=ancestor::div[.//input][1]//input[not(@type='hidden')]")
+    """The text box of the row of the panel labelled `label`, exactly (viser's text inputs are not tied to their labels)."""
+    return page.locator("label", has_text=re.compile(rf"^{re.escape(label)}$")).locator(
+        "xpath=ancestor::div[.//input][1]//input[not(@type='hidden')]")
 
 
 def save_draft(page, target: Path) -> None:
@@ -534,7 +535,8 @@ def test_two_pages_edit_two_drafts_each_saved_to_its_own_file(browser, tmp_path,
 
 def combobox(page, label: str):
     """The dropdown of a labelled row of the panel."""
-    return page.locator("label", has_text=label).locator("xpath=ancestor::div[.//*[@role='combobox']][1]//*[@role='combobox']")
+    return page.locator("label", has_text=re.compile(rf"^{re.escape(label)}$")).locator(
+        "xpath=ancestor::div[.//*[@role='combobox']][1]//*[@role='combobox']")
 
 
 def test_a_radius_a_closed_rail_a_screen_target_and_an_event_authored_in_the_page_are_flown_as_set(browser, tmp_path,

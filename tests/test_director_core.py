@@ -430,3 +430,50 @@ def test_a_setting_is_shown_and_typed_as_the_shot_file_holds_it():
     with pytest.raises(DirectorError, match=r"^vehicle\.max_vz: not a value a shot file holds: 'fast'$"):
         drafts.set_setting_text(draft, "vehicle", "max_vz", "fast")
     assert drafts.draft_shot(draft).vehicle.max_speed == 1.8
+
+
+def test_drones_and_actors_are_renamed_with_what_refers_to_them_and_a_bad_name_is_the_loaders():
+    draft = _two_point_draft()
+    drafts.add_drone(draft)
+    drafts.add_event(draft, 1.0, "cam1", "framing", subject="actor1", screen=(0.4, 0.5))
+    drafts.rename_drone(draft, "cam1", "wide")
+    drafts.rename_subject(draft, "actor1", "alice")
+    shot = loads_shot(drafts.draft_toml(draft))
+    assert [d.name for d in shot.drones] == ["wide", "cam2"] and [s.name for s in shot.subjects] == ["alice"]
+    assert [f.subject for d in shot.drones for f in d.framing] == ["alice", "alice"]
+    assert (shot.events[0].drone, shot.events[0].framing[0].subject) == ("wide", "alice")
+    with pytest.raises(DirectorError, match=r"drones\[1\]\.name: duplicate drone name 'cam2'"):
+        drafts.rename_drone(draft, "wide", "cam2")
+    with pytest.raises(DirectorError, match=r"^the draft: subjects\[0\]\.name: "):
+        drafts.rename_subject(draft, "alice", "a/b")      # a Zenoh key chunk
+    with pytest.raises(DirectorError, match=r"subjects\[0\]\.name: expected str of length >= 1"):
+        drafts.rename_subject(draft, "alice", "")
+    assert drafts.draft_shot(draft) == shot
+
+
+def test_waypoints_are_added_walking_on_and_removed_down_to_one():
+    draft = _two_point_draft()                       # actor1 walks 3 m along +x over 4 s
+    assert drafts.add_waypoint(draft, "actor1") == 2
+    assert draft.subjects[0].path[2] == (5.0, 2.25, 0.0, 1.0)   # a second on, at its last pace (0.75 m/s)
+    drafts.remove_waypoint(draft, "actor1", 0)
+    drafts.remove_waypoint(draft, "actor1", 0)
+    assert [w[0] for w in drafts.draft_shot(draft).subjects[0].path] == [5.0]
+    with pytest.raises(DirectorError, match="keeps at least one waypoint"):
+        drafts.remove_waypoint(draft, "actor1", 0)
+    assert drafts.add_waypoint(draft, "actor1") == 1 and draft.subjects[0].path[1] == (6.0, 3.25, 0.0, 1.0)
+
+
+def test_the_flight_volume_is_given_as_an_inline_table_or_left_to_its_default():
+    draft = _two_point_draft()
+    assert drafts.setting_text(draft, "", "bounds") == ""
+    drafts.set_setting_text(draft, "", "bounds", "{ min = [-20, -20, 0.3], max = [20, 20, 6] }")
+    assert drafts.setting_text(draft, "", "bounds") == "{ min = [-20.0, -20.0, 0.3], max = [20.0, 20.0, 6.0] }"
+    assert drafts.draft_shot(draft).flight_volume() == ((-20.0, -20.0, 0.3), (20.0, 20.0, 6.0))
+    with pytest.raises(DirectorError, match=r"drones\[0\]\.rail: rail point 0 .* is outside the shot's flight volume"):
+        drafts.set_setting_text(draft, "", "bounds", "{ min = [-1, -1, 0.3], max = [1, 1, 6] }")
+    with pytest.raises(DirectorError, match=r"bounds\.min\[2\]: must be less than bounds\.max\[2\]"):
+        drafts.set_setting_text(draft, "", "bounds", "{ min = [-20, -20, 7], max = [20, 20, 6] }")
+    with pytest.raises(DirectorError, match=r"bounds\.max: missing required key"):
+        drafts.set_setting_text(draft, "", "bounds", "{ min = [-20, -20, 7] }")
+    drafts.set_setting_text(draft, "", "bounds", "")
+    assert drafts.draft_shot(draft).bounds is None

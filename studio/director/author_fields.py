@@ -1,11 +1,12 @@
 """The author mode's panel of values: every field of the draft's shot as an input, a thin shell over the draft's edits.
 
-Per drone (the author panel's Drone dropdown): its radius, yaw, gimbal tilt, progress speed, closed rail, a rail point
-added or removed, the screen target of the goal of the actor it frames; per actor: its radii and each waypoint's
-time; per obstacle: its radii; the events (time, drone, command: add and remove); and every setting of the shot
-(dt, horizon, camera intrinsics, vehicle limits, weights, options, solver, cut) as the shot file writes its value.
-Each edit is :mod:`studio.director.drafts`' own, checked by the shot loader: one it refuses is said in the page with
-the loader's line, its input shows the draft's value again, and the draft stays as it was.
+Per drone (the author panel's Drone dropdown): its name, radius, yaw, gimbal tilt, progress speed, closed rail, a rail
+point added or removed, the screen target of the goal of the actor it frames; per actor: its name, radii and each
+waypoint's time (a waypoint added or removed); per obstacle: its radii; the events (time, drone, command: add and
+remove); and every setting of the shot (dt, horizon, the flight volume, camera intrinsics, vehicle limits, weights,
+options, solver, cut) as the shot file writes its value. Each edit is :mod:`studio.director.drafts`' own, checked by
+the shot loader: one it refuses is said in the page with the loader's line, its input shows the draft's value again,
+and the draft stays as it was.
 """
 
 from __future__ import annotations
@@ -34,6 +35,12 @@ def _set_options(handle: Any, names: Sequence[str]) -> None:
         keep = handle.value if handle.value in names else names[0]
         handle.options = names
         handle.value = keep
+
+
+def _follow(handle: Any, names: Sequence[str], value: str) -> None:
+    """A dropdown's choices, `value` chosen (a drone or actor renamed, a waypoint added)."""
+    handle.options = tuple(names)
+    handle.value = value
 
 
 class FieldsPanel:
@@ -81,6 +88,20 @@ class FieldsPanel:
                 return
             self.author.edited(text)
 
+    def _name(self, box: Any, chosen: Any, rename: Callable[[drafts.Draft, str, str], None],
+              names: Callable[[], list[str]]) -> None:
+        """`box` holds the name of what the dropdown `chosen` picks; a name typed there renames it (`rename`)."""
+        def show() -> None:
+            if chosen.value in names():
+                box.value = chosen.value
+
+        def apply(v: Any) -> str:
+            old, new = chosen.value, str(v).strip()
+            rename(self.draft, old, new)
+            _follow(chosen, names(), new)
+            return f"{old} renamed {new}"
+        self._bind(box, apply, show)
+
     # ------------------------------------------------------------------ building
     def build(self, gui: Any) -> None:
         self._drone(gui)
@@ -99,6 +120,8 @@ class FieldsPanel:
         def selected() -> drafts.Drone:
             return self.draft.drone(drone.value)[1]
 
+        self._name(gui.add_text("Drone name", "", hint="its events follow it"), drone, drafts.rename_drone,
+                   lambda: [d.name for d in self.draft.drones])
         screen = gui.add_vector2("Goal screen", (0.5, 0.5), step=0.01,
                                  hint="where the actor it frames sits in its picture (fractions of width, height); or drag "
                                       "the marker on its picture, or click there")
@@ -146,6 +169,7 @@ class FieldsPanel:
 
     def _actor(self, gui: Any) -> None:
         actor = gui.add_dropdown("Actor", ("-",))
+        called = gui.add_text("Actor name", "", hint="the goals and events that frame it follow")
         radii = gui.add_vector3("Actor radii m", (0.8, 0.8, 1.2), step=0.01, hint="its collision ellipsoid's semi-axes")
         waypoint = gui.add_dropdown("Waypoint", ("0",))
         time_s = gui.add_number("Waypoint time s", 0.0, step=0.01, hint="when the actor is at that waypoint")
@@ -153,6 +177,8 @@ class FieldsPanel:
 
         def subject() -> drafts.Subject:
             return self.draft.subject(actor.value)[1]
+
+        self._name(called, actor, drafts.rename_subject, lambda: [s.name for s in self.draft.subjects])
 
         def show_radii() -> None:
             radii.value = tuple(float(r) for r in subject().radii)
@@ -170,6 +196,18 @@ class FieldsPanel:
             drafts.set_waypoint_time(self.draft, actor.value, int(waypoint.value), float(v))
             return f"{actor.value}: waypoint {waypoint.value} at {float(v):g} s"
         self._bind(time_s, set_time, show_time)
+        add, remove = gui.add_button("Add waypoint"), gui.add_button("Remove waypoint")
+
+        def add_it() -> str:
+            k = drafts.add_waypoint(self.draft, actor.value)
+            _follow(waypoint, [str(j) for j in range(len(subject().path))], str(k))
+            return f"{actor.value}: waypoint {k} added"
+
+        def remove_it() -> str:
+            drafts.remove_waypoint(self.draft, actor.value, int(waypoint.value))
+            return f"{actor.value}: waypoint {waypoint.value} removed"
+        self._button(add, add_it)
+        self._button(remove, remove_it)
         for handle in (actor, waypoint):
             handle.on_update(lambda _e: self.show())
 

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field, fields
 from dataclasses import replace as copy_draft
 from typing import Any
 
+import msgspec
 import numpy as np
 from msgspec.structs import replace
 
@@ -41,10 +42,11 @@ from studio.director.edits import DirectorError, insert_point, move_point, remov
 from vehicle.model import hover_state
 
 __all__ = ["DRONE_FIELDS", "EVENT_COMMANDS", "SETTINGS", "Draft", "add_drone", "add_event", "add_obstacle", "add_rail_point",
-           "add_subject", "draft_from_shot", "draft_shot", "draft_toml", "event_line", "move_obstacle", "move_rail_point",
-           "move_start", "move_waypoint", "new_draft", "remove_drone", "remove_event", "remove_obstacle", "remove_rail_point",
-           "set_compiled", "set_drone", "set_goal", "set_obstacle", "set_setting", "set_setting_text", "set_subject",
-           "set_waypoint_time", "setting_choices", "setting_text", "start_state"]
+           "add_subject", "add_waypoint", "draft_from_shot", "draft_shot", "draft_toml", "event_line", "move_obstacle",
+           "move_rail_point", "move_start", "move_waypoint", "new_draft", "remove_drone", "remove_event", "remove_obstacle",
+           "remove_rail_point", "remove_waypoint", "rename_drone", "rename_subject", "set_compiled", "set_drone", "set_goal",
+           "set_obstacle", "set_setting", "set_setting_text", "set_subject", "set_waypoint_time", "setting_choices",
+           "setting_text", "start_state"]
 
 # what the page gives what it adds (the director's choices; the rest is the schema's defaults)
 NEW_SHOT_NAME = "a new shot"
@@ -258,6 +260,57 @@ def set_waypoint_time(draft: Draft, subject: str, index: int, t_s: float) -> Non
     _edit(draft, "subjects", change)
 
 
+def rename_drone(draft: Draft, name: str, new: str) -> None:
+    """Drone `name` called `new` (its events follow it), checked by the loader (a key name, not another's)."""
+    k, d = draft.drone(name)
+
+    def change(e: Draft) -> None:
+        e.drones[k] = replace(d, name=new)
+        e.base = replace(e.base, events=[replace(v, drone=new) if v.drone == name else v for v in e.base.events])
+    _edit(draft, "drones", change)
+
+
+def rename_subject(draft: Draft, name: str, new: str) -> None:
+    """Actor `name` called `new` (the goals and events that frame it follow), checked by the loader."""
+    k, s = draft.subject(name)
+
+    def renamed(framing: Any) -> Any:
+        return None if framing is None else [replace(f, subject=new) if f.subject == name else f for f in framing]
+
+    def change(e: Draft) -> None:
+        e.subjects[k] = replace(s, name=new)
+        e.drones = [replace(d, framing=renamed(d.framing)) for d in e.drones]
+        e.base = replace(e.base, events=[replace(v, framing=renamed(v.framing)) for v in e.base.events])
+    _edit(draft, "subjects", change)
+
+
+def add_waypoint(draft: Draft, subject: str) -> int:
+    """A waypoint after the actor's last: a second on and, walking on as it walked last (or 1 m along +x), a step
+    further; checked by the loader; returns its index."""
+    k, s = draft.subject(subject)
+    last = np.asarray(s.path[-1], dtype=float)
+    step = last - np.asarray(s.path[-2], dtype=float) if len(s.path) >= 2 else np.array([1.0, 1.0, 0.0, 0.0])
+    step = step / step[0] if step[0] > 0 else np.array([1.0, 1.0, 0.0, 0.0])
+    new = tuple(round(float(c), 3) for c in last + step)
+
+    def change(e: Draft) -> None:
+        e.subjects[k] = replace(s, path=[*s.path, new])
+    _edit(draft, "subjects", change)
+    return len(s.path)
+
+
+def remove_waypoint(draft: Draft, subject: str, index: int) -> None:
+    """The actor's path without waypoint `index` (a path keeps one), checked by the loader."""
+    k, s = draft.subject(subject)
+    j = _index(s.path, index, f"waypoint of {subject!r} numbered")
+    if len(s.path) == 1:
+        raise DirectorError("an actor's path keeps at least one waypoint")
+
+    def change(e: Draft) -> None:
+        e.subjects[k] = replace(s, path=[w for i, w in enumerate(s.path) if i != j])
+    _edit(draft, "subjects", change)
+
+
 def set_obstacle(draft: Draft, index: int, *, radii: Sequence[float]) -> Obstacle:
     """Obstacle `index` with the semi-axes `radii` (m), checked by the loader; returns it."""
     k = _index(draft.obstacles, index, "obstacle")
@@ -274,7 +327,7 @@ def remove_obstacle(draft: Draft, index: int) -> None:
 
 
 _TABLES = ("camera", "vehicle", "weights", "options", "solver", "cut")
-SETTINGS: dict[str, tuple[str, ...]] = {"": ("dt", "horizon"),
+SETTINGS: dict[str, tuple[str, ...]] = {"": ("dt", "horizon", "bounds"),
                                         **{t: tuple(typing.get_type_hints(Shot)[t].__struct_fields__) for t in _TABLES}}
 """The shot's settings edited as values: its own (table ""), and each of its tables' fields."""
 
@@ -288,7 +341,7 @@ def setting_choices(table: str, name: str) -> tuple[str, ...] | None:
 
 
 def set_setting(draft: Draft, table: str, name: str, value: Any) -> Any:
-    """A setting of the shot (``dt``, ``horizon``: `table` ""), or of one of its tables (``camera.fx``,
+    """A setting of the shot (``dt``, ``horizon``, ``bounds``: `table` ""), or of one of its tables (``camera.fx``,
     ``vehicle.max_speed``, ``weights.input``, ``options.coordination``, ``solver.qp_tol``, ``cut.min_hold_s``, ...),
     checked by the loader as the file's value would be; returns it as the loader reads it."""
     if table not in SETTINGS or name not in SETTINGS[table]:
@@ -329,15 +382,26 @@ def remove_rail_point(draft: Draft, drone: str, index: int) -> None:
 def setting_text(draft: Draft, table: str, name: str) -> str:
     """A setting as the shot file writes its value (``537.3``, ``[1.0, 5.0, ...]``, ``true``, ``"priority"``; "" for none)."""
     value = getattr(getattr(draft.base, table), name) if table else getattr(draft.base, name)
-    return "" if value is None else dumps({"v": value}).split(" = ", 1)[1].strip()
+    if value is None:
+        return ""
+    if isinstance(value, msgspec.Struct):   # [bounds]: an inline table
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in msgspec.to_builtins(value).items()) + " }"
+    return _toml_value(value)
+
+
+def _toml_value(value: Any) -> str:
+    return dumps({"v": value}).split(" = ", 1)[1].strip()
 
 
 def set_setting_text(draft: Draft, table: str, name: str, text: str) -> Any:
-    """A setting from its value as a shot file holds it (TOML: ``500``, ``[1, 2, 3, 4, 5, 6]``, ``true``; a word of
-    ``setting_choices`` or a ``solver.cache_dir`` bare; "" for none), then as :func:`set_setting`."""
+    """A setting from its value as a shot file holds it (TOML: ``500``, ``[1, 2, 3, 4, 5, 6]``, ``true``,
+    ``{ min = [-5, -5, 0.3], max = [5, 5, 4] }``; a word of ``setting_choices`` or a ``solver.cache_dir`` bare; "" for
+    none: no cache folder, the default flight volume), then as :func:`set_setting`."""
     text = text.strip()
     if name == "cache_dir" or setting_choices(table, name) is not None:
         value: Any = text.strip('"') or None
+    elif name == "bounds" and not text:
+        value = None
     else:
         try:
             value = tomllib.loads(f"v = {text}")["v"]
