@@ -161,13 +161,30 @@ def studio(tmp_path_factory):
         s.close()
 
 
-@pytest.fixture(scope="module")
-def page(browser, studio):
+@contextmanager
+def live_page(browser, studio: Studio):
     pg = browser.new_page(viewport=VIEWPORT)
-    pg.goto(studio.url)
-    pg.get_by_text("Land all").wait_for(timeout=30000)
-    yield pg
-    pg.close()
+    try:
+        pg.goto(studio.url)
+        pg.get_by_text("Land all").wait_for(timeout=30000)
+        yield pg
+    finally:
+        pg.close()
+
+
+@pytest.fixture(scope="module")
+def studio_page(browser, studio):
+    with live_page(browser, studio) as pg:
+        yield pg
+
+
+@pytest.fixture
+def page(studio_page):
+    """The live studio's page as each test finds it, whatever ran before: in the live mode, at the home view."""
+    choose_mode(studio_page, "live")
+    studio_page.get_by_text("Land all").wait_for(timeout=10000)
+    studio_page.get_by_role("button", name="Free view").first.click()   # no camera followed: the home view
+    return studio_page
 
 
 def text_input(page, label: str):
@@ -374,11 +391,18 @@ def test_the_program_shows_the_live_cut_and_the_director_takes_a_camera_and_hand
     page.get_by_text(re.compile(r"on air: cam[12] since .* \(automatic cut\)")).first.wait_for(timeout=10000)
 
 
-def test_a_drone_landed_from_the_page_lands(page, studio, artefacts):
-    page.get_by_role("button", name="Land cam2").click()
-    wait_until(lambda: "set land: applied by cam2: landed" in studio.director_log(), 40, "cam2 landed")
-    page.get_by_text(re.compile(r"applied by cam2: landed")).first.wait_for(timeout=5000)
-    shoot(page, artefacts, "director-landed.png")
+def test_a_drone_landed_from_the_page_lands(browser, tmp_path, artefacts):
+    """On a studio of its own: a landed drone stays down, and the other tests fly both drones in whatever order."""
+    studio = Studio(tmp_path)
+    try:
+        studio.start()
+        with live_page(browser, studio) as page:
+            page.get_by_role("button", name="Land cam2").click()
+            wait_until(lambda: "set land: applied by cam2: landed" in studio.director_log(), 40, "cam2 landed")
+            page.get_by_text(re.compile(r"applied by cam2: landed")).first.wait_for(timeout=5000)
+            shoot(page, artefacts, "director-landed.png")
+    finally:
+        studio.close()
 
 
 def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp_path, artefacts):
