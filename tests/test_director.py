@@ -7,7 +7,9 @@ operator's identity) with a :class:`test_distributed_support.Watcher` (the obser
 shot flies, drags a rail control point's gizmo and the agent flies the new
 rail; it looks through a camera, clicks on that camera's picture, and the agent applies the
 framing goal; it authors a two-drone shot and saves it, and ``skyrail sim`` flies the file; two pages of
-one studio edit and save two drafts.
+one studio edit and save two drafts; a radius, a closed rail, a screen target and an event set as values in the
+page are flown as set. The tests pass in any order: each finds the live page in the live mode at the home view,
+and the landing spends the live studio (the next test that needs one starts another).
 Screenshots are kept as test artefacts: in pytest's tmp folder, and in ``$SKYRAIL_SCREENSHOTS``
 when that names a folder. Playwright's own browser download is not reachable here: the
 system's ``chromium`` is used (``$SKYRAIL_CHROMIUM`` names another); the tests skip, saying
@@ -151,40 +153,66 @@ class Studio:
             self.demo.wait(5)
 
 
+class Studios:
+    """The module's live studio and its page, started when a test first needs them; :meth:`spend` closes both (a
+    test that landed a drone: it stays down), and the next test that needs a studio starts another."""
+
+    def __init__(self, tmp_path_factory, browser) -> None:
+        self.tmp, self.browser = tmp_path_factory, browser
+        self._studio: Studio | None = None
+        self._page = None
+
+    def studio(self) -> Studio:
+        if self._studio is None:
+            s = Studio(self.tmp.mktemp("director"))
+            try:
+                s.start()
+            except BaseException:
+                s.close()
+                raise
+            self._studio = s
+        return self._studio
+
+    def page(self):
+        studio = self.studio()
+        if self._page is None:
+            pg = self.browser.new_page(viewport=VIEWPORT)
+            pg.goto(studio.url)
+            pg.get_by_text("Land all").wait_for(timeout=30000)
+            self._page = pg
+        return self._page
+
+    def spend(self) -> None:
+        if self._page is not None:
+            self._page.close()
+            self._page = None
+        if self._studio is not None:
+            self._studio.close()
+            self._studio = None
+
+
 @pytest.fixture(scope="module")
-def studio(tmp_path_factory):
-    s = Studio(tmp_path_factory.mktemp("director"))
+def studios(tmp_path_factory, browser):
+    s = Studios(tmp_path_factory, browser)
     try:
-        s.start()
         yield s
     finally:
-        s.close()
-
-
-@contextmanager
-def live_page(browser, studio: Studio):
-    pg = browser.new_page(viewport=VIEWPORT)
-    try:
-        pg.goto(studio.url)
-        pg.get_by_text("Land all").wait_for(timeout=30000)
-        yield pg
-    finally:
-        pg.close()
-
-
-@pytest.fixture(scope="module")
-def studio_page(browser, studio):
-    with live_page(browser, studio) as pg:
-        yield pg
+        s.spend()
 
 
 @pytest.fixture
-def page(studio_page):
+def studio(studios):
+    return studios.studio()
+
+
+@pytest.fixture
+def page(studios):
     """The live studio's page as each test finds it, whatever ran before: in the live mode, at the home view."""
-    choose_mode(studio_page, "live")
-    studio_page.get_by_text("Land all").wait_for(timeout=10000)
-    studio_page.get_by_role("button", name="Free view").first.click()   # no camera followed: the home view
-    return studio_page
+    pg = studios.page()
+    choose_mode(pg, "live")
+    pg.get_by_text("Land all").wait_for(timeout=10000)
+    centred(pg.get_by_role("button", name="Free view").first).click()   # no camera followed: the home view
+    return pg
 
 
 def text_input(page, label: str):
@@ -232,8 +260,15 @@ def click_until(page, point, answer: str, *, tries: int = 4, each_ms: int = 5000
                 raise
 
 
+def centred(locator):
+    """`locator` scrolled to the middle of its panel (scrolled only into view, a row at the top of the panel lies under
+    its title bar, which takes the click)."""
+    locator.evaluate("e => e.scrollIntoView({block: 'center'})")
+    return locator
+
+
 def choose_mode(page, mode: str) -> None:
-    page.get_by_role("combobox").first.click()   # the Mode dropdown
+    centred(page.get_by_role("combobox").first).click()   # the Mode dropdown
     page.get_by_role("option", name=mode).click()
 
 
@@ -389,20 +424,6 @@ def test_the_program_shows_the_live_cut_and_the_director_takes_a_camera_and_hand
     page.get_by_role("button", name="Auto cut").click()
     wait_until(lambda: "cut release: handed back to the automatic cut" in studio.director_log(), 10, "the hand-back")
     page.get_by_text(re.compile(r"on air: cam[12] since .* \(automatic cut\)")).first.wait_for(timeout=10000)
-
-
-def test_a_drone_landed_from_the_page_lands(browser, tmp_path, artefacts):
-    """On a studio of its own: a landed drone stays down, and the other tests fly both drones in whatever order."""
-    studio = Studio(tmp_path)
-    try:
-        studio.start()
-        with live_page(browser, studio) as page:
-            page.get_by_role("button", name="Land cam2").click()
-            wait_until(lambda: "set land: applied by cam2: landed" in studio.director_log(), 40, "cam2 landed")
-            page.get_by_text(re.compile(r"applied by cam2: landed")).first.wait_for(timeout=5000)
-            shoot(page, artefacts, "director-landed.png")
-    finally:
-        studio.close()
 
 
 def test_a_shot_authored_in_the_page_is_saved_and_flown_by_skyrail_sim(page, tmp_path, artefacts):
@@ -616,3 +637,17 @@ def test_a_radius_a_closed_rail_a_screen_target_and_an_event_authored_in_the_pag
     trace = run_shot(shot).drones[0]                          # what `skyrail sim` flies
     assert trace.radius_m == 0.55 and trace.rails_closed[trace.rail_index[0]]
     assert [f.screen for f in trace.framing[0]] == [(0.3, 0.6)] and [f.screen for f in trace.framing[-1]] == [(0.7, 0.5)]
+
+
+def test_a_drone_landed_from_the_page_lands(studios, artefacts):
+    """The module's live studio is spent after it (a landed drone stays down): the next test that needs one starts
+    another, so the tests that fly both drones pass in whatever order (last here, it spends it for nothing)."""
+    try:
+        page, studio = studios.page(), studios.studio()
+        choose_mode(page, "live")
+        page.get_by_role("button", name="Land cam2").click()
+        wait_until(lambda: "set land: applied by cam2: landed" in studio.director_log(), 40, "cam2 landed")
+        page.get_by_text(re.compile(r"applied by cam2: landed")).first.wait_for(timeout=5000)
+        shoot(page, artefacts, "director-landed.png")
+    finally:
+        studios.spend()

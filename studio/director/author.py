@@ -2,8 +2,10 @@
 
 Open a shot file (or start from nothing), add actors, drones and obstacles, drag their points (rail points, starts,
 waypoints, obstacles' centres), click on a drone's picture (what its camera sees at the start) to place the actor it
-frames there, save the shot as TOML and "fly it" in the in-process simulator (``skyrail sim``), its report and a
-preview to scrub through (:class:`studio.director.preview_panel.PreviewPanel`) shown in the page. Each browser page has
+frames there (or drag its marker there), set every other field of the shot as a value
+(:class:`studio.director.author_fields.FieldsPanel`, each checked by the shot loader), save the shot as TOML and
+"fly it" in the in-process simulator (``skyrail sim``), its report and a preview to scrub through
+(:class:`studio.director.preview_panel.PreviewPanel`) shown in the page. Each browser page has
 an author mode of its own (on a :class:`studio.director.page.ClientPage`): its draft, panel, scene, Save and Fly it are
 that page's only. The draft and its edits are :mod:`studio.director.drafts`.
 """
@@ -81,7 +83,7 @@ class AuthorMode:
         goal_distance = gui.add_number("Goal distance m", 4.0, min=0.5, max=50.0, step=0.1)
         goal_weight = gui.add_number("Goal weight", 1.0, min=0.0, max=10.0, step=0.1)
         remove_drone = gui.add_button("Remove drone")
-        self._gui.update({"drone": goal_drone, "subject": goal_subject})
+        self._gui.update({"drone": goal_drone, "subject": goal_subject, "compiled": compiled})
 
         def show_goal(_e: Any = None) -> None:
             goal = self.draft.goal(goal_drone.value, goal_subject.value)
@@ -230,6 +232,7 @@ class AuthorMode:
                     handle.options = names
                     handle.value = keep
             self.fields.show()
+            self._gui["compiled"].value = bool(self.draft.base.solver.compiled)   # also set as solver.compiled
             if self.page.mode == "author":
                 self.redraw()
 
