@@ -67,7 +67,7 @@ import numpy as np
 from agent import reporting
 from agent.core import DroneBrain, select_neighbours
 from agent.edits import check_command, command_kind, finite
-from agent.failsafe import HELD_BACK_TEXT, FailsafePolicy, Hover, Land
+from agent.failsafe import HELD_BACK, HELD_BACK_TEXT, FailsafePolicy, Hover, Land
 from agent.inbox import Inbox
 from agent.mpcc.planner import Planner
 from agent.relay import Prepare, TokenRelay, Turn
@@ -439,7 +439,7 @@ class Agent:
             return
         if not isinstance(decision, Turn):
             return
-        if self.policy.hovering:
+        if self.policy.hovering and self.policy.status not in HELD_BACK:   # a held-back turn said why, once
             log.warning("%s: the coordinator is back: planning again (tick %d)", self.name, decision.token.tick)
         self._turn(decision.token, item.at)
         action = self.policy.after_turn()

@@ -148,6 +148,9 @@ def test_with_motion_capture_stale_the_agents_hover_instead_of_planning_and_resu
     s.watcher.wait_for("both agents reporting mocap-stale",
                        lambda: all("mocap-stale" in statuses(t_kill).get(n, ()) for n in ("cam1", "cam2")), 20)
     assert "no motion capture for 1 s: not planning" in s.log_text("agent-cam1")
+    time.sleep(1.0)   # twenty ticks held back: said once, and not taken for the coordinator coming back
+    text = s.log_text("agent-cam1")
+    assert text.count("no motion capture for 1 s: not planning") == 1 and "the coordinator is back" not in text
     t_back = time.time()
     s.cluster.start("scene", ["scene", "--shot", str(s.shot_path)])
     s.watcher.wait_for("planning again with fresh motion capture",
