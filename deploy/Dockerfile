@@ -34,10 +34,11 @@ RUN groupadd --system --gid 10001 skyrail \
 
 # The working directory is a copy of the checkout, so the relative paths the compose file uses
 # (shots/demo.toml, deploy/zenoh/client.json5) mean the same inside the image as at the top of a
-# checkout. Dependencies first (their layer is rebuilt only when pyproject.toml changes), then
-# skyrail itself from the checkout.
+# checkout. Dependencies first (their layer is rebuilt only when pyproject.toml changes: the
+# README, which the package's metadata names, comes with the rest, so editing it does not
+# reinstall them), then skyrail itself from the checkout.
 WORKDIR /opt/skyrail
-COPY pyproject.toml README.md ./
+COPY pyproject.toml ./
 RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
         > /tmp/requirements.txt \
  && pip install -r /tmp/requirements.txt \
