@@ -188,6 +188,13 @@ def _edit(draft: Draft, key: str, change: Callable[[Draft], None]) -> Shot | Non
     return None if isinstance(after, str) else after
 
 
+def _set_item(draft: Draft, key: str, k: int, item: Any) -> Shot | None:
+    """Item `k` of the draft's `key` list (``drones``, ``subjects``, ``obstacles``) replaced by `item`, as :func:`_edit`."""
+    def change(e: Draft) -> None:
+        getattr(e, key)[k] = item
+    return _edit(draft, key, change)
+
+
 def _index(items: Sequence[Any], index: int, what: str) -> int:
     if not 0 <= index < len(items):
         raise DirectorError(f"the draft has no {what} {index} (it has {len(items)})")
@@ -209,10 +216,7 @@ def set_goal(draft: Draft, drone: str, subject: str, *, screen: Sequence[float] 
     if weight is not None:
         goal = replace(goal, weight=float(weight))
     framing = [goal if f is old else f for f in d.framing] if old is not None else [*d.framing, goal]
-
-    def change(e: Draft) -> None:
-        e.drones[k] = replace(d, framing=framing)
-    _edit(draft, "drones", change)
+    _set_item(draft, "drones", k, replace(d, framing=framing))
     return goal
 
 
@@ -228,10 +232,7 @@ def set_drone(draft: Draft, name: str, **values: Any) -> Drone:
     if bad:
         raise DirectorError(f"a drone's {bad[0]!r} is not one of its values ({', '.join(DRONE_FIELDS)})")
     new = replace(d, **values)
-
-    def change(e: Draft) -> None:
-        e.drones[k] = new
-    shot = _edit(draft, "drones", change)
+    shot = _set_item(draft, "drones", k, new)
     if shot is not None:                       # as the loader reads it (a radius of 1 is 1.0)
         draft.drones[k] = shot.drones[k]
     return draft.drones[k]
@@ -241,10 +242,7 @@ def set_subject(draft: Draft, name: str, *, radii: Sequence[float]) -> Subject:
     """Actor `name` with its collision ellipsoid's semi-axes `radii` (m), checked by the loader; returns it."""
     k, s = draft.subject(name)
     new = replace(s, radii=tuple(float(r) for r in radii))
-
-    def change(e: Draft) -> None:
-        e.subjects[k] = new
-    _edit(draft, "subjects", change)
+    _set_item(draft, "subjects", k, new)
     return draft.subjects[k]
 
 
@@ -254,10 +252,7 @@ def set_waypoint_time(draft: Draft, subject: str, index: int, t_s: float) -> Non
     path = list(s.path)
     j = _index(path, index, f"waypoint of {subject!r} numbered")
     path[j] = (float(t_s), *path[j][1:])
-
-    def change(e: Draft) -> None:
-        e.subjects[k] = replace(s, path=path)
-    _edit(draft, "subjects", change)
+    _set_item(draft, "subjects", k, replace(s, path=path))
 
 
 def rename_drone(draft: Draft, name: str, new: str) -> None:
@@ -292,10 +287,7 @@ def add_waypoint(draft: Draft, subject: str) -> int:
     step = last - np.asarray(s.path[-2], dtype=float) if len(s.path) >= 2 else np.array([1.0, 1.0, 0.0, 0.0])
     step = step / step[0] if step[0] > 0 else np.array([1.0, 1.0, 0.0, 0.0])
     new = tuple(round(float(c), 3) for c in last + step)
-
-    def change(e: Draft) -> None:
-        e.subjects[k] = replace(s, path=[*s.path, new])
-    _edit(draft, "subjects", change)
+    _set_item(draft, "subjects", k, replace(s, path=[*s.path, new]))
     return len(s.path)
 
 
@@ -305,20 +297,14 @@ def remove_waypoint(draft: Draft, subject: str, index: int) -> None:
     j = _index(s.path, index, f"waypoint of {subject!r} numbered")
     if len(s.path) == 1:
         raise DirectorError("an actor's path keeps at least one waypoint")
-
-    def change(e: Draft) -> None:
-        e.subjects[k] = replace(s, path=[w for i, w in enumerate(s.path) if i != j])
-    _edit(draft, "subjects", change)
+    _set_item(draft, "subjects", k, replace(s, path=[w for i, w in enumerate(s.path) if i != j]))
 
 
 def set_obstacle(draft: Draft, index: int, *, radii: Sequence[float]) -> Obstacle:
     """Obstacle `index` with the semi-axes `radii` (m), checked by the loader; returns it."""
     k = _index(draft.obstacles, index, "obstacle")
     new = replace(draft.obstacles[k], radii=tuple(float(r) for r in radii))
-
-    def change(e: Draft) -> None:
-        e.obstacles[k] = new
-    _edit(draft, "obstacles", change)
+    _set_item(draft, "obstacles", k, new)
     return draft.obstacles[k]
 
 
@@ -362,10 +348,7 @@ def add_rail_point(draft: Draft, drone: str, after: int | None = None) -> int:
     k, d = draft.drone(drone)
     index = len(d.rail) - 1 if after is None else after
     rail = insert_point(d.rail, index)
-
-    def change(e: Draft) -> None:
-        e.drones[k] = replace(d, rail=rail)
-    _edit(draft, "drones", change)
+    _set_item(draft, "drones", k, replace(d, rail=rail))
     return index + 1
 
 
@@ -373,10 +356,7 @@ def remove_rail_point(draft: Draft, drone: str, index: int) -> None:
     """The drone's rail without point `index` (a rail keeps 2 points, a closed one 3), checked by the loader."""
     k, d = draft.drone(drone)
     rail = remove_point(d.rail, index, d.closed)
-
-    def change(e: Draft) -> None:
-        e.drones[k] = replace(d, rail=rail)
-    _edit(draft, "drones", change)
+    _set_item(draft, "drones", k, replace(d, rail=rail))
 
 
 def setting_text(draft: Draft, table: str, name: str) -> str:
