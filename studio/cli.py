@@ -70,9 +70,14 @@ def cmd_sim(args) -> int:
     return 0
 
 
-def cmd_soak(args) -> int:
+def _check_minutes(args) -> None:
+    """A real-time run's --minutes (soak, chaos)."""
     if not (0 < args.minutes <= soak.MAX_MINUTES):
         raise BadInput(f"--minutes: from more than 0 to {soak.MAX_MINUTES:g}, got {args.minutes:g}")
+
+
+def cmd_soak(args) -> int:
+    _check_minutes(args)
     warmup = args.warmup if args.warmup is not None else min(soak.DEFAULT_WARMUP_S, 12.0 * args.minutes)
     if not 0 <= warmup < 60.0 * args.minutes:
         raise BadInput(f"--warmup: from 0 to less than the soak's {60.0 * args.minutes:g} s, got {warmup:g}")
@@ -83,10 +88,7 @@ def cmd_soak(args) -> int:
 
 
 def cmd_chaos(args) -> int:
-    if not (0 < args.minutes <= soak.MAX_MINUTES):
-        raise BadInput(f"--minutes: from more than 0 to {soak.MAX_MINUTES:g}, got {args.minutes:g}")
-    if args.faults < 1:
-        raise BadInput(f"--faults: at least 1, got {args.faults}")
+    _check_minutes(args)   # --faults is at least 1 by its type
     shot = resolve_shot(args.shot)
     if args.drones is not None and not 1 <= args.drones <= len(shot.drones):
         raise BadInput(f"--drones: from 1 to the shot's {len(shot.drones)}, got {args.drones}")
