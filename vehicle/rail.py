@@ -17,7 +17,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import CubicSpline, PPoly
+
+try:   # the compiled evaluation under PPoly.__call__ (its per-call checks and conversions are most of a call's time)
+    from scipy.interpolate import _ppoly
+except ImportError:   # pragma: no cover - a SciPy without it: PPoly's own call
+    _ppoly = None
 
 _SAMPLES_PER_METRE = 20
 _MIN_SAMPLES = 64
@@ -59,6 +64,59 @@ _RING_F = np.repeat([0.5, 1.0], 8)
 _RING_COS, _RING_SIN = np.tile(np.cos(_RING_ANGLES), 2), np.tile(np.sin(_RING_ANGLES), 2)
 
 
+def _norms(v: np.ndarray) -> np.ndarray:
+    """``np.linalg.norm(v, axis=-1, keepdims=True)`` of a real array, its numbers (the square root of the summed
+    squares, as it computes them) without its dispatch."""
+    return np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))
+
+
+def _linspace(lo: float, hi: float, num: int) -> np.ndarray:
+    """``np.linspace(lo, hi, num)`` of two floats and num >= 2, its numbers (NumPy's steps: the unit range scaled,
+    shifted, the end set), without its dispatch."""
+    y = np.arange(num, dtype=float)
+    delta = hi - lo
+    step = delta / (num - 1)
+    if step == 0:
+        y /= num - 1
+        y *= delta
+    else:
+        y *= step
+    y += lo
+    y[-1] = hi
+    return y
+
+
+class _Piecewise:
+    """A piecewise polynomial (a :class:`scipy.interpolate.PPoly` along axis 0, real) evaluated as ``PPoly.__call__``
+    evaluates it, the same compiled routine on the same arrays (the same numbers), without that call's per-call work
+    (its checks, the array-API conversions): a rail is evaluated a few times every tick, on some 20 points."""
+
+    def __init__(self, pp: PPoly) -> None:
+        self.pp = pp
+        c = np.asarray(pp.c)
+        self._c = np.ascontiguousarray(c.reshape(c.shape[0], c.shape[1], -1))
+        self._x = np.ascontiguousarray(pp.x, dtype=np.float64)
+        self._tail = c.shape[2:]
+        self._periodic = pp.extrapolate == "periodic"
+        self._extrapolate = False if self._periodic else bool(pp.extrapolate)
+        self._fast = _ppoly is not None and pp.axis == 0 and c.dtype == np.float64
+
+    def derivative(self, nu: int = 1) -> _Piecewise:
+        return _Piecewise(self.pp.derivative(nu))
+
+    def __call__(self, x) -> np.ndarray:
+        if not self._fast:
+            return self.pp(x)
+        x = np.asarray(x)
+        shape = x.shape
+        x = np.ascontiguousarray(x.ravel(), dtype=np.float64)
+        if self._periodic:   # onto [x[0], x[-1]], as PPoly maps a periodic one
+            x = self._x[0] + (x - self._x[0]) % (self._x[-1] - self._x[0])
+        out = np.empty((len(x), self._c.shape[2]), dtype=self._c.dtype)
+        _ppoly.evaluate(self._c, self._x, x, 0, self._extrapolate, out)
+        return out.reshape(shape + self._tail)
+
+
 class Rail:
     """A smooth, arc-length-parametrised 3D path s(theta); 0 <= theta <= length_m, or periodic when closed."""
 
@@ -85,7 +143,7 @@ class Rail:
             self.length_m = chord_m
             direction = (pts[1] - pts[0]) / self.length_m
             theta = np.array([0.0, self.length_m])
-            self._spline = CubicSpline(theta, np.stack([pts[0], pts[1]]), bc_type=((1, direction), (1, direction)))
+            spline = CubicSpline(theta, np.stack([pts[0], pts[1]]), bc_type=((1, direction), (1, direction)))
         else:
             n = max(_MIN_SAMPLES, int(chord_m * _SAMPLES_PER_METRE))
             segments = len(pts) if self.closed else len(pts) - 1
@@ -98,9 +156,10 @@ class Rail:
             samples = np.stack([np.interp(theta, arc, dense[:, i]) for i in range(3)], axis=1)
             if self.closed:
                 samples[-1] = samples[0]
-                self._spline = CubicSpline(theta, samples, bc_type="periodic")
+                spline = CubicSpline(theta, samples, bc_type="periodic")
             else:
-                self._spline = CubicSpline(theta, samples, bc_type="natural")
+                spline = CubicSpline(theta, samples, bc_type="natural")
+        self._spline = _Piecewise(spline)
         self._d1 = self._spline.derivative(1)
         self._d2 = self._spline.derivative(2)
         n_grid = max(_MIN_SAMPLES, int(self.length_m * _SAMPLES_PER_METRE)) + 1
@@ -108,6 +167,7 @@ class Rail:
         if self.closed:
             self._grid = self._grid[:-1]  # theta = length is theta = 0
         self._grid_points = self._spline(self._grid)
+        self._ring_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     def clamp(self, theta):
         """theta inside the rail: clipped to [0, length] (open), wrapped onto [0, length) (closed)."""
@@ -142,7 +202,7 @@ class Rail:
         if self.closed:
             return self._spline(t), d1, self._d2(t)
         inside = (theta_bar == t)[..., None]
-        s0 = self._spline(t) + (theta_bar - t)[..., None] * d1 / np.linalg.norm(d1, axis=-1, keepdims=True)
+        s0 = self._spline(t) + (theta_bar - t)[..., None] * d1 / _norms(d1)
         return s0, d1, np.where(inside, self._d2(t), 0.0)
 
     def _window(self, theta_guess: float | None, window_m: float | None) -> tuple[np.ndarray, np.ndarray]:
@@ -263,18 +323,39 @@ class Rail:
             lo, hi = theta - reach_m, theta + reach_m
         else:
             lo, hi = max(0.0, theta - reach_m), min(self.length_m, theta + reach_m)
-        thetas = self.clamp(np.linspace(lo, hi, max(3, int((hi - lo) / step_m) + 1)))   # on the rail: no extension
+        thetas = self.clamp(_linspace(lo, hi, max(3, int((hi - lo) / step_m) + 1)))   # on the rail: no extension
         pts = self._spline(thetas)
-        d = self._d1(thetas)
-        t = d / np.linalg.norm(d, axis=-1, keepdims=True)
-        side = np.stack([-t[:, 1], t[:, 0], np.zeros(len(t))], axis=1)
-        side /= np.maximum(np.linalg.norm(side, axis=1, keepdims=True), 1e-9)
+        t = self._d1(thetas)
+        t /= _norms(t)
+        k = len(t)
+        side = np.empty((k, 3))
+        np.negative(t[:, 1], out=side[:, 0])
+        side[:, 1] = t[:, 0]
+        side[:, 2] = 0.0
+        side /= np.maximum(_norms(side), 1e-9)
         # t x side, written out (np.cross's numbers, a tenth of its time); side has no height
-        up = np.stack([t[:, 1] * side[:, 2] - t[:, 2] * side[:, 1], t[:, 2] * side[:, 0] - t[:, 0] * side[:, 2],
-                       t[:, 0] * side[:, 1] - t[:, 1] * side[:, 0]], axis=1)
-        f = _RING_F * band_m   # the rail itself, then the two rings
-        a, b = np.concatenate([[0.0], f * _RING_COS]), np.concatenate([[0.0], f * _RING_SIN])
-        return (pts[None] + a[:, None, None] * side[None] + b[:, None, None] * up[None]).reshape(-1, 3)
+        t0, t1, t2 = t[:, 0], t[:, 1], t[:, 2]
+        s0, s1, s2 = side[:, 0], side[:, 1], side[:, 2]
+        up = np.empty((k, 3))
+        np.subtract(t1 * s2, t2 * s1, out=up[:, 0])
+        np.subtract(t2 * s0, t0 * s2, out=up[:, 1])
+        np.subtract(t0 * s1, t1 * s0, out=up[:, 2])
+        a, b = self._rings(band_m)   # the rail itself, then the two rings
+        out = a * side[None]
+        out += pts[None]
+        out += b * up[None]
+        return out.reshape(-1, 3)
+
+    def _rings(self, band_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """The offsets of :meth:`around`'s places across the rail (sideways, up), (17, 1, 1) each, for a band."""
+        rings = self._ring_cache.get(band_m)
+        if rings is None:
+            f = _RING_F * band_m
+            rings = (np.concatenate([[0.0], f * _RING_COS])[:, None, None],
+                     np.concatenate([[0.0], f * _RING_SIN])[:, None, None])
+            if len(self._ring_cache) < 8:
+                self._ring_cache[band_m] = rings
+        return rings
 
     def sample(self, n: int = 200) -> np.ndarray:
         """n points along the rail, for pictures (a closed rail's last sample is its first again)."""
