@@ -131,3 +131,22 @@ def in_pyramid(cam_pos: ArrayLike, heading: float, tilt: float, centers: ArrayLi
     hx = (1 + margin) * tan_x * zc + radius_m * np.sqrt(1 + tan_x * tan_x) + margin_m
     hy = (1 + margin) * tan_y * zc + radius_m * np.sqrt(1 + tan_y * tan_y) + margin_m
     return (np.abs(xc) < hx) & (np.abs(yc) < hy) & (zc > -radius_m)
+
+
+def all_in_pyramid(cam_pos: np.ndarray, heading: float, tilt: float, centers: np.ndarray, radius_m: float, tan_x: float,
+                   tan_y: float) -> bool:
+    """``in_pyramid(...).all()`` (no margins; float arrays), each test over all the spheres in turn and the next only
+    while every sphere passed it: the same numbers per sphere (the margins' zeros left out change no comparison), a
+    fraction of the work where one is out of the picture."""
+    r = centers - cam_pos
+    if r.ndim == 1:
+        r = r[None]
+    ch, sh, ct, st = math.cos(heading), math.sin(heading), math.cos(tilt), math.sin(tilt)
+    zc = r @ np.array([ct * ch, ct * sh, st])
+    if not (zc > -radius_m).all():
+        return False
+    hx = tan_x * zc + radius_m * math.sqrt(1 + tan_x * tan_x)
+    if not (np.abs(r @ np.array([sh, -ch, 0.0])) < hx).all():
+        return False
+    hy = tan_y * zc + radius_m * math.sqrt(1 + tan_y * tan_y)
+    return bool((np.abs(r @ np.array([st * ch, st * sh, -ct])) < hy).all())

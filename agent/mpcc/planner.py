@@ -49,6 +49,11 @@ UNYIELDING_MARGIN = 0.3   # a drone that does not plan against me (priority) is 
                           # of its radius): it will not swerve, so I swerve earlier
 TOUCHDOWN_M = 0.15  # a landing drone this close above its lowest flying height goes straight down to the ground
 MAX_WARM_SHIFT = 3
+# an other drone's columns of the stage parameters, from its first (problem.stage_layout's order)
+_NB_OFFSETS = {"pos": 0, "heading": 3, "tilt": 4, "radius": 5, "collide": 6, "vis_theirs": 7, "vis_mine": 8, "sense": 9}
+_NB_FIELDS = 10
+_NB_POS, _NB_HEADING, _NB_TILT, _NB_RADIUS, _NB_COLLIDE, _NB_VIS_THEIRS, _NB_VIS_MINE, _NB_SENSE = (
+    slice(0, 3), 3, 4, 5, 6, 7, 8, 9)
 """A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
 RATE_STEP_FRACTION = 1 / 3   # one SQP iteration moves a turn rate (yaw, gimbal tilt and pan) by at most this fraction
 # of its limit at any stage (yaw 0.52 rad/s of 1.57): a trust region. Without it a late drone's real-time iteration
@@ -184,6 +189,15 @@ class Planner:
         # the solver's parameter vector, built in place: the globals, then the stage parameters (N+1, L.size) as a view
         self._p = np.zeros(self.shape.n_params)
         self._P = self._p[GLOBAL.size:].reshape(self.N + 1, L.size)
+        # views of it: the rail's expansion (s0, s1, s2, theta_bar), and each other drone's columns (stage, drone, field)
+        assert [L[f].start for f in ("rail.s0", "rail.s1", "rail.s2", "rail.theta_bar")] == [0, 3, 6, 9]
+        self._rail_block = self._P[:, 0:10]
+        first = L["neighbour0.pos"].start if self.others else L.size
+        assert all(L[f"neighbour{j}.{f}"].start == first + _NB_FIELDS * j + k
+                   for j in range(len(self.others)) for f, k in _NB_OFFSETS.items())
+        self._neighbour_block = self._P[:, first:first + _NB_FIELDS * len(self.others)].reshape(
+            self.N + 1, len(self.others), _NB_FIELDS)
+        self._stage_indices: dict[tuple[int, int], np.ndarray] = {}
 
     def _fields(self, prefix: str) -> dict[str, slice]:
         """The columns of one subject's or other drone's fields in the stage parameters, by field (``pos``, ...)."""
@@ -329,35 +343,42 @@ class Planner:
                          t: float) -> np.ndarray:
         """The whole stage parameter matrix: `own` plus the other drones' plans, the passing offsets and detours (written
         in place: the stages of the solver's parameter vector)."""
-        L = self.layout
         P = self._P
         P[:] = own.P
         s0 = own.s0
         passing: list[np.ndarray] = []
-        pair_margins = np.zeros(len(self.others))
+        radii: list[float] = []          # per other drone: its radius in my rows, and the pair's tracking margins
+        pair_margins: list[float] = []
+        gate = self._move_gate
+        v_mine = x_guess[0, model.VX:model.VY + 1]
         for j, name in enumerate(self.others):
-            cols = self._neighbour_cols[j]
+            Q = self._neighbour_block[:, j]   # its columns, in the layout's order (pos, heading, tilt, radius, ...)
             nb = neighbours.get(name)
             if nb is None:
-                P[:, cols["pos"]] = (1e3 * (j + 1), 1e3, 1e3)
-                P[:, cols["radius"]] = 0.1
+                Q[:, _NB_POS] = (1e3 * (j + 1), 1e3, 1e3)
+                Q[:, _NB_RADIUS] = 0.1
+                radii.append(0.1)
+                pair_margins.append(0.0)
                 continue
-            states = nb.plan.states
-            exact = (t - nb.plan.t0) / self.dt
+            plan = nb.plan
+            states = plan.states
+            exact = (t - plan.t0) / self.dt
             offset = int(round(exact))
-            idx = np.minimum(np.maximum(self._stages + offset, 0), len(states) - 1)
-            other = states[idx]   # its plan at my stages' times
-            P[:, cols["pos"]] = other[:, model.PX:model.PZ + 1]
-            P[:, cols["heading"]] = (other[:, model.YAW] + other[:, model.PAN])[:, None]
-            P[:, cols["tilt"]] = other[:, model.TILT][:, None]
-            radius_j = nb.plan.radius_m * (1.0 if nb.reciprocal else 1.0 + UNYIELDING_MARGIN)
+            other = states[self._stage_index(offset, len(states))]   # its plan at my stages' times
+            Q[:, _NB_POS] = other[:, model.PX:model.PZ + 1]
+            np.add(other[:, model.YAW], other[:, model.PAN], out=Q[:, _NB_HEADING])
+            Q[:, _NB_TILT] = other[:, model.TILT]
+            radius_j = plan.radius_m * (1.0 if nb.reciprocal else 1.0 + UNYIELDING_MARGIN)
             # both drones' tracking margins, and the relative speed over what rounding the plans' times leaves
-            v_rel = np.hypot(*(x_guess[0, model.VX:model.VY + 1] - other[0, model.VX:model.VY + 1]))
-            pm = self.margin_m + nb.plan.margin_m
-            pair_margins[j] = pm
+            dv = v_mine - other[0, model.VX:model.VY + 1]
+            v_rel = np.hypot(dv[0], dv[1])
+            pm = self.margin_m + plan.margin_m
+            pair_margins.append(pm)
             radius_j += pm + v_rel * abs(exact - offset) * self.dt
-            P[:, cols["radius"]] = radius_j
-            P[:, cols["collide"]] = 1.0 if nb.collide else 0.0
+            radius_j = float(radius_j)
+            radii.append(radius_j)
+            Q[:, _NB_RADIUS] = radius_j
+            Q[:, _NB_COLLIDE] = 1.0 if nb.collide else 0.0
             engaged = None
             if nb.collide:
                 radius_sum = (self.drone.radius + radius_j) * (1 + self.config.weights.margin)
@@ -365,13 +386,19 @@ class Planner:
                                                                    share=0.5 if nb.reciprocal else 1.0)
                 if sense:   # a pass not engaged adds nothing (its offset is zero)
                     passing.append(pass_offset)
-                P[:, cols["sense"]] = sense
+                else:       # ... nor takes anything from the visibility terms (its engagement is zero)
+                    engaged = None
+                Q[:, _NB_SENSE] = sense
             if nb.visibility:
                 # two drones passing each other: getting through comes first, they may see each other meanwhile
-                free = (1.0 if engaged is None else (1.0 - engaged)[:, None]) * self._move_gate
-                theirs, mine = self._clearability(name, x_guess, other, nb.plan.radius_m, not nb.reciprocal)
-                P[:, cols["vis_theirs"]] = free * theirs
-                P[:, cols["vis_mine"]] = 0.0 if nb.reciprocal else free * mine
+                theirs, mine = self._clearability(name, x_guess, other, plan.radius_m, not nb.reciprocal)
+                if engaged is None:
+                    Q[:, _NB_VIS_THEIRS] = gate * theirs
+                    Q[:, _NB_VIS_MINE] = 0.0 if nb.reciprocal else gate * mine
+                else:
+                    free = (1.0 - engaged) * gate
+                    Q[:, _NB_VIS_THEIRS] = free * theirs
+                    Q[:, _NB_VIS_MINE] = 0.0 if nb.reciprocal else free * mine
         s0 = s0 + PassingRule.combine(passing)
         clearance = (1 + self.config.weights.margin) * DETOUR_CLEARANCE
         tangent = own.tangent
@@ -383,27 +410,38 @@ class Planner:
         for ob in self.config.obstacles:
             s0 = detour(s0, tangent, np.broadcast_to(np.asarray(ob.center, dtype=float), s0.shape),
                         np.asarray(ob.radii, dtype=float) + self.margin_m, clearance)
-        self._inflation = self._row_inflation(P, pair_margins)
-        P[:, L["rail.s0"]] = s0
-        P[:, L["rail.s1"]] = own.s1
-        P[:, L["rail.s2"]] = own.s2
-        P[:, L["rail.theta_bar"]] = own.theta_bar[:, None]
+        self._inflation = self._row_inflation(P, radii, pair_margins)
+        rail = self._rail_block   # s0, s1, s2, theta_bar: the layout's first columns
+        rail[:, 0:3] = s0
+        rail[:, 3:6] = own.s1
+        rail[:, 6:9] = own.s2
+        rail[:, 9] = own.theta_bar
         return P
 
-    def _row_inflation(self, P: np.ndarray, pair_margins: np.ndarray) -> np.ndarray:
+    def _stage_index(self, offset: int, n: int) -> np.ndarray:
+        """The rows of a plan of n stages at my stages' times, its t0 `offset` ticks before mine (clipped to it)."""
+        key = (offset, n)
+        idx = self._stage_indices.get(key)
+        if idx is None:
+            if len(self._stage_indices) > 64:   # plans of many ages (a stalled neighbour's): not kept for ever
+                self._stage_indices.clear()
+            idx = self._stage_indices[key] = np.minimum(np.maximum(self._stages + offset, 0), n - 1)
+        return idx
+
+    def _row_inflation(self, P: np.ndarray, radii: Sequence[float], pair_margins: Sequence[float]) -> np.ndarray:
         """Per collision row (subjects, obstacles, neighbours): how much the measured margins enlarge its keep-out
-        (the smallest ratio of the radius with them to the radius without, over the axes)."""
+        (the smallest ratio of the radius with them to the radius without, over the axes); `radii`: the other drones'
+        radii in my rows, `pair_margins` the margins in them. In floats (a few numbers: NumPy's arithmetic, its time
+        not)."""
         out = []
         for i, name in enumerate(self.subject_names):
-            R = P[0, self._subject_cols[i]["radii"]]
             m = self.margin_m + self.subject_margins.get(name, 0.0)
-            out.append(float(np.min(R / np.maximum(R - m, 1e-3))))
+            out.append(min(R / max(R - m, 1e-3) for R in P[0, self._subject_cols[i]["radii"]].tolist()))
         for ob in self.config.obstacles:
-            r = np.maximum(np.asarray(ob.radii, dtype=float), 1e-3)
-            out.append(float(np.min((r + self.margin_m) / r)))
-        for j in range(len(self.others)):
-            r_pair = self.drone.radius + float(P[0, self._neighbour_cols[j]["radius"]][0])
-            out.append(r_pair / max(r_pair - float(pair_margins[j]), 1e-3))
+            out.append(min((r + self.margin_m) / r for r in (max(float(r), 1e-3) for r in ob.radii)))
+        for r_j, pm in zip(radii, pair_margins):
+            r_pair = self.drone.radius + r_j
+            out.append(r_pair / max(r_pair - pm, 1e-3))
         return np.asarray(out, dtype=float)
 
     def _true_slack(self, slack: np.ndarray) -> np.ndarray:
@@ -474,13 +512,13 @@ class Planner:
         cand = self._candidates[2]
         pj = other[-1, model.PX:model.PZ + 1]
         heading_j, tilt_j = other[-1, model.YAW] + other[-1, model.PAN], other[-1, model.TILT]
-        seen = camera.in_pyramid(pj, heading_j, tilt_j, cand, self.drone.radius, tx, ty)
-        theirs = self._clear_gate_for(name, "theirs", not bool(seen.all()))
+        seen = camera.all_in_pyramid(pj, heading_j, tilt_j, cand, self.drone.radius, tx, ty)
+        theirs = self._clear_gate_for(name, "theirs", not seen)
         gate_mine = 1.0
         if mine:
             heading, tilt = x_guess[-1, model.YAW] + x_guess[-1, model.PAN], x_guess[-1, model.TILT]
-            sees = camera.in_pyramid(cand, heading, tilt, pj, other_radius, tx, ty)   # from each place in turn
-            gate_mine = self._clear_gate_for(name, "mine", not bool(sees.all()))
+            sees = camera.all_in_pyramid(cand, heading, tilt, pj, other_radius, tx, ty)   # from each place in turn
+            gate_mine = self._clear_gate_for(name, "mine", not sees)
         return theirs, gate_mine
 
     # ----- decision-vector layout -----------------------------------------------------
