@@ -12,6 +12,7 @@ the passing rule) in :mod:`agent.mpcc.passing`. Those names are importable from 
 from __future__ import annotations
 
 import logging
+import operator
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -28,7 +29,7 @@ from agent.mpcc.problem import GLOBAL, NU_BASE, NXA, THETA, THETA_DOT, Shape
 from agent.mpcc.solver import IpoptSolver, RtiSolver, SolveResult, get_solver
 from agent.mpcc.spec import DroneSpec, ObstacleSpec, SolverSpec, WeightsSpec
 from vehicle import camera, dynamics, model
-from vehicle.rail import Rail
+from vehicle.rail import Rail, row_norms
 from vehicle.spec import CameraSpec, VehicleSpec
 
 log = logging.getLogger(__name__)
@@ -138,6 +139,7 @@ class Planner:
         self.intrinsics = camera.intrinsics_of(config.camera)
         self.lbx, self.ubx = model.state_bounds(config.vehicle)
         self.lbu, self.ubu = model.input_bounds(config.vehicle)
+        self._lbu_tol, self._ubu_tol = (self.lbu - 1e-6).tolist(), (self.ubu + 1e-6).tolist()   # a solve's first input
         self.rail = Rail(self.drone.rail, closed=self.drone.closed)
         self.rail_version = 0
         self.edits = 0  # counts the operator's edits (rail, framing, land): a prepared step older than one is redone
@@ -296,17 +298,19 @@ class Planner:
         theta_bar = x_guess[:, THETA]
         s0, s1, s2 = self.rail.expansion(theta_bar)
         P[:, L["rail.p_bar"]] = x_guess[:, model.PX:model.PZ + 1]
-        P[:, L["rail.heading_bar"]] = (x_guess[:, model.YAW] + x_guess[:, model.PAN])[:, None]
-        P[:, L["rail.tilt_bar"]] = x_guess[:, model.TILT][:, None]
+        np.add(x_guess[:, model.YAW], x_guess[:, model.PAN], out=P[:, L.index("rail.heading_bar")])
+        P[:, L.index("rail.tilt_bar")] = x_guess[:, model.TILT]
+        margin_m = self.margin_m
         for i, name in enumerate(self.subject_names):
             pred = by_name.get(name)
             if pred is not None:
-                P[:, self._subject_cols[i]["pos"]] = pred.positions[: self.N + 1]
-                P[:, self._subject_cols[i]["radii"]] = (np.asarray(pred.radii, dtype=float) + self.margin_m
-                                                        + self.subject_margins.get(name, 0.0))
+                cols = self._subject_cols[i]
+                P[:, cols["pos"]] = pred.positions[: self.N + 1]
+                m = self.subject_margins.get(name, 0.0)
+                P[:, cols["radii"]] = [float(r) + margin_m + m for r in pred.radii]
         if self.config.obstacles:
             P[:, self._obstacle_radii_cols] = self._obstacle_radii + self.margin_m
-        tangent = s1 / np.maximum(np.linalg.norm(s1, axis=1, keepdims=True), 1e-9)
+        tangent = s1 / np.maximum(row_norms(s1), 1e-9)
         return _OwnParams(P, s0, s1, s2, theta_bar, tangent)
 
     def _own_template(self, seen: tuple[bool, ...]) -> np.ndarray:
@@ -524,9 +528,17 @@ class Planner:
     # ----- decision-vector layout -----------------------------------------------------
     def _stage_view(self, w: np.ndarray) -> dict:
         N, ns = self.N, self._nw_stage
-        body = w[: N * ns].reshape(N, ns)
-        x = np.vstack([body[:, :NXA], w[N * ns:][None, :]])
-        return {"x": x, "u": body[:, NXA:]}
+        return {"x": self._states(w), "u": w[: N * ns].reshape(N, ns)[:, NXA:]}
+
+    def _states(self, w: np.ndarray) -> np.ndarray:
+        """The (N+1, NXA) states of `w` (a new array)."""
+        return self._stages_of(w).copy()
+
+    def _stages_of(self, w: np.ndarray) -> np.ndarray:
+        """The (N+1, NXA) states of `w`, a view of it (of a contiguous copy if it is not): ``_nw_stage`` apart."""
+        w = np.ascontiguousarray(w, dtype=np.float64)
+        return np.ndarray((self.N + 1, NXA), dtype=np.float64, buffer=w, strides=(self._nw_stage * w.itemsize,
+                                                                                    w.itemsize))
 
     def _pack(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         N = self.N
@@ -555,9 +567,12 @@ class Planner:
             tilt = len(problem.TILT_DIRECTIONS)
             lbg = np.tile(np.concatenate([np.zeros(NXA), np.zeros(nc), [-np.inf], np.full(tilt, -1.0)]), N)
             ubg = np.tile(np.concatenate([np.zeros(NXA), np.full(nc, np.inf), [0.0], np.ones(tilt)]), N)
+            for a in (lbg, ubg):   # shared by every tick's bounds (read, never written)
+                a.flags.writeable = False
             self._bounds_template = (lbw, ubw, lbg, ubg)
             self._bounds_for = self.rail_version
-        lbw, ubw, lbg, ubg = (a.copy() for a in self._bounds_template)
+        lbw, ubw, lbg, ubg = self._bounds_template
+        lbw, ubw = lbw.copy(), ubw.copy()
         lbw[:NXA] = x0
         ubw[:NXA] = x0
         return lbw, ubw, lbg, ubg
@@ -570,11 +585,16 @@ class Planner:
         return self._pack(x, u)
 
     def _shifted(self, w: np.ndarray, k: int = 1) -> np.ndarray:
-        """The plan `w` moved on by `k` ticks, its last stage repeated."""
-        W = self._stage_view(w)
-        x = np.vstack([W["x"][k:], np.repeat(W["x"][-1:], k, axis=0)])
-        u = np.vstack([W["u"][k:], np.repeat(W["u"][-1:], k, axis=0)])
-        return self._pack(x, u)
+        """The plan `w` moved on by `k` ticks (0 <= k <= N), its last stage repeated (a new array)."""
+        N, ns = self.N, self._nw_stage
+        body, last = w[:N * ns].reshape(N, ns), w[N * ns:]
+        out = np.empty_like(w)
+        moved = out[:N * ns].reshape(N, ns)
+        moved[:N - k] = body[k:]
+        moved[N - k:, :NXA] = last           # the last state ...
+        moved[N - k:, NXA:] = body[-1, NXA:]  # ... and the last input, repeated
+        out[N * ns:] = last
+        return out
 
     def _measured(self, x_meas: ArrayLike) -> np.ndarray:
         x = np.array(x_meas, dtype=float).reshape(model.NX)
@@ -620,7 +640,6 @@ class Planner:
         else:
             assert self._w is not None   # not first: a warm start
             w0 = self._shifted(self._w, k)
-        W0 = self._stage_view(w0)
         p_m = x_m[model.PX:model.PZ + 1]
         if first:
             if self.prev is not None:  # back from a gap: take the rail up near where the drone was on it
@@ -628,7 +647,8 @@ class Planner:
                                                self.prev.theta[0])
             else:
                 theta0 = self.rail.project_start(p_m)
-            W0["x"][:, THETA] = theta0
+            w0[THETA:self.N * self._nw_stage:self._nw_stage] = theta0   # every stage's theta (w is stage by stage)
+            w0[self.N * self._nw_stage + THETA] = theta0
         else:
             assert self.prev is not None   # not first: a previous plan
             theta0 = float(self.prev.theta[min(k, len(self.prev.theta) - 1)])
@@ -636,12 +656,12 @@ class Planner:
                 theta0 = float(np.clip(theta0, 0, self.rail.length_m))
         self._watch_progress(t, p_m, theta0, first)
         x0a = np.concatenate([x_m, [theta0], u_prev])
-        W0["x"][0] = x0a
-        w0 = self._pack(W0["x"], W0["u"])
+        w0[:NXA] = x0a   # stage 0's state
         prep.bounds = self._bounds(x0a)
-        prep.w = np.clip(w0, prep.bounds[0], prep.bounds[1])
+        prep.w = np.clip(w0, prep.bounds[0], prep.bounds[1], out=w0)
         prep.first = first
-        prep.own = self._own_params(self._stage_view(prep.w)["x"], subjects)
+        prep.x = self._states(prep.w)
+        prep.own = self._own_params(prep.x, subjects)
         return prep
 
     def finish(self, prep: Prepared, neighbours: dict[str, Neighbour] | None = None) -> Plan:
@@ -667,16 +687,19 @@ class Planner:
         self.solves += 1
         if not res.qp_converged:
             self.qp_not_converged += 1
-        W = self._stage_view(res.w)
-        u0 = W["u"][0, :model.NU]
-        in_bounds = np.all(u0 >= self.lbu - 1e-6) and np.all(u0 <= self.ubu + 1e-6)
-        if not (res.ok and res.qp_converged and in_bounds and np.all(np.isfinite(res.w))) and self.descending:
+        N, ns = self.N, self._nw_stage
+        body = res.w[:N * ns].reshape(N, ns)
+        u0 = body[0, NXA:NXA + model.NU]
+        u0_list = u0.tolist()   # the limits compared in floats (six numbers)
+        in_bounds = all(map(operator.ge, u0_list, self._lbu_tol)) and all(map(operator.le, u0_list, self._ubu_tol))
+        good = res.ok and res.qp_converged and in_bounds and bool(np.all(np.isfinite(res.w)))
+        if not good and self.descending:
             self.failures += 1   # a landing that cannot be planned goes straight down
             plan = self._landing_plan(t, x_m)
             plan.qp_converged = bool(res.qp_converged)   # the record says the QP failed, as a fallback's does
             plan.failed = True
             return plan
-        if not (res.ok and res.qp_converged and in_bounds and np.all(np.isfinite(res.w))):
+        if not good:
             why = res.status if res.ok else f"{res.status}"
             if res.ok and res.qp_converged and not in_bounds:
                 why = "input-out-of-bounds"
@@ -686,8 +709,9 @@ class Planner:
             plan.out_of_bounds = why == "input-out-of-bounds"
             return plan
         nc = self.shape.n_constraints
-        slack = W["u"][:, NU_BASE:NU_BASE + nc]
-        plan = Plan(self.name, t, W["x"][:, :model.NX].copy(), W["u"][:, :model.NU].copy(), W["x"][:, THETA].copy(),
+        slack = body[:, NXA + NU_BASE:NXA + NU_BASE + nc]
+        x = self._stages_of(res.w)
+        plan = Plan(self.name, t, x[:, :model.NX].copy(), body[:, NXA:NXA + model.NU].copy(), x[:, THETA].copy(),
                     self.drone.radius, "landing" if self.descending else "ok", float(slack.max()) if nc else 0.0,
                     total_s * 1e3,
                     u0_commanded=np.array(u0, dtype=float), qp_converged=True,
@@ -719,9 +743,10 @@ class Planner:
         step = self._rate_step if trust_region else np.inf
         for _ in range(WARMUP_ITERATIONS if prep.first else 1):
             lbw_i, ubw_i = lbw.copy(), ubw.copy()
-            lbw_i[rates] = np.maximum(lbw[rates], w[rates] - step)
-            ubw_i[rates] = np.minimum(ubw[rates], w[rates] + step)
-            x_guess = self._stage_view(w)["x"]
+            w_rates = w[rates]
+            lbw_i[rates] = np.maximum(lbw[rates], w_rates - step)
+            ubw_i[rates] = np.minimum(ubw[rates], w_rates + step)
+            x_guess = prep.x if w is prep.w and prep.x is not None else self._states(w)
             if own is None:
                 own = self._own_params(x_guess, prep.subjects)
             P = self._with_neighbours(own, x_guess, neighbours, prep.t)

@@ -85,6 +85,7 @@ class Prepared:
     w: np.ndarray | None = None
     bounds: tuple | None = None
     own: OwnParams | None = None
+    x: np.ndarray | None = None   # the states of w (N+1, NXA): the guess the parameters are built at
 
 
 @dataclass
