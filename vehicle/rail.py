@@ -14,6 +14,8 @@ unwrapped theta.
 
 from __future__ import annotations
 
+import bisect
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -64,7 +66,7 @@ _RING_F = np.repeat([0.5, 1.0], 8)
 _RING_COS, _RING_SIN = np.tile(np.cos(_RING_ANGLES), 2), np.tile(np.sin(_RING_ANGLES), 2)
 
 
-def _norms(v: np.ndarray) -> np.ndarray:
+def row_norms(v: np.ndarray) -> np.ndarray:
     """``np.linalg.norm(v, axis=-1, keepdims=True)`` of a real array, its numbers (the square root of the summed
     squares, as it computes them) without its dispatch."""
     return np.sqrt(np.add.reduce(v * v, axis=-1, keepdims=True))
@@ -168,6 +170,7 @@ class Rail:
             self._grid = self._grid[:-1]  # theta = length is theta = 0
         self._grid_points = self._spline(self._grid)
         self._ring_cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._grid_list: list[float] = self._grid.tolist()
 
     def clamp(self, theta):
         """theta inside the rail: clipped to [0, length] (open), wrapped onto [0, length) (closed)."""
@@ -202,7 +205,7 @@ class Rail:
         if self.closed:
             return self._spline(t), d1, self._d2(t)
         inside = (theta_bar == t)[..., None]
-        s0 = self._spline(t) + (theta_bar - t)[..., None] * d1 / _norms(d1)
+        s0 = self._spline(t) + (theta_bar - t)[..., None] * d1 / row_norms(d1)
         return s0, d1, np.where(inside, self._d2(t), 0.0)
 
     def _window(self, theta_guess: float | None, window_m: float | None) -> tuple[np.ndarray, np.ndarray]:
@@ -213,6 +216,15 @@ class Rail:
             if self.closed:
                 gap = np.abs((grid - theta_guess + 0.5 * self.length_m) % self.length_m - 0.5 * self.length_m)
                 sel = gap <= window_m
+            elif math.isfinite(theta_guess) and math.isfinite(window_m):
+                # |grid - theta_guess| <= window_m, in floats: the grid rises, so the samples within are a run of
+                # them, found by bisection (the same test on the same numbers, not one on each sample)
+                g, w = float(theta_guess), float(window_m)
+                i0 = bisect.bisect_left(self._grid_list, -w, key=lambda x: x - g)
+                i1 = bisect.bisect_right(self._grid_list, w, key=lambda x: x - g)
+                if i1 - i0 >= 2:
+                    grid, pts = grid[i0:i1], pts[i0:i1]
+                return grid, pts
             else:
                 sel = np.abs(grid - theta_guess) <= window_m
             if np.count_nonzero(sel) >= 2:
@@ -326,13 +338,13 @@ class Rail:
         thetas = self.clamp(_linspace(lo, hi, max(3, int((hi - lo) / step_m) + 1)))   # on the rail: no extension
         pts = self._spline(thetas)
         t = self._d1(thetas)
-        t /= _norms(t)
+        t /= row_norms(t)
         k = len(t)
         side = np.empty((k, 3))
         np.negative(t[:, 1], out=side[:, 0])
         side[:, 1] = t[:, 0]
         side[:, 2] = 0.0
-        side /= np.maximum(_norms(side), 1e-9)
+        side /= np.maximum(row_norms(side), 1e-9)
         # t x side, written out (np.cross's numbers, a tenth of its time); side has no height
         t0, t1, t2 = t[:, 0], t[:, 1], t[:, 2]
         s0, s1, s2 = side[:, 0], side[:, 1], side[:, 2]

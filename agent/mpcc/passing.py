@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from vehicle import model
+from vehicle.rail import row_norms
 
 __all__ = ["KEEP_RIGHT_M", "PassingRule", "detour"]
 
@@ -88,6 +89,15 @@ class PassingRule:
 
     def __init__(self):
         self.sense: dict[str, float] = {}
+        self._none: tuple[np.ndarray, float, np.ndarray] | None = None
+
+    def _zeros(self, n: int) -> tuple[np.ndarray, float, np.ndarray]:
+        """What :meth:`offsets` returns for a pass not engaged, n stages: zero offsets, sense and engagement."""
+        if self._none is None or len(self._none[2]) != n:
+            offsets, engaged = np.zeros((n, 3)), np.zeros(n)
+            offsets.flags.writeable = engaged.flags.writeable = False
+            self._none = (offsets, 0.0, engaged)
+        return self._none
 
     def offsets(self, name: str, mine: np.ndarray, other: np.ndarray,
                 radius_sum_m: float, share: float = 0.5) -> tuple[np.ndarray, float, np.ndarray]:
@@ -95,7 +105,7 @@ class PassingRule:
         ``mine`` against the other's ``other``; ``share``: my part of the room the pass needs."""
         pm, po = mine[:, model.PX:model.PZ + 1], other[:, model.PX:model.PZ + 1]
         rel = po - pm
-        dist = np.linalg.norm(rel, axis=1)
+        dist = row_norms(rel)[:, 0]
         R = radius_sum_m
         conflict = bool((dist.min() < self.enter * R and dist.argmin() > 0) or dist[0] < self.enter * R)
         separating = dist[0] > self.leave * R and dist[1] >= dist[0]
@@ -108,10 +118,10 @@ class PassingRule:
             momentum = dp[0] * dv[1] - dp[1] * dv[0]
             sense = -1.0 if momentum < -self.deadband else 1.0
         self.sense[name] = sense
-        if not sense:
-            return np.zeros_like(pm), 0.0, np.zeros(len(pm))
+        if not sense:   # nothing (shared zeros, read-only)
+            return self._zeros(len(pm))
         right = np.stack([rel[:, 1], -rel[:, 0], np.zeros(len(rel))], axis=1)
-        right /= np.maximum(np.linalg.norm(right, axis=1, keepdims=True), 1e-6)
+        right /= np.maximum(row_norms(right), 1e-6)
         weight = _smoothstep((self.far * R - dist) / ((self.far - self.near) * R))
         return (sense * weight * (share * R + KEEP_RIGHT_M))[:, None] * right, sense, weight
 
@@ -121,7 +131,7 @@ class PassingRule:
         if not offsets:
             return 0.0
         total = np.sum(offsets, axis=0)
-        largest = np.max([np.linalg.norm(o, axis=1) for o in offsets], axis=0)
-        norm = np.linalg.norm(total, axis=1)
+        largest = np.max([row_norms(o)[:, 0] for o in offsets], axis=0)
+        norm = row_norms(total)[:, 0]
         scale = np.where(norm > growth * largest, growth * largest / np.maximum(norm, 1e-12), 1.0)
         return total * scale[:, None]
