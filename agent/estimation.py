@@ -34,6 +34,10 @@ def _check_dt(dt_s: float) -> float:
     return dt_s
 
 
+_STEP_TIMES: dict[tuple[int, float], np.ndarray] = {}
+"""The times k * dt of a prediction's stages, by (stages, dt)."""
+
+
 class SubjectFilter:
     """Constant-velocity Kalman filter on a subject's position and velocity, with white-noise acceleration.
 
@@ -97,8 +101,14 @@ class SubjectFilter:
     def predict_positions(self, n_steps: int, dt_s: float | None = None) -> np.ndarray:
         """(n_steps+1, 3) positions p + k*dt*v, k = 0..n_steps, from the current estimate (filter unchanged)."""
         dt = self.dt_s if dt_s is None else _check_dt(dt_s)
-        k = np.arange(int(n_steps) + 1, dtype=float)[:, None]
-        return self.x[0][None, :] + k * dt * self.x[1][None, :]
+        key = (int(n_steps), dt)
+        steps = _STEP_TIMES.get(key)
+        if steps is None:   # k * dt, k = 0..n_steps, as a column (the same for every filter and tick)
+            steps = np.arange(int(n_steps) + 1, dtype=float)[:, None] * dt
+            steps.flags.writeable = False
+            if len(_STEP_TIMES) < 16:
+                _STEP_TIMES[key] = steps
+        return self.x[0][None, :] + steps * self.x[1][None, :]
 
 
 class DroneEstimator:

@@ -5,6 +5,8 @@ Pure NumPy on planned states: the planner moves its rail reference with them bef
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from vehicle import model
@@ -103,9 +105,22 @@ class PassingRule:
                 radius_sum_m: float, share: float = 0.5) -> tuple[np.ndarray, float, np.ndarray]:
         """(rail offsets (N+1, 3), sense, how engaged the pass is per stage in [0, 1]): my planned states
         ``mine`` against the other's ``other``; ``share``: my part of the room the pass needs."""
+        rel = other[:, model.PX:model.PZ + 1] - mine[:, model.PX:model.PZ + 1]
+        return self._offsets(name, mine, other, rel, row_norms(rel)[:, 0], radius_sum_m, share)
+
+    def offsets_of(self, names: Sequence[str], mine: np.ndarray, others: np.ndarray, radius_sums_m: Sequence[float],
+                   shares: Sequence[float]) -> list[tuple[np.ndarray, float, np.ndarray]]:
+        """:meth:`offsets` against several drones at once, ``others`` (M, N+1, NX) (their distances in one go, the
+        same numbers), in their order."""
+        rel = others[:, :, model.PX:model.PZ + 1] - mine[None, :, model.PX:model.PZ + 1]
+        dist = np.sqrt(np.add.reduce(rel * rel, axis=-1))
+        return [self._offsets(name, mine, others[j], rel[j], dist[j], radius_sums_m[j], shares[j])
+                for j, name in enumerate(names)]
+
+    def _offsets(self, name: str, mine: np.ndarray, other: np.ndarray, rel: np.ndarray, dist: np.ndarray,
+                 radius_sum_m: float, share: float) -> tuple[np.ndarray, float, np.ndarray]:
+        """:meth:`offsets` given the other's position relative to mine and its distance, stage by stage."""
         pm, po = mine[:, model.PX:model.PZ + 1], other[:, model.PX:model.PZ + 1]
-        rel = po - pm
-        dist = row_norms(rel)[:, 0]
         R = radius_sum_m
         conflict = bool((dist.min() < self.enter * R and dist.argmin() > 0) or dist[0] < self.enter * R)
         separating = dist[0] > self.leave * R and dist[1] >= dist[0]

@@ -200,6 +200,7 @@ class Planner:
         self._neighbour_block = self._P[:, first:first + _NB_FIELDS * len(self.others)].reshape(
             self.N + 1, len(self.others), _NB_FIELDS)
         self._stage_indices: dict[tuple[int, int], np.ndarray] = {}
+        self._others_buf = np.zeros((len(self.others), self.N + 1, model.NX))   # the others' plans at my stages
 
     def _fields(self, prefix: str) -> dict[str, slice]:
         """The columns of one subject's or other drone's fields in the stage parameters, by field (``pos``, ...)."""
@@ -350,17 +351,18 @@ class Planner:
         P = self._P
         P[:] = own.P
         s0 = own.s0
-        passing: list[np.ndarray] = []
+        N = self.N
+        block = self._neighbour_block   # (stage, other drone, field): the others' columns in the layout's order
         radii: list[float] = []          # per other drone: its radius in my rows, and the pair's tracking margins
         pair_margins: list[float] = []
-        gate = self._move_gate
+        present: list[tuple[int, str, Neighbour, float]] = []   # (index, name, neighbour, radius in my rows)
+        others = self._others_buf
         v_mine = x_guess[0, model.VX:model.VY + 1]
         for j, name in enumerate(self.others):
-            Q = self._neighbour_block[:, j]   # its columns, in the layout's order (pos, heading, tilt, radius, ...)
             nb = neighbours.get(name)
             if nb is None:
-                Q[:, _NB_POS] = (1e3 * (j + 1), 1e3, 1e3)
-                Q[:, _NB_RADIUS] = 0.1
+                block[:, j, _NB_POS] = (1e3 * (j + 1), 1e3, 1e3)
+                block[:, j, _NB_RADIUS] = 0.1
                 radii.append(0.1)
                 pair_margins.append(0.0)
                 continue
@@ -368,10 +370,11 @@ class Planner:
             states = plan.states
             exact = (t - plan.t0) / self.dt
             offset = int(round(exact))
-            other = states[self._stage_index(offset, len(states))]   # its plan at my stages' times
-            Q[:, _NB_POS] = other[:, model.PX:model.PZ + 1]
-            np.add(other[:, model.YAW], other[:, model.PAN], out=Q[:, _NB_HEADING])
-            Q[:, _NB_TILT] = other[:, model.TILT]
+            other = others[len(present)]   # its plan at my stages' times
+            if offset == 0 and len(states) == N + 1:
+                other[:] = states
+            else:
+                np.take(states, self._stage_index(offset, len(states)), axis=0, out=other)
             radius_j = plan.radius_m * (1.0 if nb.reciprocal else 1.0 + UNYIELDING_MARGIN)
             # both drones' tracking margins, and the relative speed over what rounding the plans' times leaves
             dv = v_mine - other[0, model.VX:model.VY + 1]
@@ -381,28 +384,45 @@ class Planner:
             radius_j += pm + v_rel * abs(exact - offset) * self.dt
             radius_j = float(radius_j)
             radii.append(radius_j)
-            Q[:, _NB_RADIUS] = radius_j
-            Q[:, _NB_COLLIDE] = 1.0 if nb.collide else 0.0
-            engaged = None
-            if nb.collide:
-                radius_sum = (self.drone.radius + radius_j) * (1 + self.config.weights.margin)
-                pass_offset, sense, engaged = self.passing.offsets(name, x_guess, other, radius_sum,
-                                                                   share=0.5 if nb.reciprocal else 1.0)
-                if sense:   # a pass not engaged adds nothing (its offset is zero)
-                    passing.append(pass_offset)
-                else:       # ... nor takes anything from the visibility terms (its engagement is zero)
-                    engaged = None
-                Q[:, _NB_SENSE] = sense
-            if nb.visibility:
-                # two drones passing each other: getting through comes first, they may see each other meanwhile
-                theirs, mine = self._clearability(name, x_guess, other, plan.radius_m, not nb.reciprocal)
-                if engaged is None:
-                    Q[:, _NB_VIS_THEIRS] = gate * theirs
-                    Q[:, _NB_VIS_MINE] = 0.0 if nb.reciprocal else gate * mine
-                else:
-                    free = (1.0 - engaged) * gate
-                    Q[:, _NB_VIS_THEIRS] = free * theirs
-                    Q[:, _NB_VIS_MINE] = 0.0 if nb.reciprocal else free * mine
+            present.append((j, name, nb, radius_j))
+        passing: list[np.ndarray] = []
+        if present:
+            M = len(present)
+            at = [j for j, _, _, _ in present] if M < len(self.others) else slice(None)
+            planned = others[:M]
+            Q = block[:, at]   # a copy where some are missing: written back below
+            Q[:, :, _NB_POS] = planned[:, :, model.PX:model.PZ + 1].transpose(1, 0, 2)
+            np.add(planned[:, :, model.YAW].T, planned[:, :, model.PAN].T, out=Q[:, :, _NB_HEADING])
+            Q[:, :, _NB_TILT] = planned[:, :, model.TILT].T
+            Q[:, :, _NB_RADIUS] = [r for _, _, _, r in present]
+            Q[:, :, _NB_COLLIDE] = [1.0 if nb.collide else 0.0 for _, _, nb, _ in present]
+            colliding = [k for k, (_, _, nb, _) in enumerate(present) if nb.collide]
+            passes: dict[int, tuple[np.ndarray, float, np.ndarray]] = {}
+            if colliding:
+                margin = 1 + self.config.weights.margin
+                found = self.passing.offsets_of(
+                    [present[k][1] for k in colliding], x_guess, planned if len(colliding) == M else planned[colliding],
+                    [(self.drone.radius + present[k][3]) * margin for k in colliding],
+                    [0.5 if present[k][2].reciprocal else 1.0 for k in colliding])
+                passes = dict(zip(colliding, found))
+            gate = self._move_gate
+            for k, (_, name, nb, _) in enumerate(present):
+                engaged = None
+                if k in passes:
+                    pass_offset, sense, engaged = passes[k]
+                    if sense:   # a pass not engaged adds nothing (its offset is zero) ...
+                        passing.append(pass_offset)
+                    else:       # ... nor takes anything from the visibility terms (its engagement is zero)
+                        engaged = None
+                    Q[:, k, _NB_SENSE] = sense
+                if nb.visibility:
+                    # two drones passing each other: getting through comes first, they may see each other meanwhile
+                    theirs, mine = self._clearability(name, x_guess, planned[k], nb.plan.radius_m, not nb.reciprocal)
+                    free = gate if engaged is None else (1.0 - engaged) * gate
+                    Q[:, k, _NB_VIS_THEIRS] = free * theirs
+                    Q[:, k, _NB_VIS_MINE] = 0.0 if nb.reciprocal else free * mine
+            if M < len(self.others):
+                block[:, at] = Q
         s0 = s0 + PassingRule.combine(passing)
         clearance = (1 + self.config.weights.margin) * DETOUR_CLEARANCE
         tangent = own.tangent
@@ -652,7 +672,7 @@ class Planner:
         else:
             assert self.prev is not None   # not first: a previous plan
             theta0 = float(self.prev.theta[min(k, len(self.prev.theta) - 1)])
-            if not self.rail.closed:
+            if not self.rail.closed and not 0.0 < theta0 < self.rail.length_m:   # (inside, clipping keeps it)
                 theta0 = float(np.clip(theta0, 0, self.rail.length_m))
         self._watch_progress(t, p_m, theta0, first)
         x0a = np.concatenate([x_m, [theta0], u_prev])
