@@ -50,7 +50,7 @@ class InputHistory:
     def add(self, t_effect: float, u) -> None:
         """An input that acts from ``t_effect`` on (a later one that acts earlier replaces what it overtakes)."""
         u = np.asarray(u, dtype=float).reshape(model.NU).copy()
-        if not np.all(np.isfinite(u)):
+        if not np.isfinite(u).all():
             u = np.zeros(model.NU)   # what the drone flies for a non-finite input: hover
         while self._items and self._items[-1][0] >= t_effect - _EPS:
             self._items.pop()
@@ -150,7 +150,7 @@ class PredictionErrors:
 
     def predicted(self, t0: float, positions) -> None:
         p = np.asarray(positions, dtype=float).reshape(-1, 3)
-        if np.all(np.isfinite(p)) and math.isfinite(t0):
+        if np.isfinite(p).all() and math.isfinite(t0):
             self._plans.append((float(t0), p[: self.stages + 1].copy()))
 
     def measured(self, t: float, position) -> float | None:

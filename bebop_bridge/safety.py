@@ -28,7 +28,7 @@ def sanitize_inputs(u) -> np.ndarray:
     arr = np.array(u, dtype=float).reshape(-1)
     if arr.shape != (model.NU,):
         raise ValueError(f"an input vector has {model.NU} entries {model.INPUT_NAMES}, got shape {np.shape(u)}")
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         return np.zeros(model.NU)
     return arr
 

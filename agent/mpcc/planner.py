@@ -636,7 +636,7 @@ class Planner:
         """
         x_m = self._measured(x_meas)
         prep = Prepared(t=t, x_m=x_m, subjects=subjects, edits=self.edits)
-        if not np.all(np.isfinite(x_m)):
+        if not np.isfinite(x_m).all():
             prep.early = "bad-measurement"
             return prep
         if self.landing:
@@ -712,7 +712,7 @@ class Planner:
         u0 = body[0, NXA:NXA + model.NU]
         u0_list = u0.tolist()   # the limits compared in floats (six numbers)
         in_bounds = all(map(operator.ge, u0_list, self._lbu_tol)) and all(map(operator.le, u0_list, self._ubu_tol))
-        good = res.ok and res.qp_converged and in_bounds and bool(np.all(np.isfinite(res.w)))
+        good = res.ok and res.qp_converged and in_bounds and bool(np.isfinite(res.w).all())
         if not good and self.descending:
             self.failures += 1   # a landing that cannot be planned goes straight down
             plan = self._landing_plan(t, x_m)

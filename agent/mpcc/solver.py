@@ -102,7 +102,7 @@ class RtiSolver:
         stats = qp.stats()
         code = int(stats.get("return_status", -1))
         status = HPIPM_STATUS.get(code, f"hpipm-{code}")
-        finite = bool(np.all(np.isfinite(w)))
+        finite = bool(np.isfinite(w).all())
         return SolveResult(w, finite and code != 3, status if finite else "nan", dt, code == 0,
                            int(stats.get("iter_count", 0)))
 
