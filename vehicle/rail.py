@@ -109,6 +109,13 @@ class _Piecewise:
     def __call__(self, x) -> np.ndarray:
         if not self._fast:
             return self.pp(x)
+        if (type(x) is np.ndarray and x.ndim == 1 and x.dtype == np.float64 and x.flags.c_contiguous
+                and len(self._tail) == 1):   # the common case: nothing to convert or reshape
+            if self._periodic:
+                x = self._x[0] + (x - self._x[0]) % (self._x[-1] - self._x[0])
+            out = np.empty((len(x), self._c.shape[2]))
+            _ppoly.evaluate(self._c, self._x, x, 0, self._extrapolate, out)
+            return out
         x = np.asarray(x)
         shape = x.shape
         x = np.ascontiguousarray(x.ravel(), dtype=np.float64)
