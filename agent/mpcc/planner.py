@@ -680,7 +680,8 @@ class Planner:
         prep.bounds = self._bounds(x0a)
         prep.w = np.clip(w0, prep.bounds[0], prep.bounds[1], out=w0)
         prep.first = first
-        prep.x = self._states(prep.w)
+        prep.x = self._stages_of(prep.w)   # a view (w is not written once prepared): read-only
+        prep.x.flags.writeable = False
         prep.own = self._own_params(prep.x, subjects)
         return prep
 
