@@ -230,21 +230,22 @@ def test_what_the_solver_proposed_beyond_the_limits_is_reported_though_no_flown_
     import msgspec
 
     from agent.mpcc.planner import Planner
+    from agent.mpcc.problem import NXA
     from protocol.runtime import TraceMsg, decode_ext, encode_ext
     from vehicle import model
 
     shot = msgspec.structs.replace(shipped("fig4-crossing"), duration=1.0)
     clean = compute_metrics(shot, run_shot(shot))["safety"]
     assert clean["solver_out_of_bounds"] == 0 and clean["input_bound_violations"] == 0
-    real_view = Planner._stage_view
+    real_solve = Planner._solve
 
-    def proposing(self, w):
-        W = real_view(self, w)
-        if self.solves % 3 == 0:
-            W["u"][0, model.U_ROLL] = 10.0 * self.ubu[model.U_ROLL]
-        return W
+    def proposing(self, *args, **kwargs):
+        res, spent = real_solve(self, *args, **kwargs)
+        if (self.solves + 1) % 3 == 0:   # the solve this tick's finish counts as its solves-th
+            res.w[NXA + model.U_ROLL] = 10.0 * self.ubu[model.U_ROLL]   # stage 0's roll (w is stage by stage)
+        return res, spent
 
-    monkeypatch.setattr(Planner, "_stage_view", proposing)
+    monkeypatch.setattr(Planner, "_solve", proposing)
     log = run_shot(shot)
     safety = compute_metrics(shot, log)["safety"]
     refused = sum(sum(d.out_of_bounds) for d in log.drones)
