@@ -50,12 +50,12 @@ UNYIELDING_MARGIN = 0.3   # a drone that does not plan against me (priority) is 
                           # of its radius): it will not swerve, so I swerve earlier
 TOUCHDOWN_M = 0.15  # a landing drone this close above its lowest flying height goes straight down to the ground
 MAX_WARM_SHIFT = 3
+"""A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
 # an other drone's columns of the stage parameters, from its first (problem.stage_layout's order)
 _NB_OFFSETS = {"pos": 0, "heading": 3, "tilt": 4, "radius": 5, "collide": 6, "vis_theirs": 7, "vis_mine": 8, "sense": 9}
 _NB_FIELDS = 10
 _NB_POS, _NB_HEADING, _NB_TILT, _NB_RADIUS, _NB_COLLIDE, _NB_VIS_THEIRS, _NB_VIS_MINE, _NB_SENSE = (
     slice(0, 3), 3, 4, 5, 6, 7, 8, 9)
-"""A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
 RATE_STEP_FRACTION = 1 / 3   # one SQP iteration moves a turn rate (yaw, gimbal tilt and pan) by at most this fraction
 # of its limit at any stage (yaw 0.52 rad/s of 1.57): a trust region. Without it a late drone's real-time iteration
 # can flip its whole horizon of yaw rate from one limit to the other every tick (a guess swung far off is linearised
