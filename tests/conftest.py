@@ -44,7 +44,11 @@ def solver_cache(tmp_path_factory) -> Iterator[object]:
     if os.environ.get("SKYRAIL_CACHE"):
         yield os.environ["SKYRAIL_CACHE"]
         return
-    where = tmp_path_factory.mktemp("solver-cache")
+    base = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):   # under pytest-xdist: one cache for the run, shared by its workers
+        base = base.parent                      # (each worker's base is <run>/popen-gwN; builds are atomic renames)
+    where = base / "solver-cache"
+    where.mkdir(exist_ok=True)
     os.environ["SKYRAIL_CACHE"] = str(where)
     try:
         yield where
@@ -64,6 +68,17 @@ def _skip_reason(report: pytest.TestReport) -> str:
 
 def _not_allowed(skips: list[tuple[str, str]]) -> list[tuple[str, str]]:
     return [(test, why) for test, why in skips if not why.startswith((MISSING_ENGINE, MISSING_BROWSER))]
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Under pytest-xdist (``-n 2``; ``--dist loadgroup`` is configured) every ``slow`` test runs on one worker, one
+    after another as without xdist: the real-time flights, the studio in a browser and the docker demo never share the
+    machine with each other, only with the fast tests the other worker takes, module by module (a module's fixtures
+    are built once). The whole suite is not run so by default: on two cores the real-time
+    tests beside a busy worker ran slower than alone and missed turns (a soak's count), and the run took longer."""
+    for item in items:
+        group = "slow" if item.get_closest_marker("slow") else item.nodeid.split("::", 1)[0]
+        item.add_marker(pytest.mark.xdist_group(group))
 
 
 def pytest_runtest_logreport(report: pytest.TestReport) -> None:
