@@ -32,25 +32,17 @@ RUN groupadd --system --gid 10001 skyrail \
  && mkdir -p /var/cache/skyrail \
  && chown skyrail:skyrail /var/cache/skyrail
 
-# The working directory is a copy of the checkout, so the relative paths the compose file uses
-# (shots/demo.toml, deploy/zenoh/client.json5) mean the same inside the image as at the top of a
-# checkout. Dependencies first (their layer is rebuilt only when pyproject.toml changes: the
-# README, which the package's metadata names, comes with the rest, so editing it does not
-# reinstall them), then skyrail itself from the checkout.
-WORKDIR /opt/skyrail
-COPY pyproject.toml ./
-RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" \
-        > /tmp/requirements.txt \
- && pip install -r /tmp/requirements.txt \
- && rm /tmp/requirements.txt
-COPY . .
-RUN pip install --no-deps . \
- && pip check \
- && rm -rf build ./*.egg-info \
- && skyrail --help > /dev/null
-
-# The entrypoint makes `docker run IMAGE demo` run `skyrail demo`, and also accepts a whole
-# `skyrail ...` command line (every service in deploy/docker-compose.yml is written that way).
+# skyrail runs from the checkout's copy under /opt/skyrail (on PYTHONPATH), not from an installed
+# copy of it: `skyrail` is `python -m studio.cli`, and the entrypoint makes `docker run IMAGE demo`
+# run `skyrail demo` and also accepts a whole `skyrail ...` command line (every service in
+# deploy/docker-compose.yml is written that way).
+ENV PYTHONPATH=/opt/skyrail
+RUN printf '%s\n' \
+        '#!/bin/sh' \
+        '# skyrail: the command line of the checkout under /opt/skyrail.' \
+        'exec python -m studio.cli "$@"' \
+        > /usr/local/bin/skyrail \
+ && chmod 755 /usr/local/bin/skyrail
 RUN printf '%s\n' \
         '#!/bin/sh' \
         '# skyrail image entrypoint: "IMAGE demo" and "IMAGE skyrail demo" both run "skyrail demo".' \
@@ -59,9 +51,26 @@ RUN printf '%s\n' \
         > /usr/local/bin/skyrail-entrypoint \
  && chmod 755 /usr/local/bin/skyrail-entrypoint
 
-USER skyrail
+# The working directory is the checkout's copy, so the relative paths the compose file uses
+# (shots/demo.toml, deploy/zenoh/client.json5) mean the same inside the image as at the top of a
+# checkout. Dependencies first, from deploy/requirements.txt (pyproject.toml's [project]
+# dependencies; a test keeps them equal): their layer is rebuilt only when that list changes, not
+# for an edit elsewhere in pyproject.toml or the README.
+WORKDIR /opt/skyrail
+COPY deploy/requirements.txt /tmp/requirements.txt
+RUN pip install -r /tmp/requirements.txt \
+ && pip check \
+ && rm /tmp/requirements.txt
+
+# Everything above is cached until the dependencies change, and what follows up to the checkout's
+# copy too. The legacy builder (Docker 20.10, no BuildKit) makes a container for every instruction
+# after the first one that misses the cache, metadata ones as well, and on the vfs storage driver
+# each costs a whole copy of the image (about 25 s here): so the checkout's copy comes last, after
+# the user (its files stay root's, read-only to the user).
 VOLUME ["/var/cache/skyrail"]
 # The Zenoh router's port (only the router listens; every other process connects out).
 EXPOSE 7447/tcp
 ENTRYPOINT ["skyrail-entrypoint"]
 CMD ["--help"]
+USER skyrail
+COPY . .

@@ -295,25 +295,30 @@ def test_the_image_recipe():
     assert re.fullmatch(r"python:3\.11-slim(-\w+)?", base), base
     runs = " ".join(dockerfile("RUN"))
     assert "gcc" in runs and "libc6-dev" in runs, "gcc (and the C headers) must be in the image: the solver compiles at run time"
-    assert "pip install" in runs and any(c.split()[0] == "." for c in dockerfile("COPY")), "skyrail is not installed from the checkout"
+    instrs = dockerfile_instructions()
+    assert instrs[-1][0] == "COPY" and instrs[-1][1].split()[0] == ".", "the checkout's copy must be the last layer"
+    assert str(WORKDIR) in dockerfile_env().get("PYTHONPATH", "").split(":"), "skyrail does not run from the checkout"
     users = dockerfile("USER")
     assert users and users[-1] not in ("root", "0"), "the image must run as a non-root user"
-    instrs = [i for i, _ in dockerfile_instructions()]
-    assert instrs.index("USER") > max(i for i, x in enumerate(instrs) if x == "RUN"), "USER must come after the last RUN"
+    names = [i for i, _ in instrs]
+    assert names.index("USER") > max(i for i, x in enumerate(names) if x == "RUN"), "USER must come after the last RUN"
     assert json.loads(dockerfile("ENTRYPOINT")[-1]) == ["skyrail-entrypoint"]
 
 
 def test_the_dependency_layer_lists_the_projects_dependencies():
-    """The Dockerfile installs dependencies from pyproject.toml before copying the sources: run its one-liner."""
-    (run,) = [r for r in dockerfile("RUN") if "tomllib" in r]
-    snippet = run.split("python -c ", 1)[1].split(" > ", 1)[0]
-    r = subprocess.run(["sh", "-c", f"{sys.executable} -c {snippet}"], cwd=REPO, capture_output=True, text=True,
-                       timeout=30)
-    assert r.returncode == 0, r.stderr
+    """The image installs its dependencies from deploy/requirements.txt before copying the sources: the same list as
+    pyproject.toml's, so the image has what ``pip install .`` needs (its ``pip check`` would fail on a missing one)."""
     import tomllib
 
+    assert any("deploy/requirements.txt" in c for c in dockerfile("COPY"))
+    assert any("pip install -r /tmp/requirements.txt" in r for r in dockerfile("RUN"))
+    instrs = [i for i, _ in dockerfile_instructions()]
+    copies = [i for i, x in enumerate(instrs) if x == "COPY"]
+    assert len(copies) == 2 and instrs[copies[0] + 1] == "RUN", "the dependencies' layer must come before the checkout"
+    listed = [ln.strip() for ln in (DEPLOY / "requirements.txt").read_text().splitlines()
+              if ln.strip() and not ln.startswith("#")]
     expected = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]
-    assert r.stdout.split() == expected
+    assert listed == expected, "deploy/requirements.txt differs from pyproject.toml's [project] dependencies"
 
 
 def test_the_image_entrypoint_runs_skyrail_command_lines_as_they_are(tmp_path):
@@ -330,6 +335,21 @@ def test_the_image_entrypoint_runs_skyrail_command_lines_as_they_are(tmp_path):
     for args in (["demo", "--out", "x y"], ["skyrail", "demo", "--out", "x y"]):
         out = subprocess.run(["sh", str(script), *args], env=env, capture_output=True, text=True, timeout=10)
         assert out.stdout.strip() == "skyrail called with: demo --out x y", (args, out)
+
+
+def test_the_images_skyrail_is_the_checkouts_command_line(tmp_path):
+    """``skyrail`` in the image (the script the Dockerfile writes) runs the command line of the checkout it is given
+    on PYTHONPATH: here this checkout's, whose ``--help`` lists the subcommands."""
+    (run,) = [r for r in dockerfile("RUN") if "/usr/local/bin/skyrail " in r + " " and "printf" in r]
+    script = tmp_path / "skyrail"
+    make = run.split(" > /usr/local/bin/skyrail", 1)[0] + f" > {shlex.quote(str(script))}"
+    subprocess.run(["sh", "-c", make], check=True, timeout=10)
+    python = tmp_path / "bin" / "python"   # the image's python
+    python.parent.mkdir()
+    python.symlink_to(sys.executable)
+    env = dict(os.environ, PATH=f"{python.parent}{os.pathsep}{os.environ['PATH']}", PYTHONPATH=str(REPO))
+    out = subprocess.run(["sh", str(script), "--help"], cwd=tmp_path, env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "demo" in out.stdout and "agent" in out.stdout, out
 
 
 def _glob(pattern: str) -> re.Pattern[str]:

@@ -24,6 +24,7 @@ SECURE = ROOT / "deploy" / "docker-compose.secure.yml"
 CERTS = ROOT / "deploy" / "certs"
 IMAGE_UID = 10001   # the image's user, who reads the keys (mode 0600)
 PROJECT = "skyrail-test"
+BUILD_LABEL = "org.skyrail.built-by=tests/test_docker.py"
 
 pytestmark = [pytest.mark.docker, pytest.mark.slow]
 
@@ -61,7 +62,10 @@ def test_the_compose_demo_flies_the_demo_shot_to_its_end_in_containers(secure):
     if secure and os.geteuid() != 0:
         pytest.skip("the secured compose demo hands the keys to the image's user (uid 10001): needs root to chown them")
     build = subprocess.run(["docker", "build", "--network", "host", "-f", "deploy/Dockerfile", "-t", "skyrail:latest",
-                            "."], cwd=ROOT, capture_output=True, text=True, timeout=1800)
+                            "--label", BUILD_LABEL, "."], cwd=ROOT, capture_output=True, text=True, timeout=1800)
+    # the image this build untagged, if an earlier run of these tests built it: the engine's vfs storage keeps every
+    # layer whole (some 20 GB an image), and a day of runs once filled the disk
+    subprocess.run(["docker", "image", "prune", "-f", "--filter", f"label={BUILD_LABEL}"], capture_output=True, timeout=300)
     assert build.returncode == 0, build.stdout[-3000:] + build.stderr[-3000:]
     compose = ["docker", "compose", "-p", PROJECT, "-f", str(COMPOSE), *(["-f", str(SECURE)] if secure else [])]
     try:
