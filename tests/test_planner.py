@@ -586,7 +586,7 @@ def test_a_drone_rounding_a_pillar_on_its_rail_still_keeps_out_of_another_camera
     assert camera.in_pyramid(seen.states[-1, :3], np.pi / 2, seen.states[-1, model.TILT], x[:3], 0.4,
                              *cam._tan_half_fov)[0]   # it stands in the other's picture
     cam.plan(0.0, x, predictions(shot), {"other": Neighbour(seen)})
-    P, cols = cam._P, cam._neighbour_cols[0]
+    P, cols = cam._P, cam._fields("neighbour0")
     s0 = P[:, cam.layout["rail.s0"]]
     bent = np.abs(s0[:, 1] + 4.0) > 0.2          # stages whose reference goes round the pillar
     assert bent.any()

@@ -111,19 +111,17 @@ class _Piecewise:
             return self.pp(x)
         if (type(x) is np.ndarray and x.ndim == 1 and x.dtype == np.float64 and x.flags.c_contiguous
                 and len(self._tail) == 1):   # the common case: nothing to convert or reshape
-            if self._periodic:
-                x = self._x[0] + (x - self._x[0]) % (self._x[-1] - self._x[0])
-            out = np.empty((len(x), self._c.shape[2]))
-            _ppoly.evaluate(self._c, self._x, x, 0, self._extrapolate, out)
-            return out
+            return self._evaluate(x)
         x = np.asarray(x)
-        shape = x.shape
-        x = np.ascontiguousarray(x.ravel(), dtype=np.float64)
+        return self._evaluate(np.ascontiguousarray(x.ravel(), dtype=np.float64)).reshape(x.shape + self._tail)
+
+    def _evaluate(self, x: np.ndarray) -> np.ndarray:
+        """(len(x), values) at the points of a contiguous 1-D float array."""
         if self._periodic:   # onto [x[0], x[-1]], as PPoly maps a periodic one
             x = self._x[0] + (x - self._x[0]) % (self._x[-1] - self._x[0])
         out = np.empty((len(x), self._c.shape[2]), dtype=self._c.dtype)
         _ppoly.evaluate(self._c, self._x, x, 0, self._extrapolate, out)
-        return out.reshape(shape + self._tail)
+        return out
 
 
 class Rail:

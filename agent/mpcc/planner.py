@@ -53,9 +53,10 @@ MAX_WARM_SHIFT = 3
 """A previous plan at most this many ticks old is a warm start (moved on); an older one means a cold start."""
 # an other drone's columns of the stage parameters, from its first (problem.stage_layout's order)
 _NB_OFFSETS = {"pos": 0, "heading": 3, "tilt": 4, "radius": 5, "collide": 6, "vis_theirs": 7, "vis_mine": 8, "sense": 9}
-_NB_FIELDS = 10
-_NB_POS, _NB_HEADING, _NB_TILT, _NB_RADIUS, _NB_COLLIDE, _NB_VIS_THEIRS, _NB_VIS_MINE, _NB_SENSE = (
-    slice(0, 3), 3, 4, 5, 6, 7, 8, 9)
+_NB_FIELDS = _NB_OFFSETS["sense"] + 1
+_NB_POS = slice(_NB_OFFSETS["pos"], _NB_OFFSETS["pos"] + 3)
+_NB_HEADING, _NB_TILT, _NB_RADIUS, _NB_COLLIDE, _NB_VIS_THEIRS, _NB_VIS_MINE, _NB_SENSE = (
+    _NB_OFFSETS[f] for f in ("heading", "tilt", "radius", "collide", "vis_theirs", "vis_mine", "sense"))
 RATE_STEP_FRACTION = 1 / 3   # one SQP iteration moves a turn rate (yaw, gimbal tilt and pan) by at most this fraction
 # of its limit at any stage (yaw 0.52 rad/s of 1.57): a trust region. Without it a late drone's real-time iteration
 # can flip its whole horizon of yaw rate from one limit to the other every tick (a guess swung far off is linearised
@@ -181,7 +182,6 @@ class Planner:
         # the parameters' columns by subject, obstacle and other drone (looked up once, not by name each tick)
         L = self.layout
         self._subject_cols = [self._fields(f"subject{i}") for i in range(len(self.subject_names))]
-        self._neighbour_cols = [self._fields(f"neighbour{j}") for j in range(len(self.others))]
         self._obstacle_radii_cols = np.array([np.arange(L[f"obstacle{i}.radii"].start, L[f"obstacle{i}.radii"].stop)
                                               for i in range(len(config.obstacles))], dtype=int).reshape(-1)
         self._obstacle_radii = np.array([np.asarray(ob.radii, dtype=float) for ob in config.obstacles]).reshape(-1)
