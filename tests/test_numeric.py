@@ -71,3 +71,29 @@ def test_the_pyramid_seen_from_many_places_at_once_is_the_pyramid_from_each():
     inside = (np.abs(rel @ r) < tx * (rel @ f) + 0.4 * np.sqrt(1 + tx * tx)) & \
              (np.abs(rel @ d) < ty * (rel @ f) + 0.4 * np.sqrt(1 + ty * ty)) & (rel @ f > -0.4)
     np.testing.assert_array_equal(together, inside)
+
+
+def test_the_early_exit_picture_test_answers_as_the_full_one_over_random_places():
+    """``camera.all_in_pyramid`` (the planner's clearability test, stopping at the first failed test) against
+    ``camera.in_pyramid(...).all()`` on the same numbers: places in, at the edge of and out of the picture."""
+    rng = np.random.default_rng(7)
+    tx, ty = 0.6, 0.45
+    answers = []
+    for _ in range(3000):
+        cam = rng.uniform(-5, 5, 3)
+        heading, tilt = rng.uniform(-np.pi, np.pi), rng.uniform(-0.8, 0.8)
+        n = int(rng.integers(1, 6))
+        spread = rng.choice([0.5, 3.0, 12.0])
+        centers = cam + np.array([np.cos(heading), np.sin(heading), 0.0]) * rng.uniform(0, 10) \
+            + rng.normal(0, spread, (n, 3))
+        radius = float(rng.uniform(0.0, 0.6))
+        full = bool(camera.in_pyramid(cam, heading, tilt, centers, radius, tx, ty).all())
+        assert camera.all_in_pyramid(cam, heading, tilt, centers, radius, tx, ty) is full
+        if n == 1:
+            assert camera.all_in_pyramid(cam, heading, tilt, centers[0], radius, tx, ty) is full
+        # the other way round, as the planner asks it: one sphere seen from each of several places
+        places = cam + rng.normal(0, spread, (n, 3))
+        from_each = bool(camera.in_pyramid(places, heading, tilt, centers[0], radius, tx, ty).all())
+        assert camera.all_in_pyramid(places, heading, tilt, centers[0], radius, tx, ty) is from_each
+        answers.append(full)
+    assert 0.1 < np.mean(answers) < 0.9   # both answers drawn often
