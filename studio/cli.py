@@ -3,27 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import os
 import sys
 from pathlib import Path
+from types import ModuleType
 
-from agent import service as agent_service
-from bebop_bridge import emulator, pilot
-from bebop_bridge import plant as plant_args
-from benchmarks import distributed, parallel, solve_time, turn_profile
-from coordinator import router
-from coordinator import service as coordinator_service
 from protocol.cliargs import finite, port
 from protocol.shell import EXIT_BAD_INPUT
 from protocol.shot import ShotError, builtin_shot_names, resolve_shot
-from studio import director
-from studio.evaluation import evaluate, identify, plantcheck, sweep
-from studio.ops import certs, monitor, setcmd
-from studio.recording import record, replay, view
-from studio.report import report
-from studio.run import chaos, cluster, launcher, scene, soak
+
+# Every command's modules are imported when that command is parsed, not before: a process started for one command
+# (an agent, the coordinator, the scene) does not load the planner, the report's plots or the director's web server
+# that it never uses (``skyrail coordinator`` started in 0.3 s instead of 1.2 s).
 
 
 class BadInput(Exception):
@@ -53,6 +47,7 @@ def _bounded_int(lo: int, hi: int):
 
 
 def _mismatch(args):
+    from bebop_bridge import plant as plant_args
     try:
         return plant_args.from_args(args)
     except ValueError as exc:
@@ -64,6 +59,7 @@ SEQUENTIAL_HELP = ("every drone plans against every other in the shot's order ea
 
 
 def cmd_sim(args) -> int:
+    from studio.report import report
     mismatch = _mismatch(args)
     shot = resolve_shot(args.shot)
     report.run_and_report(shot, Path(args.out), mode="sim", mismatch=mismatch, seed=args.seed, sequential=args.sequential)
@@ -72,11 +68,13 @@ def cmd_sim(args) -> int:
 
 def _check_minutes(args) -> None:
     """A real-time run's --minutes (soak, chaos)."""
+    from studio.run import soak
     if not (0 < args.minutes <= soak.MAX_MINUTES):
         raise BadInput(f"--minutes: from more than 0 to {soak.MAX_MINUTES:g}, got {args.minutes:g}")
 
 
 def cmd_soak(args) -> int:
+    from studio.run import soak
     _check_minutes(args)
     warmup = args.warmup if args.warmup is not None else min(soak.DEFAULT_WARMUP_S, 12.0 * args.minutes)
     if not 0 <= warmup < 60.0 * args.minutes:
@@ -88,6 +86,7 @@ def cmd_soak(args) -> int:
 
 
 def cmd_chaos(args) -> int:
+    from studio.run import chaos
     _check_minutes(args)   # --faults is at least 1 by its type
     shot = resolve_shot(args.shot)
     if args.drones is not None and not 1 <= args.drones <= len(shot.drones):
@@ -108,6 +107,7 @@ class _Seeds(list):
 
 
 def _seed_list(text: str) -> list[int]:
+    from studio.evaluation import evaluate
     try:
         seeds = _Seeds(evaluate.parse_seeds(text))
         seeds.text = text
@@ -117,6 +117,7 @@ def _seed_list(text: str) -> list[int]:
 
 
 def _family_list(text: str) -> list[str]:
+    from studio.evaluation import evaluate
     try:
         return evaluate.parse_families(text)
     except ValueError as exc:
@@ -124,6 +125,7 @@ def _family_list(text: str) -> list[str]:
 
 
 def _override(text: str):
+    from studio.evaluation import evaluate
     try:
         return evaluate.parse_override(text)
     except ValueError as exc:
@@ -143,6 +145,7 @@ def _eval_json(path: str) -> tuple[Path, dict]:
 
 
 def _compare_plants(base_path: str, other_path: str) -> None:
+    from studio.evaluation import plantcheck
     _, base = _eval_json(base_path)
     where, other = _eval_json(other_path)
     result = plantcheck.compare(base, other)
@@ -153,6 +156,7 @@ def _compare_plants(base_path: str, other_path: str) -> None:
 
 
 def cmd_eval(args) -> int:
+    from studio.evaluation import evaluate, sweep
     if args.compare:
         _compare_plants(*args.compare)
         return 0
@@ -188,6 +192,7 @@ def shot_arg_for_children(arg: str | None) -> str:
 
 
 def cmd_demo(args) -> int:
+    from studio.run import cluster, launcher
     mismatch = _mismatch(args)
     if args.bebop_emulators and mismatch.latency_ms and mismatch.assume_latency_ms is None:
         print("skyrail demo: --bebop-emulators --latency-ms: a Bebop's reports carry no time stamp, so the agents "
@@ -220,6 +225,8 @@ def cmd_demo(args) -> int:
 
 
 def cmd_bench(args) -> int:
+    from benchmarks import distributed, parallel, solve_time, turn_profile
+    from studio.run import launcher
     if args.distributed and args.profile:
         raise BadInput("--profile: in one process only (not with --distributed)")
     if args.units and not args.distributed:
@@ -255,18 +262,18 @@ def _service(mod):
 
 
 def cmd_set(args) -> int:
+    from studio.ops import setcmd
     return setcmd.run(args)
 
 
 def cmd_monitor(args) -> int:
+    from studio.ops import monitor
     return monitor.run(args)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="skyrail", description="Real-time multi-drone cinematography (Nägeli et al. 2017).")
-    p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    d = sub.add_parser("demo", help="the main job: fly a shot with every drone simulated, write the report")
+def _add_demo(d: argparse.ArgumentParser) -> None:
+    from bebop_bridge import plant as plant_args
+
     d.add_argument("shot", nargs="?", default=None, help="shot file or shipped shot name (default: the built-in demo)")
     d.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
     d.add_argument("--realtime", action="store_true", help="tick in wall-clock time instead of lockstep")
@@ -284,7 +291,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --director: the studio's port (default 8080; 0: any free port)")
     d.set_defaults(func=cmd_demo)
 
-    s = sub.add_parser("sim", help="plan a shot in one process (the reference run), write the report")
+
+def _add_sim(s: argparse.ArgumentParser) -> None:
+    from bebop_bridge import plant as plant_args
+
     s.add_argument("shot", help="shot file or shipped shot name")
     s.add_argument("--out", default="skyrail-out", help="report folder (default ./skyrail-out)")
     s.add_argument("--seed", type=_bounded_int(0, 2**31 - 1), default=0, help="seed of the noise and the gusts (default 0)")
@@ -292,8 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--sequential", action="store_true", help=SEQUENTIAL_HELP)
     s.set_defaults(func=cmd_sim)
 
-    so = sub.add_parser("soak", help="fly a shot looped in real time for minutes, every process's memory, files and "
-                                     "threads sampled (leaks, lost messages)")
+
+def _add_soak(so: argparse.ArgumentParser) -> None:
     so.add_argument("shot", help="shot file or shipped shot name")
     so.add_argument("--minutes", type=finite, required=True, help="how long to fly (the actors walk their paths forth "
                                                                    "and back)")
@@ -305,9 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
     so.add_argument("--every", type=finite, default=5.0, metavar="S", help="sample every S seconds (default 5)")
     so.set_defaults(func=cmd_soak)
 
-    ch = sub.add_parser("chaos", help="fly a shot in real time on emulated drones through a seeded schedule of faults "
-                                      "(agents, coordinator, router, recorder, links, motion capture) and check the "
-                                      "invariants on the true states")
+
+def _add_chaos(ch: argparse.ArgumentParser) -> None:
     ch.add_argument("shot", help="shot file or shipped shot name")
     ch.add_argument("--seed", type=_bounded_int(0, 2**31 - 1), required=True, help="the schedule's seed")
     ch.add_argument("--faults", type=_bounded_int(1, 10000), required=True, help="how many faults")
@@ -319,7 +328,8 @@ def build_parser() -> argparse.ArgumentParser:
     ch.add_argument("--json", default=None, metavar="FILE", help="also write the figures to FILE")
     ch.set_defaults(func=cmd_chaos)
 
-    b = sub.add_parser("bench", help="solve-time benchmark (paper Fig. 7) against a baseline measured in the same run")
+
+def _add_bench(b: argparse.ArgumentParser) -> None:
     b.add_argument("--drones", type=_positive_int_list, default=[1, 2, 3, 4], help="drone counts (default 1,2,3,4)")
     b.add_argument("--horizon", type=_bounded_int(2, 200), default=20, help="horizon N (default 20)")
     b.add_argument("--ticks", type=_bounded_int(10, 100000), default=200, help="closed-loop ticks per run (default 200)")
@@ -334,7 +344,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where a turn's time goes (filters, preparation, the others' plans, the solver), in one process")
     b.set_defaults(func=cmd_bench)
 
-    ev = sub.add_parser("eval", help="the scenario benchmark: seeded families of shots flown in-process and scored")
+
+def _add_eval(ev: argparse.ArgumentParser) -> None:
+    from bebop_bridge import plant as plant_args
+    from studio.evaluation import evaluate
+
     ev.add_argument("--families", type=_family_list, default="all",
                     help="comma-separated families, or all (default): cross, occlusion, swap, crossing, orbit, "
                          "obstacles, walk, mixed")
@@ -358,42 +372,85 @@ def build_parser() -> argparse.ArgumentParser:
                     help="CasADi's own function evaluation instead of compiled C (no gcc, no compile step; slower)")
     ev.set_defaults(func=cmd_eval)
 
-    a = sub.add_parser("agent", help="one drone's agent process: its planner and its link, on Zenoh")
-    agent_service.add_arguments(a)
-    a.set_defaults(func=_service(agent_service))
-    c = sub.add_parser("coordinator", help="the token ring and the shot clock (lockstep or --realtime)")
-    coordinator_service.add_arguments(c)
-    c.set_defaults(func=_service(coordinator_service))
-    sc = sub.add_parser("scene", help="the simulated set: actors as motion capture, the shot's events as commands")
-    scene.add_arguments(sc)
-    sc.set_defaults(func=_service(scene))
-    st = sub.add_parser("set", help="live operator edits: framing, rail, land (exit 2 if refused)")
-    setcmd.add_arguments(st)
-    st.set_defaults(func=cmd_set)
-    mo = sub.add_parser("monitor", help="a live table of every drone, from Zenoh (--once --json: one snapshot)")
-    monitor.add_arguments(mo)
-    mo.set_defaults(func=cmd_monitor)
 
-    # the commands whose module gives its own flags (add_arguments) and runs them (run)
-    for name, mod, text in (
-            ("router", router, "a Zenoh router: the meeting point of processes on several machines"),
-            ("bebop-emulator", emulator, "a simulated Bebop 2 speaking ARSDK3 on UDP/TCP"),
-            ("pilot", pilot, "pre-flight tool for one drone: take off, hover, land, status"),
-            ("certs", certs, "a CA and a key and certificate per identity of a secured studio (mutual TLS)"),
-            ("identify", identify, "fly excitation manoeuvres on a plant and fit the planner model's [vehicle] parameters"),
-            ("record", record, "record every skyrail message on Zenoh to an MCAP file"),
-            ("replay", replay, "publish an MCAP recording back on Zenoh with its timing"),
-            ("report", report, "the report of a recorded run (an MCAP of skyrail record or a demo), as sim writes it"),
-            ("view", view, "a live Foxglove WebSocket view of the scene, fed from Zenoh"),
-            ("director", director, "the director's web studio: watch and steer a shot, author and fly one")):
-        sp = sub.add_parser(name, help=text)
+def _add_service(module: str):
+    """A service's sub-command (agent, coordinator, scene): the module gives its flags and runs its config."""
+
+    def add(sp: argparse.ArgumentParser) -> None:
+        mod = importlib.import_module(module)
         mod.add_arguments(sp)
-        sp.set_defaults(func=mod.run)
+        sp.set_defaults(func=_service(mod))
+
+    return add
+
+
+def _add_module(module: str, func=None):
+    """A command whose module gives its own flags (``add_arguments``) and runs them (``run``, or `func`)."""
+
+    def add(sp: argparse.ArgumentParser) -> None:
+        mod: ModuleType = importlib.import_module(module)
+        mod.add_arguments(sp)
+        sp.set_defaults(func=func or mod.run)
+
+    return add
+
+
+COMMANDS: dict[str, tuple[str, object]] = {
+    "demo": ("the main job: fly a shot with every drone simulated, write the report", _add_demo),
+    "sim": ("plan a shot in one process (the reference run), write the report", _add_sim),
+    "soak": ("fly a shot looped in real time for minutes, every process's memory, files and threads sampled (leaks, "
+             "lost messages)", _add_soak),
+    "chaos": ("fly a shot in real time on emulated drones through a seeded schedule of faults (agents, coordinator, "
+              "router, recorder, links, motion capture) and check the invariants on the true states", _add_chaos),
+    "bench": ("solve-time benchmark (paper Fig. 7) against a baseline measured in the same run", _add_bench),
+    "eval": ("the scenario benchmark: seeded families of shots flown in-process and scored", _add_eval),
+    "agent": ("one drone's agent process: its planner and its link, on Zenoh", _add_service("agent.service")),
+    "coordinator": ("the token ring and the shot clock (lockstep or --realtime)", _add_service("coordinator.service")),
+    "scene": ("the simulated set: actors as motion capture, the shot's events as commands",
+              _add_service("studio.run.scene")),
+    "set": ("live operator edits: framing, rail, land (exit 2 if refused)", _add_module("studio.ops.setcmd", cmd_set)),
+    "monitor": ("a live table of every drone, from Zenoh (--once --json: one snapshot)",
+                _add_module("studio.ops.monitor", cmd_monitor)),
+    "router": ("a Zenoh router: the meeting point of processes on several machines", _add_module("coordinator.router")),
+    "bebop-emulator": ("a simulated Bebop 2 speaking ARSDK3 on UDP/TCP", _add_module("bebop_bridge.emulator")),
+    "pilot": ("pre-flight tool for one drone: take off, hover, land, status", _add_module("bebop_bridge.pilot")),
+    "certs": ("a CA and a key and certificate per identity of a secured studio (mutual TLS)",
+              _add_module("studio.ops.certs")),
+    "identify": ("fly excitation manoeuvres on a plant and fit the planner model's [vehicle] parameters",
+                 _add_module("studio.evaluation.identify")),
+    "record": ("record every skyrail message on Zenoh to an MCAP file", _add_module("studio.recording.record")),
+    "replay": ("publish an MCAP recording back on Zenoh with its timing", _add_module("studio.recording.replay")),
+    "report": ("the report of a recorded run (an MCAP of skyrail record or a demo), as sim writes it",
+               _add_module("studio.report.report")),
+    "view": ("a live Foxglove WebSocket view of the scene, fed from Zenoh", _add_module("studio.recording.view")),
+    "director": ("the director's web studio: watch and steer a shot, author and fly one", _add_module("studio.director")),
+}
+"""Every sub-command, in the order ``skyrail --help`` lists them: what it does, and what builds its flags."""
+
+
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; given `command`, only that sub-command's flags are built (and its modules imported),
+    the others listed by name and purpose as in the whole one ("": none built, as for ``skyrail --help``)."""
+    p = argparse.ArgumentParser(prog="skyrail", description="Real-time multi-drone cinematography (Nägeli et al. 2017).")
+    p.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (text, add) in COMMANDS.items():
+        sp = sub.add_parser(name, help=text)
+        if command is None or command == name:
+            add(sp)  # type: ignore[operator]
     return p
 
 
+def _command_of(argv: list[str]) -> str:
+    """The sub-command `argv` names: its first word that is not a flag (the top level's only flag takes no value);
+    "" where it names none."""
+    word = next((a for a in argv if not a.startswith("-")), "")
+    return word if word in COMMANDS else ""
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_command_of(argv))
     args = parser.parse_args(argv)
     services = ("agent", "coordinator", "scene")
     level = logging.DEBUG if args.verbose else (logging.INFO if args.command in services else logging.WARNING)

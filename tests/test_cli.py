@@ -80,6 +80,33 @@ def test_a_shipped_shots_name_wins_over_a_folder_of_that_name(tmp_path, monkeypa
     assert resolve_shot("demo").name == resolve_shot(None).name
 
 
+def test_a_command_imports_only_what_it_runs_and_help_lists_every_command():
+    """``skyrail coordinator`` (and the other services a studio starts by the dozen) parse their flags without loading
+    the planner, the report's plots or the director's web server; ``skyrail --help`` builds no command's flags, and
+    the whole command line (every command's flags, as tests and docs build it) lists the same commands."""
+    from studio import cli
+
+    probe = ("import sys; from studio import cli; a = cli.build_parser(cli._command_of(sys.argv[1:])).parse_args("
+             "sys.argv[1:]); print(a.command, sorted(m for m in {MODS} if m in sys.modules))")
+    heavy = ["agent.mpcc.planner", "matplotlib", "scipy.interpolate", "studio.director.app", "studio.report.plots"]
+    for argv, loaded in ((["coordinator", "--shot", "demo"], []), (["scene", "--shot", "demo"], []),
+                         (["agent", "--shot", "demo", "--drone", "cam1"], ["agent.mpcc.planner", "scipy.interpolate"])):
+        r = subprocess.run([sys.executable, "-c", probe.replace("{MODS}", repr(heavy)), *argv],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.split(None, 1) == [argv[0], f"{sorted(loaded)}\n"], r.stdout
+    names = list(cli.COMMANDS)
+    whole = cli.build_parser()
+    listed = next(a for a in whole._actions if isinstance(a, cli.argparse._SubParsersAction))
+    assert list(listed.choices) == names and len(names) == 21
+    assert cli._command_of(["-v", "agent", "--shot", "demo"]) == "agent" and cli._command_of(["--help"]) == ""
+    help_text = subprocess.run([sys.executable, "-m", "studio.cli", "--help"], capture_output=True, text=True,
+                               timeout=60).stdout
+    assert all(name in help_text for name in names) and "the token ring and the shot clock" in help_text
+    assert "--drone" in subprocess.run([sys.executable, "-m", "studio.cli", "agent", "--help"], capture_output=True,
+                                       text=True, timeout=60).stdout
+
+
 @pytest.mark.parametrize("command, args, needle", [
     ("view", ["--port", "70000"], "must be between 0 and 65535"),
     ("view", ["--port", "web"], "expected a port number"),
