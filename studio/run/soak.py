@@ -10,8 +10,11 @@ started and ended, the turns flown, the deadlines missed and the messages lost (
 recorder dropped, and turns whose trace never arrived). A table, ``soak.png`` and JSON::
 
     {"minutes", "warmup_s", "processes": {NAME: {"rss_mb_start", "rss_mb_end", "rss_growth_pct",
-     "open_files_growth", "threads_growth"}}, "turns", "missed_deadlines",
+     "open_files_growth", "threads_growth", "cpu_pct"}}, "turns", "missed_deadlines",
      "recording": {"messages", "lost", "bytes"}}
+
+``cpu_pct`` is the share of one core the process used over the same stretch (user and system time from
+``/proc/PID/stat``): where the cores went when deadlines were missed.
 
 Looped: the soak's shot is SHOT with its duration M minutes, every actor walking its path
 forth and back again (a path's time folded, so no actor jumps), and its events once, as
@@ -80,12 +83,25 @@ def _folded(path: list, duration: float) -> list:
 
 @dataclass(frozen=True)
 class Sample:
-    """One process at one moment: resident memory (MB), open files, threads; None where it was gone."""
+    """One process at one moment: resident memory (MB), open files, threads, the CPU time it has used (s); None where
+    it was gone."""
 
     t_s: float
     rss_mb: float | None
     open_files: int | None
     threads: int | None
+    cpu_s: float | None = None
+
+
+_TICKS_PER_S = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User plus system time of a process, from ``/proc/PID/stat`` (fields 14 and 15, after the command's parentheses,
+    which may hold spaces)."""
+    with open(f"/proc/{pid}/stat", encoding="ascii", errors="replace") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / _TICKS_PER_S
 
 
 def proc_sample(pid: int, t_s: float) -> Sample:
@@ -99,9 +115,10 @@ def proc_sample(pid: int, t_s: float) -> Sample:
                 elif line.startswith("Threads:"):
                     threads = int(line.split()[1])
         files = len(os.listdir(f"/proc/{pid}/fd"))
-    except (FileNotFoundError, ProcessLookupError, PermissionError, ValueError):
+        cpu = _cpu_seconds(pid)
+    except (FileNotFoundError, ProcessLookupError, PermissionError, ValueError, IndexError):
         return Sample(t_s, None, None, None)
-    return Sample(t_s, rss, files, threads)
+    return Sample(t_s, rss, files, threads, cpu)
 
 
 @dataclass
@@ -132,30 +149,36 @@ class Sampler:
 
 
 def summarise(samples: dict[str, list[Sample]], warmup_s: float) -> dict[str, dict[str, float | int | None]]:
-    """Per process, from its first sample at or after ``warmup_s`` to its last: memory, files and threads."""
+    """Per process, from its first sample at or after ``warmup_s`` to its last: memory, files, threads and the share
+    of a core it used (None with a single sample or no CPU time)."""
     out: dict[str, dict[str, float | int | None]] = {}
     for name, ss in samples.items():
         alive = [s for s in ss if s.rss_mb is not None]
         after = [s for s in alive if s.t_s >= warmup_s] or alive[-1:]
         if not after:
             out[name] = {"rss_mb_start": None, "rss_mb_end": None, "rss_growth_pct": None,
-                         "open_files_growth": None, "threads_growth": None}
+                         "open_files_growth": None, "threads_growth": None, "cpu_pct": None}
             continue
         a, b = after[0], after[-1]
+        cpu = (round(100.0 * (b.cpu_s - a.cpu_s) / (b.t_s - a.t_s), 1)
+               if a.cpu_s is not None and b.cpu_s is not None and b.t_s > a.t_s else None)
         out[name] = {"rss_mb_start": round(a.rss_mb, 1), "rss_mb_end": round(b.rss_mb, 1),
                      "rss_growth_pct": round(100.0 * (b.rss_mb - a.rss_mb) / a.rss_mb, 2) if a.rss_mb else None,
-                     "open_files_growth": b.open_files - a.open_files, "threads_growth": b.threads - a.threads}
+                     "open_files_growth": b.open_files - a.open_files, "threads_growth": b.threads - a.threads,
+                     "cpu_pct": cpu}
     return out
 
 
 def format_table(processes: dict[str, dict]) -> str:
-    head = f"{'process':<16} {'RSS MB start':>12} {'end':>8} {'growth %':>9} {'files +':>8} {'threads +':>9}"
+    head = (f"{'process':<16} {'RSS MB start':>12} {'end':>8} {'growth %':>9} {'files +':>8} {'threads +':>9} "
+            f"{'cpu %':>6}")
     rows = [head, "-" * len(head)]
     for name, p in processes.items():
         def f(v, spec):
             return "-" if v is None else format(v, spec)
         rows.append(f"{name:<16} {f(p['rss_mb_start'], '12.1f')} {f(p['rss_mb_end'], '8.1f')} "
-                    f"{f(p['rss_growth_pct'], '+9.2f')} {f(p['open_files_growth'], '+8d')} {f(p['threads_growth'], '+9d')}")
+                    f"{f(p['rss_growth_pct'], '+9.2f')} {f(p['open_files_growth'], '+8d')} {f(p['threads_growth'], '+9d')} "
+                    f"{f(p.get('cpu_pct'), '6.1f')}")
     return "\n".join(rows)
 
 
