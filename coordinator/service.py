@@ -330,6 +330,18 @@ class Coordinator:
         finally:
             await close_service_bridge(session, bridge)
 
+    def take_pending(self, inbox: asyncio.Queue, now: float) -> None:
+        """A deadline passed with nothing taken from the inbox: take what is queued first, in arrival order, each
+        hand-back judged by when it reached this process. On a busy machine this process may wake past a holder's
+        deadline with the holder's in-time hand-back already queued (the wait's timeout and the queue's delivery
+        come together); a holder is skipped only if its deadline passed before its hand-back arrived."""
+        while not inbox.empty():
+            item = inbox.get_nowait()
+            at = item.at if isinstance(item, Stamped) else now
+            if self._phase == "ring" and self.ring.deadline is not None and at >= self.ring.deadline:
+                self._act(self.ring.on_timeout(now))   # the holder's time ran out before this came
+            self._act(self._handle_item(item, now))
+
     async def _get(self, inbox: asyncio.Queue, timeout: float | None) -> Received | None:
         if not inbox.empty():
             return inbox.get_nowait()
@@ -429,7 +441,11 @@ class Coordinator:
                 self.scene_timeouts += 1
                 self._act(self._start_ring(now))
             if self._phase == "ring" and self.ring.deadline is not None and now >= self.ring.deadline:
-                self._act(self.ring.on_timeout(now))
+                await asyncio.sleep(0)   # what Zenoh's thread has handed over is queued before the holder is judged
+                now = loop.time()
+                self.take_pending(inbox, now)
+                if self._phase == "ring" and self.ring.deadline is not None and now >= self.ring.deadline:
+                    self._act(self.ring.on_timeout(now))
 
 
 # =========================================================================== command line

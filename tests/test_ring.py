@@ -418,3 +418,46 @@ def test_the_coordinator_drops_a_hand_back_that_came_on_another_holders_key():
     assert c.misaddressed_done == 1 and c.ring.stale_dones == 0 and c.counters()["misaddressed_done"] == 1
     assert not c._handle_item(Stamped(c.keys.token_done(first), done, 0.0), 0.0)   # no token out: stale
     assert c.misaddressed_done == 1 and c.ring.stale_dones == 1
+
+
+class _Sent(list):
+    """What the coordinator published (its Zenoh publishers' ``put``), kept in order."""
+
+    put = list.append
+
+
+def test_a_hand_back_queued_before_its_deadline_counts_though_the_coordinator_woke_after_it():
+    """On a busy machine the coordinator may wake past a holder's deadline with the holder's hand-back already in its
+    inbox, stamped in time: the holder planned (it is not skipped, nor its successor's token re-sent); a hand-back
+    stamped after the deadline is a missed deadline as before."""
+    import asyncio
+
+    from coordinator.service import Coordinator, CoordinatorConfig
+    from protocol.messages import TokenDoneMsg
+    from protocol.shot import resolve_shot
+    from protocol.zenoh_glue import Stamped, zenoh_config
+
+    shot = resolve_shot("fig7-four-drones")
+    c = Coordinator(CoordinatorConfig(shot, zenoh_config(mode="peer"), realtime=True))
+    c.pub_token, c.pub_round = _Sent(), _Sent()
+    c._phase, c._tick = "ring", 0
+    for name in c.order:
+        c.ring.on_join(name, 99.0)
+    first = c.ring.start_tick(0, 100.0, None)
+    first = first[0] if isinstance(first, list) else first
+    assert isinstance(first, SendToken) and first.holder == c.order[0]
+    inbox: asyncio.Queue = asyncio.Queue()
+    on_time = first.deadline - 0.001
+    inbox.put_nowait(Stamped(c.keys.token_done(first.holder), TokenDoneMsg(holder=first.holder, tick=0, seq=first.seq),
+                             on_time))
+    c.take_pending(inbox, first.deadline + 0.004)   # woke 4 ms late
+    assert c.ring.holders == (c.order[1],) and c.ring.missed_deadlines == 0 and c.ring.late_dones == 0
+    assert c.pub_token == []   # the first holder handed the token on itself: nothing re-sent
+    second_seq, second_deadline = c.ring.seq, c.ring.deadline
+    inbox.put_nowait(Stamped(c.keys.token_done(c.order[1]), TokenDoneMsg(holder=c.order[1], tick=0, seq=second_seq),
+                             second_deadline + 0.001))   # came after its deadline
+    c.take_pending(inbox, second_deadline + 0.002)
+    assert c.ring.missed_deadlines == 1 and c.ring.stale_dones == 1 and c.ring.holders == (c.order[2],)
+    from protocol.messages import TokenMsg, decode
+
+    assert [decode(p, TokenMsg).holder for p in c.pub_token] == [c.order[2]]   # the next one sent its token
