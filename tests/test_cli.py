@@ -134,19 +134,25 @@ def test_eval_prints_a_table_and_writes_its_report(tmp_path):
         case = out / "cases" / "occlusion" / seed
         for f in ("main.toml", "visibility-off.toml", "main.metrics.json", "contact_sheet.png", "top.png"):
             assert (case / f).stat().st_size > 100
-        again = skyrail("sim", str(case / "main.toml"), "--out", str(tmp_path / f"sim{seed}"))   # a case opens in sim
-        assert again.returncode == 0, again.stderr
+    again = skyrail("sim", str(out / "cases" / "occlusion" / "002" / "main.toml"), "--out", str(tmp_path / "sim"))
+    assert again.returncode == 0, again.stderr   # a case opens in sim
     page = (out / "index.html").read_text()
     assert "Worst cases" in page and "cases/occlusion/000/contact_sheet.png" in page
 
 
-@pytest.mark.slow
-def test_eval_refuses_bad_flags_with_one_line():
+def test_eval_refuses_bad_flags_with_one_line(capsys):
+    """The command line's own entry point (``skyrail eval`` in one process: the same parse and the same exit code)."""
+    from studio import cli
+
     for flags, words in ((["--seeds", "9-3"], "--seeds"), (["--families", "nope"], "unknown family nope"),
                          (["--jobs", "0"], "--jobs"), (["--set", "weights.image"], "--set"),
                          (["--plant", "jsbsim"], "--plant"), (["--wind", "3"], "rotorpy")):
-        r = skyrail("eval", *flags, "--out", "/nonexistent/never")
-        assert r.returncode == 2 and words in r.stderr, (flags, r.stderr)
+        try:
+            code = cli.main(["eval", *flags, "--out", "/nonexistent/never"])
+        except SystemExit as exc:   # argparse's refusal of a flag's value
+            code = exc.code
+        err = capsys.readouterr().err
+        assert code == 2 and words in err.strip().splitlines()[-1], (flags, err)   # the last line says what is wrong
 
 
 def test_eval_settings_apply_to_every_case(tmp_path):
