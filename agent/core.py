@@ -11,7 +11,7 @@ from collections.abc import Collection
 import numpy as np
 
 from agent.codegen import SolverCache
-from agent.delay import MARGIN_QUANTILE, MAX_MARGIN_M, PredictionErrors, RunningQuantiles
+from agent.delay import MARGIN_QUANTILE, MAX_MARGIN_M, PredictionErrors, RunningQuantiles, StageErrors
 from agent.estimation import DroneEstimator, SubjectFilter
 from agent.hold import hold_input
 from agent.landing import SafetyMonitor
@@ -101,6 +101,7 @@ class DroneBrain:
         self.ages = RunningQuantiles()            # the age of each new report of the drone's state as it came (s)
         self.planned_ages = RunningQuantiles()    # the age of the state each tick planned from (s)
         self.tracking = PredictionErrors(shot.dt)  # its plans against where it then was
+        self.stage_errors = StageErrors(shot.dt, shot.horizon)   # ... stage by stage over the horizon
         self.margin_m = 0.0
 
     # ----- measurements -------------------------------------------------------------
@@ -141,6 +142,7 @@ class DroneBrain:
         if ok:
             self.ages.add(max(0.0, float(age_s)))
             self.tracking.measured(float(t_meas), self.filter.x[model.PX:model.PZ + 1])
+            self.stage_errors.measured(float(t_meas), self.filter.x[model.PX:model.PZ + 1])
         return ok
 
     # ----- what the delays measure --------------------------------------------------
@@ -187,6 +189,7 @@ class DroneBrain:
         planner.disturbance = self.filter.d.copy()
         self.margin_m = self._margin_of(self.tracking)
         planner.margin_m = self.margin_m
+        planner.stage_margins = self.stage_errors.tube(MARGIN_QUANTILE, self.margin_m, MAX_MARGIN_M)
         planner.subject_margins = {n: self._margin_of(e) for n, e in self.subject_errors.items()}
         return planner.prepare(t_plan, x0, self.subject_predictions(t_plan))
 
@@ -206,4 +209,5 @@ class DroneBrain:
             self.planner.land()
         self.filter.inputs.add(plan.t0, plan.u0)
         self.tracking.predicted(plan.t0, plan.positions)
+        self.stage_errors.predicted(plan.t0, plan.positions)
         return plan

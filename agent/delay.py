@@ -23,7 +23,8 @@ import numpy as np
 from protocol.messages import PLAN_MARGIN_MAX_M
 from vehicle import dynamics, model
 
-__all__ = ["MARGIN_QUANTILE", "MAX_MARGIN_M", "InputHistory", "PredictionErrors", "RunningQuantiles", "propagate", "MAX_PREDICT_S"]
+__all__ = ["MARGIN_QUANTILE", "MAX_MARGIN_M", "InputHistory", "PredictionErrors", "RunningQuantiles", "StageErrors", "propagate",
+           "MAX_PREDICT_S"]
 
 MAX_PREDICT_S = 1.0
 """The longest prediction the agent makes (s): a state older than this is treated as this old (a stalled link is
@@ -166,3 +167,55 @@ class PredictionErrors:
         if worst is not None:
             self.errors.add(worst)
         return worst
+
+
+class StageErrors:
+    """How far each stage of a plan misses where the drone was when that stage came: the tube a plan keeps.
+
+    :class:`PredictionErrors` sizes the margin from a plan's first stages; a plan's later stages miss by more
+    (each tick plans again from where the drone is, and a drone that answers its inputs later than the
+    planner's model says brakes later than planned: on rotorpy with 100 ms latency the 90th percentile
+    grows from 4 cm at the first stage to 14 cm at the tenth and 30 cm at the twentieth, on the planner's
+    own twin it stays under 1 cm to the tenth). :meth:`tube` gives each stage the margin its own measured
+    miss asks for, so that a plan that has to stop short of an obstacle or an actor stops short of it
+    by what the drone will overshoot, and brakes early enough to; near the drone the tube is the margin. The miss
+    holds the plans' own changes too (a later plan going elsewhere): the planner keeps the tube against what does
+    not plan (actors, obstacles), not against other drones.
+
+    :meth:`predicted` keeps the last ``stages + 1`` plans (positions at ``t0 + k dt``, k = 0..stages);
+    :meth:`measured` scores a measurement of time ``t`` against every kept plan at the stage that reaches ``t``.
+    """
+
+    def __init__(self, dt_s: float, stages: int, *, window: int = 100) -> None:
+        self.dt_s = float(dt_s)
+        self.stages = int(stages)
+        self._plans: deque[tuple[float, np.ndarray]] = deque(maxlen=self.stages + 1)
+        self._errors = [RunningQuantiles(window) for _ in range(self.stages + 1)]
+
+    def predicted(self, t0: float, positions) -> None:
+        p = np.asarray(positions, dtype=float).reshape(-1, 3)
+        if np.isfinite(p).all() and math.isfinite(t0):
+            self._plans.append((float(t0), p[: self.stages + 1].copy()))
+
+    def measured(self, t: float, position) -> None:
+        p = np.asarray(position, dtype=float).reshape(3)
+        if not np.isfinite(p).all():
+            return
+        for t0, traj in self._plans:
+            k = (t - t0) / self.dt_s
+            j = int(round(k))
+            if 0 <= j < len(traj) and abs(k - j) < 0.25:
+                d = traj[j] - p
+                self._errors[j].add(math.sqrt(float(d @ d)))
+
+    def tube(self, q: float, floor: float, cap: float) -> np.ndarray:
+        """Per stage (``stages + 1``): the ``q`` quantile of its measured miss, never less than an earlier stage's
+        nor than ``floor`` (the near stages' margin), at most ``cap``; a stage not yet measured takes the one
+        before it."""
+        out = np.empty(self.stages + 1)
+        prev = float(floor)
+        for j, e in enumerate(self._errors):
+            if len(e):
+                prev = max(prev, e.quantile(q))
+            out[j] = prev
+        return np.minimum(out, max(float(cap), float(floor)))

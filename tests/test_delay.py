@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.delay import MAX_PREDICT_S, InputHistory, PredictionErrors, RunningQuantiles, propagate
+from agent.delay import MAX_PREDICT_S, InputHistory, PredictionErrors, RunningQuantiles, StageErrors, propagate
 from vehicle import model
 from vehicle.model import NU, PZ, U_VZ
 
@@ -81,6 +81,33 @@ def test_prediction_errors_score_the_worst_miss_within_the_stages():
     assert miss == pytest.approx(0.1)                        # 0 against the first, 0.1 against the second
     assert e.measured(10 * dt, np.zeros(3)) is None          # beyond every kept trajectory's stages
     assert len(e.errors) == 1
+
+
+def test_stage_errors_score_each_kept_plan_at_its_own_stage_and_the_tube_grows_with_the_stage():
+    """Plans that each miss by 2 cm more per stage (a drone that brakes later than planned): a measurement is scored
+    against every kept plan at the stage that reaches it, and the tube is each stage's quantile, never below the floor
+    or an earlier stage, at most the cap; a stage never measured takes the one before it."""
+    dt, N = 0.05, 6
+    e = StageErrors(dt, N)
+    assert e.tube(0.9, 0.01, 0.3).tolist() == [0.01] * (N + 1)        # nothing measured: the floor everywhere
+    truth = lambda t: np.array([t, 0.0, 1.0])                            # noqa: E731
+    for i in range(40):
+        t0 = i * dt
+        # each plan: where the drone will be, minus 2 cm per stage (it overshoots what is planned)
+        e.predicted(t0, np.array([truth(t0 + k * dt) - [0.02 * k, 0.0, 0.0] for k in range(N + 1)]))
+        e.measured(t0, truth(t0))
+    tube = e.tube(0.9, 0.01, 0.3)
+    assert tube[0] == pytest.approx(0.01)                                 # the first stage misses by nothing
+    assert tube[1:] == pytest.approx([0.02 * k for k in range(1, N + 1)])
+    assert e.tube(0.9, 0.05, 0.3)[:3] == pytest.approx([0.05, 0.05, 0.05])   # the floor
+    assert e.tube(0.9, 0.0, 0.07)[-1] == pytest.approx(0.07)                # the cap
+    e.measured(40 * dt + 0.02, np.array([9.0, 9.0, 9.0]))                   # between stages: scores nothing
+    e.measured(40 * dt, np.array([np.nan, 0.0, 1.0]))                       # not finite: nothing
+    assert e.tube(0.9, 0.01, 0.3) == pytest.approx(tube)
+    short = StageErrors(dt, N)
+    short.predicted(0.0, np.zeros((N + 1, 3)))
+    short.measured(2 * dt, np.array([0.1, 0.0, 0.0]))                       # only stage 2 measured
+    assert short.tube(0.9, 0.0, 0.3) == pytest.approx([0, 0, 0.1, 0.1, 0.1, 0.1, 0.1])
 
 
 def test_running_quantiles_agree_with_numpy_as_the_window_slides():

@@ -423,6 +423,33 @@ def test_the_landing_slack_is_judged_against_the_shots_radii_not_the_measured_ma
             assert plan.slack_near <= plan.slack_max + 1e-9
 
 
+def test_a_measured_tube_keeps_the_plans_later_stages_further_out_and_the_landing_slack_on_the_shots_radii():
+    """A drone 1.1 m from an actor whose keep-out is 1 m, framing her from there: with a tube that grows from nothing at its first stage to
+    0.3 m at its last (a drone that has overshot its plans by that much), its plan's last stages keep the extra room
+    (0.3 m more at the last stage) while its first stages may stay where they are; the slack it reports to the
+    landing policy stays what the plan's near positions need against the actor's own radius."""
+    text = HOVER_SHOT.replace('path = [[0.0, 0.0, 0.0, 1.5]]', 'path = [[0.0, 0.0, 0.0, 1.5]]\nradii = [1.0, 1.0, 1.0]')
+    text = text.replace("start = [0.0, -4.0, 1.5]", "start = [0.0, -1.1, 1.5]").replace("distance = 4.0", "distance = 1.1")
+    text = text.replace("rail = [[-3.0, -4.0, 1.5], [3.0, -4.0, 1.5]]", "rail = [[-3.0, -1.1, 1.5], [3.0, -1.1, 1.5]]")
+    shot = shot_from_toml(text)
+    x0 = model.hover_state((0.0, -1.1, 1.5), yaw=np.pi / 2)
+    keep = 1.0 * (1 + shot.weights.margin)
+    dist = {}
+    for tube in (None, np.linspace(0.0, 0.3, shot.horizon + 1)):
+        planner = Planner.for_shot(shot, "cam")
+        planner.stage_margins = tube
+        for i in range(3):
+            plan = planner.plan(i * shot.dt, x0, predictions(shot))
+        assert plan.status == "ok"
+        d = np.linalg.norm(plan.positions - np.array([0.0, 0.0, 1.5]), axis=1)
+        need = np.maximum(0.0, 1.0 - (d[:NEAR_STAGES] / keep) ** 2)
+        assert plan.slack_near == pytest.approx(float(need.max()), abs=0.02)
+        dist[tube is None] = d
+    assert dist[True][-1] < keep + 0.1                       # without: it may stay about where it is ...
+    assert dist[False][-1] >= (1.0 + 0.3) * (1 + shot.weights.margin) - 0.02   # ... with: 0.3 m more room at the end
+    assert dist[False][-1] > dist[True][-1] + 0.15
+
+
 def test_one_iteration_moves_a_turn_rate_by_at_most_a_third_of_its_limit_and_the_camera_still_turns_back():
     """The trust region on the turn rates: a drone yanked 1.2 rad off its subject plans, on each tick, yaw, tilt and pan
     rates no further than a third of their limits from the tick before's (moved on by a tick), and still has its

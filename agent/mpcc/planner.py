@@ -176,6 +176,7 @@ class Planner:
         # the horizon, and the margins for this drone's tracking error and for each subject's prediction error
         self.disturbance = np.zeros(model.NDIST)
         self.margin_m = 0.0
+        self.stage_margins: np.ndarray | None = None   # per stage (N+1): the tube against actors and obstacles
         self.subject_margins: dict[str, float] = {}
         self._inflation: np.ndarray | None = None   # per collision row: its keep-out with the margins / without
         self._candidates: tuple | None = None   # (theta, rail version, places to clear a picture from) of this tick
@@ -301,18 +302,29 @@ class Planner:
         P[:, L["rail.p_bar"]] = x_guess[:, model.PX:model.PZ + 1]
         np.add(x_guess[:, model.YAW], x_guess[:, model.PAN], out=P[:, L.index("rail.heading_bar")])
         P[:, L.index("rail.tilt_bar")] = x_guess[:, model.TILT]
-        margin_m = self.margin_m
+        tube = self._tube()[:, None]
         for i, name in enumerate(self.subject_names):
             pred = by_name.get(name)
             if pred is not None:
                 cols = self._subject_cols[i]
                 P[:, cols["pos"]] = pred.positions[: self.N + 1]
                 m = self.subject_margins.get(name, 0.0)
-                P[:, cols["radii"]] = [float(r) + margin_m + m for r in pred.radii]
+                P[:, cols["radii"]] = np.asarray(pred.radii, dtype=float)[None, :] + m + tube
         if self.config.obstacles:
-            P[:, self._obstacle_radii_cols] = self._obstacle_radii + self.margin_m
+            P[:, self._obstacle_radii_cols] = self._obstacle_radii[None, :] + tube
         tangent = s1 / np.maximum(row_norms(s1), 1e-9)
         return _OwnParams(P, s0, s1, s2, theta_bar, tangent)
+
+    def _tube(self) -> np.ndarray:
+        """The margin for this drone's tracking error at each stage (N+1,) against actors and obstacles: the measured
+        tube where there is one (:class:`agent.delay.StageErrors`), never under the near stages' margin; else that
+        margin at every stage. Not against other drones: their rows keep both drones' near margins, as each plans
+        again against the other every tick (a tube there, grown from one drone's plans changing as the other's do,
+        held a four-camera crossing on the planner's own twin off its picture, 17 -> 142 px)."""
+        tube = self.stage_margins
+        if tube is None or tube.shape != (self.N + 1,) or not np.isfinite(tube).all():
+            return np.full(self.N + 1, self.margin_m)
+        return np.maximum(tube, self.margin_m)
 
     def _own_template(self, seen: tuple[bool, ...]) -> np.ndarray:
         """The stage parameters that change only with an edit or with which subjects are seen (framing, obstacles'
@@ -453,28 +465,34 @@ class Planner:
         return idx
 
     def _row_inflation(self, P: np.ndarray, radii: Sequence[float], pair_margins: Sequence[float]) -> np.ndarray:
-        """Per collision row (subjects, obstacles, neighbours): how much the measured margins enlarge its keep-out
-        (the smallest ratio of the radius with them to the radius without, over the axes); `radii`: the other drones'
-        radii in my rows, `pair_margins` the margins in them. In floats (a few numbers: NumPy's arithmetic, its time
-        not)."""
-        out = []
+        """Per near stage and collision row (subjects, obstacles, neighbours), (NEAR_STAGES, rows): how much the
+        measured margins enlarge its keep-out there (the smallest ratio of the radius with them to the radius without,
+        over the axes; the tube's for actors and obstacles); `radii`: the other drones' radii in my rows, with both
+        drones' near margins, `pair_margins`."""
+        tube = self._tube()[:NEAR_STAGES]
+        cols = []
         for i, name in enumerate(self.subject_names):
-            m = self.margin_m + self.subject_margins.get(name, 0.0)
-            out.append(min(R / max(R - m, 1e-3) for R in P[0, self._subject_cols[i]["radii"]].tolist()))
-        for ob in self.config.obstacles:
-            out.append(min((r + self.margin_m) / r for r in (max(float(r), 1e-3) for r in ob.radii)))
-        for r_j, pm in zip(radii, pair_margins):
-            r_pair = self.drone.radius + r_j
-            out.append(r_pair / max(r_pair - pm, 1e-3))
-        return np.asarray(out, dtype=float)
+            R = P[:NEAR_STAGES, self._subject_cols[i]["radii"]]
+            m = (tube + self.subject_margins.get(name, 0.0))[:, None]
+            cols.append((R / np.maximum(R - m, 1e-3)).min(axis=1))
+        if self.config.obstacles:
+            r = np.maximum(self._obstacle_radii.reshape(-1, 3), 1e-3)
+            cols.extend(((r[None, :, :] + tube[:, None, None]) / r[None, :, :]).min(axis=2).T)
+        if radii:
+            r_pair = self.drone.radius + np.asarray(radii, dtype=float)
+            ratio = r_pair / np.maximum(r_pair - np.asarray(pair_margins, dtype=float), 1e-3)
+            cols.extend(np.broadcast_to(ratio, (NEAR_STAGES, len(ratio))).T)
+        if not cols:
+            return np.ones((NEAR_STAGES, 0))
+        return np.stack(cols, axis=1)
 
     def _true_slack(self, slack: np.ndarray) -> np.ndarray:
         """The slack each row would need against the shot's own keep-out (without the measured margins): a row
         ``(d / R)^2 - 1 + s >= 0`` at ``d^2 = R^2 (1 - s)`` is ``max(0, 1 - (1 - s) (R / r)^2)`` against radius r."""
         q = self._inflation
-        if q is None or q.shape != (slack.shape[1],):
+        if q is None or q.ndim != 2 or q.shape[1] != slack.shape[1] or q.shape[0] < slack.shape[0]:
             return slack
-        return np.maximum(0.0, 1.0 - (1.0 - slack) * q[None, :] ** 2)
+        return np.maximum(0.0, 1.0 - (1.0 - slack) * q[:slack.shape[0]] ** 2)
 
     def _clear_candidates(self, theta: float) -> np.ndarray:
         """Where this drone could be to clear a picture: along its rail within reach of theta, across it to the edge of
