@@ -40,6 +40,49 @@ def test_the_first_shot_is_the_best_picture_and_a_shot_is_held_its_minimum():
     assert "another drone in b's picture" in entry.reason and "a's is clean" in entry.reason
 
 
+def test_the_first_shot_is_one_that_framed_as_wanted_holds_no_other_drone():
+    """At the start the cameras are still turning onto their actors: of two pictures neither clean, the first shot is
+    the one that will hold no other drone once framed, though the other frames its actor better now; a camera that
+    would have a drone in view either way, or whose framed picture is not known, comes after it."""
+    c = Cutter(["a", "b"], min_hold_s=1.5)
+    first = c.step(0.0, {"a": Picture("a", (150.0,), 0, drones_if_framed=1),
+                         "b": Picture("b", (300.0,), 0, drones_if_framed=0)})
+    assert first.camera == "b" and "no other drone in it once framed" in first.reason
+    c = Cutter(["a", "b"], min_hold_s=1.5)
+    assert c.step(0.0, {"a": Picture("a", (150.0,), 0, drones_if_framed=None),
+                        "b": Picture("b", (300.0,), 0, drones_if_framed=0)}).camera == "b"
+    c = Cutter(["a", "b"], min_hold_s=1.5)   # neither known: the best picture, as before
+    assert c.step(0.0, {"a": Picture("a", (150.0,), 0), "b": Picture("b", (300.0,), 0)}).camera == "a"
+    c = Cutter(["a", "b"], min_hold_s=0.0)   # only the first shot: later cuts go by the pictures on air
+    c.step(0.0, {"a": pic("a", drones=1), "b": pic("b", axis=ACROSS)})
+    entry = c.step(DT, {"a": Picture("a", (5.0,), 0, drones_if_framed=2), "b": pic("b", drones=1, axis=ACROSS)})
+    assert entry.camera == "a"
+
+
+def test_a_picture_knows_the_drones_it_will_hold_once_framed():
+    """A camera looking away from its actor, with another drone 2 m beyond the actor: its picture holds no drone now
+    and one once turned to put the actor where the shot wants it; the turned camera frames the actor on its mark."""
+    from types import SimpleNamespace
+
+    from protocol.shot import builtin_shot, load_shot
+    from studio.measure.pictures import PictureMaker
+    from vehicle import model
+    from vehicle.camera import pixel_error
+
+    shot = load_shot(builtin_shot("fig7-four-drones"))
+    maker = PictureMaker(shot.camera, ["a", "b"], {"a": 0.4, "b": 0.4}, [], DT)
+    actor = [4.0, 1.0, 1.2]
+    sp = SimpleNamespace(subject="kim", screen=(0.6, 0.55), weight=1.0)
+    states = {"a": model.hover_state((0.0, 0.0, 2.0), math.pi, 0.0), "b": model.hover_state((6.0, 1.5, 1.0), 0.0, 0.0)}
+    pics = maker.at(states, {"a": [sp], "b": []}, {"kim": actor})
+    assert pics["a"].drones_in_view == 0 and pics["a"].drones_if_framed == 1
+    assert pics["b"].drones_if_framed is None                      # it frames nobody
+    framed = maker._framed(states["a"], [sp], {"kim": actor})
+    assert pixel_error(framed, actor, sp.screen, maker.intr) < 1.0
+    away = {"a": states["a"], "b": model.hover_state((-6.0, 0.0, 2.0), 0.0, 0.0)}   # now behind it: out of the picture
+    assert maker.at(away, {"a": [sp], "b": []}, {"kim": actor})["a"].drones_if_framed == 0
+
+
 def test_it_cuts_only_to_a_clearly_better_picture_and_not_along_the_same_line():
     c = Cutter(["a", "b"], min_hold_s=0.0)
     c.step(0.0, {"a": pic("a", px=20.0), "b": pic("b", px=30.0, axis=ACROSS)})

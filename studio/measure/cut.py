@@ -6,7 +6,9 @@ across it (motion blur). A picture is *clean* when no other drone is in it and e
 frames is within :data:`CLEAN_PX` of its place. :func:`score` ranks pictures (a clean one above
 any other); :class:`Cutter` applies the editor's rules tick by tick:
 
-- the first shot on air is the best picture;
+- the first shot on air is the best picture among those that, framed as the shot wants them, hold no other
+  drone (at the start every camera is still turning onto its actors: the picture it is about to have says more
+  than the one it has; :attr:`Picture.drones_if_framed`);
 - a shot stays on air at least ``min_hold_s`` (the shot's ``[cut] min_hold_s``, default 1.5 s);
 - after that it cuts to the best picture only when that one is clearly better (by
   :data:`BETTER_BY`), and never to a camera on nearly the same line of view (optical axes within
@@ -44,7 +46,9 @@ class Picture:
 
     ``framing_px``: the pixel error of each actor it frames (empty: it frames none); ``drones_in_view`` and
     ``obstacles_in_view``: how many other drones and obstacles reach into it; ``image_speed_px_s``: how fast its
-    framed actors cross it; ``axis``: its optical axis (world frame, unit).
+    framed actors cross it; ``axis``: its optical axis (world frame, unit); ``drones_if_framed``: how many other
+    drones would be in it were the camera turned to frame its actor where the shot wants it (None: not known, or
+    no actor to frame), what the picture is about to hold while a camera is still turning onto its actors.
     """
 
     camera: str
@@ -53,6 +57,7 @@ class Picture:
     obstacles_in_view: int = 0
     image_speed_px_s: float = 0.0
     axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    drones_if_framed: int | None = None
 
     @property
     def clean(self) -> bool:
@@ -145,8 +150,11 @@ class Cutter:
         scores = {c: score(p) for c, p in known.items()}
         best = max(scores, key=lambda c: (scores[c], -self.cameras.index(c)))
         if self.on_air is None or self.on_air not in known:
-            what = "clean" if known[best].clean else _why(known[best])
-            return self._put(t, best, f"the best picture ({what})")
+            first = max(scores, key=lambda c: (known[c].drones_if_framed == 0, scores[c], -self.cameras.index(c)))
+            what = "clean" if known[first].clean else _why(known[first])
+            if known[first].drones_if_framed == 0 and not known[first].clean:
+                what += ", and no other drone in it once framed"
+            return self._put(t, first, f"the best picture ({what})")
         if best == self.on_air or t - self.since < self.min_hold_s - 1e-9:
             return None
         here, there = known[self.on_air], known[best]

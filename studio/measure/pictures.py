@@ -3,7 +3,8 @@
 :class:`PictureMaker` turns one moment of a shot (every drone's state and the framing in force,
 every actor's position) into a :class:`studio.measure.cut.Picture` per camera: its framed actors' pixel
 errors, how many other drones and obstacles reach into it, how fast its actors cross it (against
-the moment before, which it remembers) and its optical axis. :func:`studio.measure.metrics.pictures_of`
+the moment before, which it remembers), its optical axis, and how many other drones it would hold
+turned onto its first actor's place (the cut's opening shot goes by it). :func:`studio.measure.metrics.pictures_of`
 feeds it a flown shot's log tick by tick (the report and the eval); :class:`studio.cut_service.LiveCut`
 feeds it the agents' traces and the motion capture as they arrive (the live cut). One maker, so the
 live cut is the recording's.
@@ -20,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from studio.measure.cut import Picture
-from vehicle.camera import camera_axes, intrinsics_of, pixel_error, project
+from vehicle.camera import camera_axes, desired_ray, intrinsics_of, pixel_error, project
 from vehicle.model import PAN, PX, PZ, TILT, YAW
 
 __all__ = ["PictureMaker", "spheres_in_frustum"]
@@ -64,6 +65,31 @@ class PictureMaker:
         return cls(shot.camera, names, r, list(getattr(shot, "obstacles", []) or []),
                    float(shot.dt if dt_s is None else dt_s))
 
+    def _framed(self, x: np.ndarray, setpoints: Sequence[Any], subjects: Mapping[str, Any]) -> np.ndarray | None:
+        """The state `x` with its camera turned so that its first framed actor sits where the shot wants it (heading
+        and tilt offset from the actor's direction by the wanted image point's; pan folded into the heading), or
+        None when it frames no actor it can see."""
+        for sp in setpoints:
+            p = subjects.get(sp.subject)
+            if not sp.weight > 0 or p is None:
+                continue
+            w = np.asarray(p, dtype=float) - x[PX:PZ + 1]
+            if not np.all(np.isfinite(w)) or float(w @ w) < 1e-12:
+                return None
+            ray = desired_ray(sp.screen, self.intr)
+            want_x, want_y = math.atan2(ray[0], ray[2]), math.atan2(ray[1], math.hypot(ray[0], ray[2]))
+            heading = math.atan2(w[1], w[0]) + want_x
+            tilt = math.atan2(w[2], math.hypot(w[0], w[1])) + want_y
+            for _ in range(12):   # the two angles are coupled away from level: a few corrections converge
+                right, down, forward = (np.asarray(a, dtype=float).reshape(3) for a in camera_axes(heading, tilt))
+                xc, yc, zc = float(w @ right), float(w @ down), float(w @ forward)
+                heading -= math.atan2(xc, zc) - want_x
+                tilt -= math.atan2(yc, math.hypot(xc, zc)) - want_y
+            framed = np.array(x, dtype=float)
+            framed[YAW], framed[PAN], framed[TILT] = heading, 0.0, tilt
+            return framed
+        return None
+
     def at(self, states: Mapping[str, Any], framing: Mapping[str, Sequence[Any]],
            subjects: Mapping[str, Any]) -> dict[str, Picture]:
         """Every camera's picture at one moment: ``states`` each drone's state (NX,), ``framing`` the setpoints in
@@ -97,5 +123,10 @@ class PictureMaker:
                     prev[sp.subject] = (u, v)
             heading, tilt = float(x[YAW] + x[PAN]), float(x[TILT])
             axis = (math.cos(tilt) * math.cos(heading), math.cos(tilt) * math.sin(heading), math.sin(tilt))
-            out[name] = Picture(name, tuple(errors), seen, blocked, max(speeds) if speeds else 0.0, axis)
+            framed = self._framed(x, framing.get(name, ()), subjects)
+            if_framed = None
+            if framed is not None:
+                if_framed = int(np.sum(spheres_in_frustum(framed, centers, max(self.radii[n] for n in others),
+                                                          self.intr))) if others else 0
+            out[name] = Picture(name, tuple(errors), seen, blocked, max(speeds) if speeds else 0.0, axis, if_framed)
         return out
