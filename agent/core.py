@@ -103,6 +103,7 @@ class DroneBrain:
         self.tracking = PredictionErrors(shot.dt)  # its plans against where it then was
         self.stage_errors = StageErrors(shot.dt, shot.horizon)   # ... stage by stage over the horizon
         self.margin_m = 0.0
+        self.horizon_margin_m = 0.0   # the tube's end: the margin of a plan's last stage against actors and obstacles
 
     # ----- measurements -------------------------------------------------------------
     def observe_subject(self, name: str, position, t_meas: float | None = None) -> bool:
@@ -190,6 +191,7 @@ class DroneBrain:
         self.margin_m = self._margin_of(self.tracking)
         planner.margin_m = self.margin_m
         planner.stage_margins = self.stage_errors.tube(MARGIN_QUANTILE, self.margin_m, MAX_MARGIN_M)
+        self.horizon_margin_m = float(planner.stage_margins[-1])
         planner.subject_margins = {n: self._margin_of(e) for n, e in self.subject_errors.items()}
         return planner.prepare(t_plan, x0, self.subject_predictions(t_plan))
 

@@ -63,6 +63,7 @@ class DroneTrace:
     rails_closed: list[bool] = field(default_factory=list)        # per entry of ``rails``: a loop (default open)
     age_ms: list[float] = field(default_factory=list)             # T: age of the measured state tick i planned from
     margin_m: list[float] = field(default_factory=list)           # T: collision margin of the plan of tick i
+    horizon_margin_m: list[float] = field(default_factory=list)   # T: ... at its last stage (actors, obstacles)
     out_of_bounds: list[bool] = field(default_factory=list)       # T: the solver proposed an input beyond the limits
 
     def start(self, x0: Any, rail: Iterable[Sequence[float]], closed: bool) -> None:
@@ -96,6 +97,7 @@ class DroneTrace:
         self.cost.append(float(rec.cost))
         self.age_ms.append(float(rec.age_ms))
         self.margin_m.append(float(rec.margin_m))
+        self.horizon_margin_m.append(float(rec.horizon_margin_m))
         self.states.append(np.asarray(x_next, dtype=float))
 
     def rail_closed(self, k: int) -> bool:
@@ -141,7 +143,8 @@ def _skipped(drone: str, tick: int, trace: DroneTrace, framing: Sequence[Framing
     return TraceMsg(drone=drone, tick=tick, t=0.0, x_meas=x, x_true=x, x_next=x, u=zero, u_commanded=zero,
                     status="skipped", slack_max=0.0, solve_ms=math.nan, plan_ms=math.nan, cost=0.0,
                     framing=framing_rows(framing), rail_version=-1, rail=[(p[0], p[1], p[2]) for p in trace.rails[-1]],
-                    rail_closed=trace.rail_closed(len(trace.rails) - 1), age_ms=math.nan, margin_m=math.nan)
+                    rail_closed=trace.rail_closed(len(trace.rails) - 1), age_ms=math.nan, margin_m=math.nan,
+                    horizon_margin_m=math.nan)
 
 
 def shot_log(shot: Any, ticks: int, traces: Mapping[tuple[str, int], TraceMsg], *,

@@ -216,12 +216,14 @@ class Agent:
 
     def _health_counters(self) -> dict[str, int]:
         """The counters every health message carries: the agent's own, its token relay's, and what the delays measure
-        (the drone state's age, ms, median and p99; the collision margin for the tracking error, mm)."""
+        (the drone state's age, ms, median and p99; the collision margin for the tracking error, mm, and its tube's at
+        the horizon's end)."""
         lat = self.brain.latency_ms()
         return {**self.counters.as_dict(), **self.inbox.counters.as_dict(),
                 "stale_tokens": self.relay.stale, "duplicate_tokens": self.relay.duplicates,
                 "latency_ms_median": round(lat["median"]), "latency_ms_p99": round(lat["p99"]),
-                "margin_mm": round(1e3 * self.brain.margin_m)}
+                "margin_mm": round(1e3 * self.brain.margin_m),
+                "margin_horizon_mm": round(1e3 * self.brain.horizon_margin_m)}
 
     # ------------------------------------------------------------------ link
     def _open_link(self, x0) -> Any:

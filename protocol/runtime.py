@@ -124,6 +124,7 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
     rail_closed: bool = False
     age_ms: float = 0.0      # how old the drone's measured state was when the turn planned from it
     margin_m: float = 0.0    # the collision margin the plan added for the drone's tracking error
+    horizon_margin_m: float = 0.0   # ... at its last stage, against actors and obstacles (the tube's end)
     out_of_bounds: bool = False   # the solver proposed a first input beyond the vehicle's limits (a fallback flew)
     failed: bool = False          # the solve failed (older recordings: read from the status, see ``solve_failed``)
 

@@ -100,6 +100,8 @@ def test_refusals_are_counted_and_an_unknown_drone_is_nobody(live):
     w = live.watcher
     w.wait_for("a health report of cam1", lambda: w.health.get("agent-cam1"), 3)
     before = w.health["agent-cam1"].counters["refused"]
+    c = w.health["agent-cam1"].counters   # what the delays measure: the margin and its tube's end, never less
+    assert 0 <= c["margin_mm"] <= c["margin_horizon_mm"] <= 300
     r = skyrail("set", "framing", "--drone", "cam1", "--subject", "nobody", "--connect", live.endpoint)  # any shot
     assert r.returncode == 2 and "unknown subject" in r.stderr
     w.wait_for("the refusal counted", lambda: w.health["agent-cam1"].counters["refused"] > before, 3)

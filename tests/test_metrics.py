@@ -93,7 +93,7 @@ def test_contract_keys_and_json_safe(tmp_path):
     assert m["timing"]["solve_ms"]["max"] == 4.0 and m["timing"]["solve_ms"]["median"] == 2.5
     # a trace without the figures (an old log) reports none
     assert m["latency_ms"] == {"cam1": {"median": None, "p99": None}}
-    assert m["margin_m"] == {"cam1": {"median": None, "max": None}}
+    assert m["margin_m"] == {"cam1": {"median": None, "max": None, "horizon_median": None, "horizon_max": None}}
     # one camera: it is on air from the start, and its share is the best single camera's
     assert [e["camera"] for e in m["cut"]] == ["cam1"] and m["cut"][0]["t"] == 0.0
     assert m["cut_clean_share"] == m["best_single_camera_clean_share"]
@@ -106,10 +106,12 @@ def test_latency_and_margin_per_drone_skip_ticks_not_planned():
     tr = make_trace("cam1", still((0.0, 0.0, 1.0)))
     tr.age_ms = [100.0, 120.0, float("nan"), 80.0]
     tr.margin_m = [0.05, 0.2, float("nan"), 0.1]
+    tr.horizon_margin_m = [0.1, 0.3, float("nan"), 0.2]
     m = compute_metrics(shot, make_log([tr]))
     assert m["latency_ms"]["cam1"]["median"] == pytest.approx(100.0)
     assert m["latency_ms"]["cam1"]["p99"] == pytest.approx(np.percentile([100.0, 120.0, 80.0], 99))
-    assert m["margin_m"]["cam1"] == {"median": pytest.approx(0.1), "max": pytest.approx(0.2)}
+    assert m["margin_m"]["cam1"] == {"median": pytest.approx(0.1), "max": pytest.approx(0.2),
+                                     "horizon_median": pytest.approx(0.2), "horizon_max": pytest.approx(0.3)}
 
 
 def test_subject_clearance_exact():

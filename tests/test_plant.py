@@ -184,6 +184,8 @@ def test_a_shot_flown_by_rotorpy_in_wind_stays_safe_and_reports_its_plant(tmp_pa
     for d in m["drones"]:
         assert 40.0 <= m["latency_ms"][d]["median"] <= 60.0
         assert 0.0 < m["margin_m"][d]["max"] <= 0.3
+        # ... and a tube that grows over the horizon (plans on another physics miss by more at their later stages)
+        assert 2 * m["margin_m"][d]["median"] < m["margin_m"][d]["horizon_median"] <= m["margin_m"][d]["horizon_max"] <= 0.3
     s = m["safety"]
     assert s["min_subject_clearance"] >= 1.0 and s["min_drone_separation_m"] >= 0.8
     assert s["state_bound_violations"] == 0

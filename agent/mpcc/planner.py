@@ -755,7 +755,7 @@ class Planner:
                     total_s * 1e3,
                     u0_commanded=np.array(u0, dtype=float), qp_converged=True,
                     slack_near=float(self._true_slack(slack[:NEAR_STAGES]).max()) if nc else 0.0,
-                    margin_m=self.margin_m)
+                    margin_m=self.margin_m, horizon_margin_m=float(self._tube()[-1]))
         plan.inputs[0] = np.clip(plan.inputs[0], self.lbu, self.ubu)
         self._w = res.w
         self.prev = plan
@@ -856,7 +856,8 @@ class Planner:
         inputs = np.clip(np.nan_to_num(inputs), self.lbu, self.ubu)
         plan = Plan(self.name, t, states, inputs, theta, self.drone.radius, status,
                     prev.slack_max if prev is not None else 0.0, solve_s * 1e3, u0_commanded=commanded,
-                    slack_near=prev.slack_near if prev is not None else 0.0, margin_m=self.margin_m, failed=True)
+                    slack_near=prev.slack_near if prev is not None else 0.0, margin_m=self.margin_m,
+                    horizon_margin_m=float(self._tube()[-1]), failed=True)
         self.u_applied = plan.inputs[0].copy()
         return plan
 
@@ -871,7 +872,7 @@ class Planner:
         states = np.tile(x_m, (N + 1, 1))
         theta = np.full(N + 1, self.prev.theta[0] if self.prev is not None else 0.0)
         plan = Plan(self.name, t, states, np.clip(u, self.lbu, self.ubu), theta, self.drone.radius, "landing",
-                    margin_m=self.margin_m)
+                    margin_m=self.margin_m, horizon_margin_m=float(self._tube()[-1]))
         plan.u0_commanded = plan.inputs[0].copy()
         self.u_applied = plan.inputs[0].copy()
         return plan

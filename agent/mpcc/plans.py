@@ -41,6 +41,7 @@ class Plan:
     slack_near: float = 0.0                  # the largest collision slack of the first NEAR_STAGES stages, against
                                              # the shot's keep-out radii (without the measured margins)
     margin_m: float = 0.0                    # what the drone adds to its radius for its measured tracking error
+    horizon_margin_m: float = 0.0            # ... at the plan's last stage, against actors and obstacles (the tube)
     failed: bool = False                     # the solve failed (a fallback, or a landing that goes straight down):
                                              # counted in the planner's ``failures``
 

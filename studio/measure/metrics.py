@@ -372,8 +372,11 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
         latency[d.name] = {"median": _num(np.median(ages)) if ages.size else None,
                            "p99": _num(np.percentile(ages, 99)) if ages.size else None}
         margins = np.asarray([m for m in d.margin_m if math.isfinite(m)], dtype=float)
+        far = np.asarray([m for m in getattr(d, "horizon_margin_m", []) if math.isfinite(m)], dtype=float)
         margin[d.name] = {"median": _num(np.median(margins)) if margins.size else None,
-                          "max": _num(np.max(margins)) if margins.size else None}
+                          "max": _num(np.max(margins)) if margins.size else None,
+                          "horizon_median": _num(np.median(far)) if far.size else None,
+                          "horizon_max": _num(np.max(far)) if far.size else None}
 
     # --- the cut: the camera on air at every moment, and how often its picture was clean
     cut, cut_share, best_share = cut_of(shot, log)
