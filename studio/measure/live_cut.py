@@ -139,7 +139,7 @@ class LiveCut:
                 actors[s] = p
         for key in [key for key in self._mocap if key[1] <= k + 1]:
             del self._mocap[key]
-        pics = self.maker.at(self.state, self.framing, actors)
+        pics = self.maker.at(self.state, self.framing, actors, framed=self.cutter.on_air is None)
         self.pictures += 1
         self.next_tick = k + 1
         entry = self.cutter.step(k * self.dt, pics)

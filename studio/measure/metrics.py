@@ -372,7 +372,7 @@ def compute_metrics(shot, log: ShotLog, *, slack_total: float | None = None) -> 
         latency[d.name] = {"median": _num(np.median(ages)) if ages.size else None,
                            "p99": _num(np.percentile(ages, 99)) if ages.size else None}
         margins = np.asarray([m for m in d.margin_m if math.isfinite(m)], dtype=float)
-        far = np.asarray([m for m in getattr(d, "horizon_margin_m", []) if math.isfinite(m)], dtype=float)
+        far = np.asarray([m for m in d.horizon_margin_m if math.isfinite(m)], dtype=float)
         margin[d.name] = {"median": _num(np.median(margins)) if margins.size else None,
                           "max": _num(np.max(margins)) if margins.size else None,
                           "horizon_median": _num(np.median(far)) if far.size else None,
@@ -431,5 +431,6 @@ def pictures_of(shot, log) -> list[dict[str, Picture]]:
     out: list[dict[str, Picture]] = []
     for k in range(n):
         out.append(maker.at({d.name: d.states[k + 1] for d in drones}, {d.name: d.framing[k] for d in drones},
-                            {name: path[k + 1] for name, path in subjects.items() if k + 1 < len(path)}))
+                            {name: path[k + 1] for name, path in subjects.items() if k + 1 < len(path)},
+                            framed=k == 0))   # only the opening shot asks what a picture holds once framed
     return out

@@ -100,10 +100,12 @@ class PictureMaker:
         return None
 
     def at(self, states: Mapping[str, Any], framing: Mapping[str, Sequence[Any]],
-           subjects: Mapping[str, Any]) -> dict[str, Picture]:
+           subjects: Mapping[str, Any], *, framed: bool = True) -> dict[str, Picture]:
         """Every camera's picture at one moment: ``states`` each drone's state (NX,), ``framing`` the setpoints in
         force (``.subject``, ``.screen``, ``.weight``), ``subjects`` each actor's position. A camera with no state
-        this moment has no picture; one whose state is not finite has an unframed picture with every other drone in it."""
+        this moment has no picture; one whose state is not finite has an unframed picture with every other drone in it.
+        ``framed``: count the drones each picture would hold once framed (:attr:`Picture.drones_if_framed`, which
+        the cut asks for its opening shot only); without it that count is None."""
         xs = {n: np.asarray(states[n], dtype=float) for n in self.cameras if states.get(n) is not None}
         out: dict[str, Picture] = {}
         for name, x in xs.items():
@@ -132,10 +134,10 @@ class PictureMaker:
                     prev[sp.subject] = (u, v)
             heading, tilt = float(x[YAW] + x[PAN]), float(x[TILT])
             axis = (math.cos(tilt) * math.cos(heading), math.cos(tilt) * math.sin(heading), math.sin(tilt))
-            framed = self._framed(x, framing.get(name, ()), subjects)
+            turned = self._framed(x, framing.get(name, ()), subjects) if framed else None
             if_framed = None
-            if framed is not None:
-                if_framed = int(np.sum(spheres_in_frustum(framed, centers, max(self.radii[n] for n in others),
+            if turned is not None:
+                if_framed = int(np.sum(spheres_in_frustum(turned, centers, max(self.radii[n] for n in others),
                                                           self.intr))) if others else 0
             out[name] = Picture(name, tuple(errors), seen, blocked, max(speeds) if speeds else 0.0, axis, if_framed)
         return out
