@@ -330,6 +330,10 @@ class Coordinator:
         finally:
             await close_service_bridge(session, bridge)
 
+    def _past_deadline(self, t: float) -> bool:
+        """A token holder's deadline passed by time ``t``."""
+        return self._phase == "ring" and self.ring.deadline is not None and t >= self.ring.deadline
+
     def take_pending(self, inbox: asyncio.Queue, now: float) -> None:
         """A deadline passed with nothing taken from the inbox: take what is queued first, in arrival order, each
         hand-back judged by when it reached this process. On a busy machine this process may wake past a holder's
@@ -338,7 +342,7 @@ class Coordinator:
         while not inbox.empty():
             item = inbox.get_nowait()
             at = item.at if isinstance(item, Stamped) else now
-            if self._phase == "ring" and self.ring.deadline is not None and at >= self.ring.deadline:
+            if self._past_deadline(at):
                 self._act(self.ring.on_timeout(now))   # the holder's time ran out before this came
             self._act(self._handle_item(item, now))
 
@@ -440,11 +444,11 @@ class Coordinator:
                             self._tick, self.scene_timeout_s)
                 self.scene_timeouts += 1
                 self._act(self._start_ring(now))
-            if self._phase == "ring" and self.ring.deadline is not None and now >= self.ring.deadline:
+            if self._past_deadline(now):
                 await asyncio.sleep(0)   # what Zenoh's thread has handed over is queued before the holder is judged
                 now = loop.time()
                 self.take_pending(inbox, now)
-                if self._phase == "ring" and self.ring.deadline is not None and now >= self.ring.deadline:
+                if self._past_deadline(now):
                     self._act(self.ring.on_timeout(now))
 
 
