@@ -65,6 +65,7 @@ class DroneTrace:
     margin_m: list[float] = field(default_factory=list)           # T: collision margin of the plan of tick i
     horizon_margin_m: list[float] = field(default_factory=list)   # T: ... at its last stage (actors, obstacles)
     out_of_bounds: list[bool] = field(default_factory=list)       # T: the solver proposed an input beyond the limits
+    plan_end: list[np.ndarray | None] = field(default_factory=list)  # T: the last state (NX,) of the plan of tick i
 
     def start(self, x0: Any, rail: Iterable[Sequence[float]], closed: bool) -> None:
         """The first sample: the state at time 0 and the rail the shot gives the drone."""
@@ -98,6 +99,7 @@ class DroneTrace:
         self.age_ms.append(float(rec.age_ms))
         self.margin_m.append(float(rec.margin_m))
         self.horizon_margin_m.append(float(rec.horizon_margin_m))
+        self.plan_end.append(None if rec.plan_end is None else np.asarray(rec.plan_end, dtype=float))
         self.states.append(np.asarray(x_next, dtype=float))
 
     def rail_closed(self, k: int) -> bool:

@@ -196,7 +196,8 @@ class DroneLoop:
             turn_ms=float(turn_ms), neighbour_ticks=dict(neighbour_ticks or {}), mocap_seen=sorted(obs.seen),
             token_at=float(token_at), done_at=float(done_at), age_ms=1e3 * float(obs.link_state.age_s),
             margin_m=float(plan.margin_m),
-            horizon_margin_m=float(plan.horizon_margin_m), out_of_bounds=bool(plan.out_of_bounds), failed=bool(plan.failed))
+            horizon_margin_m=float(plan.horizon_margin_m), out_of_bounds=bool(plan.out_of_bounds), failed=bool(plan.failed),
+            plan_end=_floats(plan.states[-1]) if len(plan.states) else None)
 
     def plan(self, t: float, neighbours: Mapping[str, Neighbour]) -> tuple[Plan, float]:
         """Prepare and finish in one go, after this tick's :meth:`observe` (no other drone plans in between); the plan

@@ -127,6 +127,8 @@ class TraceMsg(_Ext, tag="trace", kw_only=True):
     horizon_margin_m: float = 0.0   # ... at its last stage, against actors and obstacles (the tube's end)
     out_of_bounds: bool = False   # the solver proposed a first input beyond the vehicle's limits (a fallback flew)
     failed: bool = False          # the solve failed (older recordings: read from the status, see ``solve_failed``)
+    plan_end: list[float] | None = None   # the plan's last state (NX): where the drone means to be, and to look, at the
+                                          # end of its horizon (None: older recordings, or no plan)
 
     @property
     def solve_failed(self) -> bool:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from studio.measure.cut import BETTER_BY, CLEAN_PX, Cutter, Picture, clean_shares, cut_log, on_air, score
@@ -81,6 +82,50 @@ def test_a_picture_knows_the_drones_it_will_hold_once_framed():
     assert pixel_error(framed, actor, sp.screen, maker.intr) < 1.0
     away = {"a": states["a"], "b": model.hover_state((-6.0, 0.0, 2.0), 0.0, 0.0)}   # now behind it: out of the picture
     assert maker.at(away, {"a": [sp], "b": []}, {"kim": actor})["a"].drones_if_framed == 0
+
+
+def test_a_picture_knows_the_drones_its_plan_says_it_will_hold():
+    """With where the plans end (``ahead``) and where the actors will be then (``subjects_ahead``), the opening picture
+    is the camera turned from its plan's end onto its actor's coming place, every other drone where its own plan
+    ends: a drone now beyond the actor that plans to get out of the way is not counted, one that plans to stay is,
+    an actor walking away from it takes the picture off it; a camera without a plan falls back to turning now."""
+    from types import SimpleNamespace
+
+    from protocol.shot import builtin_shot, load_shot
+    from studio.measure.pictures import PictureMaker, subjects_ahead
+    from vehicle import model
+
+    shot = load_shot(builtin_shot("fig7-four-drones"))
+    maker = PictureMaker(shot.camera, ["a", "b"], {"a": 0.4, "b": 0.4}, [], DT)
+    actor = {"kim": [4.0, 1.0, 1.2]}
+    sp = SimpleNamespace(subject="kim", screen=(0.6, 0.55), weight=1.0)
+    states = {"a": model.hover_state((0.0, 0.0, 2.0), math.pi, 0.0), "b": model.hover_state((6.0, 1.5, 1.0), 0.0, 0.0)}
+    framing = {"a": [sp], "b": []}
+
+    def opening(ahead, later=actor):
+        return maker.at(states, framing, actor, ahead=ahead, subjects_ahead=later)["a"].drones_if_framed
+
+    assert opening(None) == 1                                                  # turned now: b beyond the actor
+    assert opening({"a": (0.5, 0.0, 2.0), "b": (6.0, -8.0, 1.0)}) == 0        # b plans to get out of the way
+    assert opening({"a": (0.5, 0.0, 2.0), "b": (6.0, 1.5, 1.0)}) == 1         # b plans to stay
+    assert opening({"a": (0.5, 0.0, 2.0)}) == 1                                # b has no plan: where it is
+    walking = subjects_ahead(actor, {"kim": (0.0, -5.0, 0.0)}, 1.0)           # the actor walks 5 m off the line
+    assert walking["kim"].tolist() == [4.0, -4.0, 1.2]
+    assert opening({"a": (0.5, 0.0, 2.0), "b": (6.0, 1.5, 1.0)}, walking) == 0
+    assert opening({"b": (6.0, -8.0, 1.0)}) == 1                               # a has no plan: turned now
+    assert maker.at(states, framing, actor, framed=False, ahead={"a": (0.5, 0.0, 2.0)},
+                    subjects_ahead=actor)["a"].drones_if_framed is None
+
+
+def test_the_flown_log_keeps_each_plans_last_state(four_cameras):
+    """Every turn's record carries its plan's last state (``TraceMsg.plan_end``), the log keeps it, and it is the
+    end of the planned positions."""
+    shot, log = four_cameras
+    for d in log.drones:
+        assert len(d.plan_end) == len(d.plans) == shot.ticks
+        for end, plan in zip(d.plan_end, d.plans):
+            assert end is not None and end.shape == (10,)
+            assert np.allclose(end[:3], plan[-1])
 
 
 def test_it_cuts_only_to_a_clearly_better_picture_and_not_along_the_same_line():
@@ -176,7 +221,7 @@ def feed(lc, shot, log, ticks, *, start=0, order=None, skip=(), late_mocap=False
             if (n, k) in skip:
                 continue
             fr = [(sp.subject, sp.screen[0], sp.screen[1], sp.distance_m, sp.weight) for sp in d.framing[k]]
-            out.extend(lc.trace(n, k, d.states[k + 1], fr))
+            out.extend(lc.trace(n, k, d.states[k + 1], fr, d.plan_end[k]))
         if late_mocap:
             mocap(k)
     return out

@@ -7,8 +7,9 @@ frames is within :data:`CLEAN_PX` of its place. :func:`score` ranks pictures (a 
 any other); :class:`Cutter` applies the editor's rules tick by tick:
 
 - the first shot on air is the best picture among those that, framed as the shot wants them, hold no other
-  drone (at the start every camera is still turning onto its actors: the picture it is about to have says more
-  than the one it has; :attr:`Picture.drones_if_framed`);
+  drone (at the start every camera is still turning onto its actors and every drone is about to move: the
+  picture it is about to have says more than the one it has; :attr:`Picture.drones_if_framed`, from where
+  the drones' first plans end, their horizon on, and where the actors will be then);
 - a shot stays on air at least ``min_hold_s`` (the shot's ``[cut] min_hold_s``, default 1.5 s);
 - after that it cuts to the best picture only when that one is clearly better (by
   :data:`BETTER_BY`), and never to a camera on nearly the same line of view (optical axes within
@@ -47,8 +48,9 @@ class Picture:
     ``framing_px``: the pixel error of each actor it frames (empty: it frames none); ``drones_in_view`` and
     ``obstacles_in_view``: how many other drones and obstacles reach into it; ``image_speed_px_s``: how fast its
     framed actors cross it; ``axis``: its optical axis (world frame, unit); ``drones_if_framed``: how many other
-    drones would be in it were the camera turned to frame its actor where the shot wants it (None: not known, or
-    no actor to frame), what the picture is about to hold while a camera is still turning onto its actors.
+    drones would be in it were the camera turned to frame its actor where the shot wants it, where the plans say
+    the drones are about to be (None: not known, or no actor to frame), what the picture is about to hold while a
+    camera is still turning onto its actors.
     """
 
     camera: str

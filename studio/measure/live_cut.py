@@ -27,7 +27,7 @@ import numpy as np
 from agent.records import FramingSetpoint, shot_framing, wire_framing
 from protocol.runtime import CutMsg
 from studio.measure.cut import CutEntry, Cutter
-from studio.measure.pictures import PictureMaker
+from studio.measure.pictures import PictureMaker, plans_lead_s, subjects_ahead
 from vehicle import model
 
 __all__ = ["LiveCut", "cut_message"]
@@ -52,10 +52,11 @@ class LiveCut:
         self.cutter = Cutter(self.cameras, min_hold_s=float(shot.cut.min_hold_s))
         self.state = {d.name: model.hover_state(d.start, d.yaw, d.gimbal_tilt) for d in shot.drones}
         self.framing = {d.name: shot_framing(d) for d in shot.drones}
-        self._traces: dict[tuple[str, int], tuple[np.ndarray, tuple[FramingSetpoint, ...]]] = {}
+        self._traces: dict[tuple[str, int], tuple[np.ndarray, tuple[FramingSetpoint, ...], np.ndarray | None]] = {}
         self._newest_trace: dict[str, int] = {}
         self._seen: dict[str, tuple[float, np.ndarray, np.ndarray]] = {}   # actor -> newest (t, position, velocity)
-        self._mocap: dict[tuple[str, int], np.ndarray] = {}
+        self._mocap: dict[tuple[str, int], tuple[np.ndarray, np.ndarray]] = {}   # (actor, sample) -> (position, velocity)
+        self.lead_s = plans_lead_s(shot)
         self.next_tick = 0          # the next cut tick (it pictures sample next_tick + 1)
         self.pictures = 0
 
@@ -79,13 +80,15 @@ class LiveCut:
 
     # ------------------------------------------------------------------ what arrives
     def trace(self, drone: str, tick: int, x: Sequence[float] | None,
-              framing: Sequence[Sequence[Any]]) -> list[CutEntry]:
-        """A drone's turn of `tick`: its state after the turn (None: keep the one it had) and its framing in force
-        (``[subject, screen_x, screen_y, distance_m, weight]`` each, as in ``TraceMsg``). The entries it completes."""
+              framing: Sequence[Sequence[Any]], plan_end: Sequence[float] | None = None) -> list[CutEntry]:
+        """A drone's turn of `tick`: its state after the turn (None: keep the one it had), its framing in force
+        (``[subject, screen_x, screen_y, distance_m, weight]`` each, as in ``TraceMsg``) and its plan's last state
+        (``TraceMsg.plan_end``; None: none known). The entries it completes."""
         if drone not in self.state or tick < self.next_tick:
             return []
         xs = self.state[drone] if x is None else np.asarray(x, dtype=float)
-        self._traces[(drone, int(tick))] = (xs, wire_framing(framing))
+        end = None if plan_end is None else np.asarray(plan_end, dtype=float)
+        self._traces[(drone, int(tick))] = (xs, wire_framing(framing), end)
         self._newest_trace[drone] = max(int(tick), self._newest_trace.get(drone, -1))
         return self._advance()
 
@@ -96,7 +99,7 @@ class LiveCut:
             return []
         p, v = np.asarray(position, dtype=float), np.asarray(velocity, dtype=float)
         sample = int(round(float(t) / self.dt))
-        self._mocap[(subject, sample)] = p
+        self._mocap[(subject, sample)] = (p, v)
         if subject not in self._seen or t >= self._seen[subject][0]:
             self._seen[subject] = (float(t), p, v)
         return self._advance()
@@ -124,22 +127,25 @@ class LiveCut:
         return out
 
     def _cut(self, k: int) -> list[CutEntry]:
+        ahead: dict[str, np.ndarray | None] = {}
         for n in self.cameras:
             got = self._traces.pop((n, k), None)
             if got is not None:
-                self.state[n], self.framing[n] = got
+                self.state[n], self.framing[n], ahead[n] = got
         t_sample = (k + 1) * self.dt
-        actors = {}
+        actors, velocities = {}, {}
         for s in self.subjects:
-            p = self._mocap.get((s, k + 1))
-            if p is None and s in self._seen:
+            got = self._mocap.get((s, k + 1))
+            if got is None and s in self._seen:
                 t_seen, p_seen, v_seen = self._seen[s]
-                p = p_seen + v_seen * (t_sample - t_seen)
-            if p is not None:
-                actors[s] = p
+                got = (p_seen + v_seen * (t_sample - t_seen), v_seen)
+            if got is not None:
+                actors[s], velocities[s] = got
         for key in [key for key in self._mocap if key[1] <= k + 1]:
             del self._mocap[key]
-        pics = self.maker.at(self.state, self.framing, actors, framed=self.cutter.on_air is None)
+        framed = self.cutter.on_air is None   # only the opening shot asks what a picture is about to hold
+        later = subjects_ahead(actors, velocities, self.lead_s) if framed else None
+        pics = self.maker.at(self.state, self.framing, actors, framed=framed, ahead=ahead, subjects_ahead=later)
         self.pictures += 1
         self.next_tick = k + 1
         entry = self.cutter.step(k * self.dt, pics)

@@ -25,7 +25,7 @@ import numpy as np
 
 from agent.records import DroneTrace, ShotLog
 from studio.measure.cut import Picture, clean_shares, cut_log
-from studio.measure.pictures import PictureMaker
+from studio.measure.pictures import PictureMaker, plans_lead_s, subjects_ahead
 from vehicle.camera import camera_axes, intrinsics_of, pixel_error, project, sphere_in_frustum
 from vehicle.model import PAN, PITCH, PX, PZ, ROLL, TILT, VX, VY, YAW, input_bounds
 from vehicle.rail import Rail
@@ -422,15 +422,28 @@ def write_metrics(path: str | os.PathLike, metrics: dict[str, Any]) -> pathlib.P
 
 
 def pictures_of(shot, log) -> list[dict[str, Picture]]:
-    """Every camera's picture at every tick of a flown shot, on the true states (tick k: the state at sample k+1)."""
+    """Every camera's picture at every tick of a flown shot, on the true states (tick k: the state at sample k+1).
+
+    The opening moment (k = 0) also says what each picture is about to hold: from the ends of the drones' first
+    plans (``DroneTrace.plan_end``), their actors moved on at their velocities (the shot's script, which the
+    simulated motion capture reports) over the plans' horizon, as the live cut sees it."""
     subjects = subject_positions(shot, log)
     drones = list(log.drones)
     n = min([min(len(d.states) - 1, len(d.framing)) for d in drones] or [0])
     maker = PictureMaker(shot.camera, [d.name for d in drones], {d.name: d.radius_m for d in drones},
                          list(getattr(shot, "obstacles", []) or []), float(log.dt_s))
+    scripted = {s.name: s for s in (getattr(shot, "subjects", []) or []) if hasattr(s, "velocity")}
     out: list[dict[str, Picture]] = []
     for k in range(n):
+        actors = {name: path[k + 1] for name, path in subjects.items() if k + 1 < len(path)}
+        ahead = later = None
+        if k == 0:   # only the opening shot asks what a picture is about to hold
+            ahead = {d.name: d.plan_end[k] for d in drones if k < len(d.plan_end)}
+            t = (k + 1) * float(log.dt_s)
+            velocities = {name: scripted[name].velocity(t) if name in scripted else
+                          (np.asarray(subjects[name][k + 1]) - np.asarray(subjects[name][k])) / float(log.dt_s)
+                          for name in actors}
+            later = subjects_ahead(actors, velocities, plans_lead_s(shot))
         out.append(maker.at({d.name: d.states[k + 1] for d in drones}, {d.name: d.framing[k] for d in drones},
-                            {name: path[k + 1] for name, path in subjects.items() if k + 1 < len(path)},
-                            framed=k == 0))   # only the opening shot asks what a picture holds once framed
+                            actors, framed=k == 0, ahead=ahead, subjects_ahead=later))
     return out

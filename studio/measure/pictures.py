@@ -4,8 +4,9 @@
 every actor's position) into a :class:`studio.measure.cut.Picture` per camera: its framed actors' pixel
 errors, how many other drones and obstacles reach into it, how fast its actors cross it (against
 the moment before, which it remembers), its optical axis, and how many other drones it would hold
-turned onto its first actor's place (the cut's opening shot goes by it). :func:`studio.measure.metrics.pictures_of`
-feeds it a flown shot's log tick by tick (the report and the eval); :class:`studio.cut_service.LiveCut`
+turned onto its first actor's place, from where the drones' plans say they are about to be (the cut's opening
+shot goes by it). :func:`studio.measure.metrics.pictures_of`
+feeds it a flown shot's log tick by tick (the report and the eval); :class:`studio.measure.live_cut.LiveCut`
 feeds it the agents' traces and the motion capture as they arrive (the live cut). One maker, so the
 live cut is the recording's.
 
@@ -24,7 +25,18 @@ from studio.measure.cut import Picture
 from vehicle.camera import desired_ray, intrinsics_of, pixel_error, project
 from vehicle.model import PAN, PX, PZ, TILT, YAW
 
-__all__ = ["PictureMaker", "spheres_in_frustum"]
+__all__ = ["PictureMaker", "plans_lead_s", "spheres_in_frustum", "subjects_ahead"]
+
+
+def subjects_ahead(positions: Mapping[str, Any], velocities: Mapping[str, Any], lead_s: float) -> dict[str, np.ndarray]:
+    """Each actor's predicted position `lead_s` on, moved on at its measured velocity (none known: where it is)."""
+    return {n: np.asarray(p, dtype=float) + float(lead_s) * np.asarray(velocities.get(n, (0.0, 0.0, 0.0)), dtype=float)
+            for n, p in positions.items()}
+
+
+def plans_lead_s(shot: Any) -> float:
+    """How far ahead a drone's plan reaches: its horizon, N steps of dt."""
+    return float(shot.horizon) * float(shot.dt)
 
 
 def _axes(heading: float, tilt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -100,13 +112,26 @@ class PictureMaker:
         return None
 
     def at(self, states: Mapping[str, Any], framing: Mapping[str, Sequence[Any]],
-           subjects: Mapping[str, Any], *, framed: bool = True) -> dict[str, Picture]:
+           subjects: Mapping[str, Any], *, framed: bool = True, ahead: Mapping[str, Any] | None = None,
+           subjects_ahead: Mapping[str, Any] | None = None) -> dict[str, Picture]:
         """Every camera's picture at one moment: ``states`` each drone's state (NX,), ``framing`` the setpoints in
         force (``.subject``, ``.screen``, ``.weight``), ``subjects`` each actor's position. A camera with no state
         this moment has no picture; one whose state is not finite has an unframed picture with every other drone in it.
-        ``framed``: count the drones each picture would hold once framed (:attr:`Picture.drones_if_framed`, which
-        the cut asks for its opening shot only); without it that count is None."""
+
+        ``framed``: count the drones each picture is about to hold (:attr:`Picture.drones_if_framed`, which the cut
+        asks for its opening shot only; without it that count is None): the camera turned to frame its actor where
+        the shot wants it, with every drone where it is now; with ``ahead`` (each drone's position at the end of
+        its plan's horizon, or its plan's last state) and ``subjects_ahead`` (each actor's predicted position then),
+        the camera turned there, from where its plan ends, onto where its actor will be, with every other drone
+        where its own plan ends (one without a plan where it is now): at the start every drone is about to move."""
         xs = {n: np.asarray(states[n], dtype=float) for n in self.cameras if states.get(n) is not None}
+        ends: dict[str, np.ndarray] = {}
+        if framed and ahead and subjects_ahead is not None:
+            for n in xs:
+                e = ahead.get(n)
+                e = None if e is None else np.asarray(e, dtype=float).reshape(-1)
+                if e is not None and e.size >= 3 and np.all(np.isfinite(e[:3])):
+                    ends[n] = e[:3]
         out: dict[str, Picture] = {}
         for name, x in xs.items():
             others = [n for n in self.cameras if n != name and n in xs]
@@ -114,9 +139,10 @@ class PictureMaker:
                 out[name] = Picture(name, (math.inf,), len(others))
                 continue
             seen = 0
+            reach = max(self.radii[n] for n in others) if others else 0.0
+            centers = np.array([xs[n][PX:PZ + 1] for n in others]) if others else np.zeros((0, 3))
             if others:
-                centers = np.array([xs[n][PX:PZ + 1] for n in others])
-                seen = int(np.sum(spheres_in_frustum(x, centers, max(self.radii[n] for n in others), self.intr)))
+                seen = int(np.sum(spheres_in_frustum(x, centers, reach, self.intr)))
             blocked = sum(int(spheres_in_frustum(x, c, r, self.intr)[0]) for c, r in self.obstacles)
             errors, speeds = [], []
             prev = self._prev_uv[name]
@@ -134,10 +160,17 @@ class PictureMaker:
                     prev[sp.subject] = (u, v)
             heading, tilt = float(x[YAW] + x[PAN]), float(x[TILT])
             axis = (math.cos(tilt) * math.cos(heading), math.cos(tilt) * math.sin(heading), math.sin(tilt))
-            turned = self._framed(x, framing.get(name, ()), subjects) if framed else None
             if_framed = None
-            if turned is not None:
-                if_framed = int(np.sum(spheres_in_frustum(turned, centers, max(self.radii[n] for n in others),
-                                                          self.intr))) if others else 0
+            if framed:
+                if name in ends and subjects_ahead is not None:   # where the plans say everyone is about to be
+                    there = np.array(x, dtype=float)
+                    there[PX:PZ + 1] = ends[name]
+                    turned = self._framed(there, framing.get(name, ()), subjects_ahead)
+                    near = np.array([ends.get(n, xs[n][PX:PZ + 1]) for n in others]) if others else centers
+                else:
+                    turned = self._framed(x, framing.get(name, ()), subjects)
+                    near = centers
+                if turned is not None:
+                    if_framed = int(np.sum(spheres_in_frustum(turned, near, reach, self.intr))) if others else 0
             out[name] = Picture(name, tuple(errors), seen, blocked, max(speeds) if speeds else 0.0, axis, if_framed)
         return out

@@ -116,7 +116,7 @@ class Scene:
             if tm is None:
                 continue
             x = tm.x_next if tm.x_next is not None else (tm.x_true if tm.x_true is not None else tm.x_meas)
-            self._publish_cuts(self.cut.trace(tm.drone, tm.tick, x, tm.framing))
+            self._publish_cuts(self.cut.trace(tm.drone, tm.tick, x, tm.framing, tm.plan_end))
 
     def cut_command(self, cmd: CutCmd | None) -> CutStatus:
         """The director's take, hand-back or question to the live cut, and the cut's answer."""
