@@ -191,7 +191,7 @@ class DroneBrain:
         self.margin_m = self._margin_of(self.tracking)
         planner.margin_m = self.margin_m
         planner.stage_margins = self.stage_errors.tube(MARGIN_QUANTILE, self.margin_m, MAX_MARGIN_M)
-        self.horizon_margin_m = float(planner.stage_margins[-1])
+        self.horizon_margin_m = planner.horizon_margin_m
         planner.subject_margins = {n: self._margin_of(e) for n, e in self.subject_errors.items()}
         return planner.prepare(t_plan, x0, self.subject_predictions(t_plan))
 

@@ -326,6 +326,11 @@ class Planner:
             return np.full(self.N + 1, self.margin_m)
         return np.maximum(tube, self.margin_m)
 
+    @property
+    def horizon_margin_m(self) -> float:
+        """The tube's end: the margin of the plan's last stage against actors and obstacles (:meth:`_tube`)."""
+        return float(self._tube()[-1])
+
     def _own_template(self, seen: tuple[bool, ...]) -> np.ndarray:
         """The stage parameters that change only with an edit or with which subjects are seen (framing, obstacles'
         centres, the switches), built once for each; :meth:`_own_params` fills in the rest each tick."""
@@ -755,7 +760,7 @@ class Planner:
                     total_s * 1e3,
                     u0_commanded=np.array(u0, dtype=float), qp_converged=True,
                     slack_near=float(self._true_slack(slack[:NEAR_STAGES]).max()) if nc else 0.0,
-                    margin_m=self.margin_m, horizon_margin_m=float(self._tube()[-1]))
+                    margin_m=self.margin_m, horizon_margin_m=self.horizon_margin_m)
         plan.inputs[0] = np.clip(plan.inputs[0], self.lbu, self.ubu)
         self._w = res.w
         self.prev = plan
@@ -857,7 +862,7 @@ class Planner:
         plan = Plan(self.name, t, states, inputs, theta, self.drone.radius, status,
                     prev.slack_max if prev is not None else 0.0, solve_s * 1e3, u0_commanded=commanded,
                     slack_near=prev.slack_near if prev is not None else 0.0, margin_m=self.margin_m,
-                    horizon_margin_m=float(self._tube()[-1]), failed=True)
+                    horizon_margin_m=self.horizon_margin_m, failed=True)
         self.u_applied = plan.inputs[0].copy()
         return plan
 
@@ -872,7 +877,7 @@ class Planner:
         states = np.tile(x_m, (N + 1, 1))
         theta = np.full(N + 1, self.prev.theta[0] if self.prev is not None else 0.0)
         plan = Plan(self.name, t, states, np.clip(u, self.lbu, self.ubu), theta, self.drone.radius, "landing",
-                    margin_m=self.margin_m, horizon_margin_m=float(self._tube()[-1]))
+                    margin_m=self.margin_m, horizon_margin_m=self.horizon_margin_m)
         plan.u0_commanded = plan.inputs[0].copy()
         self.u_applied = plan.inputs[0].copy()
         return plan
