@@ -20,6 +20,9 @@ from protocol.messages import PlanMsg
 from protocol.runtime import RoundMsg, TraceMsg
 from vehicle import model
 
+IDEAL_PLANT = {"name": "ideal", "noise": 0.0, "latency_ms": 0.0}
+"""``metrics.json``'s ``plant`` of a run flown by the planner's own twin, unless told otherwise."""
+
 
 @dataclass
 class FramingSetpoint:
@@ -119,7 +122,7 @@ class ShotLog:
     round_ms: list[float] = field(default_factory=list)           # T: wall time of each planning round
     missed_deadlines: int = 0
     solver_failures: int = 0
-    plant: dict = field(default_factory=lambda: {"name": "ideal", "noise": 0.0, "latency_ms": 0.0})  # metrics.json "plant"
+    plant: dict = field(default_factory=lambda: dict(IDEAL_PLANT))  # metrics.json "plant"
 
     @property
     def ticks(self) -> int:
@@ -238,3 +241,55 @@ class RunRecords:
                         round_ms=[float(self.rounds[i].round_ms) if i in self.rounds else math.nan
                                   for i in range(ticks)],
                         missed_deadlines=self.missed_deadlines, plant=plant)
+
+
+class TurnTally:
+    """A long run's turns counted, not kept: for each tick of ``ticks``, which drones of ``names`` its round says
+    took their turn (planned or failed) and whose turn record arrived, in arrays sized once at the start, so that an
+    hour of flying holds the memory of its first minute (a run's report is then made from its recording). Records of
+    another drone or of a tick outside the shot are counted apart (``strays``), never kept."""
+
+    def __init__(self, names: Sequence[str], ticks: int) -> None:
+        self.index = {str(n): i for i, n in enumerate(names)}
+        self.names = list(self.index)
+        self.ticks = int(ticks)
+        self.expected = np.zeros((self.ticks, len(self.names)), dtype=bool)   # the round's planned and failed
+        self.seen = np.zeros_like(self.expected)                              # a turn record arrived
+        self.round_seen = np.zeros(self.ticks, dtype=bool)
+        self.rounds = 0             # distinct ticks with a round
+        self.traces = 0             # distinct (drone, tick) turn records
+        self.missed_deadlines = 0   # the newest round's total (each round carries the total so far)
+        self.strays = 0
+
+    def add(self, msg: TraceMsg | PlanMsg | RoundMsg) -> None:
+        if isinstance(msg, TraceMsg):
+            i, tick = self.index.get(msg.drone), int(msg.tick)
+            if i is None or not 0 <= tick < self.ticks:
+                self.strays += 1
+            elif not self.seen[tick, i]:
+                self.seen[tick, i] = True
+                self.traces += 1
+        elif isinstance(msg, RoundMsg):
+            tick = int(msg.tick)
+            if not 0 <= tick < self.ticks:
+                self.strays += 1
+                return
+            self.missed_deadlines = max(self.missed_deadlines, int(msg.missed_deadlines))
+            if not self.round_seen[tick]:
+                self.round_seen[tick] = True
+                self.rounds += 1
+            row = self.expected[tick]
+            row[:] = False
+            for name in (*msg.planned, *msg.failed):
+                i = self.index.get(name)
+                if i is not None:
+                    row[i] = True
+
+    def has_round(self, tick: int) -> bool:
+        return 0 <= int(tick) < self.ticks and bool(self.round_seen[int(tick)])
+
+    def missing(self, ticks: int | None = None) -> list[tuple[str, int]]:
+        """(drone, tick) of every turn a round of ticks ``0..ticks-1`` says was taken whose record never came."""
+        n = self.ticks if ticks is None else max(0, min(int(ticks), self.ticks))
+        gone = self.expected[:n] & ~self.seen[:n]
+        return [(self.names[int(i)], int(t)) for t, i in zip(*np.nonzero(gone))]

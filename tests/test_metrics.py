@@ -415,3 +415,28 @@ def test_the_one_log_builder_holds_skipped_ticks_follows_rails_and_counts_failur
     traces[("cam1", 4)] = _rec("cam1", 4, x[4], x_next=x[5], version=0, rail=((9.0, 9.0, 1.0), (9.0, 5.0, 1.0)),
                                incarnation="b")
     assert shot_log(shot, 5, traces).drone("cam1").rail_index == [0, 0, 0, 1, 2]
+
+
+def test_a_tally_counts_turns_and_rounds_in_fixed_arrays_and_names_every_turn_whose_record_never_came():
+    """A soak's launcher keeps no turn (``agent.records.TurnTally``): what it counts must still say what was lost."""
+    from agent.records import TurnTally
+    from protocol.runtime import RoundMsg
+
+    tally = TurnTally(["cam1", "cam2"], ticks=4)
+    before = tally.expected.nbytes + tally.seen.nbytes
+    for tick in range(4):
+        tally.add(RoundMsg(tick=tick, t=tick * 0.05, mode="realtime", round_ms=5.0, wall_start=0.0,
+                           planned=["cam1"], failed=["cam2"] if tick != 2 else [], missed=["cam2"] if tick == 2 else [],
+                           missed_deadlines=tick))
+    for tick in range(4):
+        tally.add(_rec("cam1", tick, [0.0] * 10))
+        tally.add(_rec("cam1", tick, [0.0] * 10))   # a record again: counted once
+    tally.add(_rec("cam2", 0, [0.0] * 10))
+    tally.add(_rec("cam3", 0, [0.0] * 10))   # not of the shot's drones
+    tally.add(_rec("cam1", 9, [0.0] * 10))   # past the shot's end
+    assert tally.rounds == 4 and tally.traces == 5 and tally.strays == 2
+    assert tally.missed_deadlines == 3 and tally.has_round(3) and not tally.has_round(4)
+    # cam2 failed ticks 0, 1 and 3 (its turn taken, its record due) and missed 2 (no record due); only 0 came
+    assert tally.missing() == [("cam2", 1), ("cam2", 3)]
+    assert tally.missing(2) == [("cam2", 1)]
+    assert tally.expected.nbytes + tally.seen.nbytes == before   # nothing grew

@@ -89,6 +89,11 @@ def test_a_short_soak_of_the_studio_reports_every_process_and_loses_nothing(tmp_
     assert got["recording"]["messages"] > 2 * ticks and got["recording"]["lost"] == 0
     assert got["recording"]["bytes"] > 0 and (out / "soak.png").stat().st_size > 0
     assert "RSS MB start" in r.stdout and "cpu %" in r.stdout and "turns 720" in r.stdout
+    # the launcher kept no turn: the report is the recording's, every tick of it
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["ticks"] == ticks and metrics["drones"] == ["cam1", "cam2"], metrics["drones"]
+    assert metrics["timing"]["missed_deadlines"] == got["missed_deadlines"]
+    assert metrics["safety"]["min_drone_separation_m"] > 0.5
 
 
 def test_a_soak_refuses_a_duration_out_of_range():

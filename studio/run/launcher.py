@@ -29,7 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from agent.codegen import prebuild
-from agent.records import RunRecords
+from agent.records import IDEAL_PLANT, RunRecords, TurnTally
 from bebop_bridge.link import is_simulated, parse_link_uri
 from protocol.keys import ShotKeys
 from protocol.messages import PlanMsg
@@ -40,7 +40,7 @@ from protocol.zenoh_glue import AsyncBridge, SessionError, open_session
 from studio.measure.metrics import compute_metrics, write_metrics
 from studio.ops.certs import make_studio
 from studio.recording.record import record
-from studio.report.report import write_report
+from studio.report.report import log_of_recording, write_report
 from studio.run.cluster import ChildFailed, Cluster
 
 __all__ = ["Collector", "DemoConfig", "RunResult", "run_distributed", "main"]
@@ -53,11 +53,15 @@ START_TIMEOUT_S = 120.0
 # --------------------------------------------------------------------------- the collector
 class Collector(RunRecords):
     """Everything a run publishes that the report needs, gathered from plain subscriptions (the traces, plans and
-    rounds as :class:`agent.records.RunRecords`, the processes' health, who is alive), and the ShotLog built from it."""
+    rounds as :class:`agent.records.RunRecords`, the processes' health, who is alive), and the ShotLog built from it.
 
-    def __init__(self, shot, bridge: AsyncBridge, *, plans: bool = True) -> None:
+    ``keep_turns=False`` (a soak's hours): the turns and rounds are counted (:class:`agent.records.TurnTally`), not
+    kept, and the log is built from the run's recording afterwards (:meth:`build_log` refuses)."""
+
+    def __init__(self, shot, bridge: AsyncBridge, *, plans: bool = True, keep_turns: bool = True) -> None:
         super().__init__()
         self.shot = shot
+        self.tally = None if keep_turns else TurnTally([d.name for d in shot.drones], shot.ticks)
         self.keys = ShotKeys.for_shot(shot)
         self.ext = ExtKeys(self.keys)
         self.bridge = bridge
@@ -89,7 +93,32 @@ class Collector(RunRecords):
         while not self.scene_q.empty():
             self.scene_alive = self.scene_q.get_nowait().alive
 
+    def add(self, msg) -> None:
+        if self.tally is None:
+            super().add(msg)
+        else:
+            self.tally.add(msg)
+
+    @property
+    def round_count(self) -> int:
+        """The ticks with a round so far."""
+        return len(self.rounds) if self.tally is None else self.tally.rounds
+
+    @property
+    def trace_count(self) -> int:
+        """The (drone, tick) turn records so far."""
+        return len(self.traces) if self.tally is None else self.tally.traces
+
+    def has_round(self, tick: int) -> bool:
+        return int(tick) in self.rounds if self.tally is None else self.tally.has_round(tick)
+
+    @property
+    def missed_deadlines(self) -> int:
+        return super().missed_deadlines if self.tally is None else self.tally.missed_deadlines
+
     def missing_traces(self, ticks: int) -> list[tuple[str, int]]:
+        if self.tally is not None:
+            return self.tally.missing(ticks)
         out = []
         for i in range(ticks):
             r = self.rounds.get(i)
@@ -100,6 +129,8 @@ class Collector(RunRecords):
 
     def build_log(self, ticks: int):
         """The ShotLog of ticks ``0..ticks-1`` (:func:`agent.records.shot_log`, the builder the sim uses too)."""
+        if self.tally is not None:
+            raise RuntimeError("the turns were counted, not kept: build the log from the recording")
         return self.shot_log(self.shot, ticks)
 
 
@@ -126,6 +157,9 @@ class DemoConfig:
     agent_links: dict[str, str] | None = None   # a link per drone (e.g. bebop://HOST:PORT of its own drone), else `link`
     seed: int = 0   # the run's seed: drone i's link flies seed + i, the scene's motion capture seed (as in sim)
     watch: Any = None   # called with the Cluster and the Collector as the run waits for its shot (often: skyrail soak)
+    keep_turns: bool = True
+    """False (a soak's hours): the launcher counts the turns as they come and builds the report's log from the
+    recording once the shot is over, so that its memory does not grow with the shot."""
 
 
 @dataclass
@@ -209,7 +243,9 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
             recording = asyncio.create_task(asyncio.to_thread(
                 record, session, Path(cfg.out) / "shot.mcap", stop_event=stop_recording, shot=shot, overwrite=True))
         with AsyncBridge(session) as bridge:
-            col = Collector(shot, bridge, plans=cfg.report and cfg.pictures)
+            if not cfg.keep_turns and not cfg.report:
+                raise ValueError("a run that keeps no turns builds its log from its recording: it needs report=True")
+            col = Collector(shot, bridge, plans=cfg.report and cfg.pictures and cfg.keep_turns, keep_turns=cfg.keep_turns)
             cluster.start("scene", ["scene", "--shot", cfg.shot_arg, *scene_flags(cfg)])
             for i, name in enumerate(order):
                 cluster.start(f"agent-{name}", ["agent", "--drone", name, "--shot", cfg.shot_arg,
@@ -235,7 +271,7 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
                 col.drain()
                 if cfg.watch is not None:
                     cfg.watch(cluster, col)
-                n = len(col.rounds)
+                n = col.round_count
                 if bar is not None and n != shown:
                     bar(min(n, ticks), ticks)
                     shown = n
@@ -246,7 +282,7 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
                 failed = cluster.failed()
                 if failed is not None:
                     raise ChildFailed(failed.describe_failure())
-                if (ticks - 1) in col.rounds:
+                if col.has_round(ticks - 1):
                     last_round_at = last_round_at or time.monotonic()
                 if last_round_at is not None and (not col.missing_traces(ticks) or time.monotonic() - last_round_at > 5.0):
                     break
@@ -255,9 +291,7 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
             missing = col.missing_traces(ticks)
             if missing:
                 log.warning("%d drone-tick trace(s) never arrived, e.g. %s", len(missing), missing[:3])
-            shot_log = col.build_log(ticks)
-            if cfg.plant is not None:
-                shot_log.plant = dict(cfg.plant)
+            shot_log = col.build_log(ticks) if cfg.keep_turns else None
     finally:
         cluster.stop_all(order=["coordinator", "scene", *[f"agent-{n}" for n in order]])
         stop_recording.set()
@@ -269,6 +303,12 @@ async def run_distributed(cfg: DemoConfig, stream=None) -> RunResult:
                 log.warning("recording %s failed: %s", Path(cfg.out) / "shot.mcap", exc)
         if session is not None:
             await asyncio.to_thread(session.close)
+    if shot_log is None:   # counted, not kept: the log read back from the recording (which shows it readable)
+        shot_log = await asyncio.to_thread(log_of_recording, shot, Path(cfg.out) / "shot.mcap")
+        shot_log.missed_deadlines = max(shot_log.missed_deadlines, col.missed_deadlines)
+        shot_log.plant = dict(IDEAL_PLANT)
+    if cfg.plant is not None:
+        shot_log.plant = dict(cfg.plant)
     metrics = None
     if cfg.report:
         metrics = await asyncio.to_thread(_report, shot, shot_log, Path(cfg.out), stream, cfg.pictures)

@@ -2,10 +2,12 @@
 
 A crew's shot day is hours of flying; a leak that a ten-second test never sees ends it. The
 soak flies SHOT looped for M minutes with the demo's real processes (router, scene,
-coordinator, one agent per drone, and this process, which records ``shot.mcap`` and collects
-the traces), and samples every process every few seconds from ``/proc``: resident memory,
-open files, threads, and the recording's size. After a warm-up (the solvers compiled and
-loaded, the first allocations made) it reports per process where memory, files and threads
+coordinator, one agent per drone, and this process, which records ``shot.mcap`` and counts the
+turns as they come: it keeps none of them, so that it stays flat for hours, and
+``metrics.json`` is made from the recording once the shot is over, which also shows the
+recording readable), and samples every process every few seconds from ``/proc``: resident
+memory, open files, threads, and the recording's size. After a warm-up (the solvers compiled
+and loaded, the first allocations made) it reports per process where memory, files and threads
 started and ended, the turns flown, the deadlines missed and the messages lost (samples the
 recorder dropped, and turns whose trace never arrived). A table, ``soak.png`` and JSON::
 
@@ -48,7 +50,7 @@ __all__ = ["MAX_MINUTES", "Sample", "Sampler", "main", "proc_sample", "soak_shot
 MAX_MINUTES = 24 * 60.0
 SAMPLE_PERIOD_S = 5.0
 DEFAULT_WARMUP_S = 60.0
-LAUNCHER = "launcher"   # this process: the recorder and the trace collector
+LAUNCHER = "launcher"   # this process: the recorder and the turns' tally
 
 
 def soak_shot(shot: Any, minutes: float) -> Any:
@@ -218,11 +220,11 @@ def main(shot_arg: str, minutes: float, out: Path, *, json_path: Path | None = N
     sampler = Sampler(period_s=period_s, recording=out / "shot.mcap")
 
     def watch(cluster: Any, collector: Any) -> None:
-        if shot.ticks - 1 not in collector.rounds:   # the shot flying (not its shutdown)
+        if not collector.has_round(shot.ticks - 1):   # the shot flying (not its shutdown)
             sampler.maybe({name: c.proc.pid for name, c in cluster.children.items()})
 
     cfg = DemoConfig(shot=shot, shot_arg=str(shot_file.resolve()), out=out, realtime=True, pictures=False,
-                     progress=False, label="soak", watch=watch)
+                     progress=False, label="soak", watch=watch, keep_turns=False)
     print(f"skyrail soak: {shot.name!r} for {minutes:g} min in real time ({shot.ticks} ticks), every process "
           f"sampled every {period_s:g} s, growth judged after {warmup_s:g} s", file=stream, flush=True)
     async def run() -> dict:
@@ -230,7 +232,7 @@ def main(shot_arg: str, minutes: float, out: Path, *, json_path: Path | None = N
         # restores the signal handlers, and a half-hour log takes that repr many minutes
         result = await run_distributed(cfg, stream=stream)
         rec = result.recording
-        return {"turns": len(result.collector.traces),
+        return {"turns": result.collector.trace_count,
                 "missed_deadlines": int((result.metrics or {}).get("timing", {}).get("missed_deadlines", 0)),
                 "messages": rec.messages if rec is not None else 0,
                 "lost": (rec.dropped if rec is not None else 0) + len(result.collector.missing_traces(shot.ticks)),
