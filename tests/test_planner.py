@@ -621,3 +621,25 @@ def test_a_drone_rounding_a_pillar_on_its_rail_still_keeps_out_of_another_camera
     band = cam._clear_candidates(1.0)
     off = np.linalg.norm(band[:, [1, 2]] - [-4.0, 1.5], axis=1)
     assert off.max() == pytest.approx(shot.weights.contour_tolerance)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-20, 20), min_size=model.NX, max_size=model.NX), st.lists(st.floats(-30, 30), min_size=3, max_size=3))
+def test_the_projection_in_floats_is_the_symbolic_one_the_problem_is_built_from(x, p):
+    """``camera.project`` (floats: what the metrics, the pictures and the recorder measure with) gives the numbers of
+    the CasADi projection built from ``camera_axes`` (the planner's costs), and ``axes_matrix`` those axes."""
+    K = (856.0, 480.0, 537.0, 537.0, 428.0, 240.0)
+    got = camera.project(np.asarray(x), np.asarray(p), K)
+    want = [float(v) for v in camera.PROJECT(x, p, list(K[2:]))]
+    for a, b in zip(got, want):
+        assert (np.isnan(a) and np.isnan(b)) or a == pytest.approx(b, rel=1e-9, abs=1e-9)
+    heading, tilt = x[model.YAW] + x[model.PAN], x[model.TILT]
+    axes = np.column_stack([np.asarray(a, dtype=float).reshape(3) for a in camera.camera_axes(heading, tilt)])
+    assert np.allclose(camera.axes_matrix(heading, tilt), axes, rtol=0, atol=1e-15)
+
+
+def test_a_point_in_the_cameras_own_plane_projects_to_infinity_not_to_an_error():
+    x = np.zeros(model.NX)
+    assert camera.project(x, (0.0, 0.0, 0.0), (856.0, 480.0, 537.0, 537.0, 428.0, 240.0))[2] == 0.0
+    u, v, depth = camera.project(x, (0.0, -1.0, 0.0), (856.0, 480.0, 537.0, 537.0, 428.0, 240.0))
+    assert depth == 0.0 and np.isinf(u) and np.isnan(v)

@@ -31,6 +31,16 @@ def camera_axes(heading, tilt):
     return right, down, forward
 
 
+def axes_matrix(heading: float, tilt: float) -> np.ndarray:
+    """(3, 3) world-from-camera rotation of a camera with the given heading and tilt, columns (right, down, forward):
+    :func:`camera_axes` in floats, for the places that draw and measure (no CasADi call per picture)."""
+    ch, sh = math.cos(heading), math.sin(heading)
+    ct, st = math.cos(tilt), math.sin(tilt)
+    return np.array([[sh, st * ch, ct * ch],
+                     [-ch, st * sh, ct * sh],
+                     [0.0, -ct, st]])
+
+
 def camera_pose(x):
     """(position, heading, tilt) of the camera of a drone in state x."""
     return x[PX:PZ + 1], x[YAW] + x[PAN], x[TILT]
@@ -71,11 +81,25 @@ def _make_projection() -> ca.Function:
 PROJECT = _make_projection()
 
 
+def _ratio(a: float, b: float) -> float:
+    """a / b in IEEE arithmetic (as the symbolic projection's): +-inf or NaN at b = 0, never an exception."""
+    if b != 0.0:
+        return a / b
+    return math.copysign(math.inf, a) * math.copysign(1.0, b) if a != 0.0 else math.nan
+
+
 def project(x: np.ndarray, p_world: np.ndarray | Sequence[float], intrinsics: Intrinsics) -> tuple[float, float, float]:
-    """Pixel (u, v) and depth (m, > 0 in front) of world point p_world seen by a drone in state x."""
+    """Pixel (u, v) and depth (m, > 0 in front) of world point p_world seen by a drone in state x (the numbers of
+    :data:`PROJECT`, the projection the planner's problem is built from, in floats)."""
     _, _, fx, fy, cx, cy = intrinsics
-    u, v, depth = PROJECT(x, p_world, [fx, fy, cx, cy])
-    return float(u), float(v), float(depth)
+    heading, tilt = float(x[YAW]) + float(x[PAN]), float(x[TILT])
+    ch, sh = math.cos(heading), math.sin(heading)
+    ct, st = math.cos(tilt), math.sin(tilt)
+    rx, ry, rz = float(p_world[0]) - float(x[PX]), float(p_world[1]) - float(x[PX + 1]), float(p_world[2]) - float(x[PZ])
+    xc = sh * rx - ch * ry
+    yc = st * ch * rx + st * sh * ry - ct * rz
+    zc = ct * ch * rx + ct * sh * ry + st * rz
+    return fx * _ratio(xc, zc) + cx, fy * _ratio(yc, zc) + cy, zc
 
 
 def pixel_error(x: np.ndarray, p_world: np.ndarray | Sequence[float], screen: Sequence[float], intrinsics: Intrinsics) -> float:

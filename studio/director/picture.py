@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from studio.director.edits import Vec3, vec3
-from vehicle.camera import camera_axes, camera_pose
+from vehicle.camera import axes_matrix, camera_pose
 
 __all__ = ["PANEL_DEPTH_M", "VIEW_WIDTH_PX", "Panel", "camera_panel", "look_through", "on_panel", "panel_hit", "screen_on_panel"]
 
@@ -38,8 +38,7 @@ def _axes(x: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
     """(camera centre (3,), world-from-optical rotation (3, 3), columns right, down, forward) of a drone in state x."""
     xa = np.asarray(x, dtype=float)
     p, heading, tilt = camera_pose(xa)
-    axes = [np.asarray(a, dtype=float).reshape(3) for a in camera_axes(float(heading), float(tilt))]
-    return np.asarray(p, dtype=float).reshape(3), np.column_stack(axes)
+    return np.asarray(p, dtype=float).reshape(3), axes_matrix(float(heading), float(tilt))
 
 
 def _wxyz(r: np.ndarray) -> tuple[float, float, float, float]:

@@ -26,7 +26,7 @@ import numpy as np
 from agent.records import DroneTrace, ShotLog
 from studio.measure.cut import Picture, clean_shares, cut_log
 from studio.measure.pictures import PictureMaker, plans_lead_s, subjects_ahead
-from vehicle.camera import camera_axes, intrinsics_of, pixel_error, project, sphere_in_frustum
+from vehicle.camera import axes_matrix, intrinsics_of, pixel_error, project, sphere_in_frustum
 from vehicle.model import PAN, PITCH, PX, PZ, ROLL, TILT, VX, VY, YAW, input_bounds
 from vehicle.rail import Rail
 
@@ -252,7 +252,7 @@ def smoothness(trace: DroneTrace, subjects: dict[str, list[np.ndarray]], intrins
     states = states[first:]
     jerk_rms = None
     if len(states) >= 5 and all(np.all(np.isfinite(x)) for x in states):
-        fwd = np.array([np.asarray(camera_axes(x[YAW] + x[PAN], x[TILT])[2], dtype=float).reshape(3) for x in states])
+        fwd = np.array([axes_matrix(float(x[YAW] + x[PAN]), float(x[TILT]))[:, 2] for x in states])
         omega = np.cross(fwd[:-1], fwd[1:]) / dt_s           # the axis' angular velocity between samples
         alpha = np.diff(omega, axis=0) / dt_s
         jerk = np.diff(alpha, axis=0) / dt_s

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from vehicle.camera import camera_axes, camera_pose
+from vehicle.camera import axes_matrix, camera_pose
 from vehicle.model import PITCH, PX, PZ, ROLL, YAW
 
 __all__ = ["body_quaternion", "camera_quaternion", "camera_rotation", "frustum_points", "quaternion_from_matrix"]
@@ -51,11 +51,9 @@ def body_quaternion(x: np.ndarray) -> tuple[float, float, float, float]:
 
 
 def camera_rotation(x: np.ndarray) -> np.ndarray:
-    """World-from-camera rotation (columns: right, down, forward) of a drone in state x, from ``camera.camera_axes``."""
+    """World-from-camera rotation (columns: right, down, forward) of a drone in state x, ``camera.axes_matrix``."""
     _, heading, tilt = camera_pose(np.asarray(x, dtype=float))
-    right, down, forward = camera_axes(float(heading), float(tilt))
-    return np.column_stack([np.asarray(right, dtype=float).reshape(3), np.asarray(down, dtype=float).reshape(3),
-                            np.asarray(forward, dtype=float).reshape(3)])
+    return axes_matrix(float(heading), float(tilt))
 
 
 def camera_quaternion(x: np.ndarray) -> tuple[float, float, float, float]:

@@ -1,7 +1,7 @@
 """What each camera saw: views rendered from the true drone and gimbal states, a contact sheet, and the report's visual part.
 
 Every view is ray-cast through the pinhole model of :mod:`vehicle.camera`: the camera's
-axes come from ``camera_axes`` (via ``camera_pose``), each pixel's ray is
+axes come from ``axes_matrix`` (``camera_axes`` in floats, via ``camera_pose``), each pixel's ray is
 ``xc * right + yc * down + forward`` with ``(xc, yc) = ((u - cx) / fx, (v - cy) / fy)`` at the
 pixel's centre, and the marks (each framed subject's centre, the framing target's crosshair)
 are placed at the pixels that ``camera.project`` gives, the very function the metrics use, so
@@ -33,7 +33,7 @@ from studio.measure.cut import CutEntry, on_air
 from studio.measure.metrics import subject_positions
 from studio.recording.foxglove_scene import ACTOR_COLORS, DRONE_COLORS, OBSTACLE_COLOR
 from studio.report.html_report import write_index
-from vehicle.camera import camera_axes, camera_pose, intrinsics_of, pixel_error, project
+from vehicle.camera import axes_matrix, camera_pose, intrinsics_of, pixel_error, project
 from vehicle.model import PX, PZ
 
 __all__ = [
@@ -123,11 +123,10 @@ class CameraRenderer:
     # -- geometry
     @staticmethod
     def axes(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(position, right, down, forward) of the camera of a drone in state x, from ``camera.camera_axes``."""
+        """(position, right, down, forward) of the camera of a drone in state x, ``camera.axes_matrix``."""
         p, heading, tilt = camera_pose(np.asarray(x, dtype=float))
-        right, down, forward = camera_axes(float(heading), float(tilt))
-        as3 = lambda a: np.asarray(a, dtype=float).reshape(3)  # noqa: E731
-        return np.asarray(p, dtype=float).reshape(3), as3(right), as3(down), as3(forward)
+        r = axes_matrix(float(heading), float(tilt))
+        return np.asarray(p, dtype=float).reshape(3), r[:, 0].copy(), r[:, 1].copy(), r[:, 2].copy()
 
     def project_many(self, x: np.ndarray, points: np.ndarray, axes: tuple[np.ndarray, ...] | None = None) -> np.ndarray:
         """(n, 3) full-resolution (u, v, depth) of world points (n, 3): ``camera.project``, vectorised for the renderer."""
