@@ -643,3 +643,40 @@ def test_a_point_in_the_cameras_own_plane_projects_to_infinity_not_to_an_error()
     assert camera.project(x, (0.0, 0.0, 0.0), (856.0, 480.0, 537.0, 537.0, 428.0, 240.0))[2] == 0.0
     u, v, depth = camera.project(x, (0.0, -1.0, 0.0), (856.0, 480.0, 537.0, 537.0, 428.0, 240.0))
     assert depth == 0.0 and np.isinf(u) and np.isnan(v)
+
+
+def test_in_the_planners_model_the_yaw_turns_the_camera_not_the_thrust():
+    """The plan's dynamics tilt in the body frame of the guess's yaw (``rail.yaw_bar``): no stage's motion depends on
+    the yaw it plans, so the optimiser cannot swing a tilted drone's thrust round by turning its body (faster than its
+    tilt follows), which took cameras off their subjects at the tilt limit; at the guess's own yaw the model is the
+    twin's to the bit."""
+    import casadi as ca
+
+    from agent.mpcc import problem
+    from vehicle import dynamics
+
+    shape = problem.Shape(horizon=3, subjects=1, obstacles=0, neighbours=0)
+    nlp = problem.build(shape)
+    w, g = nlp["x"], nlp["g"]
+    jac = ca.Function("dynamics_jacobian", [w, nlp["p"]], [ca.jacobian(g, w)])
+    rng = np.random.default_rng(3)
+    J = np.asarray(jac(rng.normal(size=w.numel()), rng.normal(size=nlp["p"].numel())))
+    ns = problem.NXA + shape.nua   # a stage's decision variables
+    rows_per_stage = problem.NXA + shape.n_path_rows
+    for k in range(shape.horizon):
+        dyn = J[k * rows_per_stage: k * rows_per_stage + problem.NXA]   # x_{k+1} - F(x_k, u_k)
+        yaw_k = k * ns + model.YAW
+        moves = [model.PX, model.PY, model.PZ, model.VX, model.VY, model.ROLL, model.PITCH]
+        assert np.all(dyn[moves, yaw_k] == 0.0), k
+        assert dyn[model.YAW, yaw_k] == -1.0   # the yaw itself integrates its rate
+    # with the frame at the state's own yaw the model is the twin's: to the bit while the yaw holds, and within the
+    # turn of one step (the frame held over a 50 ms step) while it turns
+    x = np.array([0.3, -1.0, 2.0, 1.2, -0.7, 0.1, -0.15, 0.8, -0.3, 0.2])
+    u = np.array([0.2, 0.1, -0.05, 0.0, 0.1, -0.2])
+    mp = np.array([0.2, 0.25, 1.1, 0.9, 0.25, 0.33])
+    same = np.asarray(dynamics.rk4(x, u, mp, 0.05, None, x[model.YAW])).ravel()
+    assert np.array_equal(same, np.asarray(dynamics.rk4(x, u, mp, 0.05)).ravel())
+    u[model.U_YAW_RATE] = 0.4
+    held = np.asarray(dynamics.rk4(x, u, mp, 0.05, None, x[model.YAW])).ravel()
+    twin = np.asarray(dynamics.rk4(x, u, mp, 0.05)).ravel()
+    assert 0 < np.abs(held - twin).max() < 2e-3

@@ -32,15 +32,17 @@ from vehicle.model import (
 )
 
 
-def ode(x, u, mp, dist=None):
+def ode(x, u, mp, dist=None, frame_yaw=None):
     """Continuous-time dynamics dx/dt = f(x, u) (paper Eq. 13-14, with the identified Bebop 2 lag).
 
     ``dist`` (NDIST = 3, optional): a disturbance the model does not explain, in the world frame:
     horizontal accelerations ``(ax, ay)`` in m/s^2 (wind, drag the model gets wrong) and a
     climb-rate bias in m/s, as the agent's estimator finds it (offset-free MPC).
+    ``frame_yaw`` (optional): the heading of the body frame the tilt and the drag act in, where it is
+    not the state's own yaw (the planner's: the guess's yaw, see :mod:`agent.mpcc.problem`).
     """
     tau_r, tau_p, k_r, k_p, c_x, c_y = (mp[i] for i in range(NMP))
-    yaw = x[YAW]
+    yaw = x[YAW] if frame_yaw is None else frame_yaw
     cy, sy = ca.cos(yaw), ca.sin(yaw)
     vx, vy = x[VX], x[VY]
     # horizontal velocity in the yaw-only body frame
@@ -67,12 +69,12 @@ def ode(x, u, mp, dist=None):
     )
 
 
-def rk4(x, u, mp, dt, dist=None):
+def rk4(x, u, mp, dt, dist=None, frame_yaw=None):
     """One classical Runge-Kutta step of length dt (input and disturbance held constant over the step)."""
-    k1 = ode(x, u, mp, dist)
-    k2 = ode(x + dt / 2 * k1, u, mp, dist)
-    k3 = ode(x + dt / 2 * k2, u, mp, dist)
-    k4 = ode(x + dt * k3, u, mp, dist)
+    k1 = ode(x, u, mp, dist, frame_yaw)
+    k2 = ode(x + dt / 2 * k1, u, mp, dist, frame_yaw)
+    k3 = ode(x + dt / 2 * k2, u, mp, dist, frame_yaw)
+    k4 = ode(x + dt * k3, u, mp, dist, frame_yaw)
     return x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
 

@@ -301,6 +301,7 @@ class Planner:
         s0, s1, s2 = self.rail.expansion(theta_bar)
         P[:, L["rail.p_bar"]] = x_guess[:, model.PX:model.PZ + 1]
         np.add(x_guess[:, model.YAW], x_guess[:, model.PAN], out=P[:, L.index("rail.heading_bar")])
+        P[:, L.index("rail.yaw_bar")] = x_guess[:, model.YAW]
         P[:, L.index("rail.tilt_bar")] = x_guess[:, model.TILT]
         tube = self._tube()[:, None]
         for i, name in enumerate(self.subject_names):

@@ -106,10 +106,12 @@ def stage_layout(shape: Shape) -> Layout:
     its rail, 0: only across it); ``subject<i>.*``, ``framing<i>.*`` (desired ray in the camera
     frame, distance, weight), ``obstacle<i>.*``, ``neighbour<j>.*`` (its planned position and
     camera, radius, and switches: collide, stay out of its picture, keep it out of mine, passing
-    sense); ``speed_row``: 1 where the speed row binds.
+    sense); ``speed_row``: 1 where the speed row binds; ``rail.yaw_bar``: the guessed yaw, the heading of the body
+    frame the dynamics tilt in.
     """
     fields = [("rail.s0", 3), ("rail.s1", 3), ("rail.s2", 3), ("rail.theta_bar", 1), ("rail.p_bar", 3),
-              ("rail.heading_bar", 1), ("rail.tilt_bar", 1), ("rail.vis_along", 1), ("speed_row", 1)]
+              ("rail.heading_bar", 1), ("rail.tilt_bar", 1), ("rail.vis_along", 1), ("speed_row", 1),
+              ("rail.yaw_bar", 1)]
     for i in range(shape.subjects):
         fields += [(f"subject{i}.pos", 3), (f"subject{i}.radii", 3), (f"subject{i}.active", 1)]
     for i in range(shape.subjects):
@@ -276,7 +278,7 @@ def _stage_residuals(shape: Shape, L: Layout, x, u, pk, g):
         res += [("visibility", ca.sqrt(wv * theirs) * d_theirs), ("visibility", ca.sqrt(wv * mine) * d_mine)]
     w_in, w_du = g[GLOBAL["w_in"]], g[GLOBAL["w_du"]]
     u_prev = x[U_PREV:U_PREV + model.NU]
-    u_trim = hover_trim(xm[model.YAW], g[GLOBAL["mp"]], g[GLOBAL["disturbance"]])
+    u_trim = hover_trim(pk[L["rail.yaw_bar"]], g[GLOBAL["mp"]], g[GLOBAL["disturbance"]])
     for i in range(model.NU):
         res.append(("input", ca.sqrt(w_in[i]) * (u[i] - u_trim[i])))
         res.append(("input-rate", ca.sqrt(w_du[i]) * (u[i] - u_prev[i])))
@@ -302,7 +304,11 @@ def build(shape: Shape) -> dict:
     for k in range(N):
         x, u, pk = xs[k], us[k], stage[k]
         w += [x, u]
-        x_next = ca.vertcat(dynamics.rk4(x[:model.NX], u[:model.NU], mp, dt, dist), x[THETA] + dt * u[THETA_DOT], u[:model.NU])
+        # the tilt acts in the body frame of the guess's yaw: the yaw steers the camera, never the thrust (with the
+        # state's own yaw in that frame, a drone at its tilt limit turned its body to swing its thrust round at once,
+        # faster than its tilt follows, and took its camera off its subject: the pan at its stop, 100-300 px)
+        x_next = ca.vertcat(dynamics.rk4(x[:model.NX], u[:model.NU], mp, dt, dist, pk[L["rail.yaw_bar"]]),
+                            x[THETA] + dt * u[THETA_DOT], u[:model.NU])
         cons.append(xs[k + 1] - x_next)
         res += _stage_residuals(shape, L, x, u, pk, g)
         rows = _collision_rows(shape, L, x, pk, g)
