@@ -148,8 +148,7 @@ def in_pyramid(cam_pos: ArrayLike, heading: float, tilt: float, centers: ArrayLi
     The pyramid of half-angle tangents ``tan_x``, ``tan_y`` (see :func:`half_fov_tans`), widened by
     the fraction ``margin`` and ``margin_m`` metres, as the planner's visibility term sees it.
     """
-    ch, sh, ct, st = math.cos(heading), math.sin(heading), math.cos(tilt), math.sin(tilt)   # camera_axes, in NumPy
-    right, down, forward = np.array([sh, -ch, 0.0]), np.array([st * ch, st * sh, -ct]), np.array([ct * ch, ct * sh, st])
+    right, down, forward = axes_matrix(heading, tilt).T
     r = np.atleast_2d(np.asarray(centers, dtype=float) - np.asarray(cam_pos, dtype=float))
     xc, yc, zc = r @ right, r @ down, r @ forward
     hx = (1 + margin) * tan_x * zc + radius_m * np.sqrt(1 + tan_x * tan_x) + margin_m

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from studio.measure.cut import Picture
-from vehicle.camera import desired_ray, intrinsics_of, pixel_error, project
+from vehicle.camera import axes_matrix, desired_ray, intrinsics_of, pixel_error, project
 from vehicle.model import PAN, PX, PZ, TILT, YAW
 
 __all__ = ["PictureMaker", "plans_lead_s", "spheres_in_frustum", "subjects_ahead"]
@@ -39,16 +39,10 @@ def plans_lead_s(shot: Any) -> float:
     return float(shot.horizon) * float(shot.dt)
 
 
-def _axes(heading: float, tilt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`vehicle.camera.camera_axes` in floats (the CasADi one costs some 80 us a call, this one 3)."""
-    ch, sh, ct, st = math.cos(heading), math.sin(heading), math.cos(tilt), math.sin(tilt)
-    return np.array([sh, -ch, 0.0]), np.array([st * ch, st * sh, -ct]), np.array([ct * ch, ct * sh, st])
-
-
 def spheres_in_frustum(x: np.ndarray, centers: np.ndarray, radius_m: float, intrinsics) -> np.ndarray:
     """Vectorised :func:`vehicle.camera.sphere_in_frustum`: which of many spheres (K, 3) reach into the picture."""
     width, height, fx, fy, cx, cy = intrinsics
-    right, down, forward = _axes(float(x[YAW] + x[PAN]), float(x[TILT]))
+    right, down, forward = axes_matrix(float(x[YAW] + x[PAN]), float(x[TILT])).T
     r = np.asarray(centers, dtype=float) - x[PX:PZ + 1]
     c = np.stack([r @ right, r @ down, r @ forward], axis=1)
     inside = c[:, 2] + radius_m > 0
@@ -99,7 +93,7 @@ class PictureMaker:
             heading = math.atan2(w[1], w[0]) + want_x
             tilt = math.atan2(w[2], math.hypot(w[0], w[1])) + want_y
             for _ in range(12):   # the two angles are coupled away from level: a few corrections converge
-                right, down, forward = _axes(heading, tilt)
+                right, down, forward = axes_matrix(heading, tilt).T
                 xc, yc, zc = float(w @ right), float(w @ down), float(w @ forward)
                 off_x, off_y = math.atan2(xc, zc) - want_x, math.atan2(yc, math.hypot(xc, zc)) - want_y
                 if abs(off_x) < 1e-4 and abs(off_y) < 1e-4:   # a tenth of a pixel's angle
