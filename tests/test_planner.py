@@ -680,3 +680,33 @@ def test_in_the_planners_model_the_yaw_turns_the_camera_not_the_thrust():
     held = np.asarray(dynamics.rk4(x, u, mp, 0.05, None, x[model.YAW])).ravel()
     twin = np.asarray(dynamics.rk4(x, u, mp, 0.05)).ravel()
     assert 0 < np.abs(held - twin).max() < 2e-3
+
+
+def _parked_plan(start, end, n=21):
+    """An (n, NX) plan going in a straight line from start to end over the horizon, level, at rest at its end."""
+    states = np.zeros((n, model.NX))
+    states[:, model.PX:model.PZ + 1] = np.linspace(start, end, n)
+    states[:, model.VX:model.VY + 1] = (np.asarray(end[:2]) - np.asarray(start[:2])) / (0.05 * (n - 1))
+    return states
+
+
+def test_a_pass_lets_go_once_the_other_drone_is_behind_even_where_their_rails_end_near_each_other():
+    """Two drones whose rails end 1.06 m apart (their radii need 0.84 m, the pass holds on until 2.1 m): once the other is
+    behind me and my plan goes no closer to it, the pass is over (no sideways reference, the plain keep-out), where before
+    it held both off the last half metre of their rails to the shot's end (``mixed`` seed 219 on the planner's own twin:
+    two cameras stalled 4-5 s). Face to face (the other ahead of me), or coming closer, it holds."""
+    from agent.mpcc.passing import PassingRule
+    R = 0.84
+    rule = PassingRule()
+    rule.sense["other"] = 1.0   # engaged: they came this close in a pass
+    mine = _parked_plan((0.0, 0.0, 2.0), (0.34, 0.0, 2.0))     # the last 0.34 m to my rail's end, along +x
+    behind = _parked_plan((-0.2, 1.04, 2.0), (-0.2, 1.04, 2.0))   # parked 1.06 m away, behind my way
+    offsets, sense, engaged = rule.offsets("other", mine, behind, R)
+    assert sense == 0.0 and not offsets.any() and not engaged.any()
+    assert rule.offsets("other", mine, behind, R)[1] == 0.0     # and it does not take the pass up again
+    for other in (_parked_plan((1.06, 0.0, 2.0), (1.06, 0.0, 2.0)),     # ahead of me: face to face, the pass goes on
+                  _parked_plan((-1.06, 0.0, 2.0), (-0.3, 0.0, 2.0))):   # behind, but closing in on me: it goes on
+        rule = PassingRule()
+        rule.sense["other"] = 1.0
+        offsets, sense, _ = rule.offsets("other", mine, other, R)
+        assert sense == 1.0 and np.abs(offsets).max() > 0.3

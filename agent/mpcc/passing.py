@@ -60,6 +60,10 @@ def detour(points: np.ndarray, tangents: np.ndarray, centres: np.ndarray, radii,
     return np.where(inside[:, None], moved, points)
 
 
+PASSED_M = 0.05
+"""The other drone at least this far behind me, along where my plan goes, for a pass to be over (m)."""
+
+
 class PassingRule:
     """Symmetry breaking for drones that meet: both swerve the same way round, like traffic.
 
@@ -122,10 +126,15 @@ class PassingRule:
         """:meth:`offsets` given the other's position relative to mine and its distance, stage by stage."""
         pm, po = mine[:, model.PX:model.PZ + 1], other[:, model.PX:model.PZ + 1]
         R = radius_sum_m
-        conflict = bool((dist.min() < self.enter * R and dist.argmin() > 0) or dist[0] < self.enter * R)
+        # passed: the other is behind me (against where my plan goes) and my plan takes me no closer to it than now. Two
+        # drones whose rails end near each other stay within `leave` of each other for good: without this the pass
+        # (its sideways reference and wider keep-out) held them off the last metre of their rails for ever
+        ahead = pm[-1] - pm[0]   # where my plan goes (a drone at rest has no behind: it holds on)
+        passed = bool(dist.argmin() == 0 and float(rel[0] @ ahead) < -PASSED_M * float(np.sqrt(ahead @ ahead)))
+        conflict = bool((dist.min() < self.enter * R and dist.argmin() > 0) or (dist[0] < self.enter * R and not passed))
         separating = dist[0] > self.leave * R and dist[1] >= dist[0]
         sense = self.sense.get(name, 0.0)
-        if sense and separating and not conflict:
+        if sense and (separating or passed) and not conflict:
             sense = 0.0
         elif not sense and conflict:
             dp = pm[0, :2] - po[0, :2]
