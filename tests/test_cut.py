@@ -60,6 +60,62 @@ def test_the_first_shot_is_one_that_framed_as_wanted_holds_no_other_drone():
     assert entry.camera == "a"
 
 
+def test_the_first_shot_is_the_picture_that_soonest_holds_no_other_drone_once_framed():
+    """Of the opening pictures, the one whose framed picture is soonest free of other drones comes on air, before one
+    that holds none at the plans' end but later, and before a better picture now; unknown counts as never."""
+    def first(*pics):
+        return Cutter([p.camera for p in pics], min_hold_s=1.5).step(0.0, {p.camera: p for p in pics})
+
+    late = Picture("late", (100.0,), 0, drones_if_framed=0, clean_in_s=1.0)
+    soon = Picture("soon", (300.0,), 1, drones_if_framed=1, clean_in_s=0.2)
+    never = Picture("never", (5.0,), 1, drones_if_framed=1, clean_in_s=math.inf)
+    entry = first(late, soon, never)
+    assert entry.camera == "soon" and "once framed, in 0.2 s" in entry.reason
+    assert first(late, never).camera == "late"
+    assert first(never, Picture("unknown", (300.0,), 0, drones_if_framed=0)).camera == "unknown"   # by the plans' end
+
+
+def test_a_picture_knows_how_soon_it_holds_no_other_drone_once_framed():
+    """``clean_in_s`` on geometry whose answer is known: a camera half a turn from its actor needs that turn at the
+    yaw rate; one already on its actor is clean at once, or when the drone in front of it has flown out as its plan
+    says (the plans' end), or never within the plans if that drone stays."""
+    from types import SimpleNamespace
+
+    from protocol.shot import builtin_shot, load_shot
+    from studio.measure.pictures import PictureMaker, plans_lead_s, turn_rates_of
+    from vehicle import model
+
+    shot = load_shot(builtin_shot("fig7-four-drones"))
+    cam = shot.camera
+    centre = SimpleNamespace(subject="kim", screen=(cam.cx / cam.width, cam.cy / cam.height), weight=1.0)
+    yaw_rate, gimbal_rate = turn_rates_of(shot)
+    lead = plans_lead_s(shot)
+    assert lead == pytest.approx(1.0)
+    actor = {"kim": [4.0, 1.0, 1.2]}
+    alone = PictureMaker(cam, ["a"], {"a": 0.4}, [], DT, turn_rates=(yaw_rate, gimbal_rate), lead_s=lead)
+    away = {"a": model.hover_state((0.0, 0.0, 2.0), math.pi, 0.0)}
+    turn_s = max((math.pi - math.atan2(1.0, 4.0)) / yaw_rate, math.atan2(0.8, math.hypot(4.0, 1.0)) / gimbal_rate)
+    got = alone.at(away, {"a": [centre]}, actor, ahead={"a": (0.0, 0.0, 2.0)}, subjects_ahead=actor)["a"]
+    assert got.clean_in_s == pytest.approx(turn_s, rel=1e-3) and turn_s > lead
+
+    pair = PictureMaker(cam, ["a", "b"], {"a": 0.4, "b": 0.4}, [], DT, turn_rates=(yaw_rate, gimbal_rate), lead_s=lead)
+    ahead = {"kim": [4.0, 0.0, 2.0]}
+    facing = {"a": model.hover_state((0.0, 0.0, 2.0), 0.0, 0.0), "b": model.hover_state((2.0, 0.0, 2.0), 0.0, 0.0)}
+    framing = {"a": [centre], "b": []}
+
+    def clean_in(b_end, states=facing):
+        return pair.at(states, framing, ahead, ahead={"a": (0.0, 0.0, 2.0), "b": b_end},
+                       subjects_ahead=ahead)["a"].clean_in_s
+
+    assert clean_in((2.0, -8.0, 2.0)) == pytest.approx(lead)   # b flies out of the way: clean at the plans' end
+    assert clean_in((2.0, 0.0, 2.0)) == math.inf                # b stays in front
+    behind = dict(facing, b=model.hover_state((-3.0, 0.0, 2.0), 0.0, 0.0))
+    assert clean_in((-3.0, 0.0, 2.0), behind) == pytest.approx(0.0, abs=1e-6)   # nothing in the way: at once
+    plain = PictureMaker(cam, ["a", "b"], {"a": 0.4, "b": 0.4}, [], DT)            # no turn rates: not known
+    assert plain.at(facing, framing, ahead)["a"].clean_in_s is None
+    assert pair.at(facing, framing, ahead, framed=False)["a"].clean_in_s is None
+
+
 def test_a_picture_knows_the_drones_it_will_hold_once_framed():
     """A camera looking away from its actor, with another drone 2 m beyond the actor: its picture holds no drone now
     and one once turned to put the actor where the shot wants it; the turned camera frames the actor on its mark."""

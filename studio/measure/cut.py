@@ -6,10 +6,12 @@ across it (motion blur). A picture is *clean* when no other drone is in it and e
 frames is within :data:`CLEAN_PX` of its place. :func:`score` ranks pictures (a clean one above
 any other); :class:`Cutter` applies the editor's rules tick by tick:
 
-- the first shot on air is the best picture among those that, framed as the shot wants them, hold no other
-  drone (at the start every camera is still turning onto its actors and every drone is about to move: the
-  picture it is about to have says more than the one it has; :attr:`Picture.drones_if_framed`, from where
-  the drones' first plans end, their horizon on, and where the actors will be then);
+- the first shot on air is the picture that, framed as the shot wants it, soonest holds no other drone (at
+  the start every camera is still turning onto its actors and every drone is about to move: the picture it is
+  about to have says more than the one it has; :attr:`Picture.clean_in_s`: looked at when the camera will
+  have turned onto its actor, at its turn rates, and where the drones' first plans end, their horizon on, with
+  everyone on the way there), then the one that holds none framed where the first plans end
+  (:attr:`Picture.drones_if_framed`), then the best picture;
 - a shot stays on air at least ``min_hold_s`` (the shot's ``[cut] min_hold_s``, default 1.5 s);
 - after that it cuts to the best picture only when that one is clearly better (by
   :data:`BETTER_BY`), and never to a camera on nearly the same line of view (optical axes within
@@ -50,7 +52,8 @@ class Picture:
     framed actors cross it; ``axis``: its optical axis (world frame, unit); ``drones_if_framed``: how many other
     drones would be in it were the camera turned to frame its actor where the shot wants it, where the plans say
     the drones are about to be (None: not known, or no actor to frame), what the picture is about to hold while a
-    camera is still turning onto its actors.
+    camera is still turning onto its actors; ``clean_in_s``: how soon, framed, it holds no other drone (s: the time
+    to turn onto its actor, or the plans' horizon; inf: not within it; None: not known).
     """
 
     camera: str
@@ -60,6 +63,7 @@ class Picture:
     image_speed_px_s: float = 0.0
     axis: tuple[float, float, float] = (1.0, 0.0, 0.0)
     drones_if_framed: int | None = None
+    clean_in_s: float | None = None
 
     @property
     def clean(self) -> bool:
@@ -78,6 +82,12 @@ def score(p: Picture) -> float:
     blur = min(1.0, max(0.0, p.image_speed_px_s) / BLUR_PX_S) if math.isfinite(p.image_speed_px_s) else 1.0
     return ((1.0 if p.clean else 0.0) + 0.5 * framing - 0.25 * min(p.drones_in_view, 2)
             - 0.1 * min(p.obstacles_in_view, 2) - 0.2 * blur)
+
+
+def _soon(p: Picture) -> float:
+    """:attr:`Picture.clean_in_s`, inf where it is not known."""
+    s = p.clean_in_s
+    return math.inf if s is None or not math.isfinite(s) else max(0.0, float(s))
 
 
 def _angle_deg(a: Sequence[float], b: Sequence[float]) -> float:
@@ -152,9 +162,12 @@ class Cutter:
         scores = {c: score(p) for c, p in known.items()}
         best = max(scores, key=lambda c: (scores[c], -self.cameras.index(c)))
         if self.on_air is None or self.on_air not in known:
-            first = max(scores, key=lambda c: (known[c].drones_if_framed == 0, scores[c], -self.cameras.index(c)))
+            first = max(scores, key=lambda c: (-_soon(known[c]), known[c].drones_if_framed == 0, scores[c],
+                                               -self.cameras.index(c)))
             what = "clean" if known[first].clean else _why(known[first])
-            if known[first].drones_if_framed == 0 and not known[first].clean:
+            if not known[first].clean and math.isfinite(_soon(known[first])):
+                what += f", and no other drone in it once framed, in {_soon(known[first]):.1f} s"
+            elif known[first].drones_if_framed == 0 and not known[first].clean:
                 what += ", and no other drone in it once framed"
             return self._put(t, first, f"the best picture ({what})")
         if best == self.on_air or t - self.since < self.min_hold_s - 1e-9:

@@ -3,9 +3,9 @@
 :class:`PictureMaker` turns one moment of a shot (every drone's state and the framing in force,
 every actor's position) into a :class:`studio.measure.cut.Picture` per camera: its framed actors' pixel
 errors, how many other drones and obstacles reach into it, how fast its actors cross it (against
-the moment before, which it remembers), its optical axis, and how many other drones it would hold
-turned onto its first actor's place, from where the drones' plans say they are about to be (the cut's opening
-shot goes by it). :func:`studio.measure.metrics.pictures_of`
+the moment before, which it remembers), its optical axis, how many other drones it would hold
+turned onto its first actor's place, from where the drones' plans say they are about to be, and how soon,
+turned, it would hold none (the cut's opening shot goes by these). :func:`studio.measure.metrics.pictures_of`
 feeds it a flown shot's log tick by tick (the report and the eval); :class:`studio.measure.live_cut.LiveCut`
 feeds it the agents' traces and the motion capture as they arrive (the live cut). One maker, so the
 live cut is the recording's.
@@ -25,7 +25,7 @@ from studio.measure.cut import Picture
 from vehicle.camera import axes_matrix, desired_ray, intrinsics_of, pixel_error, project
 from vehicle.model import PAN, PX, PZ, TILT, YAW
 
-__all__ = ["PictureMaker", "plans_lead_s", "spheres_in_frustum", "subjects_ahead"]
+__all__ = ["PictureMaker", "plans_lead_s", "spheres_in_frustum", "subjects_ahead", "turn_rates_of"]
 
 
 def subjects_ahead(positions: Mapping[str, Any], velocities: Mapping[str, Any], lead_s: float) -> dict[str, np.ndarray]:
@@ -37,6 +37,11 @@ def subjects_ahead(positions: Mapping[str, Any], velocities: Mapping[str, Any], 
 def plans_lead_s(shot: Any) -> float:
     """How far ahead a drone's plan reaches: its horizon, N steps of dt."""
     return float(shot.horizon) * float(shot.dt)
+
+
+def turn_rates_of(shot: Any) -> tuple[float, float]:
+    """How fast a shot's cameras turn: the vehicle's yaw rate and its gimbal's tilt rate (rad/s)."""
+    return float(shot.vehicle.max_yaw_rate), float(shot.vehicle.max_gimbal_rate)
 
 
 def spheres_in_frustum(x: np.ndarray, centers: np.ndarray, radius_m: float, intrinsics) -> np.ndarray:
@@ -57,12 +62,16 @@ class PictureMaker:
 
     ``cameras``: the drones' names in the shot's order; ``radii``: each drone's collision radius (another drone
     is in a picture when a sphere of the largest radius of the others around it reaches into it); ``obstacles``:
-    the shot's obstacles (a sphere of each one's largest semi-axis); ``dt_s``: the time between two moments.
+    the shot's obstacles (a sphere of each one's largest semi-axis); ``dt_s``: the time between two moments;
+    ``turn_rates``: how fast a camera turns (rad/s: the drone's yaw, the gimbal's tilt), ``lead_s``: how far the
+    drones' plans reach (s), for :attr:`Picture.clean_in_s` (without them it is not known).
     """
 
     def __init__(self, camera: Any, cameras: Sequence[str], radii: Mapping[str, float], obstacles: Iterable[Any],
-                 dt_s: float) -> None:
+                 dt_s: float, *, turn_rates: tuple[float, float] | None = None, lead_s: float | None = None) -> None:
         self.intr = intrinsics_of(camera)
+        self.turn_rates = None if turn_rates is None else (float(turn_rates[0]), float(turn_rates[1]))
+        self.lead_s = None if lead_s is None else float(lead_s)
         self.cameras = list(cameras)
         self.radii = {n: float(radii[n]) for n in self.cameras}
         self.obstacles = [(np.asarray(ob.center, dtype=float)[None, :], float(max(ob.radii))) for ob in obstacles]
@@ -75,7 +84,7 @@ class PictureMaker:
         names = list(cameras) if cameras is not None else [d.name for d in shot.drones]
         r = dict(radii) if radii is not None else {d.name: float(d.radius) for d in shot.drones}
         return cls(shot.camera, names, r, list(getattr(shot, "obstacles", []) or []),
-                   float(shot.dt if dt_s is None else dt_s))
+                   float(shot.dt if dt_s is None else dt_s), turn_rates=turn_rates_of(shot), lead_s=plans_lead_s(shot))
 
     def _framed(self, x: np.ndarray, setpoints: Sequence[Any], subjects: Mapping[str, Any]) -> np.ndarray | None:
         """The state `x` with its camera turned so that its first framed actor sits where the shot wants it (heading
@@ -105,6 +114,45 @@ class PictureMaker:
             return framed
         return None
 
+    @staticmethod
+    def _along(now: np.ndarray, end: Any, s: float) -> np.ndarray:
+        """A fraction `s` of the way from `now` to `end` (None: where it is)."""
+        return now if end is None else now + s * (np.asarray(end, dtype=float)[:3] - now)
+
+    def _clean_in(self, name: str, xs: Mapping[str, np.ndarray], ends: Mapping[str, np.ndarray],
+                  setpoints: Sequence[Any], subjects: Mapping[str, Any],
+                  later: Mapping[str, Any] | None) -> float | None:
+        """How soon camera `name`'s picture, framed as the shot wants it, holds no other drone (s; inf: not within
+        the plans' reach; None: not known). The camera needs ``T`` to turn onto its actor from where it looks now (the
+        larger of its heading's and its tilt's turn at :attr:`turn_rates`); it is looked at then, and at the plans'
+        end: every drone on its way from where it is to where its first plan ends (``ends``; one without a plan where
+        it is), the actors from where they are to ``later``, the camera turned there onto its actor. The first look
+        that holds no other drone says when: ``T``, else the plans' end (or ``T``, if later still)."""
+        if self.turn_rates is None or not setpoints:
+            return None
+        x = xs[name]
+        turned = self._framed(x, setpoints, subjects)
+        if turned is None:
+            return None
+        turn = abs(math.remainder(float(turned[YAW]) - float(x[YAW] + x[PAN]), 2 * math.pi))
+        T = max(turn / self.turn_rates[0], abs(float(turned[TILT]) - float(x[TILT])) / self.turn_rates[1])
+        lead = self.lead_s if self.lead_s and ends and later is not None else None
+        others = [n for n in self.cameras if n != name and n in xs]
+        reach = max((self.radii[n] for n in others), default=0.0)
+        for t in ([T] if lead is None else [T, lead] if T < lead else [lead]):
+            s = 0.0 if lead is None else min(1.0, t / lead)   # of the way from now to the plans' end
+            there = np.array(x, dtype=float)
+            there[PX:PZ + 1] = self._along(x[PX:PZ + 1], ends.get(name), s)
+            actors = {n: self._along(np.asarray(p, dtype=float), None if later is None else later.get(n), s)
+                      for n, p in subjects.items()}
+            look = self._framed(there, setpoints, actors)
+            if look is None:
+                continue
+            centers = np.array([self._along(xs[n][PX:PZ + 1], ends.get(n), s) for n in others]).reshape(-1, 3)
+            if not others or not spheres_in_frustum(look, centers, reach, self.intr).any():
+                return float(max(t, T))
+        return math.inf
+
     def at(self, states: Mapping[str, Any], framing: Mapping[str, Sequence[Any]],
            subjects: Mapping[str, Any], *, framed: bool = True, ahead: Mapping[str, Any] | None = None,
            subjects_ahead: Mapping[str, Any] | None = None) -> dict[str, Picture]:
@@ -117,7 +165,9 @@ class PictureMaker:
         the shot wants it, with every drone where it is now; with ``ahead`` (each drone's position at the end of
         its plan's horizon, or its plan's last state) and ``subjects_ahead`` (each actor's predicted position then),
         the camera turned there, from where its plan ends, onto where its actor will be, with every other drone
-        where its own plan ends (one without a plan where it is now): at the start every drone is about to move."""
+        where its own plan ends (one without a plan where it is now): at the start every drone is about to move.
+        With it, :attr:`Picture.clean_in_s` (when the maker knows the turn rates): how soon the picture, framed,
+        holds no other drone (:meth:`_clean_in`)."""
         xs = {n: np.asarray(states[n], dtype=float) for n in self.cameras if states.get(n) is not None}
         ends: dict[str, np.ndarray] = {}
         if framed and ahead and subjects_ahead is not None:
@@ -154,8 +204,9 @@ class PictureMaker:
                     prev[sp.subject] = (u, v)
             heading, tilt = float(x[YAW] + x[PAN]), float(x[TILT])
             axis = (math.cos(tilt) * math.cos(heading), math.cos(tilt) * math.sin(heading), math.sin(tilt))
-            if_framed = None
+            if_framed = clean_in = None
             if framed:
+                clean_in = self._clean_in(name, xs, ends, framing.get(name, ()), subjects, subjects_ahead)
                 if name in ends and subjects_ahead is not None:   # where the plans say everyone is about to be
                     there = np.array(x, dtype=float)
                     there[PX:PZ + 1] = ends[name]
@@ -166,5 +217,6 @@ class PictureMaker:
                     near = centers
                 if turned is not None:
                     if_framed = int(np.sum(spheres_in_frustum(turned, near, reach, self.intr))) if others else 0
-            out[name] = Picture(name, tuple(errors), seen, blocked, max(speeds) if speeds else 0.0, axis, if_framed)
+            out[name] = Picture(name, tuple(errors), seen, blocked, max(speeds) if speeds else 0.0, axis, if_framed,
+                                clean_in)
         return out
