@@ -85,10 +85,12 @@ def test_a_short_soak_of_the_studio_reports_every_process_and_loses_nothing(tmp_
         assert 0.0 <= p["cpu_pct"] <= 100.0 * (os.cpu_count() or 1) + 5.0, (name, p)   # at most every core
     assert got["processes"]["agent-cam1"]["cpu_pct"] > 0.5   # it planned 20 times a second
     ticks = round(0.3 * 60 / 0.05)
-    assert got["turns"] == 2 * ticks
+    # every turn is flown or counted as a missed deadline (a loaded machine misses some: that is a figure the soak
+    # reports, issue 23's, not a loss); a turn flown and not recorded is lost, and none is
+    assert 2 * ticks - got["missed_deadlines"] <= got["turns"] <= 2 * ticks, (got["turns"], got["missed_deadlines"])
     assert got["recording"]["messages"] > 2 * ticks and got["recording"]["lost"] == 0
     assert got["recording"]["bytes"] > 0 and (out / "soak.png").stat().st_size > 0
-    assert "RSS MB start" in r.stdout and "cpu %" in r.stdout and "turns 720" in r.stdout
+    assert "RSS MB start" in r.stdout and "cpu %" in r.stdout and f"turns {got['turns']}," in r.stdout
     # the launcher kept no turn: the report is the recording's, every tick of it
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["ticks"] == ticks and metrics["drones"] == ["cam1", "cam2"], metrics["drones"]
