@@ -25,7 +25,7 @@ import numpy as np
 
 from agent.records import DroneTrace, ShotLog
 from studio.measure.cut import Picture, clean_shares, cut_log
-from studio.measure.pictures import PictureMaker, plans_lead_s, subjects_ahead, turn_rates_of
+from studio.measure.pictures import PictureMaker, plans_lead_s, subjects_ahead
 from vehicle.camera import axes_matrix, intrinsics_of, pixel_error, project, sphere_in_frustum
 from vehicle.model import PAN, PITCH, PX, PZ, ROLL, TILT, VX, VY, YAW, input_bounds
 from vehicle.rail import Rail
@@ -430,9 +430,7 @@ def pictures_of(shot, log) -> list[dict[str, Picture]]:
     subjects = subject_positions(shot, log)
     drones = list(log.drones)
     n = min([min(len(d.states) - 1, len(d.framing)) for d in drones] or [0])
-    maker = PictureMaker(shot.camera, [d.name for d in drones], {d.name: d.radius_m for d in drones},
-                         list(getattr(shot, "obstacles", []) or []), float(log.dt_s), turn_rates=turn_rates_of(shot),
-                         lead_s=plans_lead_s(shot))
+    maker = PictureMaker.for_shot(shot, [d.name for d in drones], {d.name: d.radius_m for d in drones}, float(log.dt_s))
     scripted = {s.name: s for s in (getattr(shot, "subjects", []) or []) if hasattr(s, "velocity")}
     out: list[dict[str, Picture]] = []
     for k in range(n):

@@ -120,25 +120,22 @@ class PictureMaker:
         return now if end is None else now + s * (np.asarray(end, dtype=float)[:3] - now)
 
     def _clean_in(self, name: str, xs: Mapping[str, np.ndarray], ends: Mapping[str, np.ndarray],
-                  setpoints: Sequence[Any], subjects: Mapping[str, Any],
-                  later: Mapping[str, Any] | None) -> float | None:
+                  setpoints: Sequence[Any], subjects: Mapping[str, Any], later: Mapping[str, Any] | None,
+                  turned: np.ndarray | None, others: Sequence[str], reach: float) -> float | None:
         """How soon camera `name`'s picture, framed as the shot wants it, holds no other drone (s; inf: not within
         the plans' reach; None: not known). The camera needs ``T`` to turn onto its actor from where it looks now (the
         larger of its heading's and its tilt's turn at :attr:`turn_rates`); it is looked at then, and at the plans'
         end: every drone on its way from where it is to where its first plan ends (``ends``; one without a plan where
         it is), the actors from where they are to ``later``, the camera turned there onto its actor. The first look
-        that holds no other drone says when: ``T``, else the plans' end (or ``T``, if later still)."""
-        if self.turn_rates is None or not setpoints:
+        that holds no other drone says when: ``T``, else the plans' end (or ``T``, if later still). ``turned``: the
+        camera turned now onto its actor where it is now (:meth:`_framed`); ``others``, ``reach``: the other drones
+        and the radius they are judged by (as :meth:`at` has them)."""
+        if self.turn_rates is None or not setpoints or turned is None:
             return None
         x = xs[name]
-        turned = self._framed(x, setpoints, subjects)
-        if turned is None:
-            return None
         turn = abs(math.remainder(float(turned[YAW]) - float(x[YAW] + x[PAN]), 2 * math.pi))
         T = max(turn / self.turn_rates[0], abs(float(turned[TILT]) - float(x[TILT])) / self.turn_rates[1])
         lead = self.lead_s if self.lead_s and ends and later is not None else None
-        others = [n for n in self.cameras if n != name and n in xs]
-        reach = max((self.radii[n] for n in others), default=0.0)
         for t in ([T] if lead is None else [T, lead] if T < lead else [lead]):
             s = 0.0 if lead is None else min(1.0, t / lead)   # of the way from now to the plans' end
             there = np.array(x, dtype=float)
@@ -206,15 +203,17 @@ class PictureMaker:
             axis = (math.cos(tilt) * math.cos(heading), math.cos(tilt) * math.sin(heading), math.sin(tilt))
             if_framed = clean_in = None
             if framed:
-                clean_in = self._clean_in(name, xs, ends, framing.get(name, ()), subjects, subjects_ahead)
+                setpoints = framing.get(name, ())
+                turned_now = self._framed(x, setpoints, subjects)
+                clean_in = self._clean_in(name, xs, ends, setpoints, subjects, subjects_ahead, turned_now, others,
+                                          reach)
                 if name in ends and subjects_ahead is not None:   # where the plans say everyone is about to be
                     there = np.array(x, dtype=float)
                     there[PX:PZ + 1] = ends[name]
-                    turned = self._framed(there, framing.get(name, ()), subjects_ahead)
+                    turned = self._framed(there, setpoints, subjects_ahead)
                     near = np.array([ends.get(n, xs[n][PX:PZ + 1]) for n in others]) if others else centers
                 else:
-                    turned = self._framed(x, framing.get(name, ()), subjects)
-                    near = centers
+                    turned, near = turned_now, centers
                 if turned is not None:
                     if_framed = int(np.sum(spheres_in_frustum(turned, near, reach, self.intr))) if others else 0
             out[name] = Picture(name, tuple(errors), seen, blocked, max(speeds) if speeds else 0.0, axis, if_framed,
