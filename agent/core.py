@@ -7,6 +7,7 @@ so a shot flown either way makes the same decisions.
 from __future__ import annotations
 
 from collections.abc import Collection
+from statistics import NormalDist
 
 import numpy as np
 
@@ -66,6 +67,9 @@ def in_distress(plan: Plan) -> bool:
     """The drone of `plan` cannot keep clear by itself: it is landing, or its near stages need collision slack."""
     return plan.status == "landing" or not plan.slack_near <= DISTRESS_SLACK
 
+
+_MARGIN_Z = NormalDist().inv_cdf(MARGIN_QUANTILE)
+"""The margin's quantile of a normal miss, in standard deviations."""
 
 FRESHEST_QUANTILE = 0.1
 """The quantile of the drone state's measured age taken for the link's delay."""
@@ -165,6 +169,17 @@ class DroneBrain:
         """The margin a measured prediction error asks for: its quantile, bounded."""
         return float(min(MAX_MARGIN_M, errors.errors.quantile(MARGIN_QUANTILE)))
 
+    def tube_prior(self, t_plan: float) -> np.ndarray:
+        """What each stage of a plan from ``t_plan`` should expect to miss by before its miss is measured: the drift of
+        a push the estimate does not know yet, ``z * sd * tau^2 / 2`` over the time ``tau`` from the estimate's
+        measurement to the stage (``sd``: :attr:`DroneEstimator.disturbance_sd`; ``z``: the margin's quantile).
+        At the start (the wind's push not yet estimated: the plans, going by a calm, drifted into a pillar on
+        rotorpy in wind) it asks the far stages to keep clear by up to the tube's cap; once the estimate has
+        converged it is a few cm, and each stage goes by its own measured miss (:meth:`StageErrors.tube`)."""
+        t_est = self.filter.t if self.filter.t is not None else t_plan
+        tau = max(0.0, t_plan - t_est) + self.dt * np.arange(self.shot.horizon + 1)
+        return _MARGIN_Z * 0.5 * self.filter.disturbance_sd * tau * tau
+
     # ----- planning -----------------------------------------------------------------
     def subject_predictions(self, t_plan: float | None = None) -> list[SubjectPrediction]:
         """Each subject's positions at ``t_plan + k dt`` (k = 0..N), from its filter's time on."""
@@ -190,7 +205,8 @@ class DroneBrain:
         planner.disturbance = self.filter.d.copy()
         self.margin_m = self._margin_of(self.tracking)
         planner.margin_m = self.margin_m
-        planner.stage_margins = self.stage_errors.tube(MARGIN_QUANTILE, self.margin_m, MAX_MARGIN_M)
+        planner.stage_margins = self.stage_errors.tube(MARGIN_QUANTILE, self.margin_m, MAX_MARGIN_M,
+                                                       prior=self.tube_prior(t_plan))
         self.horizon_margin_m = planner.horizon_margin_m
         planner.subject_margins = {n: self._margin_of(e) for n, e in self.subject_errors.items()}
         return planner.prepare(t_plan, x0, self.subject_predictions(t_plan))

@@ -24,7 +24,7 @@ from protocol.messages import PLAN_MARGIN_MAX_M
 from vehicle import dynamics, model
 
 __all__ = ["MARGIN_QUANTILE", "MAX_MARGIN_M", "InputHistory", "PredictionErrors", "RunningQuantiles", "StageErrors", "propagate",
-           "MAX_PREDICT_S"]
+           "MAX_PREDICT_S", "TUBE_MIN_SAMPLES"]
 
 MAX_PREDICT_S = 1.0
 """The longest prediction the agent makes (s): a state older than this is treated as this old (a stalled link is
@@ -34,6 +34,10 @@ MAX_MARGIN_M = PLAN_MARGIN_MAX_M
 """The most a drone adds to its collision radius for its tracking error (m): beyond that the failsafes act."""
 MARGIN_QUANTILE = 0.9
 """A margin covers this quantile of the measured tracking error."""
+
+TUBE_MIN_SAMPLES = 20
+"""A stage of the tube goes by its measured miss alone once it has this many (a second of plans at 20 Hz); before,
+no less than its prior (:meth:`StageErrors.tube`)."""
 
 _EPS = 1e-9
 
@@ -191,6 +195,7 @@ class StageErrors:
         self.stages = int(stages)
         self._plans: deque[tuple[float, np.ndarray]] = deque(maxlen=self.stages + 1)
         self._errors = [RunningQuantiles(window) for _ in range(self.stages + 1)]
+        self.measurements = 0   # finite measurements taken
 
     def predicted(self, t0: float, positions) -> None:
         p = np.asarray(positions, dtype=float).reshape(-1, 3)
@@ -201,6 +206,7 @@ class StageErrors:
         p = np.asarray(position, dtype=float).reshape(3)
         if not np.isfinite(p).all():
             return
+        self.measurements += 1
         for t0, traj in self._plans:
             k = (t - t0) / self.dt_s
             j = int(round(k))
@@ -208,14 +214,23 @@ class StageErrors:
                 d = traj[j] - p
                 self._errors[j].add(math.sqrt(float(d @ d)))
 
-    def tube(self, q: float, floor: float, cap: float) -> np.ndarray:
+    def tube(self, q: float, floor: float, cap: float, prior=None) -> np.ndarray:
         """Per stage (``stages + 1``): the ``q`` quantile of its measured miss, never less than an earlier stage's
         nor than ``floor`` (the near stages' margin), at most ``cap``; a stage not yet measured takes the one
-        before it."""
+        before it. ``prior`` (per stage, optional): what a stage's miss is expected to be before it is measured;
+        it holds where a stage has fewer than :data:`TUBE_MIN_SAMPLES` measured misses, for the first
+        ``TUBE_MIN_SAMPLES + stages`` measurements at most (a plan's last stages are never measured when the
+        measurements come later than the plans start, by more than the kept plans reach: they then take the
+        last measured stage's, as before)."""
         out = np.empty(self.stages + 1)
         prev = float(floor)
+        pr = None if prior is None else np.asarray(prior, dtype=float).reshape(-1)
+        if pr is not None and (pr.shape != out.shape or not np.isfinite(pr).all()):
+            pr = None
         for j, e in enumerate(self._errors):
             if len(e):
                 prev = max(prev, e.quantile(q))
+            if pr is not None and len(e) < TUBE_MIN_SAMPLES and self.measurements < TUBE_MIN_SAMPLES + self.stages:
+                prev = max(prev, float(pr[j]))
             out[j] = prev
         return np.minimum(out, max(float(cap), float(floor)))

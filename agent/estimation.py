@@ -205,6 +205,12 @@ class DroneEstimator:
         return propagate(self.x, self.t, float(t), self.inputs, self.mp, self.d)
 
     @property
+    def disturbance_sd(self) -> float:
+        """The standard deviation of the horizontal disturbance estimate (m/s^2, either axis): large until
+        measurements have found the push (the start's, 1 m/s^2), small once they have."""
+        return math.sqrt(max(0.0, float(self.P_xy[2, 2])))
+
+    @property
     def state(self) -> np.ndarray:
         """The estimated state (NX,) at :attr:`t`, in the model's layout."""
         return self.x.copy()

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from agent.delay import MAX_PREDICT_S, InputHistory, PredictionErrors, RunningQuantiles, StageErrors, propagate
+from agent.delay import MAX_PREDICT_S, TUBE_MIN_SAMPLES, InputHistory, PredictionErrors, RunningQuantiles, StageErrors, propagate
 from vehicle import model
 from vehicle.model import NU, PZ, U_VZ
 
@@ -108,6 +108,24 @@ def test_stage_errors_score_each_kept_plan_at_its_own_stage_and_the_tube_grows_w
     short.predicted(0.0, np.zeros((N + 1, 3)))
     short.measured(2 * dt, np.array([0.1, 0.0, 0.0]))                       # only stage 2 measured
     assert short.tube(0.9, 0.0, 0.3) == pytest.approx([0, 0, 0.1, 0.1, 0.1, 0.1, 0.1])
+
+
+def test_a_tube_stage_keeps_its_prior_until_it_has_enough_measured_misses():
+    """The prior holds a stage up until it has TUBE_MIN_SAMPLES measured misses, under the floor and cap as ever; from
+    then on the stage goes by what it measured, even a miss smaller than the prior. A bad prior is ignored."""
+    dt, N = 0.05, 4
+    e = StageErrors(dt, N)
+    prior = np.array([0.0, 0.05, 0.1, 0.2, 0.4])
+    assert e.tube(0.9, 0.01, 0.3, prior=prior) == pytest.approx([0.01, 0.05, 0.1, 0.2, 0.3])
+    for bad in (np.array([0.1, np.nan, 0, 0, 0]), np.zeros(3)):
+        assert e.tube(0.9, 0.01, 0.3, prior=bad) == pytest.approx([0.01] * (N + 1))
+    for i in range(TUBE_MIN_SAMPLES + N):   # plans that miss by 1 cm at every stage but the first
+        t0 = i * dt
+        e.predicted(t0, np.array([[t0 + k * dt + 0.01 * (k > 0), 0.0, 0.0] for k in range(N + 1)]))
+        e.measured(t0, np.array([t0, 0.0, 0.0]))   # stage j of the plan of j ticks ago: i + 1 - j misses so far
+        if i == TUBE_MIN_SAMPLES:   # stage 1 has them all, stages 2-4 not yet: they keep their priors
+            assert e.tube(0.9, 0.0, 0.3, prior=prior) == pytest.approx([0.0, 0.01, 0.1, 0.2, 0.3])
+    assert e.tube(0.9, 0.0, 0.3, prior=prior) == pytest.approx([0.0] + [0.01] * N)   # every stage measured enough
 
 
 def test_running_quantiles_agree_with_numpy_as_the_window_slides():

@@ -450,6 +450,38 @@ def test_a_measured_tube_keeps_the_plans_later_stages_further_out_and_the_landin
     assert dist[False][-1] > dist[True][-1] + 0.15
 
 
+def test_before_its_misses_are_measured_a_plan_keeps_the_tube_of_the_push_it_has_not_found_yet():
+    """The tube's prior (:meth:`agent.core.DroneBrain.tube_prior`): at the first tick, the drift of the push the estimate
+    does not know yet, ``z sd tau^2 / 2`` (its closed form), which asks the far stages for the tube's cap; a drone that
+    then flies as planned (the planner's own twin) measures its misses and, within 2.5 s, every stage goes by them:
+    the tube shrinks to under 2 cm."""
+    from statistics import NormalDist
+
+    from agent.core import DroneBrain
+    from agent.delay import MARGIN_QUANTILE, MAX_MARGIN_M
+
+    shot = shot_from_toml(HOVER_SHOT.replace("duration = 3.0", "duration = 4.0"))
+    brain = DroneBrain(shot, "cam")
+    drone = SimulatedDrone(model.hover_state((0.0, -4.0, 1.5), yaw=np.pi / 2), shot.vehicle)
+    age = 0.1
+    tubes = []
+    for i in range(50):
+        t = i * shot.dt
+        brain.observe_subject("alice", (0.0, 0.0, 1.5), t)
+        brain.observe_self(drone.measure(), t - age if i else 0.0, age_s=age)
+        if i == 0:
+            tau = 0.0 + np.arange(shot.horizon + 1) * shot.dt   # the first state is taken as of t = 0
+            z = NormalDist().inv_cdf(MARGIN_QUANTILE)
+            assert brain.tube_prior(0.0) == pytest.approx(z * 0.5 * brain.filter.disturbance_sd * tau ** 2)
+        plan = brain.plan(t, {})
+        assert plan.status == "ok"
+        tubes.append(brain.planner.stage_margins.copy())
+        drone.apply(plan.u0, shot.dt)
+    assert tubes[0][-1] == pytest.approx(MAX_MARGIN_M) and tubes[0][1] < 0.02   # planned from 0.1 s on
+    assert brain.filter.disturbance_sd > 0.3                      # the estimate stays unsure of a push ...
+    assert tubes[-1].max() < 0.02                                 # ... but the drone has measured how it tracks
+
+
 def test_one_iteration_moves_a_turn_rate_by_at_most_a_third_of_its_limit_and_the_camera_still_turns_back():
     """The trust region on the turn rates: a drone yanked 1.2 rad off its subject plans, on each tick, yaw, tilt and pan
     rates no further than a third of their limits from the tick before's (moved on by a tick), and still has its
