@@ -29,6 +29,7 @@ def plan_from_msg(msg: PlanMsg) -> Plan:
         slack_max=msg.slack_max, solve_ms=msg.solve_ms,
         margin_m=float(np.clip(msg.margin_m, 0.0, MAX_MARGIN_M)) if np.isfinite(msg.margin_m) else MAX_MARGIN_M,
         slack_near=float(np.clip(msg.slack_near, 0.0, 1.0)) if np.isfinite(msg.slack_near) else 1.0,
+        passes={k: (1.0 if v > 0 else -1.0) for k, v in msg.passes.items() if np.isfinite(v) and v != 0},
     )
 
 

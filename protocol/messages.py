@@ -75,6 +75,9 @@ SCHEMA_VERSION = 1
 """The schema version this build writes."""
 
 SUPPORTED_VERSIONS = frozenset({1})
+MAX_PASSES = 64
+"""The most passes a plan message may say its drone is in (one per other drone of a shot)."""
+
 PLAN_MARGIN_MAX_M = 0.3
 """The largest tracking margin a plan may carry (m); a plan with more is refused (see ``agent.edits.check_plan``)."""
 """The schema versions this build reads; any other ``v`` is dropped and counted."""
@@ -136,10 +139,14 @@ radius for its measured tracking error (those who plan against it add it as well
     margin_m: float = 0.0   # what the drone adds to its radius for its measured tracking error (neighbours add it too)
     slack_near: float = 0.0   # the collision slack its first stages need against the shot's radii: > 0, it cannot
                               # keep clear by itself (drones it yields to help it then)
+    passes: dict[str, float] = msgspec.field(default_factory=dict)   # the passes it is in: drone -> sense (+1 / -1;
+                                                                     # the pair's other drone takes the same)
 
     def __post_init__(self) -> None:
         if self.n < 1 or self.nx < 1 or self.nu < 1:
             raise ValueError(f"plan shape must be positive, got n={self.n} nx={self.nx} nu={self.nu}")
+        if len(self.passes) > MAX_PASSES:
+            raise ValueError(f"plan passes has {len(self.passes)} entries, at most {MAX_PASSES}")
         for name, want in (("states", (self.n + 1) * self.nx), ("inputs", self.n * self.nu), ("theta", self.n + 1)):
             got = len(getattr(self, name))
             if got != want:
@@ -160,6 +167,7 @@ radius for its measured tracking error (those who plan against it add it as well
             radius_m=float(plan.radius_m), status=str(plan.status),
             slack_max=float(plan.slack_max), solve_ms=float(plan.solve_ms),
             margin_m=float(getattr(plan, "margin_m", 0.0)), slack_near=float(getattr(plan, "slack_near", 0.0)),
+            passes={str(k): float(v) for k, v in (getattr(plan, "passes", None) or {}).items()},
         )
 
     def states_array(self):

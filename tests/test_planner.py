@@ -742,3 +742,42 @@ def test_a_pass_lets_go_once_the_other_drone_is_behind_even_where_their_rails_en
         rule.sense["other"] = 1.0
         offsets, sense, _ = rule.offsets("other", mine, other, R)
         assert sense == 1.0 and np.abs(offsets).max() > 0.3
+
+
+def test_the_pair_goes_round_the_way_the_drone_whose_name_sorts_first_chose():
+    """Each drone of a pair picks the pass's sense from their momentum; near its dead band the two can pick differently
+    and swerve the same way into each other (Fig. 7 at 200 ms on rotorpy: 0.80 m apart where their radii need 0.8). The
+    drone whose name sorts first chooses; the other takes the sense its newest plan carries (``Plan.passes``, on the
+    wire ``PlanMsg.passes``), so both keep each other on the same side: their references move apart."""
+    from agent.core import plan_from_msg
+    from agent.mpcc.passing import PassingRule
+    from agent.mpcc.plans import Plan
+    from protocol.messages import MAX_PASSES, PlanMsg, decode, encode
+
+    R = 0.84
+    a = _parked_plan((0.0, 0.0, 2.0), (0.5, 0.0, 2.0))
+    b = _parked_plan((1.2, 0.02, 2.0), (0.7, 0.02, 2.0))
+    lead, follow = PassingRule(), PassingRule()
+    off_a, s_a, _ = lead.offsets("b", a, b, R)
+    rel = b[:, model.PX:model.PZ + 1] - a[:, model.PX:model.PZ + 1]
+    alone = PassingRule().offsets("a", b, a, R)[1]
+    assert alone == s_a                                       # the same momentum from either side: the same sense ...
+    found = follow.offsets_of(["a"], b, a[None], [R], [0.5], [-s_a])   # ... but told the other way, it takes that
+    off_b, s_b, _ = found[0]
+    assert s_b == -s_a
+    found = PassingRule().offsets_of(["a"], b, a[None], [R], [0.5], [s_a])
+    off_b, s_b, _ = found[0]
+    assert s_b == s_a
+    # the same sense from either side turns the pair round each other: their offsets apart, across the line between
+    across = np.cross(rel[5], [0.0, 0.0, 1.0])
+    assert float(off_a[5] @ across) * float(off_b[5] @ across) < 0
+    # carried by a plan and its message, round trip; a bad one refused
+    plan = Plan("b", 0.0, b, np.zeros((20, model.NU)), np.zeros(21), 0.4, passes={"a": 1.0})
+    msg = decode(encode(PlanMsg.from_plan(plan, tick=3, dt=0.05)), PlanMsg)
+    assert msg.passes == {"a": 1.0} and plan_from_msg(msg).passes == {"a": 1.0}
+    fields = {f: getattr(msg, f) for f in msg.__struct_fields__}
+    weird = PlanMsg(**{**fields, "passes": {"a": float("nan"), "c": 0.0, "d": -3.0}})
+    assert plan_from_msg(weird).passes == {"d": -1.0}
+    with pytest.raises(ValueError, match="passes"):
+        PlanMsg(**{**fields, "passes": {str(i): 1.0 for i in range(MAX_PASSES + 1)}})
+    assert decode(encode(PlanMsg(**{**fields, "passes": {}})), PlanMsg).passes == {}   # a plan without any

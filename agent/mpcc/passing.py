@@ -77,7 +77,11 @@ class PassingRule:
     drone, which follows whatever already pulls them to one side; when it is near zero (a
     head-on meeting) the sense is counter-clockwise, i.e. each keeps the other on its left
     ("keep right"). Sharing the detour this way is the cooperative avoidance of the paper's
-    Fig. 4 B. The sense is held (hysteresis) until the two are moving apart and clear.
+    Fig. 4 B. The sense is held (hysteresis) until the two are moving apart and clear, or the other is
+    behind. Each drone computes the momentum from its own guess
+    and the other's newest plan, so near the dead band the two could choose differently and swerve the
+    same way: the drone whose name sorts first chooses, and the other takes the sense its plan carries
+    (``Plan.passes``; ``leads`` of :meth:`offsets_of`).
 
     A drone that does not plan against me (priority coordination: it is before me) will not
     swerve, so I take all the room (``share`` 1) instead of half. Several drones meeting at
@@ -106,23 +110,26 @@ class PassingRule:
         return self._none
 
     def offsets(self, name: str, mine: np.ndarray, other: np.ndarray,
-                radius_sum_m: float, share: float = 0.5) -> tuple[np.ndarray, float, np.ndarray]:
+                radius_sum_m: float, share: float = 0.5, lead: float | None = None) -> tuple[np.ndarray, float, np.ndarray]:
         """(rail offsets (N+1, 3), sense, how engaged the pass is per stage in [0, 1]): my planned states
-        ``mine`` against the other's ``other``; ``share``: my part of the room the pass needs."""
+        ``mine`` against the other's ``other``; ``share``: my part of the room the pass needs; ``lead``: the sense
+        the other drone's plan has for this pass where the pair's sense is its to choose (None: mine)."""
         rel = other[:, model.PX:model.PZ + 1] - mine[:, model.PX:model.PZ + 1]
-        return self._offsets(name, mine, other, rel, row_norms(rel)[:, 0], radius_sum_m, share)
+        return self._offsets(name, mine, other, rel, row_norms(rel)[:, 0], radius_sum_m, share, lead)
 
     def offsets_of(self, names: Sequence[str], mine: np.ndarray, others: np.ndarray, radius_sums_m: Sequence[float],
-                   shares: Sequence[float]) -> list[tuple[np.ndarray, float, np.ndarray]]:
+                   shares: Sequence[float], leads: Sequence[float | None] | None = None) -> list[tuple[np.ndarray, float, np.ndarray]]:
         """:meth:`offsets` against several drones at once, ``others`` (M, N+1, NX) (their distances in one go, the
-        same numbers), in their order."""
+        same numbers), in their order. ``leads``: per other drone, the sense its newest plan has for its pass with
+        me where the pair's sense is its to choose (None: mine)."""
         rel = others[:, :, model.PX:model.PZ + 1] - mine[None, :, model.PX:model.PZ + 1]
         dist = np.sqrt(np.add.reduce(rel * rel, axis=-1))
-        return [self._offsets(name, mine, others[j], rel[j], dist[j], radius_sums_m[j], shares[j])
+        leads = leads if leads is not None else [None] * len(names)
+        return [self._offsets(name, mine, others[j], rel[j], dist[j], radius_sums_m[j], shares[j], leads[j])
                 for j, name in enumerate(names)]
 
     def _offsets(self, name: str, mine: np.ndarray, other: np.ndarray, rel: np.ndarray, dist: np.ndarray,
-                 radius_sum_m: float, share: float) -> tuple[np.ndarray, float, np.ndarray]:
+                 radius_sum_m: float, share: float, lead: float | None = None) -> tuple[np.ndarray, float, np.ndarray]:
         """:meth:`offsets` given the other's position relative to mine and its distance, stage by stage."""
         pm, po = mine[:, model.PX:model.PZ + 1], other[:, model.PX:model.PZ + 1]
         R = radius_sum_m
@@ -141,6 +148,8 @@ class PassingRule:
             dv = mine[0, model.VX:model.VY + 1] - other[0, model.VX:model.VY + 1]
             momentum = dp[0] * dv[1] - dp[1] * dv[0]
             sense = -1.0 if momentum < -self.deadband else 1.0
+        if sense and lead:   # the pair's sense is the other's to choose, and it has: the same (each decided alone near
+            sense = 1.0 if lead > 0 else -1.0   # the dead band, they could swerve the same way and meet)
         self.sense[name] = sense
         if not sense:   # nothing (shared zeros, read-only)
             return self._zeros(len(pm))

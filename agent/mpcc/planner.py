@@ -421,7 +421,9 @@ class Planner:
                 found = self.passing.offsets_of(
                     [present[k][1] for k in colliding], x_guess, planned if len(colliding) == M else planned[colliding],
                     [(self.drone.radius + present[k][3]) * margin for k in colliding],
-                    [0.5 if present[k][2].reciprocal else 1.0 for k in colliding])
+                    [0.5 if present[k][2].reciprocal else 1.0 for k in colliding],
+                    [present[k][2].plan.passes.get(self.name) if present[k][1] < self.name else None
+                     for k in colliding])
                 passes = dict(zip(colliding, found))
             gate = self._move_gate
             for k, (_, name, nb, _) in enumerate(present):
@@ -761,7 +763,8 @@ class Planner:
                     total_s * 1e3,
                     u0_commanded=np.array(u0, dtype=float), qp_converged=True,
                     slack_near=float(self._true_slack(slack[:NEAR_STAGES]).max()) if nc else 0.0,
-                    margin_m=self.margin_m, horizon_margin_m=self.horizon_margin_m)
+                    margin_m=self.margin_m, horizon_margin_m=self.horizon_margin_m,
+                    passes={k: v for k, v in self.passing.sense.items() if v})
         plan.inputs[0] = np.clip(plan.inputs[0], self.lbu, self.ubu)
         self._w = res.w
         self.prev = plan

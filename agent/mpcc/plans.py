@@ -3,7 +3,7 @@ a planning step half done. Plain data (NumPy arrays), no solver."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
@@ -44,6 +44,7 @@ class Plan:
     horizon_margin_m: float = 0.0            # ... at the plan's last stage, against actors and obstacles (the tube)
     failed: bool = False                     # the solve failed (a fallback, or a landing that goes straight down):
                                              # counted in the planner's ``failures``
+    passes: dict[str, float] = field(default_factory=dict)   # the passes it is in: other drone -> sense (+1 / -1)
 
     @property
     def positions(self) -> np.ndarray:
