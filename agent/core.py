@@ -175,8 +175,9 @@ class DroneBrain:
         a push the estimate does not know yet, ``z * sd * tau^2 / 2`` over the time ``tau`` from the estimate's
         measurement to the stage (``sd``: :attr:`DroneEstimator.disturbance_sd`; ``z``: the margin's quantile).
         At the start (the wind's push not yet estimated: the plans, going by a calm, drifted into a pillar on
-        rotorpy in wind) it asks the far stages to keep clear by up to the tube's cap; once the estimate has
-        converged it is a few cm, and each stage goes by its own measured miss (:meth:`StageErrors.tube`)."""
+        rotorpy in wind) it asks the far stages to keep clear by up to the tube's cap. The estimate's ``sd``
+        settles where the filter's process noise holds it (about 0.5 m/s^2 at 20 Hz), so what ends the prior is
+        each stage's own measured miss (:meth:`StageErrors.tube`: its first TUBE_MIN_SAMPLES misses)."""
         t_est = self.filter.t if self.filter.t is not None else t_plan
         tau = max(0.0, t_plan - t_est) + self.dt * np.arange(self.shot.horizon + 1)
         return _MARGIN_Z * 0.5 * self.filter.disturbance_sd * tau * tau

@@ -206,8 +206,8 @@ class DroneEstimator:
 
     @property
     def disturbance_sd(self) -> float:
-        """The standard deviation of the horizontal disturbance estimate (m/s^2, either axis): large until
-        measurements have found the push (the start's, 1 m/s^2), small once they have."""
+        """The standard deviation of the horizontal disturbance estimate (m/s^2, either axis): 1 at the start,
+        falling as measurements find the push, settling where the process noise holds it (about 0.5 at 20 Hz)."""
         return math.sqrt(max(0.0, float(self.P_xy[2, 2])))
 
     @property
