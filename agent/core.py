@@ -207,8 +207,8 @@ class DroneBrain:
         planner.disturbance = self.filter.d.copy()
         self.margin_m = self._margin_of(self.tracking)
         planner.margin_m = self.margin_m
-        planner.stage_margins = self.stage_errors.tube(MARGIN_QUANTILE, self.margin_m, MAX_MARGIN_M,
-                                                       prior=self.tube_prior(t_plan))
+        prior = self.tube_prior(t_plan) if self.stage_errors.wants_prior else None   # not computed once it cannot hold
+        planner.stage_margins = self.stage_errors.tube(MARGIN_QUANTILE, self.margin_m, MAX_MARGIN_M, prior=prior)
         self.horizon_margin_m = planner.horizon_margin_m
         planner.subject_margins = {n: self._margin_of(e) for n, e in self.subject_errors.items()}
         return planner.prepare(t_plan, x0, self.subject_predictions(t_plan))

@@ -214,6 +214,11 @@ class StageErrors:
                 d = traj[j] - p
                 self._errors[j].add(math.sqrt(float(d @ d)))
 
+    @property
+    def wants_prior(self) -> bool:
+        """Whether :meth:`tube` may still take a prior: for its first ``TUBE_MIN_SAMPLES + stages`` measurements."""
+        return self.measurements < TUBE_MIN_SAMPLES + self.stages
+
     def tube(self, q: float, floor: float, cap: float, prior=None) -> np.ndarray:
         """Per stage (``stages + 1``): the ``q`` quantile of its measured miss, never less than an earlier stage's
         nor than ``floor`` (the near stages' margin), at most ``cap``; a stage not yet measured takes the one
@@ -224,13 +229,13 @@ class StageErrors:
         last measured stage's, as before)."""
         out = np.empty(self.stages + 1)
         prev = float(floor)
-        pr = None if prior is None else np.asarray(prior, dtype=float).reshape(-1)
+        pr = None if prior is None or not self.wants_prior else np.asarray(prior, dtype=float).reshape(-1)
         if pr is not None and (pr.shape != out.shape or not np.isfinite(pr).all()):
             pr = None
         for j, e in enumerate(self._errors):
             if len(e):
                 prev = max(prev, e.quantile(q))
-            if pr is not None and len(e) < TUBE_MIN_SAMPLES and self.measurements < TUBE_MIN_SAMPLES + self.stages:
+            if pr is not None and len(e) < TUBE_MIN_SAMPLES:
                 prev = max(prev, float(pr[j]))
             out[j] = prev
         return np.minimum(out, max(float(cap), float(floor)))

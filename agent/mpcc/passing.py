@@ -78,10 +78,9 @@ class PassingRule:
     head-on meeting) the sense is counter-clockwise, i.e. each keeps the other on its left
     ("keep right"). Sharing the detour this way is the cooperative avoidance of the paper's
     Fig. 4 B. The sense is held (hysteresis) until the two are moving apart and clear, or the other is
-    behind. Each drone computes the momentum from its own guess
-    and the other's newest plan, so near the dead band the two could choose differently and swerve the
-    same way: the drone whose name sorts first chooses, and the other takes the sense its plan carries
-    (``Plan.passes``; ``leads`` of :meth:`offsets_of`).
+    behind. Each drone computes the momentum from its own guess and the other's newest plan, so near the
+    dead band the two could choose differently and swerve the same way: the drone whose name sorts first
+    chooses, and the other takes the sense its plan carries (``Plan.passes``; ``leads`` of :meth:`offsets_of`).
 
     A drone that does not plan against me (priority coordination: it is before me) will not
     swerve, so I take all the room (``share`` 1) instead of half. Several drones meeting at
