@@ -744,6 +744,40 @@ def test_a_pass_lets_go_once_the_other_drone_is_behind_even_where_their_rails_en
         assert sense == 1.0 and np.abs(offsets).max() > 0.3
 
 
+def test_a_drone_that_has_passed_keeps_the_side_it_passed_on():
+    """Two drones passing head-on along one rail, 1.1 m abreast and drawing apart: each stage's offset is square to the
+    line between them, so with the other behind me it turned to the far side of my rail and swung me across it and round
+    the other (``swap`` on rotorpy with 100 ms: 1.2 m across, 0.6 m back along the rail, a 2 s stall). Given my rail's
+    direction, a stage with the other behind me keeps the side the pass had as the other came: my right for "keep
+    right", as in the stages with the other still ahead; where it is ahead, the offset is the same as without."""
+    from agent.mpcc.passing import PassingRule
+    R = 0.84
+    tangents = np.tile([1.0, 0.0, 0.0], (21, 1))             # my rail along +x
+    mine = _parked_plan((0.0, 0.0, 2.0), (0.8, 0.0, 2.0))
+    other = _parked_plan((0.3, 1.1, 2.0), (-0.9, 1.1, 2.0))   # on my left, coming abeam, then behind me
+    right_of_travel = np.array([0.0, -1.0, 0.0])
+    rule = PassingRule()
+    rule.sense["other"] = 1.0   # engaged, keep right
+    plain, sense, _ = rule.offsets("other", mine, other, R)
+    rule = PassingRule()
+    rule.sense["other"] = 1.0
+    kept, sense_kept, engaged = rule.offsets("other", mine, other, R, tangents=tangents)
+    assert sense == sense_kept == 1.0
+    rel_x = other[:, model.PX] - mine[:, model.PX]
+    behind, ahead = rel_x < -0.2, rel_x > 0.0
+    assert behind.sum() >= 5 and ahead.any()
+    assert np.all(plain[behind] @ right_of_travel < 0)              # without my rail's direction: across to my left
+    assert np.all(kept[behind] @ right_of_travel > 0)               # with it: still on my right
+    assert np.array_equal(kept[ahead], plain[ahead])                 # the other still ahead: the same offsets
+    assert np.allclose(np.linalg.norm(kept, axis=1), np.linalg.norm(plain, axis=1))   # the same room, another side
+    # and the pair keeps apart: the other's offset (its rail along -x, I am behind it where it is behind me) on its
+    # right, +y, away from me
+    rule = PassingRule()
+    rule.sense["me"] = 1.0
+    theirs, _, _ = rule.offsets("me", other, mine, R, tangents=-tangents)
+    assert np.all(theirs[behind] @ right_of_travel < 0)
+
+
 def test_the_pair_goes_round_the_way_the_drone_whose_name_sorts_first_chose():
     """Each drone of a pair picks the pass's sense from their momentum; near its dead band the two can pick differently
     and swerve the same way into each other (Fig. 7 at 200 ms on rotorpy: 0.80 m apart where their radii need 0.8). The

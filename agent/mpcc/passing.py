@@ -64,6 +64,16 @@ PASSED_M = 0.05
 """The other drone at least this far behind me, along where my plan goes, for a pass to be over (m)."""
 
 
+def _forward(tangents: np.ndarray | None, n: int) -> np.ndarray | None:
+    """The horizontal unit directions (n, 3) of rail tangents (n, 3), zero where a tangent is (nearly) vertical; None
+    for None."""
+    if tangents is None:
+        return None
+    t = np.asarray(tangents, dtype=float).reshape(n, 3) * np.array([1.0, 1.0, 0.0])
+    norm = row_norms(t)
+    return np.where(norm > 1e-3, t / np.maximum(norm, 1e-3), 0.0)
+
+
 class PassingRule:
     """Symmetry breaking for drones that meet: both swerve the same way round, like traffic.
 
@@ -77,10 +87,12 @@ class PassingRule:
     drone, which follows whatever already pulls them to one side; when it is near zero (a
     head-on meeting) the sense is counter-clockwise, i.e. each keeps the other on its left
     ("keep right"). Sharing the detour this way is the cooperative avoidance of the paper's
-    Fig. 4 B. The sense is held (hysteresis) until the two are moving apart and clear, or the other is
-    behind. Each drone computes the momentum from its own guess and the other's newest plan, so near the
-    dead band the two could choose differently and swerve the same way: the drone whose name sorts first
-    chooses, and the other takes the sense its plan carries (``Plan.passes``; ``leads`` of :meth:`offsets_of`).
+    Fig. 4 B. Once the other is behind, each keeps the side it passed on (given its rail's direction:
+    :meth:`offsets`) and comes back to its rail as the other draws off. The sense is held (hysteresis)
+    until the two are moving apart and clear, or the other is behind. Each drone computes the momentum
+    from its own guess and the other's newest plan, so near the dead band the two could choose
+    differently and swerve the same way: the drone whose name sorts first chooses, and the other takes
+    the sense its plan carries (``Plan.passes``; ``leads`` of :meth:`offsets_of`).
 
     A drone that does not plan against me (priority coordination: it is before me) will not
     swerve, so I take all the room (``share`` 1) instead of half. Several drones meeting at
@@ -108,28 +120,40 @@ class PassingRule:
             self._none = (offsets, 0.0, engaged)
         return self._none
 
-    def offsets(self, name: str, mine: np.ndarray, other: np.ndarray,
-                radius_sum_m: float, share: float = 0.5, lead: float | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+    def offsets(self, name: str, mine: np.ndarray, other: np.ndarray, radius_sum_m: float, share: float = 0.5,
+                lead: float | None = None, tangents: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
         """(rail offsets (N+1, 3), sense, how engaged the pass is per stage in [0, 1]): my planned states
         ``mine`` against the other's ``other``; ``share``: my part of the room the pass needs; ``lead``: the sense
-        the other drone's plan has for this pass where the pair's sense is its to choose (None: mine)."""
+        the other drone's plan has for this pass where the pair's sense is its to choose (None: mine).
+
+        Each stage's offset is square to the line from me to the other, on the pass's side of it. ``tangents``
+        (N+1, 3), my rail's direction at each stage: where the other is behind me along it, the line is mirrored
+        forward, so the offset keeps the side it had while the other came (a drone that has passed keeps
+        right and comes back to its rail as the other draws off). Without them the offset turns on with the
+        line, and after a pass at close quarters it swung the drone across its rail and round the other
+        (``swap`` on rotorpy with 100 ms: 1.2 m across and 0.6 m back along its rail, a 2 s stall)."""
         rel = other[:, model.PX:model.PZ + 1] - mine[:, model.PX:model.PZ + 1]
-        return self._offsets(name, mine, other, rel, row_norms(rel)[:, 0], radius_sum_m, share, lead)
+        return self._offsets(name, mine, other, rel, row_norms(rel)[:, 0], radius_sum_m, share, lead,
+                             _forward(tangents, len(mine)))
 
     def offsets_of(self, names: Sequence[str], mine: np.ndarray, others: np.ndarray, radius_sums_m: Sequence[float],
-                   shares: Sequence[float], leads: Sequence[float | None] | None = None) -> list[tuple[np.ndarray, float, np.ndarray]]:
+                   shares: Sequence[float], leads: Sequence[float | None] | None = None,
+                   tangents: np.ndarray | None = None) -> list[tuple[np.ndarray, float, np.ndarray]]:
         """:meth:`offsets` against several drones at once, ``others`` (M, N+1, NX) (their distances in one go, the
         same numbers), in their order. ``leads``: per other drone, the sense its newest plan has for its pass with
-        me where the pair's sense is its to choose (None: mine)."""
+        me where the pair's sense is its to choose (None: mine); ``tangents``: see :meth:`offsets`."""
         rel = others[:, :, model.PX:model.PZ + 1] - mine[None, :, model.PX:model.PZ + 1]
         dist = np.sqrt(np.add.reduce(rel * rel, axis=-1))
         leads = leads if leads is not None else [None] * len(names)
-        return [self._offsets(name, mine, others[j], rel[j], dist[j], radius_sums_m[j], shares[j], leads[j])
+        forward = _forward(tangents, len(mine))
+        return [self._offsets(name, mine, others[j], rel[j], dist[j], radius_sums_m[j], shares[j], leads[j], forward)
                 for j, name in enumerate(names)]
 
     def _offsets(self, name: str, mine: np.ndarray, other: np.ndarray, rel: np.ndarray, dist: np.ndarray,
-                 radius_sum_m: float, share: float, lead: float | None = None) -> tuple[np.ndarray, float, np.ndarray]:
-        """:meth:`offsets` given the other's position relative to mine and its distance, stage by stage."""
+                 radius_sum_m: float, share: float, lead: float | None = None,
+                 forward: np.ndarray | None = None) -> tuple[np.ndarray, float, np.ndarray]:
+        """:meth:`offsets` given the other's position relative to mine and its distance, stage by stage; ``forward``:
+        my rail's horizontal unit tangent per stage (:func:`_forward`), or None."""
         pm, po = mine[:, model.PX:model.PZ + 1], other[:, model.PX:model.PZ + 1]
         R = radius_sum_m
         # passed: the other is behind me (against where my plan goes) and my plan takes me no closer to it than now. Two
@@ -152,7 +176,11 @@ class PassingRule:
         self.sense[name] = sense
         if not sense:   # nothing (shared zeros, read-only)
             return self._zeros(len(pm))
-        right = np.stack([rel[:, 1], -rel[:, 0], np.zeros(len(rel))], axis=1)
+        side = rel
+        if forward is not None:   # the other behind me: the side it had as it came abeam (see :meth:`offsets`)
+            along = np.minimum(np.einsum("ij,ij->i", rel, forward), 0.0)
+            side = rel - 2.0 * along[:, None] * forward
+        right = np.stack([side[:, 1], -side[:, 0], np.zeros(len(side))], axis=1)
         right /= np.maximum(row_norms(right), 1e-6)
         weight = _smoothstep((self.far * R - dist) / ((self.far - self.near) * R))
         return (sense * weight * (share * R + KEEP_RIGHT_M))[:, None] * right, sense, weight

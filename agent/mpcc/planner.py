@@ -423,7 +423,7 @@ class Planner:
                     [(self.drone.radius + present[k][3]) * margin for k in colliding],
                     [0.5 if present[k][2].reciprocal else 1.0 for k in colliding],
                     [present[k][2].plan.passes.get(self.name) if present[k][1] < self.name else None
-                     for k in colliding])
+                     for k in colliding], own.tangent)
                 passes = dict(zip(colliding, found))
             gate = self._move_gate
             for k, (_, name, nb, _) in enumerate(present):
