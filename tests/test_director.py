@@ -267,9 +267,22 @@ def centred(locator):
     return locator
 
 
-def choose_mode(page, mode: str) -> None:
-    centred(page.get_by_role("combobox").first).click()   # the Mode dropdown
-    page.get_by_role("option", name=mode).click()
+def choose_mode(page, mode: str, tries: int = 3) -> None:
+    """The studio's Mode dropdown set to `mode`, whatever the test before left over it: a list or a dialog still open
+    (closed with Escape; on a loaded CI machine one took the click for 30 s), chromium's software-rendering notice."""
+    from playwright.sync_api import TimeoutError as PlaywrightTimeout  # as the browser fixture: only where one runs
+    for k in range(tries):
+        page.keyboard.press("Escape")
+        notice = page.locator("#webgl-software-rendering button")
+        if notice.count():
+            notice.first.click()
+        try:
+            centred(page.get_by_role("combobox").first).click(timeout=10000)   # the Mode dropdown
+            page.get_by_role("option", name=mode).click(timeout=10000)
+            return
+        except PlaywrightTimeout:
+            if k == tries - 1:
+                raise
 
 
 def shoot(page, artefacts, name: str) -> None:
