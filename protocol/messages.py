@@ -75,12 +75,13 @@ SCHEMA_VERSION = 1
 """The schema version this build writes."""
 
 SUPPORTED_VERSIONS = frozenset({1})
+"""The schema versions this build reads; any other ``v`` is dropped and counted."""
+
 MAX_PASSES = 64
 """The most passes a plan message may say its drone is in (one per other drone of a shot)."""
 
 PLAN_MARGIN_MAX_M = 0.3
 """The largest tracking margin a plan may carry (m); a plan with more is refused (see ``agent.edits.check_plan``)."""
-"""The schema versions this build reads; any other ``v`` is dropped and counted."""
 
 Vec3 = tuple[float, float, float]
 

@@ -761,7 +761,7 @@ def test_a_drone_that_has_passed_keeps_the_side_it_passed_on():
     plain, sense, _ = rule.offsets("other", mine, other, R)
     rule = PassingRule()
     rule.sense["other"] = 1.0
-    kept, sense_kept, engaged = rule.offsets("other", mine, other, R, tangents=tangents)
+    kept, sense_kept, _ = rule.offsets("other", mine, other, R, tangents=tangents)
     assert sense == sense_kept == 1.0
     rel_x = other[:, model.PX] - mine[:, model.PX]
     behind, ahead = rel_x < -0.2, rel_x > 0.0
